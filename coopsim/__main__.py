@@ -1,0 +1,5 @@
+import sys
+
+from coopsim.cli import main
+
+sys.exit(main())

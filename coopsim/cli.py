@@ -1,0 +1,62 @@
+"""The ``coopsim`` command line.
+
+Each subcommand lives in ``coopsim/commands/<name>.py`` and exposes ``register(subparsers)``, which adds
+its parser and sets ``func`` to a callable ``(args) -> int``. User errors raise
+:class:`coopsim.errors.CoopsimError` (or a subclass) and exit with status 2 and a one-paragraph message.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+from collections.abc import Sequence
+
+from coopsim import __version__
+from coopsim.errors import CoopsimError
+
+#: subcommand modules, in the order they appear in ``--help``
+COMMANDS: tuple[str, ...] = ()
+
+log = logging.getLogger("coopsim")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="coopsim",
+        description="Cooperative ground+aerial robot team for search and rescue on a shared topological map.",
+    )
+    parser.add_argument("--version", action="version", version=f"coopsim {__version__}")
+    parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv for debug)")
+    parser.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMANDS:
+        importlib.import_module(f"coopsim.commands.{name}").register(sub)
+    return parser
+
+
+def _setup_logging(verbose: int, quiet: bool) -> None:
+    level = logging.WARNING if quiet else (logging.DEBUG if verbose >= 2 else logging.INFO)
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    _setup_logging(args.verbose, args.quiet)
+    try:
+        return int(args.func(args) or 0)
+    except CoopsimError as exc:
+        print(f"coopsim: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("coopsim: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
