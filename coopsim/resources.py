@@ -19,7 +19,9 @@ def data_dir(kind: str) -> Path:
     for candidate in (_PKG / "data" / kind, _PKG.parent / kind):
         if candidate.is_dir():
             return candidate
-    raise FileNotFoundError(f"coopsim data folder {kind!r} not found (looked in {_PKG / 'data'} and {_PKG.parent})")
+    raise FileNotFoundError(
+        f"coopsim data folder {kind!r} not found (looked in {_PKG / 'data'} and {_PKG.parent})"
+    )
 
 
 def robot_urdf(name: str) -> Path:
