@@ -1,0 +1,137 @@
+"""Recorder → .rrd → review reader round trip, `rerun rrd verify`, and bad recordings refused."""
+
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rerun as rr
+
+from coopsim import cli
+from coopsim.record import Recorder
+from coopsim.review import RecordingError, read_recording, summary, write_plots
+
+
+def _make(path: Path, steps: int = 12) -> dict:
+    rng = np.random.default_rng(3)
+    truth = np.cumsum(rng.normal(size=(steps, 2)), axis=0)
+    post = rng.dirichlet(np.ones(3), size=steps)
+    A = rng.dirichlet(np.ones(3), size=3)
+    theta = rng.uniform(-np.pi, np.pi, size=(3, 3))
+    with Recorder(path, robots=["atrvjr_0", "blimp_0"], kinds=["atrv_jr", "blimp"], image_every=4) as rec:
+        rec.log_static_world(
+            [dict(center=[5, 5, 2], half_size=[2, 3, 2], yaw=0.3, color=[0.7, 0.2, 0.2], group="buildings")],
+            victims=[[1, 2], [3, 4, 0.2]],
+        )
+        for k in range(steps):
+            rec.set_time(k, 0.125 * k)
+            rec.log_pose(
+                "atrvjr_0", [truth[k, 0], truth[k, 1], 0.2, 0.1 * k], [truth[k, 0] + 0.5, truth[k, 1], 0.2, 0]
+            )
+            rec.log_pose("blimp_0", [0, 0, 10, 0])
+            rec.log_posterior("atrvjr_0", [4, 7, 9], post[k])
+            rec.log_image("atrvjr_0", "camera", np.full((30, 40, 3), 200, np.uint8))
+            if k == steps - 1:
+                rec.log_map(
+                    5,
+                    [4, 7, 9],
+                    np.zeros((3, 3)),
+                    {"atrv_jr": (A, theta), "blimp": (A.T / A.T.sum(1, keepdims=True), theta)},
+                )
+            elif k % 4 == 0:
+                rec.log_map(k, [4, 7, 9], np.zeros((3, 3)), {"atrv_jr": (np.eye(3), np.zeros((3, 3)))})
+        rec.log_event("victim_found", "v0 at (1.0, 2.0)")
+    return dict(truth=truth, post=post, A=A, theta=theta, steps=steps)
+
+
+def test_round_trip_values(tmp_path):
+    ref = _make(tmp_path / "run.rrd")
+    run = read_recording(tmp_path / "run.rrd")
+    assert run.robots == ["atrvjr_0", "blimp_0"]
+    np.testing.assert_allclose(run.poses["atrvjr_0"]["x"].v, ref["truth"][:, 0])
+    np.testing.assert_allclose(run.poses["atrvjr_0"]["x_est"].v, ref["truth"][:, 0] + 0.5)
+    np.testing.assert_allclose(run.poses["atrvjr_0"]["x"].t, 0.125 * np.arange(ref["steps"]))
+    for j, sid in enumerate([4, 7, 9]):
+        np.testing.assert_allclose(run.posteriors["atrvjr_0"][sid].v, ref["post"][:, j])
+    np.testing.assert_array_equal(run.membership["atrvjr_0"].v, np.array([4, 7, 9])[ref["post"].argmax(1)])
+    ids, A, theta = run.links["atrv_jr"]  # the LAST map version wins
+    np.testing.assert_array_equal(ids, [4, 7, 9])
+    np.testing.assert_allclose(A, ref["A"])
+    np.testing.assert_allclose(theta, np.degrees(ref["theta"]))
+    assert run.n_states is not None and len(run.n_states.v) == 4
+    assert run.n_images == 3  # 12 frames, one in four
+    assert run.events_of("victim_found") == [(0.125 * (ref["steps"] - 1), "[victim_found] v0 at (1.0, 2.0)")]
+    assert run.victims_true.shape == (2, 3)
+    text = summary(run)
+    assert "victims found: 1" in text and "atrvjr_0" in text
+
+
+def test_rerun_verify_accepts_the_file(tmp_path):
+    _make(tmp_path / "run.rrd")
+    exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
+    out = subprocess.run([exe, "rrd", "verify", str(tmp_path / "run.rrd")], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+
+
+def test_plots_written(tmp_path):
+    _make(tmp_path / "run.rrd")
+    paths = write_plots(read_recording(tmp_path / "run.rrd"), tmp_path / "plots")
+    names = {p.name for p in paths}
+    assert {
+        "posterior_atrvjr_0.png",
+        "n_states.png",
+        "transitions_atrv_jr.png",
+        "headings_blimp.png",
+        "trajectories.png",
+    } <= names
+    assert all(p.stat().st_size > 1000 for p in paths)
+
+
+def test_bad_inputs_rejected(tmp_path):
+    with pytest.raises(ValueError, match="posterior"):
+        Recorder(tmp_path / "x.rrd", robots=[], kinds=[]).log_posterior("r", [1, 2], np.ones(3))
+    with pytest.raises(ValueError, match="event kind"):
+        Recorder(tmp_path / "y.rrd", robots=[], kinds=[]).log_event("nonsense", "x")
+
+
+@pytest.mark.filterwarnings("ignore:RRD file has no footer")
+@pytest.mark.parametrize("kind", ["missing", "garbage", "truncated", "foreign"])
+def test_bad_recordings_refused(tmp_path, kind, capsys):
+    path = tmp_path / "bad.rrd"
+    if kind == "garbage":
+        path.write_bytes(b"this is not a rerun file\n" * 40)
+    elif kind == "truncated":
+        _make(tmp_path / "good.rrd")
+        data = (tmp_path / "good.rrd").read_bytes()
+        path.write_bytes(data[: len(data) // 3])
+    elif kind == "foreign":
+        rec = rr.RecordingStream("someone_else", recording_id="x")
+        rec.save(path)
+        rec.log("/a", rr.Scalars(1.0))
+        rec.flush()
+        rec.disconnect()
+    if kind == "truncated":
+        # a truncated file (a crashed run) may still hold a readable prefix: then it reads as a shorter run
+        try:
+            run = read_recording(path)
+        except RecordingError as exc:
+            assert str(path) in str(exc)
+        else:
+            x = run.poses.get("atrvjr_0", {}).get("x")
+            assert x is None or len(x.v) < 12
+    else:
+        with pytest.raises(RecordingError, match="bad.rrd"):
+            read_recording(path)
+        assert cli.main(["review", str(path), "--out", str(tmp_path / "o")]) == 2
+        err = capsys.readouterr().err
+        assert "bad.rrd" in err and "Traceback" not in err
+
+
+def test_review_cli_prints_summary_and_plots(tmp_path, capsys):
+    _make(tmp_path / "run.rrd")
+    assert cli.main(["review", str(tmp_path / "run.rrd"), "--out", str(tmp_path / "o")]) == 0
+    out = capsys.readouterr().out
+    assert "robots: atrvjr_0, blimp_0" in out
+    assert (tmp_path / "o" / "posterior_atrvjr_0.png").is_file()
