@@ -120,7 +120,8 @@ def read_recording(path: str | Path) -> RunRecording:
     store = stores[0]
     if store.application_id != APPLICATION_ID:
         raise RecordingError(
-            f"{path}: recording of application {store.application_id!r}, not a coopsim run ({APPLICATION_ID!r})"
+            f"{path}: recording of application {store.application_id!r}, "
+            f"not a coopsim run ({APPLICATION_ID!r})"
         )
     out = RunRecording(path=path)
     last_link_step: dict[tuple[str, str], int] = {}
