@@ -1,0 +1,422 @@
+"""Typed, immutable model of a scenario file (see docs/scenario-format.md for every field).
+
+Conventions: SI units; the world frame is east-north-up with the origin at the south-west corner of the
+site (x east, y north, z up); angles in degrees in the file, counter-clockwise from east (x axis), so
+``yaw_deg = 90`` faces north. Colours are ``[r, g, b]`` in 0..1.
+
+All models are frozen pydantic v2 models that reject unknown keys. Scalars are strict (no string to
+number coercion, no number to bool coercion); integers are accepted where a float is expected.
+Geometric and cross-reference checks (robots inside obstacles, polygons, duplicate names ...) live in
+:mod:`coopsim.scenario.checks` and run as the last step of validating a :class:`Scenario`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, Strict, model_validator
+
+# ----------------------------------------------------------------------------------------------- types
+
+Float = Annotated[float, Strict()]
+Int = Annotated[int, Strict()]
+Bool = Annotated[bool, Strict()]
+Str = Annotated[str, Strict()]
+PosFloat = Annotated[float, Strict(), Field(gt=0)]
+NonNegFloat = Annotated[float, Strict(), Field(ge=0)]
+Prob = Annotated[float, Strict(), Field(ge=0, le=1)]
+Unit = Annotated[float, Strict(), Field(ge=0, le=1)]
+Angle = Annotated[float, Strict(), Field(ge=-360, le=360)]
+Name = Annotated[str, Strict(), Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9][A-Za-z0-9_.\- ]*$")]
+
+Vec2 = tuple[Float, Float]
+Vec3 = tuple[Float, Float, Float]
+Size2 = tuple[PosFloat, PosFloat]
+Color = tuple[Unit, Unit, Unit]
+Polygon = Annotated[tuple[Vec2, ...], Field(min_length=3, max_length=256)]
+
+Texture = Literal["none", "sand", "concrete", "grass", "gravel", "asphalt"]
+RobotKind = Literal["atrv_jr", "blimp"]
+
+#: the sensors each robot kind carries, with the per-kind defaults that differ from the model defaults
+KIND_SENSORS: dict[str, dict[str, dict[str, Any]]] = {
+    "atrv_jr": {
+        "laser": {},
+        "sonar": {},
+        "camera": {},
+        "gps": {},
+        "compass": {},
+        "imu": {},
+        "odometry": {},
+    },
+    "blimp": {
+        "down_camera": {},
+        "camera": {"enabled": False, "tilt_deg": -20.0},
+        "gps": {},
+        "compass": {},
+        "imu": {},
+        "barometer": {},
+    },
+}
+
+#: default start altitude per robot kind (m above the ground)
+KIND_START_Z: dict[str, float] = {"atrv_jr": 0.0, "blimp": 10.0}
+
+#: footprint radius (m) used to check that a robot does not start inside an obstacle
+KIND_RADIUS: dict[str, float] = {"atrv_jr": 0.45, "blimp": 1.5}
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+
+# ------------------------------------------------------------------------------------------------ site
+
+
+class Wind(_Model):
+    """Weak wind acting on the blimp: constant mean plus first-order (Ornstein-Uhlenbeck) gusts."""
+
+    mean: Vec2 = (0.0, 0.0)
+    """mean wind velocity [vx, vy] (m/s, ENU)"""
+    gust_sigma: NonNegFloat = 0.0
+    """standard deviation of the gust velocity per axis (m/s)"""
+    gust_tau: PosFloat = 5.0
+    """gust correlation time (s)"""
+
+
+class Site(_Model):
+    size: Size2
+    """site extent [x, y] (m); the site is the rectangle [0, x] × [0, y]"""
+    ground_color: Color = (0.45, 0.42, 0.38)
+    ground_friction: Annotated[float, Strict(), Field(gt=0, le=5)] = 0.8
+    ground_texture: Texture = "none"
+    wind: Wind = Wind()
+
+
+class Terrain(_Model):
+    """A ground patch. Flat (``slope_deg = 0, height = 0``): only colour/texture/friction change.
+    Platform (``slope_deg = 0, height > 0``): a raised block of that height.
+    Ramp (``slope_deg > 0``): the surface rises from 0 at the polygon's lowest extent along
+    ``slope_heading_deg`` at ``slope_deg`` until it reaches ``height``, then stays flat at ``height``."""
+
+    name: Name
+    polygon: Polygon
+    color: Color = (0.5, 0.5, 0.5)
+    texture: Texture = "none"
+    friction: Annotated[float, Strict(), Field(gt=0, le=5)] = 0.8
+    slope_deg: Annotated[float, Strict(), Field(ge=0, lt=60)] = 0.0
+    slope_heading_deg: Angle = 0.0
+    height: Annotated[float, Strict(), Field(ge=0, le=50)] = 0.0
+
+
+# ------------------------------------------------------------------------------------------- obstacles
+
+
+class Building(_Model):
+    name: Name
+    center: Vec2
+    size: Size2
+    """footprint [w, d] (m): w along the building's local x (at yaw 0: east), d along local y"""
+    yaw_deg: Angle = 0.0
+    height: PosFloat = 6.0
+    color: Color = (0.7, 0.68, 0.62)
+    state: Literal["intact", "collapsed"] = "intact"
+
+
+class Wall(_Model):
+    """A straight wall segment (indoor scenes); the footprint is the segment thickened by ``thickness``."""
+
+    name: Name | None = None
+    start: Vec2
+    end: Vec2
+    thickness: PosFloat = 0.15
+    height: PosFloat = 2.5
+    color: Color = (0.85, 0.85, 0.8)
+
+
+class Debris(_Model):
+    name: Name
+    center: Vec2
+    size: Size2
+    yaw_deg: Angle = 0.0
+    height: PosFloat = 1.0
+    color: Color = (0.5, 0.45, 0.4)
+    blocks_ground: Bool = True
+    """True: a solid obstacle for the ground robot; False: low rubble it can drive over (visual only)"""
+
+
+class Tree(_Model):
+    position: Vec2
+    height: PosFloat = 8.0
+    crown_radius: PosFloat = 2.5
+    trunk_radius: PosFloat = 0.2
+    """trees block the GPS sky view nearby (see sensors.gps.dropout_near_m)"""
+
+
+class Car(_Model):
+    """A parked car (static box)."""
+
+    position: Vec2
+    yaw_deg: Angle = 0.0
+    color: Color = (0.6, 0.1, 0.1)
+    size: Size2 = (4.2, 1.8)
+    height: PosFloat = 1.5
+
+
+class Mover(_Model):
+    """A person or car moving along waypoints at constant speed (a dynamic obstacle, thesis 4.3)."""
+
+    name: Name
+    kind: Literal["person", "car"]
+    waypoints: Annotated[tuple[Vec2, ...], Field(min_length=2, max_length=256)]
+    speed: Annotated[float, Strict(), Field(gt=0, le=30)] = 1.0
+    loop: Bool = True
+    """True: after the last waypoint go back to the first; False: walk back and forth"""
+    color: Color | None = None
+
+
+class Victim(_Model):
+    name: Name
+    position: Vec2
+    color: Color = (1.0, 0.3, 0.0)
+    covered: Bool = False
+    """True: under a cover, hidden from ground-level view (sensors below the cover height) but
+    visible from above (the cover is open towards the sky / the victim is on top of rubble)"""
+
+
+class Place(_Model):
+    """Ground-truth place for evaluation only; no algorithm may read it."""
+
+    name: Name
+    polygon: Polygon
+
+
+# ---------------------------------------------------------------------------------------------- robots
+
+
+class _Sensor(_Model):
+    enabled: Bool = True
+
+
+class Laser(_Sensor):
+    beams: Literal[181, 361] = 181
+    """181 (1° steps) or 361 (0.5° steps) over the 180° in front"""
+    max_range: Annotated[float, Strict(), Field(gt=0, le=80)] = 30.0
+    sigma: NonNegFloat = 0.015
+    rate_hz: Annotated[float, Strict(), Field(gt=0, le=75)] = 8.0
+
+
+class Sonar(_Sensor):
+    max_range: Annotated[float, Strict(), Field(gt=0, le=15)] = 5.0
+    sigma: NonNegFloat = 0.03
+    specular_prob: Prob = 0.05
+    crosstalk_prob: Prob = 0.02
+    rate_hz: Annotated[float, Strict(), Field(gt=0, le=50)] = 4.0
+
+
+class Camera(_Sensor):
+    width: Annotated[int, Strict(), Field(ge=8, le=1920)] = 160
+    height: Annotated[int, Strict(), Field(ge=8, le=1080)] = 120
+    fov_deg: Annotated[float, Strict(), Field(gt=1, lt=170)] = 48.8
+    """horizontal field of view (deg); the Sony EVI-D31 spans 48.8° (wide) to 4.4° (tele)"""
+    pan_deg: Annotated[float, Strict(), Field(ge=-180, le=180)] = 0.0
+    tilt_deg: Annotated[float, Strict(), Field(ge=-90, le=90)] = 0.0
+    rate_hz: Annotated[float, Strict(), Field(gt=0, le=30)] = 2.0
+
+
+class DownCamera(_Sensor):
+    width: Annotated[int, Strict(), Field(ge=8, le=1920)] = 160
+    height: Annotated[int, Strict(), Field(ge=8, le=1080)] = 120
+    fov_deg: Annotated[float, Strict(), Field(gt=1, lt=170)] = 60.0
+    rate_hz: Annotated[float, Strict(), Field(gt=0, le=30)] = 1.0
+
+
+class Gps(_Sensor):
+    sigma: NonNegFloat = 2.0
+    """position noise per horizontal axis (m)"""
+    rate_hz: Annotated[float, Strict(), Field(gt=0, le=20)] = 1.0
+    dropout_near_m: NonNegFloat = 5.0
+    """no fix within this distance of a building or tree crown (sky view blocked)"""
+
+
+class Compass(_Sensor):
+    sigma_deg: NonNegFloat = 3.0
+    delay_s: Annotated[float, Strict(), Field(ge=0, le=10)] = 0.5
+    rate_hz: Annotated[float, Strict(), Field(gt=0, le=100)] = 8.0
+
+
+class Imu(_Sensor):
+    sigma_deg: NonNegFloat = 0.5
+    """noise of roll/pitch/yaw angles (deg)"""
+    gyro_bias_deg_s: NonNegFloat = 0.05
+    """rate-gyro bias (deg/s), drawn once per run"""
+    rate_hz: Annotated[float, Strict(), Field(gt=0, le=400)] = 8.0
+
+
+class Odometry(_Sensor):
+    slip: Annotated[float, Strict(), Field(ge=0, lt=1)] = 0.05
+    """relative wheel-speed error (fraction)"""
+    rate_hz: Annotated[float, Strict(), Field(gt=0, le=400)] = 8.0
+
+
+class Barometer(_Sensor):
+    sigma: NonNegFloat = 0.5
+    """altitude noise (m)"""
+    rate_hz: Annotated[float, Strict(), Field(gt=0, le=100)] = 4.0
+
+
+class Sensors(_Model):
+    """Sensor settings. A sensor the robot kind does not carry is None; one it carries is always
+    present after validation (filled with the kind's defaults) and may be switched off with
+    ``enabled = false``."""
+
+    laser: Laser | None = None
+    sonar: Sonar | None = None
+    camera: Camera | None = None
+    down_camera: DownCamera | None = None
+    gps: Gps | None = None
+    compass: Compass | None = None
+    imu: Imu | None = None
+    odometry: Odometry | None = None
+    barometer: Barometer | None = None
+
+
+class Start(_Model):
+    x: Float
+    y: Float
+    yaw_deg: Angle = 0.0
+    z: Annotated[float, Strict(), Field(ge=0, le=200)] = 0.0
+    """start altitude above the ground (m); default 0 for the ATRV-Jr, 10 for the blimp"""
+
+
+class Robot(_Model):
+    kind: RobotKind
+    name: Name | None = None
+    """a label only; the env names agents ``<descriptor>_<n>`` (``atrvjr_0``, ``blimp_0``)"""
+    start: Start
+    sensors: Sensors = Sensors()
+
+    @model_validator(mode="before")
+    @classmethod
+    def _kind_defaults(cls, data: Any) -> Any:
+        if not isinstance(data, dict) or data.get("kind") not in KIND_SENSORS:
+            return data
+        kind = data["kind"]
+        data = dict(data)
+        start = data.get("start")
+        if isinstance(start, dict) and "z" not in start:
+            data["start"] = {**start, "z": KIND_START_Z[kind]}
+        sensors = data.get("sensors", {})
+        if not isinstance(sensors, dict):
+            return data
+        carried = KIND_SENSORS[kind]
+        for key, value in sensors.items():
+            if key in Sensors.model_fields and key not in carried and value is not None:
+                raise ValueError(
+                    f"sensors.{key}: a {kind} has no {key} sensor; it carries {', '.join(carried)}"
+                )
+        merged: dict[str, Any] = {}
+        for key, value in sensors.items():
+            merged[key] = value
+        for key, defaults in carried.items():
+            given = sensors.get(key)
+            if given is None:
+                merged[key] = dict(defaults)
+            elif isinstance(given, dict):
+                merged[key] = {**defaults, **given}
+        data["sensors"] = merged
+        return data
+
+
+# ---------------------------------------------------------------------------------- comms and mission
+
+
+class Comms(_Model):
+    base_station: Vec3
+    """position of the base station / mapping server antenna [x, y, z] (m)"""
+    range_ground: PosFloat = 60.0
+    """link range between ground-level nodes (m)"""
+    range_air: PosFloat = 250.0
+    """link range when one end is airborne (the blimp) (m)"""
+    loss: Prob = 0.02
+    """packet loss probability per message"""
+    latency_s: Annotated[float, Strict(), Field(ge=0, le=10)] = 0.05
+    line_of_sight: Bool = True
+    """True: buildings and walls between the two ends cut the link"""
+
+
+class Mission(_Model):
+    time_limit_s: Annotated[float, Strict(), Field(gt=0, le=86400)]
+    control_hz: Annotated[float, Strict(), Field(gt=0, le=100)] = 8.0
+    physics_hz: Annotated[float, Strict(), Field(gt=0, le=2000)] = 240.0
+    start: Literal["cold", "warm"] = "cold"
+    map_file: Str | None = None
+    """map to start from when ``start = "warm"``; relative paths are relative to the scenario file"""
+    goal: Literal["find_victims", "map", "reach_place"] = "map"
+    goal_place: Name | None = None
+    """name of a [[places]] entry (required when goal = "reach_place")"""
+    features: tuple[Str, ...] | None = None
+    """feature groups to use (e.g. ["laser.free_area"], ["imu"]); None = all the robots produce"""
+    found_radius_m: PosFloat = 5.0
+    """a victim counts as found when reported within this distance of its true position"""
+
+
+# ------------------------------------------------------------------------------------------ scenario
+
+
+class Scenario(_Model):
+    name: Name
+    description: Str = ""
+    seed: Annotated[int, Strict(), Field(ge=0, lt=2**63)] = 0
+    site: Site
+    terrain: tuple[Terrain, ...] = ()
+    buildings: tuple[Building, ...] = ()
+    walls: tuple[Wall, ...] = ()
+    debris: tuple[Debris, ...] = ()
+    trees: tuple[Tree, ...] = ()
+    cars: tuple[Car, ...] = ()
+    movers: tuple[Mover, ...] = ()
+    victims: tuple[Victim, ...] = ()
+    places: tuple[Place, ...] = ()
+    robots: Annotated[tuple[Robot, ...], Field(min_length=1, max_length=64)]
+    comms: Comms | None = None
+    mission: Mission
+
+    _source: Path | None = PrivateAttr(default=None)
+
+    @model_validator(mode="after")
+    def _semantic_checks(self) -> Scenario:
+        from coopsim.scenario.checks import check_scenario
+
+        problems = check_scenario(self)
+        if problems:
+            raise ValueError("; ".join(problems))
+        return self
+
+    # the source path is bookkeeping, not content: equality and hashing ignore it
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Scenario):
+            return NotImplemented
+        return self.__dict__ == other.__dict__
+
+    def __hash__(self) -> int:
+        return hash(tuple(self.__dict__.values()))
+
+    @property
+    def source(self) -> Path | None:
+        """The file this scenario was loaded from (None if built in code)."""
+        return self._source
+
+    @property
+    def map_path(self) -> Path | None:
+        """``mission.map_file`` resolved relative to the scenario file (None if not set)."""
+        if self.mission.map_file is None:
+            return None
+        p = Path(self.mission.map_file).expanduser()
+        if not p.is_absolute() and self._source is not None:
+            p = self._source.parent / p
+        return p
+
+    def robots_of_kind(self, kind: str) -> tuple[Robot, ...]:
+        return tuple(r for r in self.robots if r.kind == kind)
