@@ -1,0 +1,54 @@
+"""Angle and differential-drive helpers shared by the control layer.
+
+Conventions (DESIGN.md §11, ROS REP 103): world frame east-north-up, angles counter-clockwise positive,
+robot frame x forward / y left. Angles are returned wrapped to (−π, π].
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = ["wrap_angle", "bearing", "body_velocity", "wheel_speeds"]
+
+
+def wrap_angle(a: ArrayLike) -> NDArray[np.float64] | float:
+    """Wrap an angle (or array of angles) to the half-open interval (−π, π].
+
+    ``wrap_angle(-π) == π`` and ``wrap_angle(π) == π``; scalars in give floats out.
+    """
+    arr = np.asarray(a, dtype=float)
+    w = np.mod(arr + math.pi, 2.0 * math.pi) - math.pi  # in [−π, π)
+    w = np.where(w <= -math.pi, w + 2.0 * math.pi, w)
+    w = np.where((arr > -math.pi) & (arr <= math.pi), arr, w)  # exact for angles already in range
+    if w.ndim == 0:
+        return float(w)
+    return w
+
+
+def bearing(p: ArrayLike, q: ArrayLike) -> float:
+    """World-frame direction (rad, CCW from +x/east) of the vector from point ``p`` to point ``q`` (2-D)."""
+    p = np.asarray(p, dtype=float)
+    q = np.asarray(q, dtype=float)
+    return float(math.atan2(q[1] - p[1], q[0] - p[0]))
+
+
+def body_velocity(omega_l: float, omega_r: float, r_w: float = 0.10, d: float = 0.40) -> tuple[float, float]:
+    """Wheel angular velocities → (V, Ω) of the robot body, (B.1)-(B.2).
+
+    V = r_w/2·(Ω_L + Ω_R) (B.1). For Ω we use the REP 103 sign (counter-clockwise positive, z up):
+    Ω = r_w/d·(Ω_R − Ω_L). The thesis prints (B.2) as r_w/d·(Ω_L − Ω_R), i.e. a clockwise-positive
+    turn rate; the two differ only by sign.
+    """
+    v = 0.5 * r_w * (omega_l + omega_r)
+    omega = r_w / d * (omega_r - omega_l)
+    return v, omega
+
+
+def wheel_speeds(v: float, omega: float, r_w: float = 0.10, d: float = 0.40) -> tuple[float, float]:
+    """Inverse of :func:`body_velocity`: (V, Ω) (REP 103, CCW positive) → (Ω_L, Ω_R) in rad/s."""
+    omega_l = (v - 0.5 * d * omega) / r_w
+    omega_r = (v + 0.5 * d * omega) / r_w
+    return omega_l, omega_r
