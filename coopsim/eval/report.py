@@ -1,0 +1,104 @@
+"""Summary of a batch: tables of mean ± 95 % CI per scenario and variant, and bar plots (PNG)."""
+
+from __future__ import annotations
+
+import math
+from collections import defaultdict
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from coopsim.eval.metrics import mean_ci95
+
+
+def _num(v: str | None) -> float | None:
+    if v is None or v == "":
+        return None
+    try:
+        x = float(v)
+    except ValueError:
+        return None
+    return x
+
+
+def aggregate(rows: Sequence[dict[str, str]], metrics: Sequence[str]) -> dict[tuple[str, str], dict]:
+    """(scenario, variant) → {metric: (mean, half-width, n)} over the runs with status ok."""
+    groups: dict[tuple[str, str], list[dict[str, str]]] = defaultdict(list)
+    for r in rows:
+        if r.get("status") == "ok":
+            groups[(Path(r["scenario"]).stem, r["variant"])].append(r)
+    out: dict[tuple[str, str], dict] = {}
+    for key, rs in sorted(groups.items()):
+        out[key] = {m: mean_ci95([x for x in (_num(r.get(m)) for r in rs) if x is not None]) for m in metrics}
+        out[key]["_runs"] = len(rs)
+    return out
+
+
+def _fmt(mean: float, half: float, n: int) -> str:
+    if n == 0 or math.isnan(mean):
+        return "–"
+    if math.isnan(half):
+        return f"{mean:.3g} (n={n})"
+    return f"{mean:.3g} ± {half:.2g} (n={n})"
+
+
+def write_summary(
+    rows: Sequence[dict[str, str]],
+    out_dir: Path,
+    metrics: Sequence[str],
+    plot_metrics: Sequence[str] | None = None,
+    title: str = "coopsim evaluation",
+) -> list[Path]:
+    """Write ``summary.md`` and one PNG per plotted metric; returns the files written."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    agg = aggregate(rows, metrics)
+    failed = [r for r in rows if r.get("status") != "ok"]
+    scenarios = sorted({k[0] for k in agg})
+    lines = [
+        f"# {title}",
+        "",
+        f"{len(rows)} runs in the table, {len(failed)} failed. "
+        "Cells: mean ± half-width of the 95 % Student-t interval (n runs).",
+        "",
+    ]
+    for sc in scenarios:
+        variants = [k[1] for k in agg if k[0] == sc]
+        shown = [m for m in metrics if any(agg[(sc, v)][m][2] for v in variants)]
+        lines += [
+            f"## {sc}",
+            "",
+            "| variant | runs | " + " | ".join(shown) + " |",
+            "|---|---|" + "---|" * len(shown),
+        ]
+        for v in variants:
+            cells = [_fmt(*agg[(sc, v)][m]) for m in shown]
+            lines.append(f"| {v} | {agg[(sc, v)]['_runs']} | " + " | ".join(cells) + " |")
+        lines.append("")
+    if failed:
+        lines += ["## Failed runs", ""] + [f"- `{r['run_id']}`: {r.get('error', '')}" for r in failed] + [""]
+    written = [out_dir / "summary.md"]
+    plots = [m for m in (plot_metrics or metrics) if any(agg[k][m][2] for k in agg)]
+    for m in plots:
+        fig, ax = plt.subplots(figsize=(max(4, 1.6 * len(agg)), 3.2))
+        labels, means, errs = [], [], []
+        for (sc, v), d in agg.items():
+            mean, half, n = d[m]
+            labels.append(f"{sc}\n{v}")
+            means.append(mean if n else np.nan)
+            errs.append(0 if n < 2 or math.isnan(half) else half)
+        ax.bar(range(len(labels)), means, yerr=errs, capsize=4, color="tab:blue", alpha=0.8)
+        ax.set_xticks(range(len(labels)), labels, fontsize=7)
+        ax.set(title=f"{m} (mean ± 95 % CI)", ylabel=m)
+        name = out_dir / f"plot_{m}.png"
+        fig.savefig(name, dpi=110, bbox_inches="tight")
+        plt.close(fig)
+        written.append(name)
+        lines.append(f"![{m}]({name.name})")
+    (out_dir / "summary.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return written
