@@ -1,0 +1,804 @@
+"""Simulated robot sensors on a PyBullet client (DESIGN.md §2, thesis appendix B and 6.1-6.2).
+
+Every sensor is mounted on a frame of a body (:class:`Mount`: a link index, or the base, plus an optional
+fixed offset). By the robot-spec convention a mount's x axis is the sensor's looking direction and its z
+axis the "up" of the sensor (the top of a camera image).
+
+Rates: the env calls :meth:`Sensor.step` once per control tick with the sim time. A sensor *measures* only
+when it is due (first at t = 0, then every ``1 / rate_hz`` seconds on a fixed grid); on the other ticks
+it returns its last reading unchanged. Every reading carries ``stamp`` (sim time of the measurement, s,
+shape (1,) float64) and ``fresh`` (``np.int64`` 1 on the tick the measurement was taken, else 0;
+a ``Discrete(2)`` space). Before the first measurement nothing is returned: the env steps every
+sensor at reset (t = 0), when all are due.
+
+Noise models (all draws from the ``numpy.random.Generator`` each sensor is given):
+
+- laser: one ``rayTestBatch`` of 181/361 beams over the 180° in front; Gaussian range noise σ; a beam
+  that hits nothing reads ``max_range``; readings clipped to [0, max_range].
+- sonar: a cone of rays per transducer (all transducers in one batch); the reading is the nearest echo in
+  the cone. A ray whose incidence angle on the hit surface (from the hit normal) exceeds
+  ``specular_angle_deg`` is reflected away (specular): no echo. If no ray of the cone returns an echo the
+  sonar reads ``max_range``; in addition a reading is lost (reads max) with ``specular_prob``. Crosstalk:
+  with ``crosstalk_prob`` a transducer hears a neighbour's (ring index ±1) echo first and reports
+  ``min(own, neighbour)``. Gaussian noise σ; clipped to [min_range, max_range].
+- camera / down camera: ``getCameraImage`` with ``ER_TINY_RENDERER``; H×W×3 uint8; optional Gaussian
+  pixel noise. The ATRV-Jr camera has pan/tilt (pan positive to the left, tilt positive up) relative to
+  its mount.
+- GPS: antenna position (ENU metres, site frame) + Gaussian σ per horizontal axis (2σ vertical). No fix
+  (``valid = 0``, position zeros) when the antenna is within ``dropout_near_m`` of tall scenery
+  (a building footprint or a tree crown higher than the antenna) and with probability ``dropout_prob``
+  anywhere; between ``dropout_near_m`` and twice that the noise grows to 3σ (multipath).
+  ``satellites`` (0..12) reports how open the sky is.
+- compass: yaw (rad, REP 103: counter-clockwise from east, wrapped to [-π, π)) + Gaussian σ, delayed
+  by ``delay_s`` (the reading at t is the heading at t − delay_s, to the control-tick resolution).
+- IMU (DMU): roll, pitch, yaw (rad; ZYX Euler angles of the body, REP 103: pitch is positive nose
+  *down*) with Gaussian σ; the yaw drifts with the integrated z gyro bias; body rates (rad/s, body frame)
+  = true rates + constant bias (drawn once per run, σ = ``gyro_bias_deg_s``) + white noise.
+- odometry (ATRV-Jr): wheel joint speeds (mean per side) with relative slip noise → (B.1)-(B.2) with the
+  REP 103 sign ``Ω = r_w/d (Ω_R − Ω_L)``; the pose [x, y, θ] integrated by (B.5) every control tick,
+  starting from 0 at reset (odometry frame = start pose), θ wrapped.
+- barometer (blimp): altitude (m) + Gaussian σ + a slow random-walk drift.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+import numpy as np
+import pybullet as p
+from gymnasium import spaces
+
+log = logging.getLogger(__name__)
+
+STAMP_MAX = 1.0e7
+"""Upper bound of the ``stamp`` entries (s)."""
+POS_MAX = 1.0e5
+"""Bound on positions reported by GPS / odometry (m)."""
+RATE_MAX = 50.0
+"""Bound on angular rates reported by the IMU (rad/s); readings are clipped to it."""
+SPEED_MAX = 20.0
+"""Bound on odometry speeds (m/s, rad/s); readings are clipped to it."""
+
+
+# ------------------------------------------------------------------------------------------- geometry
+
+
+@dataclass(frozen=True)
+class Mount:
+    """Where a sensor sits: ``link`` of ``body`` (−1 = the base link frame) plus a fixed offset."""
+
+    body: int
+    link: int = -1
+    xyz: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+def rot_z(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def rot_y(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def rot_x(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+def rpy_matrix(rpy: Sequence[float]) -> np.ndarray:
+    """R = Rz(yaw)·Ry(pitch)·Rx(roll) (URDF / REP 103)."""
+    return rot_z(rpy[2]) @ rot_y(rpy[1]) @ rot_x(rpy[0])
+
+
+def quat_matrix(q: Sequence[float]) -> np.ndarray:
+    """Rotation matrix of a PyBullet quaternion (x, y, z, w)."""
+    x, y, z, w = q
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def matrix_rpy(R: np.ndarray) -> tuple[float, float, float]:
+    """Inverse of :func:`rpy_matrix` (ZYX Euler angles roll, pitch, yaw)."""
+    pitch = math.asin(max(-1.0, min(1.0, -R[2, 0])))
+    roll = math.atan2(R[2, 1], R[2, 2])
+    yaw = math.atan2(R[1, 0], R[0, 0])
+    return roll, pitch, yaw
+
+
+def wrap_angle(a: float | np.ndarray) -> Any:
+    """Wrap to [-π, π)."""
+    return (np.asarray(a) + math.pi) % (2 * math.pi) - math.pi
+
+
+class FrameCache:
+    """World poses of body frames, cached per control tick (call :meth:`invalidate` after physics)."""
+
+    def __init__(self, client: int) -> None:
+        self.client = client
+        self._frames: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
+        self._inertial_inv: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._base_vel: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+    def invalidate(self) -> None:
+        self._frames.clear()
+        self._base_vel.clear()
+
+    def link_frame(self, body: int, link: int) -> tuple[np.ndarray, np.ndarray]:
+        """(position (3,), rotation matrix (3, 3)) of the URDF frame of ``link`` (−1: base link frame)."""
+        key = (body, link)
+        hit = self._frames.get(key)
+        if hit is not None:
+            return hit
+        if link < 0:
+            pos, orn = p.getBasePositionAndOrientation(body, physicsClientId=self.client)
+            R = quat_matrix(orn)
+            inv = self._inertial_inv.get(body)
+            if inv is None:
+                info = p.getDynamicsInfo(body, -1, physicsClientId=self.client)
+                Ri = quat_matrix(info[4])
+                inv = (-(Ri.T @ np.asarray(info[3], dtype=float)), Ri.T)
+                self._inertial_inv[body] = inv
+            t = np.asarray(pos, dtype=float) + R @ inv[0]
+            frame = (t, R @ inv[1])
+        else:
+            st = p.getLinkState(body, link, computeForwardKinematics=1, physicsClientId=self.client)
+            frame = (np.asarray(st[4], dtype=float), quat_matrix(st[5]))
+        self._frames[key] = frame
+        return frame
+
+    def mount_frame(self, mount: Mount) -> tuple[np.ndarray, np.ndarray]:
+        pos, R = self.link_frame(mount.body, mount.link)
+        if mount.xyz == (0.0, 0.0, 0.0) and mount.rpy == (0.0, 0.0, 0.0):
+            return pos, R
+        return pos + R @ np.asarray(mount.xyz, dtype=float), R @ rpy_matrix(mount.rpy)
+
+    def base_velocity(self, body: int) -> tuple[np.ndarray, np.ndarray]:
+        """(linear, angular) world-frame velocity of the base."""
+        hit = self._base_vel.get(body)
+        if hit is None:
+            lin, ang = p.getBaseVelocity(body, physicsClientId=self.client)
+            hit = (np.asarray(lin, dtype=float), np.asarray(ang, dtype=float))
+            self._base_vel[body] = hit
+        return hit
+
+
+# -------------------------------------------------------------------------------------------- configs
+
+
+@dataclass
+class SensorConfig:
+    enabled: bool = True
+    rate_hz: float = 8.0
+
+    @classmethod
+    def from_settings(cls, settings: Any, **extra: Any) -> SensorConfig:
+        """Build from a scenario sensor entry (pydantic model, dict or None); unknown names ignored."""
+        if settings is None:
+            data: dict[str, Any] = {}
+        elif isinstance(settings, dict):
+            data = dict(settings)
+        else:
+            data = settings.model_dump() if hasattr(settings, "model_dump") else dict(vars(settings))
+        names = {f.name for f in fields(cls)}
+        kwargs = {k: v for k, v in data.items() if k in names}
+        kwargs.update({k: v for k, v in extra.items() if k in names})
+        return cls(**kwargs)
+
+
+@dataclass
+class LaserConfig(SensorConfig):
+    beams: int = 181
+    fov_deg: float = 180.0
+    max_range: float = 30.0
+    min_range: float = 0.05
+    sigma: float = 0.015
+    num_threads: int = 0
+    """``rayTestBatch`` numThreads (0: let Bullet decide)"""
+
+
+@dataclass
+class SonarConfig(SensorConfig):
+    rate_hz: float = 4.0
+    max_range: float = 5.0
+    min_range: float = 0.15
+    sigma: float = 0.03
+    specular_prob: float = 0.05
+    crosstalk_prob: float = 0.02
+    cone_half_angle_deg: float = 12.5
+    """half beam width (Polaroid transducers: ≈ 25° full width)"""
+    rays_per_cone: int = 7
+    """rays per cone: one on the axis, the rest on a ring at the cone edge"""
+    specular_angle_deg: float = 40.0
+    """incidence angle (from the surface normal) beyond which an echo is reflected away"""
+    num_threads: int = 0
+
+
+@dataclass
+class CameraConfig(SensorConfig):
+    rate_hz: float = 2.0
+    width: int = 80
+    height: int = 60
+    fov_deg: float = 48.8
+    """horizontal field of view (deg)"""
+    pan_deg: float = 0.0
+    tilt_deg: float = 0.0
+    near: float = 0.05
+    far: float = 80.0
+    pixel_sigma: float = 2.0
+    """Gaussian pixel noise (grey levels); 0 disables"""
+
+
+@dataclass
+class GpsConfig(SensorConfig):
+    rate_hz: float = 1.0
+    sigma: float = 2.0
+    dropout_near_m: float = 5.0
+    dropout_prob: float = 0.01
+
+
+@dataclass
+class CompassConfig(SensorConfig):
+    sigma_deg: float = 3.0
+    delay_s: float = 0.5
+
+
+@dataclass
+class ImuConfig(SensorConfig):
+    sigma_deg: float = 0.5
+    gyro_bias_deg_s: float = 0.05
+    rate_sigma_deg_s: float = 0.2
+
+
+@dataclass
+class OdometryConfig(SensorConfig):
+    slip: float = 0.05
+    wheel_radius: float = 0.10
+    axle_track: float = 0.40
+
+
+@dataclass
+class BarometerConfig(SensorConfig):
+    rate_hz: float = 4.0
+    sigma: float = 0.5
+    drift_sigma: float = 0.01
+    """random-walk drift (m per √s)"""
+
+
+# -------------------------------------------------------------------------------------------- sensors
+
+
+def _stamp_space() -> spaces.Box:
+    return spaces.Box(0.0, STAMP_MAX, shape=(1,), dtype=np.float64)
+
+
+class Sensor:
+    """Base class: rate scheduling, last reading, stamp/fresh bookkeeping, cost accounting."""
+
+    key = "sensor"
+
+    def __init__(self, cfg: SensorConfig, rng: np.random.Generator) -> None:
+        if cfg.rate_hz <= 0:
+            raise ValueError(f"{self.key}: rate_hz must be > 0, got {cfg.rate_hz}")
+        self.cfg = cfg
+        self.rng = rng
+        self.period = 1.0 / cfg.rate_hz
+        self._k = 0  # index of the next due time on the grid k·period
+        self._stamp = np.zeros(1, dtype=np.float64)
+        self._fresh = np.int64(0)
+        self._data: dict[str, Any] | None = None
+        self.cost_s = 0.0
+        """cumulated wall time spent measuring (s), for benchmarks"""
+        self.n_measurements = 0
+
+    # -- to override
+    def _data_space(self) -> dict[str, spaces.Space]:
+        raise NotImplementedError
+
+    def _measure(self, t: float, frames: FrameCache) -> dict[str, Any]:
+        raise NotImplementedError
+
+    def tick(self, t: float, dt: float, frames: FrameCache) -> None:
+        """Called every control tick before a possible measurement (integrating sensors)."""
+
+    # -- public
+    def space(self) -> spaces.Dict:
+        d = dict(self._data_space())
+        d["stamp"] = _stamp_space()
+        d["fresh"] = spaces.Discrete(2)
+        return spaces.Dict(d)
+
+    def due(self, t: float) -> bool:
+        return t + 1e-9 >= self._k * self.period
+
+    def step(self, t: float, dt: float, frames: FrameCache) -> bool:
+        """Advance to sim time ``t``; measure if due. Returns True if a new reading was taken."""
+        self.tick(t, dt, frames)
+        if not self.due(t):
+            self._fresh = np.int64(0)
+            return False
+        t0 = time.perf_counter()
+        self._data = self._measure(t, frames)
+        self.cost_s += time.perf_counter() - t0
+        self.n_measurements += 1
+        self._stamp = np.array([t], dtype=np.float64)
+        self._fresh = np.int64(1)
+        # next grid point strictly after t (skips missed ones when the rate exceeds the control rate)
+        self._k = max(self._k + 1, int(math.floor(t / self.period + 1e-9)) + 1)
+        return True
+
+    def observation(self) -> dict[str, Any]:
+        if self._data is None:
+            raise RuntimeError(f"{self.key}: no measurement yet (step the sensor at t = 0 first)")
+        out = dict(self._data)
+        out["stamp"] = self._stamp
+        out["fresh"] = self._fresh
+        return out
+
+
+class Laser(Sensor):
+    """SICK LMS-200: ``beams`` rays over ``fov_deg`` centred on the mount x axis, right to left."""
+
+    key = "laser"
+
+    def __init__(self, cfg: LaserConfig, rng: np.random.Generator, mount: Mount, client: int) -> None:
+        super().__init__(cfg, rng)
+        self.cfg: LaserConfig = cfg
+        self.mount = mount
+        self.client = client
+        half = math.radians(cfg.fov_deg) / 2
+        self.angles = np.linspace(-half, half, cfg.beams)
+        self._dirs = np.stack([np.cos(self.angles), np.sin(self.angles), np.zeros(cfg.beams)], axis=1)
+
+    def _data_space(self) -> dict[str, spaces.Space]:
+        return {"ranges": spaces.Box(0.0, self.cfg.max_range, shape=(self.cfg.beams,), dtype=np.float32)}
+
+    def rays(self, frames: FrameCache) -> tuple[np.ndarray, np.ndarray]:
+        pos, R = frames.mount_frame(self.mount)
+        d = self._dirs @ R.T
+        return pos + d * self.cfg.min_range, pos + d * self.cfg.max_range
+
+    def _measure(self, t: float, frames: FrameCache) -> dict[str, Any]:
+        c = self.cfg
+        a, b = self.rays(frames)
+        res = p.rayTestBatch(a.tolist(), b.tolist(), numThreads=c.num_threads, physicsClientId=self.client)
+        frac = np.fromiter((r[2] if r[0] >= 0 else 1.0 for r in res), dtype=float, count=len(res))
+        r = c.min_range + frac * (c.max_range - c.min_range)
+        hit = frac < 1.0
+        if c.sigma > 0:
+            r = np.where(hit, r + self.rng.normal(0.0, c.sigma, r.shape), r)
+        return {"ranges": np.clip(r, 0.0, c.max_range).astype(np.float32)}
+
+
+class SonarRing(Sensor):
+    """A ring of sonar transducers, one per mount, all cast in one ``rayTestBatch``."""
+
+    key = "sonar"
+
+    def __init__(
+        self, cfg: SonarConfig, rng: np.random.Generator, mounts: Sequence[Mount], client: int
+    ) -> None:
+        super().__init__(cfg, rng)
+        self.cfg: SonarConfig = cfg
+        if not mounts:
+            raise ValueError("sonar: at least one mount needed")
+        self.mounts = list(mounts)
+        self.client = client
+        n = max(1, cfg.rays_per_cone)
+        half = math.radians(cfg.cone_half_angle_deg)
+        dirs = [np.array([1.0, 0.0, 0.0])]
+        for k in range(n - 1):
+            phi = 2 * math.pi * k / (n - 1)
+            dirs.append(
+                np.array([math.cos(half), math.sin(half) * math.cos(phi), math.sin(half) * math.sin(phi)])
+            )
+        self._cone = np.stack(dirs)  # (n, 3) in the mount frame
+        self._cos_spec = math.cos(math.radians(cfg.specular_angle_deg))
+
+    @property
+    def count(self) -> int:
+        return len(self.mounts)
+
+    def _data_space(self) -> dict[str, spaces.Space]:
+        c = self.cfg
+        return {"ranges": spaces.Box(0.0, c.max_range, shape=(self.count,), dtype=np.float32)}
+
+    def _measure(self, t: float, frames: FrameCache) -> dict[str, Any]:
+        c = self.cfg
+        n = self._cone.shape[0]
+        starts, dirs = [], []
+        for m in self.mounts:
+            pos, R = frames.mount_frame(m)
+            d = self._cone @ R.T
+            dirs.append(d)
+            starts.append(np.broadcast_to(pos, d.shape))
+        D = np.concatenate(dirs)
+        P = np.concatenate(starts)
+        a = P + D * c.min_range
+        b = P + D * c.max_range
+        res = p.rayTestBatch(a.tolist(), b.tolist(), numThreads=c.num_threads, physicsClientId=self.client)
+        m = len(res)
+        frac = np.ones(m)
+        normals = np.zeros((m, 3))
+        for i, r in enumerate(res):
+            if r[0] >= 0:
+                frac[i] = r[2]
+                normals[i] = r[4]
+        rng_ = c.min_range + frac * (c.max_range - c.min_range)
+        cos_inc = -np.einsum("ij,ij->i", D, normals)
+        echo = (frac < 1.0) & (cos_inc >= self._cos_spec)
+        rng_ = np.where(echo, rng_, np.inf).reshape(self.count, n)
+        r = rng_.min(axis=1)
+        lost = ~np.isfinite(r)
+        if c.specular_prob > 0:
+            lost |= self.rng.random(self.count) < c.specular_prob
+        r = np.where(lost, c.max_range, r)
+        if c.crosstalk_prob > 0 and self.count > 1:
+            ct = self.rng.random(self.count) < c.crosstalk_prob
+            side = self.rng.integers(0, 2, self.count) * 2 - 1
+            nb = r[(np.arange(self.count) + side) % self.count]
+            r = np.where(ct, np.minimum(r, nb), r)
+        if c.sigma > 0:
+            valid = r < c.max_range
+            r = np.where(valid, r + self.rng.normal(0.0, c.sigma, r.shape), r)
+        return {"ranges": np.clip(r, c.min_range, c.max_range).astype(np.float32)}
+
+
+class Camera(Sensor):
+    """Colour camera looking along its mount's x axis (after pan/tilt), image top = mount z."""
+
+    key = "camera"
+
+    def __init__(
+        self, cfg: CameraConfig, rng: np.random.Generator, mount: Mount, client: int, key: str = "camera"
+    ) -> None:
+        super().__init__(cfg, rng)
+        self.cfg: CameraConfig = cfg
+        self.key = key
+        self.mount = mount
+        self.client = client
+        self.pan = math.radians(cfg.pan_deg)
+        self.tilt = math.radians(cfg.tilt_deg)
+        aspect = cfg.width / cfg.height
+        # PyBullet's fov is vertical; the config gives the horizontal one
+        vfov = 2 * math.degrees(math.atan(math.tan(math.radians(cfg.fov_deg) / 2) / aspect))
+        self._proj = p.computeProjectionMatrixFOV(vfov, aspect, cfg.near, cfg.far, physicsClientId=client)
+
+    def set_pan_tilt(self, pan_rad: float, tilt_rad: float) -> None:
+        """Point the camera (pan positive to the left, tilt positive up, relative to the mount)."""
+        if not (math.isfinite(pan_rad) and math.isfinite(tilt_rad)):
+            raise ValueError(f"{self.key}: pan/tilt must be finite, got {pan_rad}, {tilt_rad}")
+        self.pan = float(np.clip(pan_rad, -math.pi, math.pi))
+        self.tilt = float(np.clip(tilt_rad, -math.pi / 2, math.pi / 2))
+
+    def _data_space(self) -> dict[str, spaces.Space]:
+        c = self.cfg
+        return {"image": spaces.Box(0, 255, shape=(c.height, c.width, 3), dtype=np.uint8)}
+
+    def view(self, frames: FrameCache) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(eye, forward, up) in the world frame."""
+        pos, R = frames.mount_frame(self.mount)
+        Rc = R @ rot_z(self.pan) @ rot_y(-self.tilt)
+        return pos, Rc[:, 0], Rc[:, 2]
+
+    def _measure(self, t: float, frames: FrameCache) -> dict[str, Any]:
+        c = self.cfg
+        eye, fwd, up = self.view(frames)
+        view = p.computeViewMatrix(eye.tolist(), (eye + fwd).tolist(), up.tolist(), physicsClientId=self.client)
+        img = render(self.client, c.width, c.height, view, self._proj)
+        if c.pixel_sigma > 0:
+            noisy = img.astype(np.int16) + np.rint(self.rng.normal(0.0, c.pixel_sigma, img.shape)).astype(
+                np.int16
+            )
+            img = np.clip(noisy, 0, 255).astype(np.uint8)
+        return {"image": img}
+
+
+def render(client: int, width: int, height: int, view: Sequence[float], proj: Sequence[float]) -> np.ndarray:
+    """TinyRenderer image, H×W×3 uint8."""
+    out = p.getCameraImage(
+        width,
+        height,
+        viewMatrix=view,
+        projectionMatrix=proj,
+        shadow=0,
+        renderer=p.ER_TINY_RENDERER,
+        flags=p.ER_NO_SEGMENTATION_MASK,
+        physicsClientId=client,
+    )
+    rgba = np.asarray(out[2], dtype=np.uint8).reshape(height, width, 4)
+    return np.ascontiguousarray(rgba[:, :, :3])
+
+
+@dataclass(frozen=True)
+class SkyBlocker:
+    """Tall scenery that hides the sky from a GPS antenna: a rotated rectangle or (size = None) a disc."""
+
+    center: tuple[float, float]
+    height: float
+    size: tuple[float, float] | None = None
+    yaw: float = 0.0
+    radius: float = 0.0
+
+    def distance(self, x: float, y: float) -> float:
+        dx, dy = x - self.center[0], y - self.center[1]
+        if self.size is None:
+            return max(0.0, math.hypot(dx, dy) - self.radius)
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        lx, ly = c * dx + s * dy, -s * dx + c * dy
+        ex = max(abs(lx) - self.size[0] / 2, 0.0)
+        ey = max(abs(ly) - self.size[1] / 2, 0.0)
+        return math.hypot(ex, ey)
+
+
+class Gps(Sensor):
+    """12-channel GPS (Garmin GPS-35): metres of noise, no fix near tall scenery."""
+
+    key = "gps"
+    CHANNELS = 12
+
+    def __init__(
+        self,
+        cfg: GpsConfig,
+        rng: np.random.Generator,
+        mount: Mount,
+        blockers: Sequence[SkyBlocker] = (),
+        bounds: float = POS_MAX,
+    ) -> None:
+        super().__init__(cfg, rng)
+        self.cfg: GpsConfig = cfg
+        self.mount = mount
+        self.blockers = list(blockers)
+        self.bounds = float(bounds)
+
+    def _data_space(self) -> dict[str, spaces.Space]:
+        b = self.bounds
+        return {
+            "position": spaces.Box(-b, b, shape=(3,), dtype=np.float64),
+            "valid": spaces.Discrete(2),
+            "satellites": spaces.Discrete(self.CHANNELS + 1),
+        }
+
+    def sky_distance(self, pos: np.ndarray) -> float:
+        """Distance (m) to the nearest blocker taller than the antenna (inf if none)."""
+        best = math.inf
+        for b in self.blockers:
+            if b.height > pos[2]:
+                best = min(best, b.distance(float(pos[0]), float(pos[1])))
+        return best
+
+    def _measure(self, t: float, frames: FrameCache) -> dict[str, Any]:
+        c = self.cfg
+        pos, _ = frames.mount_frame(self.mount)
+        d = self.sky_distance(pos)
+        near = c.dropout_near_m
+        if near > 0 and d < near:
+            openness = 0.0
+        elif near > 0 and d < 2 * near:
+            openness = (d - near) / near
+        else:
+            openness = 1.0
+        sats = int(round(3 + (self.CHANNELS - 3) * openness)) if openness > 0 else int(self.rng.integers(0, 4))
+        dropped = self.rng.random() < c.dropout_prob
+        if openness == 0.0 or dropped or sats < 4:
+            return {"position": np.zeros(3), "valid": np.int64(0), "satellites": np.int64(min(sats, 3))}
+        sigma = c.sigma * (1.0 + 2.0 * (1.0 - openness))
+        noise = self.rng.normal(0.0, 1.0, 3) * np.array([sigma, sigma, 2 * sigma])
+        out = np.clip(pos + noise, -self.bounds, self.bounds)
+        return {"position": out, "valid": np.int64(1), "satellites": np.int64(sats)}
+
+
+class Compass(Sensor):
+    """Heading (yaw of the mount x axis, rad, REP 103) with noise and a transport delay."""
+
+    key = "compass"
+
+    def __init__(self, cfg: CompassConfig, rng: np.random.Generator, mount: Mount) -> None:
+        super().__init__(cfg, rng)
+        self.cfg: CompassConfig = cfg
+        self.mount = mount
+        self._hist: deque[tuple[float, float]] = deque()
+
+    def _data_space(self) -> dict[str, spaces.Space]:
+        return {"yaw": spaces.Box(-math.pi, math.pi, shape=(1,), dtype=np.float32)}
+
+    def tick(self, t: float, dt: float, frames: FrameCache) -> None:
+        _, R = frames.mount_frame(self.mount)
+        self._hist.append((t, math.atan2(R[1, 0], R[0, 0])))
+        # keep one sample older than the delay
+        while len(self._hist) > 1 and self._hist[1][0] <= t - self.cfg.delay_s + 1e-9:
+            self._hist.popleft()
+
+    def _measure(self, t: float, frames: FrameCache) -> dict[str, Any]:
+        yaw = self._hist[0][1]
+        if self.cfg.sigma_deg > 0:
+            yaw += self.rng.normal(0.0, math.radians(self.cfg.sigma_deg))
+        y = float(wrap_angle(yaw))
+        return {"yaw": np.array([np.clip(y, -math.pi, math.pi)], dtype=np.float32)}
+
+
+class Imu(Sensor):
+    """DMU: roll, pitch, yaw (rad) and body rates (rad/s) with a constant gyro bias."""
+
+    key = "imu"
+
+    def __init__(self, cfg: ImuConfig, rng: np.random.Generator, mount: Mount) -> None:
+        super().__init__(cfg, rng)
+        self.cfg: ImuConfig = cfg
+        self.mount = mount
+        self.bias = rng.normal(0.0, math.radians(cfg.gyro_bias_deg_s), 3)
+        self._yaw_drift = 0.0
+
+    def _data_space(self) -> dict[str, spaces.Space]:
+        return {
+            "rpy": spaces.Box(-math.pi, math.pi, shape=(3,), dtype=np.float32),
+            "rates": spaces.Box(-RATE_MAX, RATE_MAX, shape=(3,), dtype=np.float32),
+        }
+
+    def tick(self, t: float, dt: float, frames: FrameCache) -> None:
+        self._yaw_drift += self.bias[2] * dt
+
+    def _measure(self, t: float, frames: FrameCache) -> dict[str, Any]:
+        c = self.cfg
+        _, R = frames.mount_frame(self.mount)
+        rpy = np.array(matrix_rpy(R))
+        rpy[2] += self._yaw_drift
+        if c.sigma_deg > 0:
+            rpy = rpy + self.rng.normal(0.0, math.radians(c.sigma_deg), 3)
+        rpy[1] = np.clip(rpy[1], -math.pi / 2, math.pi / 2)
+        rpy[0] = wrap_angle(rpy[0])
+        rpy[2] = wrap_angle(rpy[2])
+        _, w = frames.base_velocity(self.mount.body)
+        rates = R.T @ w + self.bias
+        if c.rate_sigma_deg_s > 0:
+            rates = rates + self.rng.normal(0.0, math.radians(c.rate_sigma_deg_s), 3)
+        return {
+            "rpy": np.clip(rpy, -math.pi, math.pi).astype(np.float32),
+            "rates": np.clip(rates, -RATE_MAX, RATE_MAX).astype(np.float32),
+        }
+
+
+class Odometry(Sensor):
+    """Wheel odometry of a skid-steer robot: (V, Ω) from wheel joint speeds, pose by (B.5)."""
+
+    key = "odometry"
+
+    def __init__(
+        self,
+        cfg: OdometryConfig,
+        rng: np.random.Generator,
+        client: int,
+        body: int,
+        left_joints: Sequence[int],
+        right_joints: Sequence[int],
+    ) -> None:
+        super().__init__(cfg, rng)
+        self.cfg: OdometryConfig = cfg
+        self.client = client
+        self.body = body
+        self.left = list(left_joints)
+        self.right = list(right_joints)
+        if not self.left or not self.right:
+            raise ValueError("odometry: left and right wheel joints needed")
+        self._joints = self.left + self.right
+        self.pose = np.zeros(3)
+        self.v = 0.0
+        self.omega = 0.0
+        self.wheels = np.zeros(2)  # (Ω_L, Ω_R) measured
+
+    def _data_space(self) -> dict[str, spaces.Space]:
+        return {
+            "pose": spaces.Box(
+                np.array([-POS_MAX, -POS_MAX, -math.pi], dtype=np.float64),
+                np.array([POS_MAX, POS_MAX, math.pi], dtype=np.float64),
+                dtype=np.float64,
+            ),
+            "velocity": spaces.Box(-SPEED_MAX, SPEED_MAX, shape=(2,), dtype=np.float32),
+            "wheel_speeds": spaces.Box(
+                -SPEED_MAX / self.cfg.wheel_radius, SPEED_MAX / self.cfg.wheel_radius, shape=(2,), dtype=np.float32
+            ),
+        }
+
+    def tick(self, t: float, dt: float, frames: FrameCache) -> None:
+        c = self.cfg
+        states = p.getJointStates(self.body, self._joints, physicsClientId=self.client)
+        w = np.array([s[1] for s in states])
+        if c.slip > 0:
+            w = w * (1.0 + self.rng.normal(0.0, c.slip, w.shape))
+        nl = len(self.left)
+        wl, wr = float(w[:nl].mean()), float(w[nl:].mean())
+        self.wheels = np.array([wl, wr])
+        self.v = c.wheel_radius / 2 * (wl + wr)
+        self.omega = c.wheel_radius / c.axle_track * (wr - wl)
+        if dt > 0:
+            x, y, th = self.pose
+            self.pose = np.array(
+                [x + dt * self.v * math.cos(th), y + dt * self.v * math.sin(th), float(wrap_angle(th + dt * self.omega))]
+            )
+
+    def _measure(self, t: float, frames: FrameCache) -> dict[str, Any]:
+        ws = SPEED_MAX / self.cfg.wheel_radius
+        pose = np.clip(self.pose, [-POS_MAX, -POS_MAX, -math.pi], [POS_MAX, POS_MAX, math.pi])
+        return {
+            "pose": pose.astype(np.float64),
+            "velocity": np.clip([self.v, self.omega], -SPEED_MAX, SPEED_MAX).astype(np.float32),
+            "wheel_speeds": np.clip(self.wheels, -ws, ws).astype(np.float32),
+        }
+
+
+class Barometer(Sensor):
+    """Barometric altitude (m above the site's zero level) with noise and a random-walk drift."""
+
+    key = "barometer"
+    ALT_MIN, ALT_MAX = -100.0, 1000.0
+
+    def __init__(self, cfg: BarometerConfig, rng: np.random.Generator, mount: Mount) -> None:
+        super().__init__(cfg, rng)
+        self.cfg: BarometerConfig = cfg
+        self.mount = mount
+        self.drift = 0.0
+        self._t_last = 0.0
+
+    def _data_space(self) -> dict[str, spaces.Space]:
+        return {"altitude": spaces.Box(self.ALT_MIN, self.ALT_MAX, shape=(1,), dtype=np.float32)}
+
+    def _measure(self, t: float, frames: FrameCache) -> dict[str, Any]:
+        c = self.cfg
+        dt = max(0.0, t - self._t_last)
+        self._t_last = t
+        if c.drift_sigma > 0 and dt > 0:
+            self.drift += self.rng.normal(0.0, c.drift_sigma * math.sqrt(dt))
+        pos, _ = frames.mount_frame(self.mount)
+        alt = pos[2] + self.drift + (self.rng.normal(0.0, c.sigma) if c.sigma > 0 else 0.0)
+        return {"altitude": np.array([np.clip(alt, self.ALT_MIN, self.ALT_MAX)], dtype=np.float32)}
+
+
+# ---------------------------------------------------------------------------------------------- suite
+
+
+@dataclass
+class SensorSuite:
+    """The sensors of one robot, stepped together; :meth:`observation` is the robot's observation dict."""
+
+    sensors: dict[str, Sensor] = field(default_factory=dict)
+
+    def add(self, sensor: Sensor) -> None:
+        if sensor.key in self.sensors:
+            raise ValueError(f"duplicate sensor {sensor.key!r}")
+        self.sensors[sensor.key] = sensor
+
+    def space(self) -> spaces.Dict:
+        return spaces.Dict({k: s.space() for k, s in self.sensors.items()})
+
+    def step(self, t: float, dt: float, frames: FrameCache) -> None:
+        for s in self.sensors.values():
+            s.step(t, dt, frames)
+
+    def observation(self) -> dict[str, dict[str, Any]]:
+        return {k: s.observation() for k, s in self.sensors.items()}
+
+    def costs(self) -> dict[str, tuple[float, int]]:
+        """Per sensor: (cumulated measuring wall time s, number of measurements)."""
+        return {k: (s.cost_s, s.n_measurements) for k, s in self.sensors.items()}
+
+
+def sensor_rng(seed: int, robot_index: int, sensor_index: int) -> np.random.Generator:
+    """Independent stream per (run seed, robot, sensor): adding a sensor leaves the others unchanged."""
+    return np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed, spawn_key=(robot_index, sensor_index))))
+
+
+SENSOR_ORDER = ("laser", "sonar", "camera", "down_camera", "gps", "compass", "imu", "odometry", "barometer")
+"""Observation keys in a robot's dict, in this order (absent / disabled sensors are left out)."""
