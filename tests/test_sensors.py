@@ -70,7 +70,9 @@ def test_laser_reads_wall_distance_within_noise(client):
 def test_laser_beam_order_right_to_left(client):
     body = robot(client)
     box(client, (0.5, 0.5, 1), (0.3, 3.0, 1))  # obstacle on the left (+y)
-    laser = S.Laser(S.LaserConfig(sigma=0.0), np.random.default_rng(0), S.Mount(body, -1, (0.3, 0, 0.1)), client)
+    laser = S.Laser(
+        S.LaserConfig(sigma=0.0), np.random.default_rng(0), S.Mount(body, -1, (0.3, 0, 0.1)), client
+    )
     r = run(laser, client)["ranges"]
     left = r[laser.angles > math.radians(80)]
     right = r[laser.angles < -math.radians(80)]
@@ -83,7 +85,9 @@ def test_laser_beam_order_right_to_left(client):
 def test_sonar_sees_wall_behind_that_laser_cannot(client):
     body = robot(client)
     box(client, (0.1, 5, 1), (-2.1, 0, 1))  # wall 2 m behind the centre
-    laser = S.Laser(S.LaserConfig(sigma=0.0), np.random.default_rng(0), S.Mount(body, -1, (0.3, 0, 0.1)), client)
+    laser = S.Laser(
+        S.LaserConfig(sigma=0.0), np.random.default_rng(0), S.Mount(body, -1, (0.3, 0, 0.1)), client
+    )
     assert np.all(run(laser, client)["ranges"] == pytest.approx(30.0))
     cfg = S.SonarConfig(specular_prob=0.0, crosstalk_prob=0.0, sigma=0.01)
     sonar = S.SonarRing(cfg, np.random.default_rng(0), ring_mounts(body), client)
@@ -102,8 +106,9 @@ def test_sonar_specular_loss_at_grazing_incidence(client):
     sonar = S.SonarRing(cfg, np.random.default_rng(0), [S.Mount(body, -1, (0.31, 0, 0))], client)
     assert run(sonar, client)["ranges"][0] == pytest.approx(cfg.max_range)
     # the same wall facing the sonar returns an echo
-    p.resetBasePositionAndOrientation(body, (0, 0, 0.25), p.getQuaternionFromEuler((0, 0, math.radians(60))),
-                                      physicsClientId=client)
+    p.resetBasePositionAndOrientation(
+        body, (0, 0, 0.25), p.getQuaternionFromEuler((0, 0, math.radians(60))), physicsClientId=client
+    )
     sonar2 = S.SonarRing(cfg, np.random.default_rng(0), [S.Mount(body, -1, (0.31, 0, 0))], client)
     assert run(sonar2, client)["ranges"][0] < 2.0
 
@@ -223,8 +228,9 @@ def test_compass_is_delayed(client):
     for k in range(20):
         yaw = math.radians(10 * k)
         yaws.append(yaw)
-        p.resetBasePositionAndOrientation(body, (0, 0, 0.25), p.getQuaternionFromEuler((0, 0, yaw)),
-                                          physicsClientId=client)
+        p.resetBasePositionAndOrientation(
+            body, (0, 0, 0.25), p.getQuaternionFromEuler((0, 0, yaw)), physicsClientId=client
+        )
         frames.invalidate()
         comp.step(k * dt, dt, frames)
         got = float(comp.observation()["yaw"][0])
@@ -268,8 +274,9 @@ def test_imu_rates_bias_and_yaw_drift(client):
 def test_imu_body_rates_in_body_frame(client):
     body = robot(client, mass=1.0)
     p.setGravity(0, 0, 0, physicsClientId=client)
-    p.resetBasePositionAndOrientation(body, (0, 0, 2), p.getQuaternionFromEuler((math.pi / 2, 0, 0)),
-                                      physicsClientId=client)
+    p.resetBasePositionAndOrientation(
+        body, (0, 0, 2), p.getQuaternionFromEuler((math.pi / 2, 0, 0)), physicsClientId=client
+    )
     p.resetBaseVelocity(body, (0, 0, 0), (0, 0, 1.0), physicsClientId=client)  # world z spin
     cfg = S.ImuConfig(sigma_deg=0.0, gyro_bias_deg_s=0.0, rate_sigma_deg_s=0.0)
     o = run(S.Imu(cfg, np.random.default_rng(0), S.Mount(body)), client)
@@ -353,8 +360,9 @@ def test_odometry_slip_noise(client):
 
 def test_barometer_altitude(client):
     body = robot(client, pos=(0, 0, 12.0))
-    baro = S.Barometer(S.BarometerConfig(sigma=0.5, drift_sigma=0.0, rate_hz=4.0), np.random.default_rng(2),
-                       S.Mount(body))
+    baro = S.Barometer(
+        S.BarometerConfig(sigma=0.5, drift_sigma=0.0, rate_hz=4.0), np.random.default_rng(2), S.Mount(body)
+    )
     frames = S.FrameCache(client)
     alts = []
     for k in range(400):
@@ -366,8 +374,12 @@ def test_barometer_altitude(client):
 
 def test_rate_scheduling_fresh_and_stamp(client):
     body = robot(client)
-    laser = S.Laser(S.LaserConfig(rate_hz=2.0, beams=181), np.random.default_rng(0), S.Mount(body, -1, (0.3, 0, 0)),
-                    client)
+    laser = S.Laser(
+        S.LaserConfig(rate_hz=2.0, beams=181),
+        np.random.default_rng(0),
+        S.Mount(body, -1, (0.3, 0, 0)),
+        client,
+    )
     frames = S.FrameCache(client)
     fresh, stamps = [], []
     for k in range(16):  # 8 Hz control, 2 s

@@ -497,7 +497,9 @@ class Camera(Sensor):
     def _measure(self, t: float, frames: FrameCache) -> dict[str, Any]:
         c = self.cfg
         eye, fwd, up = self.view(frames)
-        view = p.computeViewMatrix(eye.tolist(), (eye + fwd).tolist(), up.tolist(), physicsClientId=self.client)
+        view = p.computeViewMatrix(
+            eye.tolist(), (eye + fwd).tolist(), up.tolist(), physicsClientId=self.client
+        )
         img = render(self.client, c.width, c.height, view, self._proj)
         if c.pixel_sigma > 0:
             noisy = img.astype(np.int16) + np.rint(self.rng.normal(0.0, c.pixel_sigma, img.shape)).astype(
@@ -591,7 +593,9 @@ class Gps(Sensor):
             openness = (d - near) / near
         else:
             openness = 1.0
-        sats = int(round(3 + (self.CHANNELS - 3) * openness)) if openness > 0 else int(self.rng.integers(0, 4))
+        sats = (
+            int(round(3 + (self.CHANNELS - 3) * openness)) if openness > 0 else int(self.rng.integers(0, 4))
+        )
         dropped = self.rng.random() < c.dropout_prob
         if openness == 0.0 or dropped or sats < 4:
             return {"position": np.zeros(3), "valid": np.int64(0), "satellites": np.int64(min(sats, 3))}
@@ -708,7 +712,10 @@ class Odometry(Sensor):
             ),
             "velocity": spaces.Box(-SPEED_MAX, SPEED_MAX, shape=(2,), dtype=np.float32),
             "wheel_speeds": spaces.Box(
-                -SPEED_MAX / self.cfg.wheel_radius, SPEED_MAX / self.cfg.wheel_radius, shape=(2,), dtype=np.float32
+                -SPEED_MAX / self.cfg.wheel_radius,
+                SPEED_MAX / self.cfg.wheel_radius,
+                shape=(2,),
+                dtype=np.float32,
             ),
         }
 
@@ -726,7 +733,11 @@ class Odometry(Sensor):
         if dt > 0:
             x, y, th = self.pose
             self.pose = np.array(
-                [x + dt * self.v * math.cos(th), y + dt * self.v * math.sin(th), float(wrap_angle(th + dt * self.omega))]
+                [
+                    x + dt * self.v * math.cos(th),
+                    y + dt * self.v * math.sin(th),
+                    float(wrap_angle(th + dt * self.omega)),
+                ]
             )
 
     def _measure(self, t: float, frames: FrameCache) -> dict[str, Any]:
@@ -797,7 +808,9 @@ class SensorSuite:
 
 def sensor_rng(seed: int, robot_index: int, sensor_index: int) -> np.random.Generator:
     """Independent stream per (run seed, robot, sensor): adding a sensor leaves the others unchanged."""
-    return np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed, spawn_key=(robot_index, sensor_index))))
+    return np.random.Generator(
+        np.random.PCG64(np.random.SeedSequence(seed, spawn_key=(robot_index, sensor_index)))
+    )
 
 
 SENSOR_ORDER = ("laser", "sonar", "camera", "down_camera", "gps", "compass", "imu", "odometry", "barometer")
