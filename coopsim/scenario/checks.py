@@ -249,6 +249,25 @@ def check_scenario(sc: Scenario) -> list[str]:  # noqa: C901  (a flat list of ch
             if abs(zi - zj) < 1.0 and math.dist(pi, pj) < ri + rj:
                 problems.append(f"robots[{i}].start: overlaps robots[{j}].start")
 
+    # victims lie on open ground (or on low rubble), not inside solid obstacles
+    for i, v in enumerate(sc.victims):
+        p = v.position
+        for k, b in enumerate(sc.buildings):
+            if circle_hits_box(p, 0.3, b.center, b.size, b.yaw_deg):
+                problems.append(f"victims[{i}].position: {_fmt(p)} is inside buildings[{k}] {b.name!r}")
+        for k, d in enumerate(sc.debris):
+            if d.blocks_ground and circle_hits_box(p, 0.3, d.center, d.size, d.yaw_deg):
+                problems.append(
+                    f"victims[{i}].position: {_fmt(p)} is inside debris[{k}] {d.name!r} "
+                    "(put victims on open ground or on debris with blocks_ground = false)"
+                )
+        for k, c in enumerate(sc.cars):
+            if circle_hits_box(p, 0.3, c.position, c.size, c.yaw_deg):
+                problems.append(f"victims[{i}].position: {_fmt(p)} is inside cars[{k}]")
+        for k, w in enumerate(sc.walls):
+            if point_segment_distance(p, w.start, w.end) < w.thickness / 2 + 0.3:
+                problems.append(f"victims[{i}].position: {_fmt(p)} is inside walls[{k}]")
+
     # mission
     ms = sc.mission
     if ms.start == "warm" and not ms.map_file:

@@ -68,7 +68,7 @@ KIND_RADIUS: dict[str, float] = {"atrv_jr": 0.45, "blimp": 1.5}
 
 
 class _Model(BaseModel):
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    model_config = ConfigDict(frozen=True, extra="forbid", use_attribute_docstrings=True)
 
 
 # ------------------------------------------------------------------------------------------------ site
@@ -89,9 +89,13 @@ class Site(_Model):
     size: Size2
     """site extent [x, y] (m); the site is the rectangle [0, x] × [0, y]"""
     ground_color: Color = (0.45, 0.42, 0.38)
+    """colour of the bare ground [r, g, b] (0..1)"""
     ground_friction: Annotated[float, Strict(), Field(gt=0, le=5)] = 0.8
+    """lateral friction coefficient of the bare ground (0 < f <= 5)"""
     ground_texture: Texture = "none"
+    """visual texture of the bare ground: none, sand, concrete, grass, gravel or asphalt"""
     wind: Wind = Wind()
+    """wind acting on the blimp ([site.wind])"""
 
 
 class Terrain(_Model):
@@ -101,13 +105,21 @@ class Terrain(_Model):
     ``slope_heading_deg`` at ``slope_deg`` until it reaches ``height``, then stays flat at ``height``."""
 
     name: Name
+    """unique name among [[terrain]]"""
     polygon: Polygon
+    """outline [[x, y], ...] (m): simple (not self-intersecting), 3..256 points, CW or CCW, inside the site"""
     color: Color = (0.5, 0.5, 0.5)
+    """surface colour [r, g, b] (0..1)"""
     texture: Texture = "none"
+    """visual texture: none, sand, concrete, grass, gravel or asphalt"""
     friction: Annotated[float, Strict(), Field(gt=0, le=5)] = 0.8
+    """lateral friction coefficient of the surface (sand ≈ 0.45, concrete ≈ 0.9)"""
     slope_deg: Annotated[float, Strict(), Field(ge=0, lt=60)] = 0.0
+    """ramp inclination (deg, 0 <= s < 60); 0 = flat patch or platform"""
     slope_heading_deg: Angle = 0.0
+    """direction in which a ramp rises (deg CCW from east)"""
     height: Annotated[float, Strict(), Field(ge=0, le=50)] = 0.0
+    """top height of a ramp or platform (m, 0..50); a ramp needs height > 0"""
 
 
 # ------------------------------------------------------------------------------------------- obstacles
@@ -115,71 +127,105 @@ class Terrain(_Model):
 
 class Building(_Model):
     name: Name
+    """unique name among [[buildings]]"""
     center: Vec2
+    """footprint centre [x, y] (m), inside the site"""
     size: Size2
     """footprint [w, d] (m): w along the building's local x (at yaw 0: east), d along local y"""
     yaw_deg: Angle = 0.0
+    """rotation of the footprint (deg CCW from east)"""
     height: PosFloat = 6.0
+    """roof height (m); for a collapsed building the height of the rubble heap"""
     color: Color = (0.7, 0.68, 0.62)
+    """wall colour [r, g, b] (0..1)"""
     state: Literal["intact", "collapsed"] = "intact"
+    """intact (a box) or collapsed (an irregular heap; blocks the ground robot)"""
 
 
 class Wall(_Model):
     """A straight wall segment (indoor scenes); the footprint is the segment thickened by ``thickness``."""
 
     name: Name | None = None
+    """optional label, unique among named [[walls]]"""
     start: Vec2
+    """one end of the wall's centre line [x, y] (m), inside the site"""
     end: Vec2
+    """the other end [x, y] (m), distinct from start"""
     thickness: PosFloat = 0.15
+    """wall thickness (m)"""
     height: PosFloat = 2.5
+    """wall height (m)"""
     color: Color = (0.85, 0.85, 0.8)
+    """colour [r, g, b] (0..1)"""
 
 
 class Debris(_Model):
     name: Name
+    """unique name among [[debris]]"""
     center: Vec2
+    """footprint centre [x, y] (m), inside the site"""
     size: Size2
+    """footprint [w, d] (m) along the local x and y axes"""
     yaw_deg: Angle = 0.0
+    """rotation of the footprint (deg CCW from east)"""
     height: PosFloat = 1.0
+    """height of the pile (m)"""
     color: Color = (0.5, 0.45, 0.4)
+    """colour [r, g, b] (0..1)"""
     blocks_ground: Bool = True
     """True: a solid obstacle for the ground robot; False: low rubble it can drive over (visual only)"""
 
 
 class Tree(_Model):
     position: Vec2
+    """trunk position [x, y] (m), inside the site"""
     height: PosFloat = 8.0
+    """total height (m)"""
     crown_radius: PosFloat = 2.5
+    """radius of the crown (m); the crown blocks the GPS sky view nearby (sensors.gps.dropout_near_m)"""
     trunk_radius: PosFloat = 0.2
-    """trees block the GPS sky view nearby (see sensors.gps.dropout_near_m)"""
+    """radius of the trunk (m), the part that blocks the ground robot"""
 
 
 class Car(_Model):
     """A parked car (static box)."""
 
     position: Vec2
+    """centre [x, y] (m), inside the site"""
     yaw_deg: Angle = 0.0
+    """heading of the car's length axis (deg CCW from east)"""
     color: Color = (0.6, 0.1, 0.1)
+    """body colour [r, g, b] (0..1)"""
     size: Size2 = (4.2, 1.8)
+    """footprint [length, width] (m)"""
     height: PosFloat = 1.5
+    """height (m)"""
 
 
 class Mover(_Model):
     """A person or car moving along waypoints at constant speed (a dynamic obstacle, thesis 4.3)."""
 
     name: Name
+    """unique name among [[movers]]"""
     kind: Literal["person", "car"]
+    """person or car (sets the body shape and size)"""
     waypoints: Annotated[tuple[Vec2, ...], Field(min_length=2, max_length=256)]
+    """path [[x, y], ...] (m), 2..256 points inside the site; the mover starts at the first"""
     speed: Annotated[float, Strict(), Field(gt=0, le=30)] = 1.0
+    """constant speed along the path (m/s, 0 < v <= 30)"""
     loop: Bool = True
     """True: after the last waypoint go back to the first; False: walk back and forth"""
     color: Color | None = None
+    """body colour [r, g, b] (0..1); default chosen by the world per kind"""
 
 
 class Victim(_Model):
     name: Name
+    """unique name among [[victims]]"""
     position: Vec2
+    """true position [x, y] (m), inside the site and not inside a solid obstacle"""
     color: Color = (1.0, 0.3, 0.0)
+    """clothing colour [r, g, b] (0..1); distinct from the scenery so cameras can spot it"""
     covered: Bool = False
     """True: under a cover, hidden from ground-level view (sensors below the cover height) but
     visible from above (the cover is open towards the sky / the victim is on top of rubble)"""
@@ -189,7 +235,9 @@ class Place(_Model):
     """Ground-truth place for evaluation only; no algorithm may read it."""
 
     name: Name
+    """unique name among [[places]] (referenced by mission.goal_place)"""
     polygon: Polygon
+    """outline [[x, y], ...] (m): simple, 3..256 points, inside the site"""
 
 
 # ---------------------------------------------------------------------------------------------- robots
@@ -197,53 +245,75 @@ class Place(_Model):
 
 class _Sensor(_Model):
     enabled: Bool = True
+    """false switches the sensor off (no observations)"""
 
 
 class Laser(_Sensor):
     beams: Literal[181, 361] = 181
     """181 (1° steps) or 361 (0.5° steps) over the 180° in front"""
     max_range: Annotated[float, Strict(), Field(gt=0, le=80)] = 30.0
+    """maximum range (m, 0 < r <= 80); beams with no return read max_range"""
     sigma: NonNegFloat = 0.015
+    """range noise standard deviation (m)"""
     rate_hz: Annotated[float, Strict(), Field(gt=0, le=75)] = 8.0
+    """scan rate (Hz)"""
 
 
 class Sonar(_Sensor):
     max_range: Annotated[float, Strict(), Field(gt=0, le=15)] = 5.0
+    """maximum range of each of the 17 transducers (m, 0 < r <= 15)"""
     sigma: NonNegFloat = 0.03
+    """range noise standard deviation (m)"""
     specular_prob: Prob = 0.05
+    """probability that a reading is lost to a specular reflection (reads max_range), 0..1"""
     crosstalk_prob: Prob = 0.02
+    """probability that a reading is a crosstalk echo of a neighbour (reads too short), 0..1"""
     rate_hz: Annotated[float, Strict(), Field(gt=0, le=50)] = 4.0
+    """ring update rate (Hz)"""
 
 
 class Camera(_Sensor):
     width: Annotated[int, Strict(), Field(ge=8, le=1920)] = 160
+    """image width (pixels, 8..1920)"""
     height: Annotated[int, Strict(), Field(ge=8, le=1080)] = 120
+    """image height (pixels, 8..1080)"""
     fov_deg: Annotated[float, Strict(), Field(gt=1, lt=170)] = 48.8
     """horizontal field of view (deg); the Sony EVI-D31 spans 48.8° (wide) to 4.4° (tele)"""
     pan_deg: Annotated[float, Strict(), Field(ge=-180, le=180)] = 0.0
+    """pan relative to the robot's forward axis (deg, positive = left)"""
     tilt_deg: Annotated[float, Strict(), Field(ge=-90, le=90)] = 0.0
+    """tilt (deg, positive = up, negative = down)"""
     rate_hz: Annotated[float, Strict(), Field(gt=0, le=30)] = 2.0
+    """frame rate (Hz)"""
 
 
 class DownCamera(_Sensor):
     width: Annotated[int, Strict(), Field(ge=8, le=1920)] = 160
+    """image width (pixels, 8..1920)"""
     height: Annotated[int, Strict(), Field(ge=8, le=1080)] = 120
+    """image height (pixels, 8..1080)"""
     fov_deg: Annotated[float, Strict(), Field(gt=1, lt=170)] = 60.0
+    """horizontal field of view (deg)"""
     rate_hz: Annotated[float, Strict(), Field(gt=0, le=30)] = 1.0
+    """frame rate (Hz)"""
 
 
 class Gps(_Sensor):
     sigma: NonNegFloat = 2.0
     """position noise per horizontal axis (m)"""
     rate_hz: Annotated[float, Strict(), Field(gt=0, le=20)] = 1.0
+    """fix rate (Hz)"""
     dropout_near_m: NonNegFloat = 5.0
     """no fix within this distance of a building or tree crown (sky view blocked)"""
 
 
 class Compass(_Sensor):
     sigma_deg: NonNegFloat = 3.0
+    """heading noise standard deviation (deg)"""
     delay_s: Annotated[float, Strict(), Field(ge=0, le=10)] = 0.5
+    """measurement delay (s, 0..10)"""
     rate_hz: Annotated[float, Strict(), Field(gt=0, le=100)] = 8.0
+    """output rate (Hz)"""
 
 
 class Imu(_Sensor):
@@ -252,18 +322,21 @@ class Imu(_Sensor):
     gyro_bias_deg_s: NonNegFloat = 0.05
     """rate-gyro bias (deg/s), drawn once per run"""
     rate_hz: Annotated[float, Strict(), Field(gt=0, le=400)] = 8.0
+    """output rate (Hz)"""
 
 
 class Odometry(_Sensor):
     slip: Annotated[float, Strict(), Field(ge=0, lt=1)] = 0.05
-    """relative wheel-speed error (fraction)"""
+    """relative wheel-speed error (fraction, 0 <= slip < 1)"""
     rate_hz: Annotated[float, Strict(), Field(gt=0, le=400)] = 8.0
+    """output rate (Hz)"""
 
 
 class Barometer(_Sensor):
     sigma: NonNegFloat = 0.5
     """altitude noise (m)"""
     rate_hz: Annotated[float, Strict(), Field(gt=0, le=100)] = 4.0
+    """output rate (Hz)"""
 
 
 class Sensors(_Model):
@@ -272,30 +345,45 @@ class Sensors(_Model):
     ``enabled = false``."""
 
     laser: Laser | None = None
+    """SICK LMS-200, 180° in front (ATRV-Jr)"""
     sonar: Sonar | None = None
+    """ring of 17 ultrasound sensors: 5 forward, 10 side, 2 rear (ATRV-Jr)"""
     camera: Camera | None = None
+    """pan-tilt colour camera facing forward (ATRV-Jr; optional forward camera on the blimp)"""
     down_camera: DownCamera | None = None
+    """downward-looking camera (blimp)"""
     gps: Gps | None = None
+    """GPS receiver (both)"""
     compass: Compass | None = None
+    """computerized compass (both)"""
     imu: Imu | None = None
+    """DMU / rate gyros: roll, pitch, yaw (both)"""
     odometry: Odometry | None = None
+    """wheel odometry (ATRV-Jr)"""
     barometer: Barometer | None = None
+    """barometric altitude (blimp)"""
 
 
 class Start(_Model):
     x: Float
+    """start position east (m), inside the site"""
     y: Float
+    """start position north (m), inside the site"""
     yaw_deg: Angle = 0.0
+    """start heading (deg CCW from east; 90 = facing north)"""
     z: Annotated[float, Strict(), Field(ge=0, le=200)] = 0.0
     """start altitude above the ground (m); default 0 for the ATRV-Jr, 10 for the blimp"""
 
 
 class Robot(_Model):
     kind: RobotKind
+    """atrv_jr (ground) or blimp (aerial)"""
     name: Name | None = None
     """a label only; the env names agents ``<descriptor>_<n>`` (``atrvjr_0``, ``blimp_0``)"""
     start: Start
+    """start pose {x, y, yaw_deg, z}"""
     sensors: Sensors = Sensors()
+    """sensor settings ([robots.sensors.<name>] tables); every table optional"""
 
     @model_validator(mode="before")
     @classmethod
@@ -340,20 +428,26 @@ class Comms(_Model):
     range_air: PosFloat = 250.0
     """link range when one end is airborne (the blimp) (m)"""
     loss: Prob = 0.02
-    """packet loss probability per message"""
+    """packet loss probability per message (0..1)"""
     latency_s: Annotated[float, Strict(), Field(ge=0, le=10)] = 0.05
+    """one-way message latency (s, 0..10)"""
     line_of_sight: Bool = True
     """True: buildings and walls between the two ends cut the link"""
 
 
 class Mission(_Model):
     time_limit_s: Annotated[float, Strict(), Field(gt=0, le=86400)]
+    """simulated mission duration (s, 0 < t <= 86400); required"""
     control_hz: Annotated[float, Strict(), Field(gt=0, le=100)] = 8.0
+    """control tick rate = env step rate (Hz; the thesis used 0.125 s)"""
     physics_hz: Annotated[float, Strict(), Field(gt=0, le=2000)] = 240.0
+    """physics rate (Hz); an integer multiple of control_hz"""
     start: Literal["cold", "warm"] = "cold"
+    """cold: learning phase and a first map; warm: start from mission.map_file"""
     map_file: Str | None = None
     """map to start from when ``start = "warm"``; relative paths are relative to the scenario file"""
     goal: Literal["find_victims", "map", "reach_place"] = "map"
+    """find_victims (needs [[victims]]), map, or reach_place (needs goal_place)"""
     goal_place: Name | None = None
     """name of a [[places]] entry (required when goal = "reach_place")"""
     features: tuple[Str, ...] | None = None
@@ -367,21 +461,37 @@ class Mission(_Model):
 
 class Scenario(_Model):
     name: Name
+    """scenario name (letters, digits, _ . - and spaces; 1..64 characters)"""
     description: Str = ""
+    """one line shown by `coopsim scenario list`"""
     seed: Annotated[int, Strict(), Field(ge=0, lt=2**63)] = 0
+    """default random seed of a run (a run's --seed overrides it)"""
     site: Site
+    """the site ([site]); required"""
     terrain: tuple[Terrain, ...] = ()
+    """ground patches, ramps and platforms ([[terrain]])"""
     buildings: tuple[Building, ...] = ()
+    """intact and collapsed buildings ([[buildings]])"""
     walls: tuple[Wall, ...] = ()
+    """wall segments, for indoor scenes ([[walls]])"""
     debris: tuple[Debris, ...] = ()
+    """rubble piles and furniture-like boxes ([[debris]])"""
     trees: tuple[Tree, ...] = ()
+    """trees ([[trees]])"""
     cars: tuple[Car, ...] = ()
+    """parked cars ([[cars]])"""
     movers: tuple[Mover, ...] = ()
+    """moving people and cars ([[movers]])"""
     victims: tuple[Victim, ...] = ()
+    """victims to find ([[victims]])"""
     places: tuple[Place, ...] = ()
+    """ground-truth places, for evaluation only ([[places]])"""
     robots: Annotated[tuple[Robot, ...], Field(min_length=1, max_length=64)]
+    """the team ([[robots]]), 1..64 robots; required"""
     comms: Comms | None = None
+    """communication model ([comms]); absent = perfect communication"""
     mission: Mission
+    """the mission ([mission]); required"""
 
     _source: Path | None = PrivateAttr(default=None)
 
