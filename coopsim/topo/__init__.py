@@ -3,6 +3,16 @@
 Pure numpy/scipy: nothing here imports pybullet.
 """
 
+from coopsim.topo.localization import (
+    LocalizationError,
+    LocalizationEstimate,
+    Localizer,
+    LocalizerConfig,
+    forward_backward,
+    forward_filter,
+    viterbi,
+    window_from_tau,
+)
 from coopsim.topo.map import (
     InitialLinksConfig,
     Links,
@@ -14,6 +24,14 @@ from coopsim.topo.map import (
 )
 
 __all__ = [
+    "LocalizationError",
+    "LocalizationEstimate",
+    "Localizer",
+    "LocalizerConfig",
+    "forward_backward",
+    "forward_filter",
+    "viterbi",
+    "window_from_tau",
     "InitialLinksConfig",
     "Links",
     "MapError",

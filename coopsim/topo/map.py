@@ -455,6 +455,14 @@ class TopologicalMap:
         Each row's likelihood is the marginal over its non-NaN dimensions; a row with no observed
         dimension gives 0 (uninformative) for every state.  Rows are grouped by missingness pattern.
         """
+        return self._emission(X, distance=False)[0]
+
+    def log_emission_and_distance(self, X: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(log b (T, N), min squared Mahalanobis distance over all state components (T,),
+        number of observed dimensions (T,)) - the latter two for the "outside the map" test."""
+        return self._emission(X, distance=True)
+
+    def _emission(self, X: Any, distance: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         X = np.asarray(X, dtype=float)
         if X.ndim == 1:
             X = X[None, :]
@@ -462,32 +470,39 @@ class TopologicalMap:
             raise MapError(f"observations must be (T, {self.n_features}), got {X.shape}")
         T, N = X.shape[0], self.n_states
         out = np.zeros((T, N))
+        observed = ~np.isnan(X)
+        n_obs = observed.sum(axis=1)
+        maha = np.zeros(T)
         if N == 0 or T == 0:
-            return out
+            return out, maha, n_obs
         if np.any(np.isinf(X)):
             raise MapError("observations must be finite or NaN (missing)")
-        observed = ~np.isnan(X)
         patterns, inverse = np.unique(observed, axis=0, return_inverse=True)
         inverse = inverse.reshape(-1)
         Gmax = max(s.n_components for s in self._states.values())
+        step = 4096
         for p, pat in enumerate(patterns):
             if not pat.any():
                 continue
             rows = np.flatnonzero(inverse == p)
             mu, Linv, const, owner, slot, o = self._pattern_factors(pat)
             Xo = X[np.ix_(rows, o)]
-            for start in range(0, len(rows), 4096):
-                chunk = Xo[start:start + 4096]
+            for start in range(0, len(rows), step):
+                chunk = Xo[start:start + step]
+                r = rows[start:start + step]
                 diff = chunk[None, :, :] - mu[:, None, :]  # (K, t, d)
                 z = np.einsum("kij,ktj->kti", Linv, diff)
-                comp = const[:, None] - 0.5 * np.einsum("kti,kti->kt", z, z)  # (K, t)
+                m2 = np.einsum("kti,kti->kt", z, z)  # (K, t)
+                comp = const[:, None] - 0.5 * m2
+                if distance:
+                    maha[r] = m2.min(axis=0)
                 if Gmax == 1:
-                    out[rows[start:start + 4096]] = comp.T
+                    out[r] = comp.T
                 else:
                     pad = np.full((N, Gmax, comp.shape[1]), -np.inf)
                     pad[owner, slot] = comp
-                    out[rows[start:start + 4096]] = logsumexp(pad, axis=1).T
-        return out
+                    out[r] = logsumexp(pad, axis=1).T
+        return out, maha, n_obs
 
     def recognisability(self) -> np.ndarray:
         """P(q = s_l | o = mu_l) for every state l, from the map's emissions at the state means.

@@ -1,0 +1,506 @@
+"""Topological localization (thesis ch. 3): forward-backward, Viterbi and the windowed online Localizer.
+
+All recursions run in log form.  The forward and backward steps use a scaled matrix product
+(exp of log-values shifted by their maximum) and fall back to an exact log-sum-exp for the columns
+(rows) whose scaled sum underflows, so that blocked transitions (a_ij = 0) and extreme emissions
+(|log b| ~ 1000) stay exact while the common case costs one BLAS matrix-vector product per step.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy.special import logsumexp
+from scipy.stats import chi2
+
+from coopsim.errors import CoopsimError
+
+log = logging.getLogger(__name__)
+
+_TINY = 1e-250  # scaled sums below this are recomputed exactly in log space
+
+
+class LocalizationError(CoopsimError):
+    """Bad localization input, or an observation sequence impossible under the model."""
+
+
+# --------------------------------------------------------------------------------------------------
+# input checks
+
+
+def _check(log_b: Any, A: Any, pi: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    log_b = np.asarray(log_b, dtype=float)
+    A = np.asarray(A, dtype=float)
+    pi = np.asarray(pi, dtype=float).reshape(-1)
+    if log_b.ndim != 2:
+        raise LocalizationError(f"log_b must be (T, N), got shape {log_b.shape}")
+    T, N = log_b.shape
+    if A.shape != (N, N):
+        raise LocalizationError(f"A must be ({N}, {N}) to match log_b, got {A.shape}")
+    if pi.shape != (N,):
+        raise LocalizationError(f"pi must have {N} entries, got {pi.shape}")
+    if T == 0 or N == 0:
+        raise LocalizationError("log_b must have at least one row and one state")
+    if np.any(np.isnan(log_b)) or np.any(log_b == np.inf):
+        raise LocalizationError("log_b must not contain NaN or +inf")
+    if not np.all(np.isfinite(A)) or np.any(A < 0) or not np.allclose(A.sum(1), 1.0, atol=1e-6):
+        raise LocalizationError("A must be row-stochastic (non-negative rows summing to 1)")
+    if not np.all(np.isfinite(pi)) or np.any(pi < 0) or not math.isclose(pi.sum(), 1.0, abs_tol=1e-6):
+        raise LocalizationError("pi must be a probability vector")
+    return log_b, A, pi
+
+
+def _log(x: np.ndarray) -> np.ndarray:
+    with np.errstate(divide="ignore"):
+        return np.log(x)
+
+
+# --------------------------------------------------------------------------------------------------
+# one-step recursions (log form)
+
+
+def _predict(la: np.ndarray, A: np.ndarray, logA: np.ndarray) -> np.ndarray:
+    """log sum_i exp(la_i) a_ij for every j (the bracket of (3.18))."""
+    m = la.max()
+    if m == -np.inf:
+        return np.full(A.shape[1], -np.inf)
+    s = np.exp(la - m) @ A
+    out = _log(s) + m
+    bad = s < _TINY
+    if bad.any():
+        out[bad] = logsumexp(la[:, None] + logA[:, bad], axis=0)
+    return out
+
+
+def _back(v: np.ndarray, A: np.ndarray, logA: np.ndarray) -> np.ndarray:
+    """log sum_j a_ij exp(v_j) for every i ((3.19) with v = log b(o_{t+1}) + log beta_{t+1})."""
+    m = v.max()
+    if m == -np.inf:
+        return np.full(A.shape[0], -np.inf)
+    s = A @ np.exp(v - m)
+    out = _log(s) + m
+    bad = s < _TINY
+    if bad.any():
+        out[bad] = logsumexp(logA[bad, :] + v[None, :], axis=1)
+    return out
+
+
+def _forward_log(log_b: np.ndarray, A: np.ndarray, log_pi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Normalised log alpha (T, N) and the log scale factors log c_t (T,) with sum = log P(O)."""
+    T, N = log_b.shape
+    logA = _log(A)
+    la = np.empty((T, N))
+    logc = np.empty(T)
+    cur = log_pi + log_b[0]  # (3.20)
+    p = None  # normalised alpha in linear form
+    for t in range(T):
+        if t > 0:
+            s = p @ A  # the bracket of (3.18), scaled
+            if s.min() < _TINY:
+                pred = _log(s)
+                bad = s < _TINY
+                pred[bad] = logsumexp(la[t - 1][:, None] + logA[:, bad], axis=0)
+                cur = pred + log_b[t]
+            else:
+                cur = np.log(s) + log_b[t]  # (3.18)
+        m = cur.max()
+        if m == -np.inf:
+            raise LocalizationError(f"observation sequence impossible under the model at t={t}")
+        e = np.exp(cur - m)
+        tot = e.sum()
+        p = e / tot
+        z = m + math.log(tot)
+        la[t] = cur - z
+        logc[t] = z
+    return la, logc
+
+
+def _backward_log(log_b: np.ndarray, A: np.ndarray) -> np.ndarray:
+    """log beta (T, N), each row shifted to max 0 (posteriors are scale free) (3.19), (3.21)."""
+    T, N = log_b.shape
+    logA = _log(A)
+    lbeta = np.zeros((T, N))
+    for t in range(T - 2, -1, -1):
+        v = log_b[t + 1] + lbeta[t + 1]
+        m = v.max()
+        if m == -np.inf:
+            lbeta[t] = -np.inf
+            continue
+        s = A @ np.exp(v - m)
+        if s.min() < _TINY:
+            cur = _log(s) + m
+            bad = s < _TINY
+            cur[bad] = logsumexp(logA[bad, :] + v[None, :], axis=1)
+        else:
+            cur = np.log(s) + m
+        mm = cur.max()
+        lbeta[t] = cur - mm if mm > -np.inf else cur
+    return lbeta
+
+
+def _normalise_rows(x: np.ndarray) -> np.ndarray:
+    return np.exp(x - logsumexp(x, axis=1, keepdims=True))
+
+
+# --------------------------------------------------------------------------------------------------
+# public batch functions
+
+
+def forward_filter(log_b: Any, A: Any, pi: Any) -> np.ndarray:
+    """Filtered posteriors P(q_t = s_i | o_1..o_t), (T, N): the normalised alpha of (3.17)-(3.20).
+
+    log_b: (T, N) log emission likelihoods log b_i(o_t); A: (N, N) row-stochastic a_ij (zeros
+    allowed); pi: (N,) initial distribution (3.8).
+    """
+    log_b, A, pi = _check(log_b, A, pi)
+    la, _ = _forward_log(log_b, A, _log(pi))
+    return np.exp(la)
+
+
+def forward_backward(log_b: Any, A: Any, pi: Any) -> tuple[np.ndarray, float]:
+    """Smoothed posteriors gamma_t(i) = P(q_t = s_i | O_T) (3.16) and log P(O_T) (3.22).
+
+    Returns (gamma (T, N), log_likelihood).
+    """
+    log_b, A, pi = _check(log_b, A, pi)
+    la, logc = _forward_log(log_b, A, _log(pi))
+    lbeta = _backward_log(log_b, A)
+    gamma = _normalise_rows(la + lbeta)
+    return gamma, float(logc.sum())
+
+
+def viterbi(log_b: Any, A: Any, pi: Any) -> tuple[np.ndarray, float]:
+    """Most probable state sequence argmax_Q P(Q | O_T) (3.24) and its log joint log P(Q*, O_T).
+
+    Returns (path (T,) of state indices, log_prob).
+    """
+    log_b, A, pi = _check(log_b, A, pi)
+    T, N = log_b.shape
+    logA = _log(A)
+    back = np.empty((T, N), dtype=np.intp)
+    delta = _log(pi) + log_b[0]
+    back[0] = -1
+    for t in range(1, T):
+        scores = delta[:, None] + logA  # (i, j)
+        arg = np.argmax(scores, axis=0)
+        back[t] = arg
+        delta = scores[arg, np.arange(N)] + log_b[t]
+    last = int(np.argmax(delta))
+    log_prob = float(delta[last])
+    if log_prob == -np.inf:
+        raise LocalizationError("observation sequence impossible under the model (Viterbi)")
+    path = np.empty(T, dtype=np.intp)
+    path[-1] = last
+    for t in range(T - 1, 0, -1):
+        path[t - 1] = back[t, path[t]]
+    return path, log_prob
+
+
+def entropy(p: np.ndarray) -> float:
+    """Shannon entropy -sum p log p (nats)."""
+    p = np.asarray(p, dtype=float)
+    nz = p[p > 0]
+    return float(-(nz * np.log(nz)).sum())
+
+
+# --------------------------------------------------------------------------------------------------
+# window length from the tau bound
+
+
+def window_from_tau(A: np.ndarray, delta: np.ndarray, epsilon: float = 0.01, T_min: int = 4,
+                    T_max: int = 64) -> tuple[int, float]:
+    """Window length T from the decay bound beta <= tau^k (3.50)-(3.52).
+
+    tau = max_i sum_j a_ij delta_j (3.50), where delta_j < 1 bounds the (normalised) emission of
+    state j; T is the smallest k with tau^k <= epsilon, clipped to [T_min, T_max].
+    Returns (T, tau).
+    """
+    A = np.asarray(A, dtype=float)
+    delta = np.clip(np.asarray(delta, dtype=float), 0.0, 1.0)
+    if A.size == 0:
+        return T_min, 0.0
+    tau = float(np.max(A @ delta))
+    if tau <= 0.0:
+        return T_min, tau
+    if tau >= 1.0:
+        return T_max, tau
+    T = math.ceil(math.log(epsilon) / math.log(tau))
+    return int(min(max(T, T_min), T_max)), tau
+
+
+# --------------------------------------------------------------------------------------------------
+# online localizer
+
+
+@dataclass
+class LocalizerConfig:
+    """Parameters of the windowed online localizer (3.39)-(3.53).
+
+    T: window length in steps; None -> from the tau bound (3.50)-(3.52) with ``epsilon``.
+    epsilon: influence bound tau^T <= epsilon used to choose T.
+    T_min, T_max: clip of the automatic T.
+    normalise: carry the normalised alpha of the previous window into the next one (3.53); when
+        False every window restarts from pi without any connection to the previous one (3.44).
+    H_lost: "ambiguous" when the filtered posterior's entropy exceeds H_lost * log N.
+    outside_quantile: "outside the map" when no state component explains the observation:
+        min_i Mahalanobis^2 > chi2.ppf(outside_quantile, d_observed).
+    new_state_mass: total probability given to states that appear in a map update (then renormalised).
+    """
+
+    T: int | None = None
+    epsilon: float = 0.01
+    T_min: int = 4
+    T_max: int = 64
+    normalise: bool = True
+    H_lost: float = 0.9
+    outside_quantile: float = 0.999
+    new_state_mass: float = 0.05
+
+    def __post_init__(self) -> None:
+        if self.T is not None and self.T < 1:
+            raise LocalizationError(f"LocalizerConfig.T must be >= 1, got {self.T}")
+        if not 0 < self.epsilon < 1:
+            raise LocalizationError("LocalizerConfig.epsilon must be in (0, 1)")
+        if not 1 <= self.T_min <= self.T_max:
+            raise LocalizationError("LocalizerConfig needs 1 <= T_min <= T_max")
+        if not 0 < self.H_lost <= 1:
+            raise LocalizationError("LocalizerConfig.H_lost must be in (0, 1]")
+
+
+@dataclass
+class LocalizationEstimate:
+    """What the localizer says after one observation."""
+
+    t: int  # steps seen so far - 1
+    state_id: int  # argmax of the filtered posterior
+    posterior: dict[int, float]  # filtered P(q_t = s_i | o_1..o_t) by state id
+    entropy: float  # of the filtered posterior (nats)
+    ambiguous: bool  # entropy > H_lost log N
+    outside: bool  # no state explains the observation
+    lost: bool = field(default=False)  # ambiguous or outside
+
+    def __post_init__(self) -> None:
+        self.lost = self.ambiguous or self.outside
+
+
+class Localizer:
+    """Windowed online forward-backward on one robot's links (3.39)-(3.53).
+
+    Observations arrive one at a time (``update``).  The stream is cut in windows of T steps; within a
+    window alpha runs forward from the window's initial distribution (3.44)/(3.53) and beta backward
+    from the latest observation (3.45)-(3.47).  With ``normalise`` the window starts from the
+    normalised alpha of the previous window propagated by A, which makes the filtered estimate equal
+    to the full forward filter; without it every window restarts from pi.
+
+    The state of the filter is kept per state id, so a map update (states added or removed) does not
+    reset it: new states get ``new_state_mass`` and removed states' mass is renormalised away.
+    """
+
+    def __init__(self, topo_map: Any, robot: str, kind: str | None = None,
+                 config: LocalizerConfig | None = None, pi: dict[int, float] | None = None):
+        self.map = topo_map
+        self.robot = robot
+        self.kind = kind
+        self.config = config if config is not None else LocalizerConfig()
+        self._pi_user = dict(pi) if pi is not None else None
+        self.t = -1
+        self._ids: list[int] = []
+        self._map_version = -1
+        self._X: list[np.ndarray] = []  # raw observations of the current window
+        self._start: dict[int, float] | None = None  # log initial distribution of the window, by id
+        self._la: np.ndarray | None = None  # (k, N) normalised log alpha of the current window
+        self._last_alpha: dict[int, float] = {}  # filtered posterior at the latest step, by id
+        self._window_start_t = 0
+        self.T = 1
+        self.tau = float("nan")
+        self._sync_map(force=True)
+
+    # ---- map synchronisation ------------------------------------------------------------------------
+
+    def _uniform(self) -> dict[int, float]:
+        n = len(self._ids)
+        return {i: -math.log(n) for i in self._ids} if n else {}
+
+    def _remap(self, logp: dict[int, float]) -> dict[int, float]:
+        """Carry a log distribution keyed by id onto the current ids (3.53 across map updates)."""
+        ids = self._ids
+        old = {i: v for i, v in logp.items() if i in set(ids)}
+        new = [i for i in ids if i not in logp]
+        if not old or all(v == -np.inf for v in old.values()):
+            return self._uniform()
+        vals = np.array(list(old.values()))
+        z = logsumexp(vals)
+        out = {i: v - z for i, v in old.items()}
+        if new:
+            m = self.config.new_state_mass
+            for i in out:
+                out[i] += math.log1p(-m)
+            for i in new:
+                out[i] = math.log(m / len(new))
+        return {i: out[i] for i in ids}
+
+    def _sync_map(self, force: bool = False) -> None:
+        if not force and self.map.version == self._map_version:
+            return
+        self._ids = list(self.map.state_ids)
+        self._map_version = self.map.version
+        links = self.map.get_links(self.robot, self.kind)
+        self._A = links.A
+        self._logA = _log(self._A)
+        if self.config.T is not None:
+            self.T = self.config.T
+        else:
+            self.T, self.tau = window_from_tau(self._A, self.map.recognisability(), self.config.epsilon,
+                                               self.config.T_min, self.config.T_max)
+        if self._start is None:
+            self._pi0 = self._uniform()  # unknown start (2.3)
+            if self._pi_user is not None:
+                p = np.array([max(float(self._pi_user.get(i, 0.0)), 0.0) for i in self._ids])
+                if p.sum() > 0:
+                    self._pi0 = dict(zip(self._ids, _log(p / p.sum()), strict=True))
+            self._start = dict(self._pi0)
+        else:
+            self._start = self._remap(self._start)
+            self._pi0 = self._remap(self._pi0)
+            if self._last_alpha:
+                self._last_alpha = self._remap(self._last_alpha)
+        self._recompute_window()
+
+    def on_map_update(self, topo_map: Any | None = None) -> None:
+        """Adopt a new map object (or re-read the current one) keeping the estimate by state id."""
+        if topo_map is not None:
+            self.map = topo_map
+        self._sync_map(force=True)
+
+    # ---- the window ---------------------------------------------------------------------------------
+
+    def _window_log_b(self) -> np.ndarray:
+        if not self._X:
+            return np.zeros((0, len(self._ids)))
+        return self.map.log_emission(np.stack(self._X))
+
+    def _start_vector(self) -> np.ndarray:
+        return np.array([self._start.get(i, -np.inf) for i in self._ids])
+
+    def _recompute_window(self) -> None:
+        """Forward pass over the stored window with the current map (after a map update)."""
+        if not self._X or not self._ids:
+            self._la = None
+            return
+        lb = self._window_log_b()
+        self._lb = lb
+        la = np.empty_like(lb)
+        cur = self._start_vector() + lb[0]
+        for k in range(lb.shape[0]):
+            if k > 0:
+                cur = _predict(la[k - 1], self._A, self._logA) + lb[k]
+            z = logsumexp(cur)
+            if z == -np.inf:
+                cur = np.full(len(self._ids), -math.log(len(self._ids))) + lb[k]
+                z = logsumexp(cur)
+            la[k] = cur - z
+        self._la = la
+
+    def update(self, x: Any) -> LocalizationEstimate:
+        """Take one observation (D,) over the map's features (NaN = missing) and filter."""
+        self._sync_map()
+        x = np.asarray(x, dtype=float).reshape(-1)
+        if not self._ids:
+            raise LocalizationError("cannot localize on an empty map")
+        self.t += 1
+        new_window = self._la is None or self._la.shape[0] >= self.T
+        if new_window and self._la is not None:
+            # close the window: carry (3.53) or restart (3.44)
+            if self.config.normalise:
+                self._start = dict(zip(self._ids, _predict(self._la[-1], self._A, self._logA), strict=True))
+            else:
+                self._start = dict(self._pi0)
+            self._X = []
+            self._la = None
+            self._window_start_t = self.t
+        lb_row, maha2, d_obs = self._emission_and_distance(x)
+        if self._la is None:
+            cur = self._start_vector() + lb_row
+            self._lb = lb_row[None, :]
+        else:
+            cur = _predict(self._la[-1], self._A, self._logA) + lb_row
+            self._lb = np.vstack([self._lb, lb_row[None, :]])
+        z = logsumexp(cur)
+        if z == -np.inf:  # impossible under the links: restart from uniform at this step
+            log.debug("%s: observation impossible under the links at t=%d, restarting", self.robot, self.t)
+            cur = np.full(len(self._ids), -math.log(len(self._ids))) + lb_row
+            z = logsumexp(cur)
+        row = cur - z
+        self._la = row[None, :] if self._la is None else np.vstack([self._la, row[None, :]])
+        self._X.append(x)
+        post = np.exp(row)
+        self._last_alpha = dict(zip(self._ids, row, strict=True))
+        H = entropy(post)
+        n = len(self._ids)
+        ambiguous = n > 1 and H > self.config.H_lost * math.log(n)
+        outside = bool(d_obs > 0 and maha2 > chi2.ppf(self.config.outside_quantile, d_obs))
+        return LocalizationEstimate(t=self.t, state_id=self._ids[int(np.argmax(post))],
+                                    posterior=dict(zip(self._ids, post.tolist(), strict=True)),
+                                    entropy=H, ambiguous=bool(ambiguous), outside=outside)
+
+    def _emission_and_distance(self, x: np.ndarray) -> tuple[np.ndarray, float, int]:
+        if hasattr(self.map, "log_emission_and_distance"):
+            lb, m2, d = self.map.log_emission_and_distance(x[None, :])
+            return lb[0], float(m2[0]), int(d[0])
+        return self.map.log_emission(x[None, :])[0], 0.0, 0
+
+    # ---- estimates ----------------------------------------------------------------------------------
+
+    @property
+    def state_ids(self) -> list[int]:
+        return list(self._ids)
+
+    @property
+    def window_start(self) -> int:
+        """Time index of the first observation of the current window."""
+        return self._window_start_t
+
+    def filtered(self) -> np.ndarray:
+        """Filtered posterior at the latest step, (N,) in state_ids order (argmax alpha)."""
+        self._sync_map()
+        if self._la is None:
+            return np.exp(self._start_vector())
+        return np.exp(self._la[-1])
+
+    def window_posteriors(self) -> np.ndarray:
+        """Smoothed posteriors (k, N) for the k steps of the current window, alpha*beta (3.41)."""
+        self._sync_map()
+        if self._la is None:
+            return np.zeros((0, len(self._ids)))
+        lbeta = _backward_log(self._lb, self._A)
+        return _normalise_rows(self._la + lbeta)
+
+    def smoothed(self, lag: int) -> tuple[int, np.ndarray]:
+        """Fixed-lag estimate: (time index t-lag', posterior) with lag' = min(lag, steps in window - 1)."""
+        if lag < 0:
+            raise LocalizationError("lag must be >= 0")
+        g = self.window_posteriors()
+        if g.shape[0] == 0:
+            raise LocalizationError("no observation yet")
+        k = min(lag, g.shape[0] - 1)
+        return self.t - k, g[-1 - k]
+
+    def viterbi(self) -> tuple[list[int], float]:
+        """Most probable state-id sequence over the current window (3.24) and its log joint."""
+        self._sync_map()
+        if self._la is None:
+            return [], float("-inf")
+        start = np.exp(self._start_vector())
+        start = start / start.sum()
+        path, lp = viterbi(self._lb, self._A, start)
+        return [self._ids[k] for k in path], lp
+
+
+def log_emission_rows(topo_map: Any, X: Sequence[Any]) -> np.ndarray:
+    """Convenience: ``topo_map.log_emission`` of a list of observation vectors."""
+    return topo_map.log_emission(np.stack([np.asarray(x, dtype=float) for x in X]))
