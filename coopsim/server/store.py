@@ -1,0 +1,364 @@
+"""Durable store of the mapping server: robots, observations, victim sightings and map versions.
+
+One SQLite file in WAL mode (``PRAGMA journal_mode=WAL``) with ``synchronous=FULL`` by default: a
+transaction that returned from :meth:`Store.add_observations` survives a crash of the process (and
+with FULL, of the machine). The server acks observations only after that call returns, so an acked
+observation is never lost. ``path=":memory:"`` gives a private in-memory store (in-process runs).
+
+Observations are stored in the server's global feature space: one float64 row per observation with NaN
+in the dimensions the robot did not observe.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import sqlite3
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from coopsim.errors import CoopsimError
+
+log = logging.getLogger(__name__)
+
+STORE_SCHEMA_VERSION = 1
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS robots (
+    robot_id TEXT PRIMARY KEY, kind TEXT NOT NULL, feature_names TEXT NOT NULL, schema_id TEXT NOT NULL
+);
+CREATE TABLE IF NOT EXISTS observations (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    robot_id TEXT NOT NULL, seq INTEGER NOT NULL, time REAL NOT NULL, heading REAL,
+    features BLOB NOT NULL,
+    UNIQUE (robot_id, seq)
+);
+CREATE TABLE IF NOT EXISTS sightings (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    robot_id TEXT NOT NULL, time REAL NOT NULL, x REAL NOT NULL, y REAL NOT NULL, confidence REAL NOT NULL,
+    UNIQUE (robot_id, time, x, y)
+);
+CREATE TABLE IF NOT EXISTS maps (version INTEGER PRIMARY KEY, time REAL NOT NULL, payload BLOB NOT NULL);
+"""
+
+
+class StoreError(CoopsimError):
+    """The server's database cannot be opened, is foreign or does not match the server's settings."""
+
+
+@dataclass(frozen=True)
+class RobotRecord:
+    robot_id: str
+    kind: str
+    feature_names: tuple[str, ...]
+    schema_id: str
+
+
+@dataclass
+class ObservationRows:
+    """Observations as arrays (in id = arrival order unless sorted by the caller)."""
+
+    ids: np.ndarray  # (n,) int64 store row ids (arrival order)
+    robot_ids: list[str]
+    seqs: np.ndarray  # (n,) int64
+    times: np.ndarray  # (n,) float64
+    headings: np.ndarray  # (n,) float64, NaN unknown
+    X: np.ndarray  # (n, D) float64, NaN missing
+
+    def __len__(self) -> int:
+        return int(self.seqs.shape[0])
+
+
+class Store:
+    """SQLite store. Not thread-safe: use it from the thread that created it (the server's)."""
+
+    def __init__(self, path: str | Path, feature_names: Sequence[str], synchronous: str = "FULL") -> None:
+        self.path = str(path)
+        self.feature_names = tuple(feature_names)
+        self.n_features = len(self.feature_names)
+        if synchronous.upper() not in ("NORMAL", "FULL", "EXTRA"):
+            raise StoreError(f"synchronous must be NORMAL, FULL or EXTRA, got {synchronous!r}")
+        if self.path != ":memory:":
+            parent = Path(self.path).resolve().parent
+            if not parent.is_dir():
+                raise StoreError(f"database {self.path}: folder {parent} does not exist")
+        try:
+            self.db = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False)
+            self.db.execute("PRAGMA busy_timeout=5000")
+            mode = self.db.execute("PRAGMA journal_mode=WAL").fetchone()[0]
+            self.db.execute(f"PRAGMA synchronous={synchronous.upper()}")
+            self.db.executescript(_SCHEMA)
+        except sqlite3.DatabaseError as exc:
+            raise StoreError(f"database {self.path}: cannot open ({exc})") from None
+        if self.path != ":memory:" and mode.lower() != "wal":
+            raise StoreError(f"database {self.path}: could not switch to WAL mode (got {mode})")
+        self._check_meta()
+
+    # ---- meta --------------------------------------------------------------------------------------
+
+    def _check_meta(self) -> None:
+        meta = dict(self.db.execute("SELECT key, value FROM meta").fetchall())
+        if not meta:
+            with self._tx():
+                self.db.executemany(
+                    "INSERT INTO meta (key, value) VALUES (?, ?)",
+                    [
+                        ("format", "coopsim.server.store"),
+                        ("schema_version", str(STORE_SCHEMA_VERSION)),
+                        ("feature_names", json.dumps(list(self.feature_names))),
+                    ],
+                )
+            return
+        if meta.get("format") != "coopsim.server.store":
+            raise StoreError(
+                f"database {self.path}: not a coopsim server store (format {meta.get('format')!r})"
+            )
+        if meta.get("schema_version") != str(STORE_SCHEMA_VERSION):
+            raise StoreError(
+                f"database {self.path}: store schema version {meta.get('schema_version')} "
+                f"(this coopsim uses {STORE_SCHEMA_VERSION})"
+            )
+        stored = tuple(json.loads(meta.get("feature_names", "[]")))
+        if stored != self.feature_names:
+            raise StoreError(
+                f"database {self.path}: holds observations over {len(stored)} feature dims "
+                f"{list(stored)[:5]}..., the server was started with {len(self.feature_names)} "
+                f"{list(self.feature_names)[:5]}...; use another --db or the same features"
+            )
+
+    class _Tx:
+        def __init__(self, db: sqlite3.Connection) -> None:
+            self.db = db
+
+        def __enter__(self) -> sqlite3.Connection:
+            self.db.execute("BEGIN IMMEDIATE")
+            return self.db
+
+        def __exit__(self, et: object, ev: object, tb: object) -> None:
+            self.db.execute("COMMIT" if et is None else "ROLLBACK")
+
+    def _tx(self) -> Store._Tx:
+        return Store._Tx(self.db)
+
+    # ---- robots ------------------------------------------------------------------------------------
+
+    def put_robot(self, rec: RobotRecord) -> None:
+        with self._tx():
+            self.db.execute(
+                "INSERT INTO robots (robot_id, kind, feature_names, schema_id) VALUES (?, ?, ?, ?) "
+                "ON CONFLICT(robot_id) DO UPDATE SET kind=excluded.kind, "
+                "feature_names=excluded.feature_names, schema_id=excluded.schema_id",
+                (rec.robot_id, rec.kind, json.dumps(list(rec.feature_names)), rec.schema_id),
+            )
+
+    def robots(self) -> dict[str, RobotRecord]:
+        rows = self.db.execute(
+            "SELECT robot_id, kind, feature_names, schema_id FROM robots ORDER BY robot_id"
+        )
+        return {r[0]: RobotRecord(r[0], r[1], tuple(json.loads(r[2])), r[3]) for r in rows}
+
+    # ---- observations ------------------------------------------------------------------------------
+
+    def known_seqs(self, robot_id: str, seqs: Sequence[int]) -> set[int]:
+        """Which of ``seqs`` are already stored for this robot."""
+        out: set[int] = set()
+        seqs = [int(s) for s in seqs]
+        for k in range(0, len(seqs), 500):
+            part = seqs[k : k + 500]
+            q = f"SELECT seq FROM observations WHERE robot_id=? AND seq IN ({','.join('?' * len(part))})"
+            out.update(r[0] for r in self.db.execute(q, (robot_id, *part)))
+        return out
+
+    def neighbour_times(self, robot_id: str, seq: int) -> tuple[float | None, float | None]:
+        """Times of the stored observations just before and just after ``seq`` (None if none)."""
+        before = self.db.execute(
+            "SELECT time FROM observations WHERE robot_id=? AND seq<? ORDER BY seq DESC LIMIT 1",
+            (robot_id, seq),
+        ).fetchone()
+        after = self.db.execute(
+            "SELECT time FROM observations WHERE robot_id=? AND seq>? ORDER BY seq ASC LIMIT 1",
+            (robot_id, seq),
+        ).fetchone()
+        return (before[0] if before else None, after[0] if after else None)
+
+    def last_seq(self, robot_id: str) -> int:
+        r = self.db.execute("SELECT MAX(seq) FROM observations WHERE robot_id=?", (robot_id,)).fetchone()
+        return -1 if r is None or r[0] is None else int(r[0])
+
+    def add_observations(
+        self,
+        robot_id: str,
+        seqs: np.ndarray,
+        times: np.ndarray,
+        headings: np.ndarray,
+        X: np.ndarray,
+        sightings: Sequence[tuple[float, float, float, float]] = (),
+    ) -> np.ndarray:
+        """Insert observations (global-space rows) and sightings (time, x, y, confidence) in one
+        committed transaction; returns the new store ids. Existing (robot, seq) are skipped."""
+        if X.ndim != 2 or X.shape[1] != self.n_features or X.shape[0] != len(seqs):
+            raise ValueError(f"X must be ({len(seqs)}, {self.n_features}), got {X.shape}")
+        rows = [
+            (
+                robot_id,
+                int(s),
+                float(t),
+                None if np.isnan(h) else float(h),
+                np.ascontiguousarray(x, dtype="<f8").tobytes(),
+            )
+            for s, t, h, x in zip(seqs, times, headings, X, strict=True)
+        ]
+        with self._tx():
+            before = self.db.execute("SELECT COALESCE(MAX(id), 0) FROM observations").fetchone()[0]
+            self.db.executemany(
+                "INSERT OR IGNORE INTO observations (robot_id, seq, time, heading, features) "
+                "VALUES (?, ?, ?, ?, ?)",
+                rows,
+            )
+            self.db.executemany(
+                "INSERT OR IGNORE INTO sightings (robot_id, time, x, y, confidence) VALUES (?, ?, ?, ?, ?)",
+                [(robot_id, *s) for s in sightings],
+            )
+            cur = self.db.execute("SELECT id FROM observations WHERE id>? ORDER BY id", (before,))
+            ids = [r[0] for r in cur]
+        return np.asarray(ids, dtype=np.int64)
+
+    def count_observations(self, robot_id: str | None = None) -> int:
+        if robot_id is None:
+            return int(self.db.execute("SELECT COUNT(*) FROM observations").fetchone()[0])
+        cur = self.db.execute("SELECT COUNT(*) FROM observations WHERE robot_id=?", (robot_id,))
+        return int(cur.fetchone()[0])
+
+    def seqs_of(self, robot_id: str) -> list[int]:
+        cur = self.db.execute("SELECT seq FROM observations WHERE robot_id=? ORDER BY seq", (robot_id,))
+        return [r[0] for r in cur]
+
+    def _rows(self, cursor: sqlite3.Cursor) -> ObservationRows:
+        ids, robots, seqs, times, heads, feats = [], [], [], [], [], []
+        for i, r, s, t, h, f in cursor:
+            ids.append(i)
+            robots.append(r)
+            seqs.append(s)
+            times.append(t)
+            heads.append(np.nan if h is None else h)
+            feats.append(f)
+        X = (
+            np.frombuffer(b"".join(feats), dtype="<f8").reshape(len(feats), self.n_features).copy()
+            if feats
+            else np.zeros((0, self.n_features))
+        )
+        return ObservationRows(
+            ids=np.asarray(ids, dtype=np.int64),
+            robot_ids=robots,
+            seqs=np.asarray(seqs, dtype=np.int64),
+            times=np.asarray(times, dtype=np.float64),
+            headings=np.asarray(heads, dtype=np.float64),
+            X=X,
+        )
+
+    def recent_observations(self, limit: int) -> ObservationRows:
+        """The ``limit`` most recently stored observations, in arrival order."""
+        cur = self.db.execute(
+            "SELECT id, robot_id, seq, time, heading, features FROM "
+            "(SELECT * FROM observations ORDER BY id DESC LIMIT ?) ORDER BY id",
+            (int(limit),),
+        )
+        return self._rows(cur)
+
+    def observations_by_ids(self, ids: Sequence[int]) -> ObservationRows:
+        ids = [int(i) for i in ids]
+        parts = []
+        for k in range(0, len(ids), 500):
+            part = ids[k : k + 500]
+            cur = self.db.execute(
+                "SELECT id, robot_id, seq, time, heading, features FROM observations "
+                f"WHERE id IN ({','.join('?' * len(part))}) ORDER BY id",
+                part,
+            )
+            parts.append(self._rows(cur))
+        if not parts:
+            return self._rows(iter(()))  # type: ignore[arg-type]
+        return ObservationRows(
+            ids=np.concatenate([p.ids for p in parts]),
+            robot_ids=[r for p in parts for r in p.robot_ids],
+            seqs=np.concatenate([p.seqs for p in parts]),
+            times=np.concatenate([p.times for p in parts]),
+            headings=np.concatenate([p.headings for p in parts]),
+            X=np.concatenate([p.X for p in parts]),
+        )
+
+    def iter_observations(self, chunk: int = 10_000) -> Iterator[ObservationRows]:
+        """All observations in arrival order, in chunks."""
+        last = 0
+        while True:
+            cur = self.db.execute(
+                "SELECT id, robot_id, seq, time, heading, features FROM observations "
+                "WHERE id>? ORDER BY id LIMIT ?",
+                (last, chunk),
+            )
+            rows = self._rows(cur)
+            if len(rows) == 0:
+                return
+            last = int(rows.ids[-1])
+            yield rows
+
+    def nearest_observation(self, robot_id: str, time: float) -> tuple[int, float] | None:
+        """(store id, time) of this robot's observation closest in time to ``time`` (ties: earlier)."""
+        before = self.db.execute(
+            "SELECT id, time FROM observations WHERE robot_id=? AND time<=? "
+            "ORDER BY time DESC, seq DESC LIMIT 1",
+            (robot_id, time),
+        ).fetchone()
+        after = self.db.execute(
+            "SELECT id, time FROM observations WHERE robot_id=? AND time>? "
+            "ORDER BY time ASC, seq ASC LIMIT 1",
+            (robot_id, time),
+        ).fetchone()
+        cands = [c for c in (before, after) if c is not None]
+        if not cands:
+            return None
+        best = min(cands, key=lambda c: abs(c[1] - time))
+        return int(best[0]), float(best[1])
+
+    # ---- sightings ---------------------------------------------------------------------------------
+
+    def sightings(self) -> list[tuple[str, float, float, float, float]]:
+        """All victim sightings (robot_id, time, x, y, confidence) in arrival order."""
+        return [
+            tuple(r)  # type: ignore[misc]
+            for r in self.db.execute("SELECT robot_id, time, x, y, confidence FROM sightings ORDER BY id")
+        ]
+
+    # ---- maps --------------------------------------------------------------------------------------
+
+    def add_map(self, version: int, time: float, payload: bytes) -> None:
+        with self._tx():
+            self.db.execute(
+                "INSERT INTO maps (version, time, payload) VALUES (?, ?, ?)", (version, time, payload)
+            )
+
+    def latest_map(self) -> tuple[int, bytes] | None:
+        r = self.db.execute("SELECT version, payload FROM maps ORDER BY version DESC LIMIT 1").fetchone()
+        return None if r is None else (int(r[0]), bytes(r[1]))
+
+    def prune_maps(self, keep: int) -> None:
+        """Delete all but the ``keep`` newest map versions."""
+        with self._tx():
+            self.db.execute(
+                "DELETE FROM maps WHERE version NOT IN "
+                "(SELECT version FROM maps ORDER BY version DESC LIMIT ?)",
+                (int(keep),),
+            )
+
+    def map_versions(self) -> list[int]:
+        return [r[0] for r in self.db.execute("SELECT version FROM maps ORDER BY version")]
+
+    def close(self) -> None:
+        try:
+            self.db.close()
+        except sqlite3.Error:  # pragma: no cover
+            pass
