@@ -1,0 +1,128 @@
+"""Robot descriptions vs the spec table, the drive mapping (B.1)-(B.2), and action validation."""
+
+from __future__ import annotations
+
+import math
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pybullet as p
+import pytest
+
+from coopsim.resources import robot_urdf
+from coopsim.scenario import load
+from coopsim.world import ACTION_SPECS, ATRV_JR, BLIMP, World
+from coopsim.world.specs import RHO_AIR, atrv_sonar_ring
+
+
+def _urdf(name: str) -> ET.Element:
+    return ET.parse(robot_urdf(name)).getroot()
+
+
+def test_atrv_urdf_matches_spec() -> None:
+    root = _urdf("atrv_jr")
+    joints = {j.get("name"): j for j in root.findall("joint")}
+    ys, xs = [], []
+    for jn in ATRV_JR.joint_names:
+        j = joints[jn]
+        assert j.get("type") == "continuous"
+        x, y, z = (float(v) for v in j.find("origin").get("xyz").split())
+        assert z == 0.0
+        xs.append(x)
+        ys.append(y)
+        assert [float(v) for v in j.find("axis").get("xyz").split()] == [0, 1, 0]
+        link = next(lk for lk in root.findall("link") if lk.get("name") == j.find("child").get("link"))
+        assert float(link.find("collision/geometry/sphere").get("radius")) == pytest.approx(
+            ATRV_JR.wheel_radius
+        )
+    assert max(ys) - min(ys) == pytest.approx(ATRV_JR.axle_track)
+    assert max(xs) - min(xs) == pytest.approx(ATRV_JR.wheel_base)
+    total = sum(float(lk.find("inertial/mass").get("value")) for lk in root.findall("link"))
+    assert total == pytest.approx(55.0)
+    names = {lk.get("name") for lk in root.findall("link")}
+    assert set(ATRV_JR.mounts) <= names
+    # no meshes: primitives only (DESIGN.md §10)
+    assert not root.findall(".//mesh")
+
+
+def test_blimp_urdf_matches_spec_and_is_near_neutral() -> None:
+    root = _urdf("blimp")
+    total = sum(float(lk.find("inertial/mass").get("value")) for lk in root.findall("link"))
+    assert total == pytest.approx(BLIMP.mass, rel=1e-3)
+    names = {lk.get("name") for lk in root.findall("link")}
+    assert set(BLIMP.mounts) | set(BLIMP.thrusters) <= names
+    # buoyancy = rho V g and within 1 % of the weight (slightly heavy)
+    assert BLIMP.buoyancy == pytest.approx(RHO_AIR * BLIMP.volume * 9.81)
+    ratio = BLIMP.buoyancy / (BLIMP.mass * 9.81)
+    assert 0.99 < ratio < 1.0
+    assert 1.0 <= BLIMP.terminal_speed() <= 3.0
+    assert not root.findall(".//mesh")
+
+
+def test_wheel_speed_mapping_rep103() -> None:
+    # pure rotation counter-clockwise: right wheel forward, left backward
+    wr, wl = ATRV_JR.wheel_speeds(0.0, 1.0)
+    assert wr > 0 > wl
+    assert wr == pytest.approx(ATRV_JR.axle_track / 2 / ATRV_JR.wheel_radius)
+    for v, w in [(1.0, 0.0), (0.3, -1.2), (-0.5, 2.0)]:
+        assert ATRV_JR.body_velocity(*ATRV_JR.wheel_speeds(v, w)) == pytest.approx((v, w))
+
+
+def test_sonar_ring_layout() -> None:
+    ring = atrv_sonar_ring()
+    assert [s.name for s in ring] == [f"sonar_{i}" for i in range(17)]
+    yaws = np.degrees([s.yaw for s in ring])
+    assert np.sum(np.abs(yaws) <= 30) == 5  # forward
+    assert np.sum(np.isclose(np.abs(yaws), 90)) == 10  # side
+    assert np.sum(np.isclose(np.abs(yaws), 180)) == 2  # rear
+
+
+@pytest.fixture(scope="module")
+def quake() -> World:
+    w = World(load("earthquake"), seed=3)
+    yield w
+    w.close()
+
+
+def test_agents_links_and_mount_directions(quake: World) -> None:
+    assert list(quake.robots) == ["atrvjr_0", "blimp_0"]
+    atrv, blimp = quake.robots["atrvjr_0"], quake.robots["blimp_0"]
+    assert atrv.kind == "atrv_jr" and blimp.kind == "blimp"
+    assert atrv.mass == pytest.approx(55.0)
+    for m in ATRV_JR.mounts:
+        assert atrv.link(m) >= 0
+    for m in BLIMP.mounts:
+        assert blimp.link(m) >= 0
+    with pytest.raises(KeyError, match="no mount"):
+        atrv.link("down_camera")
+    # the down camera looks down (its x axis), the ATRV-Jr camera forward, sonar_5 to the left
+    cid = quake.client
+
+    def axis(robot, mount: str) -> np.ndarray:
+        st = p.getLinkState(
+            robot.body_id, robot.link(mount), computeForwardKinematics=True, physicsClientId=cid
+        )
+        return np.array(p.getMatrixFromQuaternion(st[5])).reshape(3, 3)[:, 0]
+
+    assert axis(blimp, "down_camera") @ np.array([0, 0, -1.0]) > 0.99
+    yaw0 = quake.ground_truth("atrvjr_0")["rpy"][2]
+    assert axis(atrv, "camera") @ np.array([math.cos(yaw0), math.sin(yaw0), 0]) > 0.99
+    assert axis(atrv, "sonar_5") @ np.array([-math.sin(yaw0), math.cos(yaw0), 0]) > 0.99
+
+
+def test_actions_validated_before_pybullet(quake: World) -> None:
+    t0 = quake.time
+    with pytest.raises(ValueError, match="NaN"):
+        quake.step({"atrvjr_0": np.array([np.nan, 0.0])})
+    with pytest.raises(ValueError, match="shape"):
+        quake.step({"blimp_0": np.zeros(2)})
+    with pytest.raises(ValueError, match="unknown agents"):
+        quake.step({"atrv_jr_0": np.zeros(2)})
+    with pytest.raises(ValueError, match="inf"):
+        quake.robots["blimp_0"].apply_action(np.array([0.0, np.inf, 0.0]))
+    assert quake.time == t0  # nothing stepped
+    quake.step({"atrvjr_0": np.array([5.0, -7.0]), "blimp_0": np.array([2.0, 0.0, -3.0])})
+    assert quake.robots["atrvjr_0"].command.tolist() == [1.0, -1.0]
+    assert quake.robots["blimp_0"].command.tolist() == [1.0, 0.0, -1.0]
+    assert quake.time == pytest.approx(t0 + quake.dt_control)
+    assert ACTION_SPECS["atrv_jr"].shape == (2,) and ACTION_SPECS["blimp"].shape == (3,)
