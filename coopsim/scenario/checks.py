@@ -69,8 +69,6 @@ def polygon_problem(poly: Sequence[Point]) -> str | None:
     for i in range(n):
         if math.dist(poly[i], poly[(i + 1) % n]) < 1e-6:
             return f"points {i} and {(i + 1) % n} coincide (repeat the first point is not needed)"
-    if abs(polygon_area(poly)) < 1e-6:
-        return "degenerate polygon (zero area: points are collinear)"
     for i in range(n):
         a, b = poly[i], poly[(i + 1) % n]
         for j in range(i + 1, n):
@@ -79,6 +77,8 @@ def polygon_problem(poly: Sequence[Point]) -> str | None:
             c, d = poly[j], poly[(j + 1) % n]
             if segments_intersect(a, b, c, d):
                 return f"self-intersecting polygon (edge {i}-{(i + 1) % n} crosses edge {j}-{(j + 1) % n})"
+    if abs(polygon_area(poly)) < 1e-6:
+        return "degenerate polygon (zero area: points are collinear)"
     return None
 
 
@@ -157,6 +157,9 @@ def check_scenario(sc: Scenario) -> list[str]:  # noqa: C901  (a flat list of ch
     size = sc.site.size
     site_txt = f"the site [0, {size[0]:g}] x [0, {size[1]:g}] m"
 
+    if not sc.robots:
+        problems.append("robots: at least 1 robot is required ([[robots]])")
+
     # duplicate names
     for field in ("terrain", "buildings", "walls", "debris", "movers", "victims", "places", "robots"):
         problems += _duplicates(
@@ -218,7 +221,7 @@ def check_scenario(sc: Scenario) -> list[str]:  # noqa: C901  (a flat list of ch
         if not (rad <= p[0] <= size[0] - rad and rad <= p[1] <= size[1] - rad):
             problems.append(
                 f"robots[{i}].start: ({p[0]:g}, {p[1]:g}) is outside {site_txt} "
-                f"(a {r.kind} needs {rad:g} m clearance from the edge)"
+                f"(a robot of kind {r.kind} needs {rad:g} m clearance from the edge)"
             )
             continue
         z = r.start.z

@@ -486,7 +486,8 @@ class Scenario(_Model):
     """victims to find ([[victims]])"""
     places: tuple[Place, ...] = ()
     """ground-truth places, for evaluation only ([[places]])"""
-    robots: Annotated[tuple[Robot, ...], Field(min_length=1, max_length=64)]
+    # min 1 is checked in checks.py (a length error here would repeat every bad robot's error)
+    robots: Annotated[tuple[Robot, ...], Field(max_length=64, json_schema_extra={"minItems": 1})]
     """the team ([[robots]]), 1..64 robots; required"""
     comms: Comms | None = None
     """communication model ([comms]); absent = perfect communication"""
