@@ -3,6 +3,14 @@
 Pure numpy/scipy: nothing here imports pybullet.
 """
 
+from coopsim.topo.links import (
+    LinkLearnerConfig,
+    LinkLearningError,
+    aggregate_links,
+    circular_mean,
+    expected_transitions,
+    learn_links,
+)
 from coopsim.topo.localization import (
     LocalizationError,
     LocalizationEstimate,
@@ -22,8 +30,32 @@ from coopsim.topo.map import (
     TopologicalMap,
     initial_transition_matrix,
 )
+from coopsim.topo.navigation import (
+    NavigationCommand,
+    NavigationError,
+    Navigator,
+    NavigatorConfig,
+    best_sequence,
+    best_sequence_bruteforce,
+    best_sequence_log,
+    best_sequence_variable,
+)
 
 __all__ = [
+    "LinkLearnerConfig",
+    "LinkLearningError",
+    "aggregate_links",
+    "circular_mean",
+    "expected_transitions",
+    "learn_links",
+    "NavigationCommand",
+    "NavigationError",
+    "Navigator",
+    "NavigatorConfig",
+    "best_sequence",
+    "best_sequence_bruteforce",
+    "best_sequence_log",
+    "best_sequence_variable",
     "LocalizationError",
     "LocalizationEstimate",
     "Localizer",
