@@ -21,6 +21,8 @@ from coopsim.scenario import (
     json_schema,
     load,
     loads,
+    override,
+    parse_assignment,
     to_dict,
     to_toml,
 )
@@ -271,6 +273,48 @@ def test_low_rubble_does_not_block_a_ground_start():
     assert loads(text).debris[0].blocks_ground is False
     with pytest.raises(ScenarioError, match="inside debris"):
         loads(text.replace("blocks_ground = false", "blocks_ground = true"))
+
+
+def test_robot_may_not_start_inside_a_covered_victims_cover():
+    victim = '[[victims]]\nname = "v"\nposition = [6.2, 5.5]\ncovered = COVERED\n'
+    assert not loads(MINIMAL + victim.replace("COVERED", "false")).victims[0].covered
+    with pytest.raises(ScenarioError, match=r"robots\[0\].start.*inside the cover of victims\[0\] 'v'"):
+        loads(MINIMAL + victim.replace("COVERED", "true"))
+
+
+# ------------------------------------------------------------------------------------------- overrides
+
+
+def test_override_changes_fields_and_revalidates():
+    sc = load("earthquake")
+    s2 = override(sc, {"mission.time_limit_s": 60, "robots[0].sensors.laser.beams": 361, "comms.loss": 0.2})
+    assert s2.mission.time_limit_s == 60.0 and s2.robots[0].sensors.laser.beams == 361
+    assert s2.comms.loss == 0.2 and s2.source == sc.source
+    assert sc.mission.time_limit_s == 600.0  # the original is untouched
+    assert override(sc, {}) == sc
+    # a table that was absent is created
+    s3 = override(loads(MINIMAL), {"comms.base_station": [1, 1, 2]})
+    assert s3.comms.base_station == (1.0, 1.0, 2.0)
+    for bad, field in (
+        ({"robots[0].sensors.laser.beams": 180}, "robots[0].sensors.laser.beams"),
+        ({"mission.time_limit": 5}, "mission.time_limit"),
+        ({"robots[7].start.x": 1.0}, "robots[7]"),
+        ({"robots[0].start.x": 500.0}, "robots[0].start"),
+        ({"name.first": "x"}, "name.first"),
+    ):
+        with pytest.raises(ScenarioError) as info:
+            override(sc, bad)
+        assert field in {p for p, _ in info.value.problems}, info.value.problems
+        assert "(with overrides)" in str(info.value)
+
+
+def test_parse_assignment_reads_toml_literals():
+    assert parse_assignment("mission.time_limit_s=60") == ("mission.time_limit_s", 60)
+    assert parse_assignment("comms.line_of_sight = false") == ("comms.line_of_sight", False)
+    assert parse_assignment("site.size=[10, 20.5]") == ("site.size", [10, 20.5])
+    assert parse_assignment("name=plain words") == ("name", "plain words")
+    with pytest.raises(ScenarioError):
+        parse_assignment("no equals sign")
 
 
 # ------------------------------------------------------------------------------------------------ docs

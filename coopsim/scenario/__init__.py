@@ -48,6 +48,7 @@ from coopsim.scenario.model import (
     Wall,
     Wind,
 )
+from coopsim.scenario.overrides import override, parse_assignment, parse_path
 
 __all__ = [
     "KIND_RADIUS",
@@ -87,6 +88,9 @@ __all__ = [
     "json_schema_text",
     "load",
     "loads",
+    "override",
+    "parse_assignment",
+    "parse_path",
     "to_dict",
     "to_toml",
 ]

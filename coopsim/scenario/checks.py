@@ -17,6 +17,11 @@ Point = tuple[float, float]
 
 _EPS = 1e-9
 
+#: footprint [x, y] (m, axis-aligned, centred on the victim) and height (m) reserved for the cover of a
+#: covered victim (the world builds a ring of rubble walls about 2.8 x 2.0 m, 1.2 m high)
+COVER_SIZE = (3.0, 2.2)
+COVER_HEIGHT = 1.2
+
 
 # -------------------------------------------------------------------------------------------- geometry
 
@@ -246,6 +251,11 @@ def check_scenario(sc: Scenario) -> list[str]:  # noqa: C901  (a flat list of ch
         for k, t in enumerate(sc.trees):
             if below(t.height) and math.dist(p, t.position) < t.trunk_radius + rad:
                 problems.append(f"robots[{i}].start: ({p[0]:g}, {p[1]:g}) is inside trees[{k}] (trunk)")
+        for k, v in enumerate(sc.victims):
+            if v.covered and below(COVER_HEIGHT) and circle_hits_box(p, rad, v.position, COVER_SIZE, 0.0):
+                problems.append(
+                    f"robots[{i}].start: ({p[0]:g}, {p[1]:g}) is inside the cover of victims[{k}] {v.name!r}"
+                )
     for i in range(len(starts)):
         for j in range(i):
             (pi, ri, zi), (pj, rj, zj) = starts[i], starts[j]

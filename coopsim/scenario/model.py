@@ -227,8 +227,8 @@ class Victim(_Model):
     color: Color = (1.0, 0.3, 0.0)
     """clothing colour [r, g, b] (0..1); distinct from the scenery so cameras can spot it"""
     covered: Bool = False
-    """True: under a cover, hidden from ground-level view (sensors below the cover height) but
-    visible from above (the cover is open towards the sky / the victim is on top of rubble)"""
+    """true: inside an open-topped cover (rubble walls ~1.2 m high, ~3 x 2.2 m) that hides the victim
+    from ground-level sensors while it stays visible from above (the blimp); false: in the open"""
 
 
 class Place(_Model):
