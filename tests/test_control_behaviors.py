@@ -181,3 +181,12 @@ def test_command_is_bounded(theta_e: float, d: float, a: float) -> None:
     v, w = behavior_command(theta_e, [d], [a], cfg)
     assert 0.0 <= v <= cfg.V
     assert abs(w) <= cfg.omega_max + 1e-12
+
+
+def test_ground_action_normalisation() -> None:
+    from coopsim.control.geometry import ground_action
+
+    a = ground_action(0.5, -math.radians(60), v_max=1.0, omega_max=math.radians(120))
+    np.testing.assert_allclose(a, [0.5, -0.5], rtol=1e-6)
+    np.testing.assert_allclose(ground_action(3.0, 10.0), [1.0, 1.0])
+    assert a.dtype == np.float32

@@ -243,3 +243,24 @@ def test_altitude_filter_tracks_baro() -> None:
             errs.append(af.z - z)
     assert np.sqrt(np.mean(np.square(errs))) < 0.25
     assert af.update(None) is False
+
+
+def test_gps_gate_recovers_after_consecutive_rejects() -> None:
+    # the filter believes it is at the origin with a small P, but the robot was carried 40 m away
+    ekf = PoseEKF(PoseEKFConfig(gps_max_rejects=3), x0=[0, 0, 0], P0=np.eye(3) * 0.01)
+    results = [ekf.update_gps([40.0, 0.0]) for _ in range(5)]
+    assert results == [False, False, False, True, True]
+    assert ekf.state[0] > 20.0
+
+
+def test_config_from_sensors() -> None:
+    from types import SimpleNamespace as NS
+
+    sensors = NS(gps=NS(sigma=3.0), compass=NS(sigma_deg=2.0, delay_s=0.5), barometer=NS(sigma=0.8))
+    cfg = PoseEKFConfig.from_sensors(sensors)
+    assert cfg.sigma_gps == 3.0 and cfg.compass_delay_s == 0.5
+    assert cfg.sigma_compass == pytest.approx(math.radians(2.0))
+    blimp = PoseEKFConfig.from_sensors(sensors, kind="blimp")
+    assert blimp.q_xy == PoseEKFConfig.blimp().q_xy and blimp.sigma_gps == 3.0
+    assert AltitudeFilterConfig.from_sensors(sensors).sigma_baro == 0.8
+    assert PoseEKFConfig.from_sensors(NS(gps=None, compass=None)) == PoseEKFConfig()

@@ -1,21 +1,46 @@
 """Motion layer (pure numpy/scipy): pose EKF (B.12)-(B.17), behaviours (4.27)-(4.34), blimp guidance
 (appendix A) and the random exploration of the learning phase. See docs/control.md."""
 
-from coopsim.control.behaviors import BehaviorConfig, behavior_command, behavior_terms
+from coopsim.control.behaviors import BehaviorConfig, BehaviorTerms, behavior_command, behavior_terms
+from coopsim.control.blimp_guidance import (
+    AltitudeHold,
+    AltitudeHoldConfig,
+    BlimpGuidance,
+    BlimpGuidanceConfig,
+    CoveragePlanner,
+    FormationConfig,
+    camera_swath,
+    formation_target,
+    lawnmower,
+)
 from coopsim.control.ekf import AltitudeFilter, AltitudeFilterConfig, PoseEKF, PoseEKFConfig, SmoothedTrack
-from coopsim.control.geometry import bearing, body_velocity, wheel_speeds, wrap_angle
+from coopsim.control.exploration import ExplorationConfig, RandomExplorer
+from coopsim.control.geometry import bearing, body_velocity, ground_action, wheel_speeds, wrap_angle
 
 __all__ = [
     "AltitudeFilter",
     "AltitudeFilterConfig",
+    "AltitudeHold",
+    "AltitudeHoldConfig",
     "BehaviorConfig",
+    "BehaviorTerms",
+    "BlimpGuidance",
+    "BlimpGuidanceConfig",
+    "CoveragePlanner",
+    "ExplorationConfig",
+    "FormationConfig",
     "PoseEKF",
     "PoseEKFConfig",
+    "RandomExplorer",
     "SmoothedTrack",
     "bearing",
     "behavior_command",
     "behavior_terms",
     "body_velocity",
+    "camera_swath",
+    "formation_target",
+    "ground_action",
+    "lawnmower",
     "wheel_speeds",
     "wrap_angle",
 ]

@@ -58,6 +58,7 @@ import logging
 import math
 from collections import deque
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -88,6 +89,8 @@ class PoseEKFConfig:
     sigma_gps: GPS noise per axis (m); gps_delay_s: its delay (s), 0 by default.
     gps_gate / compass_gate: Mahalanobis χ² gates on the innovation (None = accept all). The GPS
     default 13.8 is the 0.999 quantile of χ²(2): multipath outliers near buildings are rejected.
+    gps_max_rejects: after this many consecutive gated-out fixes the next fix is applied anyway, so a
+    filter that has drifted with an overconfident P recovers instead of rejecting GPS forever.
     history_s: how far back the buffered history reaches (delay handling and smoothing).
     smooth_gps_fixes: the smoother window, in GPS fixes (B.3: "three different acquisitions").
     alpha: P(0|0) = α·I when no P0 is given (B.17).
@@ -103,6 +106,7 @@ class PoseEKFConfig:
     gps_delay_s: float = 0.0
     gps_gate: float | None = 13.8
     compass_gate: float | None = None
+    gps_max_rejects: int = 3
     history_s: float = 10.0
     smooth_gps_fixes: int = 3
     alpha: float = 1.0
@@ -116,6 +120,23 @@ class PoseEKFConfig:
                 raise ValueError(f"PoseEKFConfig.{name} must be > 0, got {getattr(self, name)}")
         if self.smooth_gps_fixes < 1:
             raise ValueError("PoseEKFConfig.smooth_gps_fixes must be >= 1")
+
+    @classmethod
+    def from_sensors(cls, sensors: Any, kind: str = "atrv_jr", **overrides: Any) -> PoseEKFConfig:
+        """Config from a scenario robot's ``sensors`` (``gps.sigma`` m, ``compass.sigma_deg``,
+        ``compass.delay_s``); ``kind="blimp"`` starts from :meth:`blimp`. Missing sensors keep defaults."""
+        values: dict[str, Any] = {}
+        gps = getattr(sensors, "gps", None)
+        if gps is not None and getattr(gps, "sigma", None) is not None:
+            values["sigma_gps"] = max(float(gps.sigma), 1e-3)
+        compass = getattr(sensors, "compass", None)
+        if compass is not None:
+            if getattr(compass, "sigma_deg", None) is not None:
+                values["sigma_compass"] = math.radians(max(float(compass.sigma_deg), 0.05))
+            if getattr(compass, "delay_s", None) is not None:
+                values["compass_delay_s"] = float(compass.delay_s)
+        values.update(overrides)
+        return cls.blimp(**values) if kind == "blimp" else cls(**values)
 
     @classmethod
     def blimp(cls, **overrides: float) -> PoseEKFConfig:
@@ -174,6 +195,7 @@ class PoseEKF:
     ) -> None:
         self.config = config if config is not None else PoseEKFConfig()
         self.n_rejected = 0
+        self._gps_rejects_in_row = 0
         self.reset(x0, P0, t0)
 
     # ------------------------------------------------------------------ state
@@ -253,6 +275,11 @@ class PoseEKF:
         return nu
 
     def _apply(self, x: NDArray, P: NDArray, kind: str, z: NDArray) -> tuple[NDArray, NDArray]:
+        if kind == "inflate":  # not a measurement: position covariance inflation (see gps_max_rejects)
+            P = P.copy()
+            P[0, 0] += z[0]
+            P[1, 1] += z[1]
+            return x, P
         H, R, z = self._measure(kind, z)
         nu = self._innovation(kind, z, x, H)
         S = H @ P @ H.T + R
@@ -298,9 +325,21 @@ class PoseEKF:
             raise ValueError(f"measurement delay must be >= 0, got {delay}")
         k = self._index_at(self.t - delay)
         step = self._hist[k]
-        if not self._gate(step, kind, z):
+        force = kind == "gps" and self._gps_rejects_in_row >= self.config.gps_max_rejects
+        if not force and not self._gate(step, kind, z):
             self.n_rejected += 1
+            if kind == "gps":
+                self._gps_rejects_in_row += 1
             return False
+        if kind == "gps":
+            if force:
+                log.info("PoseEKF: %d GPS fixes gated out in a row; re-initialising the position on the next",
+                         self._gps_rejects_in_row)
+                # inflate the position covariance by the squared innovation so the fix can pull it back
+                infl = np.square(z - step.x_post[:2])
+                step.meas.append(("inflate", infl))
+                step.x_post, step.P_post = self._apply(step.x_post, step.P_post, "inflate", infl)
+            self._gps_rejects_in_row = 0
         step.meas.append((kind, z))
         step.x_post, step.P_post = self._apply(step.x_post, step.P_post, kind, z)
         # re-run the filter forward from step k with the stored inputs and measurements
@@ -396,6 +435,16 @@ class AltitudeFilterConfig:
     def __post_init__(self) -> None:
         if self.sigma_baro <= 0 or self.q_accel < 0 or self.sigma_accel < 0:
             raise ValueError("AltitudeFilterConfig: sigma_baro > 0, q_accel >= 0, sigma_accel >= 0 required")
+
+    @classmethod
+    def from_sensors(cls, sensors: Any, **overrides: Any) -> AltitudeFilterConfig:
+        """Config from a scenario robot's ``sensors`` (``barometer.sigma`` m)."""
+        values: dict[str, Any] = {}
+        baro = getattr(sensors, "barometer", None)
+        if baro is not None and getattr(baro, "sigma", None) is not None:
+            values["sigma_baro"] = max(float(baro.sigma), 1e-3)
+        values.update(overrides)
+        return cls(**values)
 
 
 class AltitudeFilter:

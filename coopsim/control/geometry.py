@@ -11,7 +11,7 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["wrap_angle", "bearing", "body_velocity", "wheel_speeds"]
+__all__ = ["wrap_angle", "bearing", "body_velocity", "wheel_speeds", "ground_action"]
 
 
 def wrap_angle(a: ArrayLike) -> NDArray[np.float64] | float:
@@ -52,3 +52,12 @@ def wheel_speeds(v: float, omega: float, r_w: float = 0.10, d: float = 0.40) -> 
     omega_l = (v - 0.5 * d * omega) / r_w
     omega_r = (v + 0.5 * d * omega) / r_w
     return omega_l, omega_r
+
+
+def ground_action(
+    v: float, omega: float, v_max: float = 1.0, omega_max: float = math.radians(120.0)
+) -> np.ndarray:
+    """(V, Ω) → the ATRV-Jr's normalised action [V/v_max, Ω/Ω_max] clipped to [-1, 1] (float32), matching
+    ``coopsim.world.specs.ACTION_SPECS["atrv_jr"]`` (names ("V", "Omega"), REP 103 Ω)."""
+    a = np.array([v / v_max, omega / omega_max], dtype=np.float64)
+    return np.clip(a, -1.0, 1.0).astype(np.float32)
