@@ -115,7 +115,7 @@ def test_none_gives_nan_for_every_extractor():
 def test_vertical_bar_gives_edges_at_its_columns():
     img = np.zeros((60, 80, 3), np.uint8)
     img[:, 30:40] = 255
-    ext = VerticalEdges(VerticalEdgesConfig(k_edges=4))
+    ext = VerticalEdges(VerticalEdgesConfig(k_edges=4, pad="nan"))
     v = dict(zip(ext.dim_names, ext(img), strict=True))
     assert v["cam.edges.count"] == 2
     assert v["cam.edges.x1"] * 79 == pytest.approx(29.5, abs=1.0)

@@ -9,8 +9,9 @@ rho_ij = M_ij / (sigma_i sigma_j), i.e. (5.24) on standardised data, and normali
 
 - ``"rv"`` (default): Escoufier's RV coefficient, sum_ij rho_ab,ij^2 / sqrt(sum rho_aa^2 * sum rho_bb^2):
   (5.25) with squares instead of absolute values, divided by the same sum within each group. In [0, 1],
-  1 for a group against itself or against any invertible re-mixing of it after standardisation (which is
-  exactly the "redundant features" situation of figure 5.20), ~0 for independent groups. Biased upwards
+  1 for a group against itself or an orthogonal re-mixing of its standardised dimensions (e.g. ICA
+  sources against whitened PCA projections), high (not 1) for a non-orthogonal re-mixing -- the
+  "redundant features" of figure 5.20 --, ~0 for independent groups. Biased upwards
   by about sqrt(D_a D_b)/n for small samples.
 - ``"mean_abs"``: the literal (5.25) on correlation coefficients divided by D_a D_b (mean |rho_ij|).
   Caution: between two uncorrelated-within bases it is at most 1/max(D_a, D_b) even when one group is a
@@ -20,8 +21,10 @@ rho_ij = M_ij / (sigma_i sigma_j), i.e. (5.24) on standardised data, and normali
 
 Missing values (NaN) are handled pairwise: each rho_ij uses the rows where both dimensions are present
 (at least ``min_rows`` of them; otherwise the entry is undefined and left out of the sums), so groups of
-different robot kinds and NaN-padded slots are usable. Dimensions with no spread are left out; groups with
-no spread at all (or too few observations) are dropped before selection.
+different robot kinds are usable. Caution: a dimension present in only a few rows gives noisy
+coefficients (|rho| ~ 1/sqrt(rows)) that inflate "rv" and "cca"; prefer value padding for slots that are
+often empty (see ``VerticalEdgesConfig.pad``) and keep ``min_rows`` well above 10. Dimensions with no
+spread are left out; groups with no spread at all (or too few observations) are dropped before selection.
 """
 
 from __future__ import annotations
@@ -59,7 +62,7 @@ class SelectionConfig:
 
     lc: int = 2
     method: Method = "rv"
-    min_rows: int = 10
+    min_rows: int = 30
     min_spread: float = 1e-9
     ridge: float = 1e-3
     max_combinations: int = 200_000

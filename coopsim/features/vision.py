@@ -55,8 +55,11 @@ class VerticalEdgesConfig:
         min_separation_px: lines closer than this at mid-height are one edge (the weaker is dropped).
         representation: "positions" -> x_i (positions at mid-height / (W-1), in [0, 1], left to right);
             "gaps" -> d_i = x_{i+1} - x_i (the thesis's (5.18) orientation-robust form), k_edges - 1 dims.
-        pad: rule for slots without an edge when fewer than k_edges are found: "nan" (missing) or
-            "value" (x = 0.5, d = 0, strength 0, tilt 0).
+        pad: rule for slots without an edge when fewer than k_edges are found: "value" (default:
+            x = 0.5, d = 0, strength 0, tilt 0 -- the zero strength and ``count`` say the slot is empty) or
+            "nan" (missing). Fewer than k_edges edges is the common case (77 % of the synthetic route
+            images with k_edges = 4), so "nan" makes most rows incomplete; sparse NaN slots also inflate
+            pairwise correlations in feature selection (few co-observed rows).
     """
 
     k_edges: int = 4
@@ -68,7 +71,7 @@ class VerticalEdgesConfig:
     min_votes_frac: float = 0.3
     min_separation_px: float = 3.0
     representation: Literal["positions", "gaps"] = "positions"
-    pad: Literal["nan", "value"] = "nan"
+    pad: Literal["nan", "value"] = "value"
 
     def __post_init__(self) -> None:
         if self.k_edges < 1:
