@@ -475,7 +475,7 @@ class Camera(Sensor):
         aspect = cfg.width / cfg.height
         # PyBullet's fov is vertical; the config gives the horizontal one
         vfov = 2 * math.degrees(math.atan(math.tan(math.radians(cfg.fov_deg) / 2) / aspect))
-        self._proj = p.computeProjectionMatrixFOV(vfov, aspect, cfg.near, cfg.far, physicsClientId=client)
+        self._proj = p.computeProjectionMatrixFOV(vfov, aspect, cfg.near, cfg.far)  # pure math, no client
 
     def set_pan_tilt(self, pan_rad: float, tilt_rad: float) -> None:
         """Point the camera (pan positive to the left, tilt positive up, relative to the mount)."""

@@ -1,0 +1,518 @@
+"""PettingZoo environment of a coopsim scenario (see docs/env.md).
+
+>>> from coopsim.env import parallel_env
+>>> env = parallel_env("earthquake", seed=3)
+>>> obs, infos = env.reset()
+>>> actions = {a: env.action_space(a).sample() for a in env.agents}
+>>> obs, rewards, terminations, truncations, infos = env.step(actions)
+
+One ``step`` is one control tick (``mission.control_hz``, default 8 Hz; ``physics_hz / control_hz`` physics
+sub-steps). The env is a plain multi-agent world: it knows nothing about topological maps. Ground truth
+(poses, victims seen) goes to ``infos`` only, never to observations.
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pybullet as p
+from gymnasium import spaces
+from pettingzoo import AECEnv, ParallelEnv
+from pettingzoo.utils.conversions import parallel_to_aec
+
+from coopsim.scenario import Scenario, from_dict, load, to_dict
+from coopsim.world import sensors as S
+from coopsim.world.atrv import clip_action
+from coopsim.world.specs import ACTION_SPECS, AGENT_DESCRIPTORS, ATRV_JR
+
+log = logging.getLogger(__name__)
+
+__all__ = ["CoopsimEnv", "EnvConfig", "env", "parallel_env", "raw_env"]
+
+
+@dataclass
+class EnvConfig:
+    """Env settings that are not part of the scenario (rewards, terminations, rendering)."""
+
+    victim_reward: float = 10.0
+    """reward to the agent(s) that first see a victim (each victim pays once per episode, team-wide)"""
+    collision_penalty: float = 1.0
+    """per tick in contact with anything but the ground (ATRV-Jr) / with anything (blimp)"""
+    time_penalty: float = 0.01
+    """per tick, every live agent"""
+    crash_penalty: float = 10.0
+    """once, to an agent that terminates (blimp crash, ATRV-Jr flipped)"""
+    detect_range_ground: float = 8.0
+    """a victim counts as seen by the ATRV-Jr within this range (m) and line of sight (not covered)"""
+    detect_range_air: float = 30.0
+    """... by the blimp within this range (m) and line of sight (covered victims too)"""
+    flip_angle_deg: float = 70.0
+    """the ATRV-Jr terminates when its z axis tilts more than this from vertical"""
+    crash_speed: float = 1.0
+    """the blimp terminates when it touches the ground or a structure faster than this (m/s)"""
+    render_width: int = 256
+    """overview image width (px); the height follows the site's aspect ratio"""
+
+
+def _agent_names(scenario: Scenario) -> list[str]:
+    counts: dict[str, int] = {}
+    out = []
+    for r in scenario.robots:
+        d = AGENT_DESCRIPTORS[r.kind]
+        out.append(f"{d}_{counts.get(d, 0)}")
+        counts[d] = counts.get(d, 0) + 1
+    return out
+
+
+def _resolve_scenario(scenario: str | Path | Scenario) -> Scenario:
+    if isinstance(scenario, Scenario):
+        return scenario
+    return load(scenario)
+
+
+_MISSION_OVERRIDES = ("physics_hz", "control_hz", "time_limit_s")
+
+
+def _apply_overrides(sc: Scenario, names: list[str], overrides: dict[str, Any]) -> Scenario:
+    """Scenario-level overrides: mission rates / time limit, camera_size, per-agent or per-kind sensors."""
+    mission = {k: overrides[k] for k in _MISSION_OVERRIDES if overrides.get(k) is not None}
+    sensors = overrides.get("sensors") or {}
+    cam_size = overrides.get("camera_size")
+    if not mission and not sensors and cam_size is None:
+        return sc
+    d = to_dict(sc)
+    d["mission"].update({k: float(v) for k, v in mission.items()})
+    for name, robot in zip(names, d["robots"], strict=True):
+        rs = robot.setdefault("sensors", {})
+        if cam_size is not None:
+            w, h = (int(v) for v in cam_size)
+            for key in ("camera", "down_camera"):
+                if rs.get(key) is not None:
+                    rs[key] = {**rs[key], "width": w, "height": h}
+        for target in (robot["kind"], name):
+            for key, vals in (sensors.get(target) or {}).items():
+                rs[key] = {**(rs.get(key) or {}), **vals}
+    return from_dict(d)
+
+
+class CoopsimEnv(ParallelEnv):
+    """Parallel PettingZoo env: agents ``atrvjr_<n>`` and ``blimp_<n>`` (scenario order per kind).
+
+    Actions (``Box(-1, 1)``, float32; values outside are clipped, NaN/inf/wrong shape → ``ValueError``,
+    an unknown agent → ``KeyError``; a live agent missing from the dict gets the zero action; actions for
+    agents that are already done are ignored):
+
+    - ATRV-Jr ``[V, Ω]``: V · 1 m/s forward speed, Ω · 120 °/s turn rate (counter-clockwise positive).
+    - blimp ``[forward, yaw, vertical]``: side-thrusters' sum (· 1.2 N), their difference as a yaw torque
+      (counter-clockwise positive), vertical thruster (· 1 N, up positive).
+
+    Observations: a ``Dict`` per agent with one ``Dict`` per enabled sensor (see
+    :mod:`coopsim.world.sensors` and docs/env.md).
+    """
+
+    metadata = {
+        "name": "coopsim_v0",
+        "render_modes": ["human", "rgb_array"],
+        "is_parallelizable": True,
+        "render_fps": 8,
+    }
+
+    def __init__(
+        self,
+        scenario: str | Path | Scenario = "earthquake",
+        seed: int | None = None,
+        render_mode: str | None = None,
+        **overrides: Any,
+    ) -> None:
+        cfg_names = {f.name for f in fields(EnvConfig)}
+        known = cfg_names | set(_MISSION_OVERRIDES) | {"sensors", "camera_size", "config"}
+        unknown = sorted(set(overrides) - known)
+        if unknown:
+            raise TypeError(f"unknown override(s) {unknown}; valid: {sorted(known)}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}"
+            )
+        base_cfg = overrides.get("config") or EnvConfig()
+        self.config = EnvConfig(
+            **{**vars(base_cfg), **{k: v for k, v in overrides.items() if k in cfg_names}}
+        )
+        sc = _resolve_scenario(scenario)
+        self.possible_agents = _agent_names(sc)
+        self.scenario = _apply_overrides(sc, self.possible_agents, overrides)
+        self.render_mode = render_mode
+        self.metadata = {**self.metadata, "render_fps": self.scenario.mission.control_hz}
+        self._kinds = {a: r.kind for a, r in zip(self.possible_agents, self.scenario.robots, strict=True)}
+        self._seed = int(seed) if seed is not None else int(self.scenario.seed)
+        self._episode = 0
+        self.world: Any = None
+        self.suites: dict[str, S.SensorSuite] = {}
+        self.frames: S.FrameCache | None = None
+        self.agents: list[str] = []
+        self._blockers = _sky_blockers(self.scenario)
+        # spaces from configs only (no world needed); the same objects for the env's lifetime
+        self._obs_spaces = {a: self._dry_suite(a).space() for a in self.possible_agents}
+        self._act_spaces = {
+            a: spaces.Box(-1.0, 1.0, shape=ACTION_SPECS[k].shape, dtype=np.float32)
+            for a, k in self._kinds.items()
+        }
+        nv = len(self.scenario.victims)
+        n = len(self.possible_agents)
+        self._state_dim = 1 + n * 14 + nv
+        self.state_space = spaces.Box(-S.POS_MAX, S.POS_MAX, shape=(self._state_dim,), dtype=np.float64)
+        self._victims_xyz = np.array(
+            [[v.position[0], v.position[1], 0.5] for v in self.scenario.victims]
+        ).reshape(-1, 3)
+        self._victims_covered = np.array([v.covered for v in self.scenario.victims], dtype=bool)
+        self.victims_seen = np.zeros(nv, dtype=bool)
+        self._last_frame: np.ndarray | None = None
+
+    # ---------------------------------------------------------------------------------- spaces
+    @functools.cache  # noqa: B019 - one env, a handful of agents
+    def observation_space(self, agent: str) -> spaces.Space:
+        if agent not in self._obs_spaces:
+            raise KeyError(f"unknown agent {agent!r}; agents are {self.possible_agents}")
+        return self._obs_spaces[agent]
+
+    @functools.cache  # noqa: B019
+    def action_space(self, agent: str) -> spaces.Space:
+        if agent not in self._act_spaces:
+            raise KeyError(f"unknown agent {agent!r}; agents are {self.possible_agents}")
+        return self._act_spaces[agent]
+
+    # ---------------------------------------------------------------------------------- sensors
+    def _robot_cfg(self, agent: str):
+        return self.scenario.robots[self.possible_agents.index(agent)]
+
+    def _dry_suite(self, agent: str) -> S.SensorSuite:
+        return self._build_suite(agent, None, seed=0)
+
+    def _build_suite(self, agent: str, robot: Any, seed: int) -> S.SensorSuite:
+        """Sensors of ``agent`` from its scenario settings; ``robot`` None: unmounted (spaces only)."""
+        rcfg = self._robot_cfg(agent)
+        ri = self.possible_agents.index(agent)
+        client = self.world.client if robot is not None else -1
+        settings = rcfg.sensors
+
+        def mount(name: str) -> S.Mount:
+            if robot is None:
+                return S.Mount(-1)
+            try:
+                return S.Mount(robot.body_id, int(robot.link(name)))
+            except (KeyError, ValueError):
+                log.warning("%s: no mount link %r, using the base frame", agent, name)
+                return S.Mount(robot.body_id, -1)
+
+        suite = S.SensorSuite()
+        for si, key in enumerate(S.SENSOR_ORDER):
+            st = getattr(settings, key, None)
+            if st is None or not st.enabled:
+                continue
+            rng = S.sensor_rng(seed, ri, si)
+            if key == "laser":
+                suite.add(S.Laser(S.LaserConfig.from_settings(st), rng, mount("laser"), client))
+            elif key == "sonar":
+                n = 17
+                mounts = [mount(f"sonar_{i}") for i in range(n)]
+                suite.add(S.SonarRing(S.SonarConfig.from_settings(st), rng, mounts, client))
+            elif key in ("camera", "down_camera"):
+                cfg = S.CameraConfig.from_settings(st)
+                suite.add(S.Camera(cfg, rng, mount(key), client, key=key))
+            elif key == "gps":
+                suite.add(S.Gps(S.GpsConfig.from_settings(st), rng, mount("gps"), self._blockers))
+            elif key == "compass":
+                suite.add(S.Compass(S.CompassConfig.from_settings(st), rng, mount("compass")))
+            elif key == "imu":
+                suite.add(S.Imu(S.ImuConfig.from_settings(st), rng, mount("imu")))
+            elif key == "barometer":
+                suite.add(S.Barometer(S.BarometerConfig.from_settings(st), rng, mount("baro")))
+            elif key == "odometry":
+                cfg = S.OdometryConfig.from_settings(
+                    st, wheel_radius=ATRV_JR.wheel_radius, axle_track=ATRV_JR.axle_track
+                )
+                if robot is None:
+                    left, right, body = [0], [1], -1
+                else:
+                    body = robot.body_id
+                    names = {
+                        p.getJointInfo(body, j, physicsClientId=client)[1].decode(): j
+                        for j in range(p.getNumJoints(body, physicsClientId=client))
+                    }
+                    left = [names[n] for n in ATRV_JR.left_joints]
+                    right = [names[n] for n in ATRV_JR.right_joints]
+                suite.add(S.Odometry(cfg, rng, client, body, left, right))
+        return suite
+
+    # ---------------------------------------------------------------------------------- seeding
+    def _episode_seed(self) -> int:
+        if self._episode == 0:
+            return self._seed
+        ss = np.random.SeedSequence(self._seed, spawn_key=(self._episode,))
+        return int(ss.generate_state(1, dtype=np.uint64)[0] >> np.uint64(1))
+
+    # ---------------------------------------------------------------------------------- api
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        from coopsim.world.world import World
+
+        if seed is not None:
+            self._seed = int(seed)
+            self._episode = 0
+        ep_seed = self._episode_seed()
+        self._episode += 1
+        if self.world is not None:
+            self.world.close()
+        m = self.scenario.mission
+        self.world = World(self.scenario, seed=ep_seed, physics_hz=m.physics_hz, control_hz=m.control_hz)
+        self.frames = S.FrameCache(self.world.client)
+        self.suites = {a: self._build_suite(a, self.world.robots[a], ep_seed) for a in self.possible_agents}
+        self.agents = list(self.possible_agents)
+        self.victims_seen[:] = False
+        self._steps = 0
+        self._speed = {a: 0.0 for a in self.possible_agents}
+        t = float(self.world.time)
+        for a in self.agents:
+            self.suites[a].step(t, 0.0, self.frames)
+        self._update_seen()  # victims visible from the start pose count as seen, without reward
+        obs = {a: self.suites[a].observation() for a in self.agents}
+        infos = {a: self._info(a) for a in self.agents}
+        return obs, infos
+
+    def step(self, actions: Mapping[str, Any]):
+        if self.world is None:
+            raise RuntimeError("call reset() before step()")
+        acts = self._validate_actions(actions)
+        live = list(self.agents)
+        for a in live:
+            self._speed[a] = float(np.linalg.norm(self.frames.base_velocity(self.world.robots[a].body_id)[0]))
+        self.world.step(acts)
+        self._steps += 1
+        self.frames.invalidate()
+        t = float(self.world.time)
+        dt = float(self.world.dt_control)
+        for a in live:
+            self.suites[a].step(t, dt, self.frames)
+        cfg = self.config
+        rewards = {a: -cfg.time_penalty for a in live}
+        for a, k in self._update_seen(live).items():
+            rewards[a] += cfg.victim_reward * k
+        terminations = {}
+        for a in live:
+            contacts = int(self.world.contacts(a))
+            if contacts > 0:
+                rewards[a] -= cfg.collision_penalty
+            term = self._terminated(a, contacts)
+            if term:
+                rewards[a] -= cfg.crash_penalty
+                log.info(
+                    "%s terminated at t=%.2f s (%s)",
+                    a,
+                    t,
+                    "flipped" if self._kinds[a] == "atrv_jr" else "crash",
+                )
+            terminations[a] = term
+        trunc = t >= self.scenario.mission.time_limit_s - 1e-9
+        truncations = {a: bool(trunc and not terminations[a]) for a in live}
+        obs = {a: self.suites[a].observation() for a in live}
+        infos = {a: self._info(a) for a in live}
+        rewards = {a: float(r) for a, r in rewards.items()}
+        self.agents = [a for a in live if not (terminations[a] or truncations[a])]
+        if self.render_mode == "human":
+            self.render()
+        return obs, rewards, terminations, truncations, infos
+
+    def _validate_actions(self, actions: Mapping[str, Any]) -> dict[str, np.ndarray]:
+        if not isinstance(actions, Mapping):
+            raise TypeError(f"actions must be a dict agent -> action, got {type(actions).__name__}")
+        for a in actions:
+            if a not in self._kinds:
+                raise KeyError(f"unknown agent {a!r} in actions; agents are {self.possible_agents}")
+        out = {}
+        for a in self.possible_agents:
+            kind = self._kinds[a]
+            if a in self.agents and a in actions:
+                try:
+                    out[a] = clip_action(actions[a], kind)
+                except (ValueError, TypeError) as e:
+                    raise ValueError(f"action of {a}: {e}") from e
+            else:
+                out[a] = np.zeros(ACTION_SPECS[kind].shape)
+        return out
+
+    # ---------------------------------------------------------------------------------- rules
+    def _terminated(self, agent: str, contacts: int) -> bool:
+        robot = self.world.robots[agent]
+        pos, R = self.frames.link_frame(robot.body_id, -1)
+        if self._kinds[agent] == "atrv_jr":
+            return bool(R[2, 2] < math.cos(math.radians(self.config.flip_angle_deg)))
+        if contacts > 0:
+            v_now = float(np.linalg.norm(self.frames.base_velocity(robot.body_id)[0]))
+            return max(v_now, self._speed[agent]) > self.config.crash_speed
+        return False
+
+    def _update_seen(self, agents: list[str] | None = None) -> dict[str, int]:
+        """Mark victims newly seen (range + line of sight, ground truth); returns agent → count."""
+        agents = self.agents if agents is None else agents
+        if not len(self._victims_xyz):
+            return {}
+        pairs, starts, ends = [], [], []
+        vbodies = self._victim_bodies()
+        targets = self._victims_xyz.copy()
+        for v, b in enumerate(vbodies):
+            if b >= 0:
+                targets[v] = p.getBasePositionAndOrientation(b, physicsClientId=self.world.client)[0]
+        for a in agents:
+            robot = self.world.robots[a]
+            pos, _ = self.frames.link_frame(robot.body_id, -1)
+            air = self._kinds[a] == "blimp"
+            rng_ = self.config.detect_range_air if air else self.config.detect_range_ground
+            # ground robot: camera height (≈ 0.6 m); blimp: under the gondola
+            eye = pos + np.array([0.0, 0.0, -1.0 if air else 0.6])
+            for v in np.flatnonzero(~self.victims_seen):
+                if self._victims_covered[v] and not air:
+                    continue
+                if np.linalg.norm(targets[v] - eye) <= rng_:
+                    pairs.append((a, int(v)))
+                    starts.append(eye)
+                    ends.append(targets[v])
+        if not pairs:
+            return {}
+        res = p.rayTestBatch(
+            np.array(starts).tolist(), np.array(ends).tolist(), physicsClientId=self.world.client
+        )
+        gained: dict[str, int] = {}
+        newly: set[int] = set()
+        for (a, v), r, s0, e0 in zip(pairs, res, starts, ends, strict=True):
+            length = float(np.linalg.norm(e0 - s0))
+            clear = r[0] < 0 or r[0] == vbodies[v] or r[0] == self.world.robots[a].body_id
+            clear = clear or r[2] * length >= length - 0.3
+            if clear:
+                newly.add(v)
+                gained[a] = gained.get(a, 0) + 1
+        for v in newly:
+            self.victims_seen[v] = True
+        return gained
+
+    def _victim_bodies(self) -> list[int]:
+        bodies = getattr(self.world, "victim_bodies", {}) or {}
+        return [int(bodies.get(v.name, -1)) for v in self.scenario.victims]
+
+    def _info(self, agent: str) -> dict[str, Any]:
+        return {
+            "ground_truth": self.world.ground_truth(agent),
+            "time": float(self.world.time),
+            "victims_seen": self.victims_seen.copy(),
+        }
+
+    def state(self) -> np.ndarray:
+        """Global state: [t / time_limit, per agent (position 3, quaternion 4, linear 3 and angular 3
+        velocity, alive 1), per victim seen 0/1]; float64, bounded by ±POS_MAX."""
+        if self.world is None:
+            raise RuntimeError("call reset() before state()")
+        out = [float(self.world.time) / self.scenario.mission.time_limit_s]
+        for a in self.possible_agents:
+            body = self.world.robots[a].body_id
+            pos, orn = p.getBasePositionAndOrientation(body, physicsClientId=self.world.client)
+            lin, ang = p.getBaseVelocity(body, physicsClientId=self.world.client)
+            out += [*pos, *orn, *lin, *ang, float(a in self.agents)]
+        out += self.victims_seen.astype(float).tolist()
+        return np.clip(np.asarray(out, dtype=np.float64), -S.POS_MAX, S.POS_MAX)
+
+    # ---------------------------------------------------------------------------------- render
+    def render(self) -> np.ndarray | None:
+        """``rgb_array``: top-down view of the whole site, H×W×3 uint8. ``human``: the same image is
+        computed and kept in ``last_frame`` (no window is opened: the sim runs headless); returns None."""
+        if self.render_mode is None:
+            log.debug("render() called with render_mode=None")
+            return None
+        if self.world is None:
+            raise RuntimeError("call reset() before render()")
+        frame = self._overview()
+        self._last_frame = frame
+        if self.render_mode == "human":
+            log.debug("human render: %s frame kept in last_frame (headless, no window)", frame.shape)
+            return None
+        return frame
+
+    @property
+    def last_frame(self) -> np.ndarray | None:
+        return self._last_frame
+
+    def _overview(self) -> np.ndarray:
+        sx, sy = self.scenario.site.size
+        w = int(self.config.render_width)
+        h = max(8, int(round(w * sy / sx)))
+        fov = 60.0
+        dist = 0.5 * sy / math.tan(math.radians(fov / 2)) * 1.05
+        c = (sx / 2, sy / 2, 0.0)
+        view = p.computeViewMatrix((c[0], c[1], dist), c, (0.0, 1.0, 0.0))
+        proj = p.computeProjectionMatrixFOV(fov, w / h, 1.0, dist + 50.0)
+        return S.render(self.world.client, w, h, view, proj)
+
+    def close(self) -> None:
+        if self.world is not None:
+            self.world.close()
+            self.world = None
+        self.agents = []
+
+    def sensor_costs(self) -> dict[str, dict[str, tuple[float, int]]]:
+        """Per agent, per sensor: (cumulated measuring wall time s, measurements) since reset."""
+        return {a: s.costs() for a, s in self.suites.items()}
+
+
+def _sky_blockers(sc: Scenario) -> list[S.SkyBlocker]:
+    out = []
+    for b in sc.buildings:
+        out.append(
+            S.SkyBlocker(
+                center=tuple(b.center), height=b.height, size=tuple(b.size), yaw=math.radians(b.yaw_deg)
+            )
+        )
+    for t in sc.trees:
+        out.append(S.SkyBlocker(center=tuple(t.position), height=t.height, radius=t.crown_radius))
+    for wl in sc.walls:
+        (x0, y0), (x1, y1) = wl.start, wl.end
+        length = math.hypot(x1 - x0, y1 - y0)
+        out.append(
+            S.SkyBlocker(
+                center=((x0 + x1) / 2, (y0 + y1) / 2),
+                height=wl.height,
+                size=(max(length, 1e-3), wl.thickness),
+                yaw=math.atan2(y1 - y0, x1 - x0),
+            )
+        )
+    return out
+
+
+def parallel_env(
+    scenario: str | Path | Scenario = "earthquake",
+    seed: int | None = None,
+    render_mode: str | None = None,
+    **overrides,
+) -> CoopsimEnv:
+    """The parallel env. ``scenario``: a path, a shipped name or a :class:`Scenario`. ``overrides``:
+    ``physics_hz``, ``control_hz``, ``time_limit_s`` (mission), ``camera_size=(w, h)`` (every camera),
+    ``sensors={"atrv_jr" | "atrvjr_0": {"laser": {"beams": 361}}}`` (per kind or agent), and any
+    :class:`EnvConfig` field (or ``config=EnvConfig(...)``)."""
+    return CoopsimEnv(scenario, seed=seed, render_mode=render_mode, **overrides)
+
+
+def raw_env(*args: Any, **kwargs: Any) -> CoopsimEnv:
+    """Alias of :func:`parallel_env` (the unwrapped env)."""
+    return parallel_env(*args, **kwargs)
+
+
+def env(
+    scenario: str | Path | Scenario = "earthquake",
+    seed: int | None = None,
+    render_mode: str | None = None,
+    **overrides,
+) -> AECEnv:
+    """AEC form: ``parallel_to_aec(parallel_env(...))`` (order-enforcing wrapper included)."""
+    return parallel_to_aec(parallel_env(scenario, seed=seed, render_mode=render_mode, **overrides))
