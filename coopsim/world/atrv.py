@@ -4,8 +4,16 @@ Skid steer in PyBullet: four wheels with isotropic friction fight each other whe
 rear wheels must slide sideways), so the robot turns far slower than (B.2) predicts. Each wheel gets an
 anisotropic friction with a small scale along its axle (``AtrvJrSpec.wheel_lateral_scale``): the
 wheels grip along the rolling direction and slide easily sideways, which makes the 4-wheel robot behave
-like the differential drive of (B.1)-(B.4). Motion comes only from the wheel motors and contact friction
-(no base velocity is ever set).
+like the differential drive of (B.1)-(B.4). The world uses pyramid friction (``enableConeFriction=0``):
+with the cone model the four wheels turn erratically and asymmetrically.
+
+Coulomb contacts have no cornering stiffness: when the robot turns while driving, the lateral forces of
+the sliding wheels can only balance the centripetal force by moving the instantaneous centre of rotation
+onto one axle, so the body centre side-slips at ≈ 0.2 m × Ω (24 % of V at V = 0.5 m/s, Ω = 0.6 rad/s). A real
+tyre builds lateral force from a small slip angle. :meth:`AtrvDrive.apply_lateral_grip` models that: a
+lateral force ``F_y = −m v_y / τ`` on the chassis (body-frame y, at the centre of mass), bounded by
+``m · a_max``, applied every physics substep while a wheel touches the ground. It never sets a velocity or
+a pose; forward motion and turning come from the wheel motors and contact friction only.
 """
 
 from __future__ import annotations
@@ -55,6 +63,13 @@ class AtrvDrive:
             )
         p.changeDynamics(body_id, -1, lateralFriction=0.6, physicsClientId=client)
         self.command = np.zeros(2)  # last clipped normalised command
+        self.mass = sum(
+            p.getDynamicsInfo(body_id, j, physicsClientId=client)[0]
+            for j in range(-1, p.getNumJoints(body_id, physicsClientId=client))
+        )
+        self._grip_k = self.mass / spec.lateral_grip_tau
+        self._grip_max = self.mass * spec.lateral_grip_accel_max
+        self.grounded = True
         self.set_wheels(0.0, 0.0)
 
     def set_wheels(self, omega_r: float, omega_l: float) -> None:
@@ -77,6 +92,24 @@ class AtrvDrive:
         omega_r, omega_l = self.spec.wheel_speeds(v, w)
         self.set_wheels(omega_r, omega_l)
         return omega_r, omega_l
+
+    def apply_lateral_grip(self) -> None:
+        """Lateral tyre force for the coming substep (see the module docstring); no-op when airborne."""
+        if not self.grounded:
+            return
+        cid = self.client
+        pos, orn = p.getBasePositionAndOrientation(self.body_id, physicsClientId=cid)
+        lin = p.getBaseVelocity(self.body_id, physicsClientId=cid)[0]
+        r = np.array(p.getMatrixFromQuaternion(orn)).reshape(3, 3)
+        y_axis = r[:, 1]
+        vy = float(y_axis @ np.asarray(lin))
+        f = float(np.clip(-self._grip_k * vy, -self._grip_max, self._grip_max))
+        p.applyExternalForce(self.body_id, -1, (f * y_axis).tolist(), pos, p.WORLD_FRAME, physicsClientId=cid)
+
+    def update_grounded(self, contacts: list) -> None:
+        """Set ``grounded`` from this tick's contact points of the robot (any wheel touching anything)."""
+        wheels = set(self.joints)
+        self.grounded = any(c[3] in wheels for c in contacts)
 
     def wheel_velocities(self) -> tuple[float, float]:
         """Measured mean (Ω_R, Ω_L) of the wheel joints (rad/s): what wheel encoders would read."""

@@ -49,8 +49,12 @@ class AtrvJrSpec:
     max_slope_deg: float = 45.0  # B.1 (with enough traction)
     wheel_max_torque: float = 40.0  # N·m per wheel motor (enough for 45° with 55 kg: ≈ 9.5 N·m)
     wheel_friction: float = 1.0  # wheel lateral_friction; contact friction = wheel × terrain
-    wheel_lateral_scale: float = 0.20  # anisotropic friction along the axle (skid-steer, see atrv.py)
+    wheel_lateral_scale: float = 0.05  # anisotropic friction along the axle (skid-steer, see atrv.py)
     wheel_rolling_friction: float = 0.0
+    # lateral tyre grip (cornering force) that Coulomb contacts lack, see atrv.py: F_y = -m v_y / tau,
+    # |F_y| <= m * accel_max, only while the wheels touch the ground
+    lateral_grip_tau: float = 0.05  # s
+    lateral_grip_accel_max: float = 3.0  # m/s² (≈ 0.3 g)
     joint_names: tuple[str, str, str, str] = (
         "front_left_wheel_joint",
         "rear_left_wheel_joint",

@@ -222,9 +222,12 @@ class World:
         self.scenery.update_movers(self.time + self.dt_control)
         cid = self.client
         aeros = [r.aero for r in self.robots.values() if r.aero is not None]
+        drives = [r.drive for r in self.robots.values() if r.drive is not None]
         for _ in range(self.n_substeps):
             for a in aeros:
                 a.apply(wind)
+            for d in drives:
+                d.apply_lateral_grip()
             p.stepSimulation(physicsClientId=cid)
         self.tick += 1
         self.time = self.tick * self.dt_control
@@ -236,7 +239,10 @@ class World:
 
     def _count_contacts(self, r: Robot) -> int:
         n = 0
-        for c in p.getContactPoints(bodyA=r.body_id, physicsClientId=self.client):
+        points = p.getContactPoints(bodyA=r.body_id, physicsClientId=self.client)
+        if r.drive is not None:
+            r.drive.update_grounded(points)
+        for c in points:
             other = c[2]
             if other == r.body_id:
                 continue
