@@ -76,6 +76,18 @@ def test_shipped_scenario_validates_against_json_schema(path: Path):
     assert list(validator.iter_errors(to_dict(load(path)))) == []
 
 
+def test_written_toml_is_compact_and_readable():
+    text = to_toml(load("earthquake"))
+    assert "size = [100.0, 80.0]\n" in text
+    assert "polygon = [[0.0, 36.0], [100.0, 36.0], [100.0, 44.0], [0.0, 44.0]]\n" in text
+    # a long polygon keeps one point per line, every line within the width
+    pts = ", ".join(f"[{10 + 5 * math.cos(a / 3):.3f}, {10 + 5 * math.sin(a / 3):.3f}]" for a in range(18))
+    sc = loads(MINIMAL + f'[[places]]\nname = "round"\npolygon = [{pts}]\n')
+    text = to_toml(sc)
+    assert max(len(line) for line in text.splitlines() if "description" not in line) <= 100
+    assert loads(text) == sc
+
+
 def test_json_schema_rejects_what_the_loader_rejects():
     validator = jsonschema.Draft202012Validator(json_schema())
     jsonschema.Draft202012Validator.check_schema(json_schema())

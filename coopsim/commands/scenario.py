@@ -3,11 +3,21 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections import Counter
 
 from coopsim.errors import CoopsimError
 from coopsim.scenario import Scenario, ScenarioError, json_schema_text, load, to_toml
+
+
+def _quiet_broken_pipe() -> None:
+    """Output piped into ``head`` & co.: stop writing quietly instead of a BrokenPipeError traceback."""
+    try:
+        sys.stdout.flush()
+    except BrokenPipeError:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
 
 
 def summary(sc: Scenario) -> str:
@@ -56,12 +66,19 @@ def _check(args: argparse.Namespace) -> int:
 
 
 def _schema(args: argparse.Namespace) -> int:
-    print(json_schema_text())
+    try:
+        print(json_schema_text())
+    except BrokenPipeError:
+        _quiet_broken_pipe()
     return 0
 
 
 def _show(args: argparse.Namespace) -> int:
-    sys.stdout.write(to_toml(load(args.file)))
+    text = to_toml(load(args.file))
+    try:
+        sys.stdout.write(text)
+    except BrokenPipeError:
+        _quiet_broken_pipe()
     return 0
 
 

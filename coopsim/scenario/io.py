@@ -177,9 +177,49 @@ def to_dict(sc: Scenario) -> dict[str, Any]:
     return {k: v for k, v in data.items() if v != []}
 
 
+def _compact_arrays(text: str, width: int = 100) -> str:
+    """Put tomli-w's one-item-per-line arrays on one line each (``size = [100.0, 80.0]``); an array of
+    arrays too long for ``width`` keeps one inner array per line. Returns ``text`` unchanged if the
+    result would not parse to the same data."""
+    out: list[str] = []
+    stack: list[tuple[str, list[str]]] = []  # (prefix, items) of the arrays being collected
+    for line in text.split("\n"):
+        s = line.strip()
+        if not stack:
+            if line.endswith("= ["):
+                stack.append((line[:-1], []))
+            else:
+                out.append(line)
+            continue
+        if s == "[":
+            stack.append(("", []))
+        elif s in ("]", "],"):
+            prefix, items = stack.pop()
+            one_line = "[" + ", ".join(items) + "]"
+            if stack:
+                stack[-1][1].append(one_line)
+            elif len(prefix) + len(one_line) <= width or not all(i.startswith("[") for i in items):
+                out.append(prefix + one_line)
+            else:
+                indent = " " * (len(prefix) - len(prefix.lstrip()) + 4)
+                out.append(prefix + "[")
+                out += [f"{indent}{item}," for item in items]
+                out.append(" " * (len(prefix) - len(prefix.lstrip())) + "]")
+        else:
+            stack[-1][1].append(s[:-1] if s.endswith(",") else s)
+    if stack:
+        return text
+    compact = "\n".join(out)
+    try:
+        same = tomllib.loads(compact) == tomllib.loads(text)
+    except tomllib.TOMLDecodeError:
+        same = False
+    return compact if same else text
+
+
 def to_toml(sc: Scenario) -> str:
     """TOML text that loads back to an equal scenario."""
-    return tomli_w.dumps(to_dict(sc))
+    return _compact_arrays(tomli_w.dumps(to_dict(sc)))
 
 
 def dump(sc: Scenario, path: str | Path) -> None:
