@@ -192,14 +192,58 @@ def test_table_6_3_pca_and_ica_strongly_correlated():
     data = build_data(n_images=160, seed=11, n_places=6, n_train=30)
     assert tuple(data.groups) == THESIS_GROUPS
     results = run(data, lc=2, methods=("rv", "mean_abs"))
-    for method, res in results.items():
-        pairs = res.pairs()
-        assert pairs[0][:2] == ("PCA", "ICA"), (method, pairs[:3])
+    for res in results.values():
         assert not {"PCA", "ICA"} <= set(res.selected)
     rv = results["rv"]
+    assert rv.pairs()[0][:2] == ("PCA", "ICA"), rv.pairs()[:3]
+    # the literal (5.25) on correlation coefficients dilutes by D_a*D_b: PCA & ICA only among the top 2
+    top2 = [set(p[:2]) for p in results["mean_abs"].pairs()[:2]]
+    assert {"PCA", "ICA"} in top2
     assert rv.pair("PCA", "ICA") > 0.85 and rv.pairs()[1][2] < rv.pair("PCA", "ICA") - 0.1
     # as in scenario 1 of table 6.3, the edges are the least correlated with the other types
     edge_pairs = [c for a, b, c in rv.pairs() if "edges" in (a, b)]
     other_pairs = [c for a, b, c in rv.pairs() if "edges" not in (a, b)]
     assert max(edge_pairs) < min(other_pairs)
     assert "edges" in rv.selected
+
+
+# -- learning phase pipeline / feature model ------------------------------------------------------------
+def test_learn_feature_model_round_trip(route):
+    from coopsim.features import (
+        FeatureModel,
+        FreeArea,
+        HueHistogram,
+        VerticalEdges,
+        extractor_from_dict,
+        heading_extractor,
+        inertial_extractors,
+        learn_feature_model,
+    )
+
+    images, labels = route
+    rng = np.random.default_rng(8)
+    angles = np.deg2rad(np.linspace(-90, 90, 61))
+    samples = []
+    for im, lab in zip(images, labels, strict=True):
+        ranges = np.full(61, 2.0 + lab) + rng.normal(0, 0.05, 61)
+        samples.append({"cam": im, "laser": (ranges, angles), "imu": np.array([0.0, 0.05 * lab, 1.0]),
+                        "compass": float(rng.uniform(-np.pi, np.pi))})
+    cfg = SubImageConfig(k_comp=3, random_state=0)
+    exts = [FreeArea(), VerticalEdges(), HueHistogram(), PCAProjection(cfg), ICAProjection(cfg),
+            *inertial_extractors(), heading_extractor()]
+    model, res = learn_feature_model(samples, exts, SelectionConfig(lc=3), max_fit_samples=25)
+    assert res.dropped == {"imu.roll": "no spread", "imu.yaw": "no spread"}
+    assert not {"cam.pca", "cam.ica"} <= set(res.selected) and len(res.selected) == 3
+    assert model.names == tuple(d for e in model.space.extractors for d in e.dim_names)
+    z = np.stack([model(s) for s in samples])
+    assert np.nanmean(z, axis=0) == pytest.approx(0.0, abs=1e-9)
+    back = FeatureModel.from_dict(json.loads(json.dumps(model.to_dict())))
+    np.testing.assert_array_equal(back(samples[3]), model(samples[3]))
+    assert back.names == model.names
+    with pytest.raises(ValueError):
+        extractor_from_dict({"type": "Nope"})
+    with pytest.raises(ValueError):
+        extractor_from_dict({"type": "FreeArea", "prefix": "laser", "source": "laser",
+                             "config": {"bogus": 1}})
+    with pytest.raises(ValueError):
+        FeatureModel.from_dict({"version": 0})

@@ -15,6 +15,12 @@ from coopsim.features.inertial import (
     inertial_extractors,
 )
 from coopsim.features.laser import FreeArea, FreeAreaConfig, scan_area
+from coopsim.features.pipeline import (
+    FeatureModel,
+    extractor_from_dict,
+    extractor_to_dict,
+    learn_feature_model,
+)
 from coopsim.features.selection import (
     SelectionConfig,
     SelectionResult,
@@ -39,6 +45,7 @@ __all__ = [
     "AngleConfig", "AngleFeature", "GPSConfig", "GPSPosition", "ScalarFeature", "heading_extractor",
     "inertial_extractors",
     "FreeArea", "FreeAreaConfig", "scan_area",
+    "FeatureModel", "extractor_from_dict", "extractor_to_dict", "learn_feature_model",
     "SelectionConfig", "SelectionResult", "group_correlation", "pairwise_correlation", "select_features",
     "Standardizer",
     "ICAProjection", "PCAProjection", "SubImageConfig", "SubImageProjection",

@@ -47,8 +47,8 @@ def as_image(image: Any, what: str = "image") -> np.ndarray | None:
     arr = arr[:, :, :3]
     if arr.dtype == np.uint8:
         return arr.astype(np.float32) / 255.0
-    if not np.issubdtype(arr.dtype, np.floating) and not np.issubdtype(arr.dtype, np.integer):
-        raise ValueError(f"{what}: unsupported dtype {arr.dtype}")
+    if not np.issubdtype(arr.dtype, np.floating):
+        raise ValueError(f"{what}: images must be uint8 (0..255) or float (0..1), got dtype {arr.dtype}")
     arr = arr.astype(np.float32)
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{what}: image contains NaN or inf")
