@@ -8,6 +8,7 @@ from hypothesis import strategies as st
 from coopsim.scenario import Scenario, from_dict, loads, to_toml
 
 names = st.from_regex(r"[A-Za-z][A-Za-z0-9_.\- ]{0,20}", fullmatch=True)
+features = st.from_regex(r"[a-z][a-z0-9_]{0,8}(\.[a-z0-9_]{1,8}){0,2}", fullmatch=True)
 unit = st.floats(0.0, 1.0)
 color = st.tuples(unit, unit, unit)
 angle = st.floats(-360.0, 360.0)
@@ -88,7 +89,7 @@ def scenarios(draw: st.DrawFn) -> Scenario:
         "robots": robots,
         "mission": {
             "time_limit_s": draw(st.floats(1.0, 86400.0)),
-            "features": draw(st.one_of(st.none(), st.lists(names, min_size=1, max_size=3, unique=True))),
+            "features": draw(st.one_of(st.none(), st.lists(features, min_size=1, max_size=3, unique=True))),
         },
     }
     if data["mission"]["features"] is None:

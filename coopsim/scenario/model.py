@@ -30,6 +30,8 @@ Unit = Annotated[float, Strict(), Field(ge=0, le=1)]
 Angle = Annotated[float, Strict(), Field(ge=-360, le=360)]
 Name = Annotated[str, Strict(), Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9][A-Za-z0-9_.\- ]*$")]
 
+FeatureSelector = Annotated[str, Strict(), Field(pattern=r"^[a-z][a-z0-9_]*(\.[a-z0-9_]+)*$", max_length=64)]
+
 Vec2 = tuple[Float, Float]
 Vec3 = tuple[Float, Float, Float]
 Size2 = tuple[PosFloat, PosFloat]
@@ -450,8 +452,10 @@ class Mission(_Model):
     """find_victims (needs [[victims]]), map, or reach_place (needs goal_place)"""
     goal_place: Name | None = None
     """name of a [[places]] entry (required when goal = "reach_place")"""
-    features: tuple[Str, ...] | None = None
-    """feature groups to use (e.g. ["laser.free_area"], ["imu"]); None = all the robots produce"""
+    features: tuple[FeatureSelector, ...] | None = None
+    """feature groups used for mapping; an entry selects the group of that exact name
+    ("laser.free_area") or every group under that prefix ("imu" = imu.roll, imu.pitch, imu.yaw;
+    "cam" = every camera group); None = every group the robots produce"""
     found_radius_m: PosFloat = 5.0
     """a victim counts as found when reported within this distance of its true position"""
 
