@@ -1,0 +1,759 @@
+"""Dynamic EM map building (thesis ch. 5, 5.2): states, their Gaussians and how many there are.
+
+:class:`DynamicEM` fits a Gaussian mixture with one Gaussian per state (5.1), by EM (5.10)-(5.13),
+stopping when the responsibilities stop oscillating (5.14)-(5.15), and adjusts the number of states
+with the entropy test (5.16) and the initialisations of 5.2.3.  It handles observations with missing
+dimensions (NaN) by the missing-data EM (see :mod:`coopsim.topo.em_core`), learns incrementally from a
+stream with :meth:`DynamicEM.partial_fit` (bounded recency buffer, warm start, stable state ids) and
+converts to and from :class:`coopsim.topo.map.TopologicalMap`.  The rules are described in
+``docs/mapping.md``.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import deque
+from typing import Any
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from coopsim.topo.em_core import (
+    EMInputError,
+    EStepResult,
+    PatternData,
+    bhattacharyya,
+    check_columns_observed,
+    e_step,
+    m_step,
+    state_entropy,
+    validate_observations,
+)
+
+log = logging.getLogger(__name__)
+
+__all__ = ["DynamicEM", "EMInputError", "NotFittedError"]
+
+_INIT_METHODS = ("residual", "split", "combination", "uniform")
+
+
+class NotFittedError(EMInputError):
+    """The estimator was used before ``fit``/``partial_fit``/``from_map``."""
+
+
+class DynamicEM:
+    """Dynamic EM topological mapping (thesis 5.2, (5.10)-(5.17)); scikit-learn style estimator.
+
+    One Gaussian N(mu_j, R_j) per state with probability c_j.  The fit alternates EM stages and
+    structure changes (figure 5.4):
+
+    1. EM (5.10)-(5.13) until the oscillation of the responsibilities over the last ``L``
+       iterations, delta = sum_j sum_i sum_l |w_ij(k) - w_ij(k-l)| (5.14)-(5.15), divided by the
+       number of observations t, is below ``tol`` (Delta_delta per observation), or ``max_iter``.
+    2. Entropy test (5.16).  H_j = sum_i w_ij log w_ij is ~0 both for a state that owns its
+       observations and for one that owns none, so it is read together with the occupancy
+       n_j = sum_i w_ij:
+
+       * **empty**: n_j < max(``occupancy_min`` * t, ``min_count``) -> the state is pruned;
+       * **ambiguous**: the normalised entropy h_j = H_j / n_j (the mean log-responsibility of the
+         state's soft members, 0 = it owns them outright, log 1/2 = they are shared half/half with
+         another state) is below ``H_min`` -> pruned (the worst one first, then EM again).
+
+       If no state fails, a new state is added (when fewer than ``max_states``) and EM runs again.
+       An addition whose result fails the test -- or, with ``improvement="bic"``, does not raise
+       L(S) (5.4) by more than the BIC price of one state's parameters, 1/2 (D + D(D+1)/2 + 1) log t,
+       our reading of "check if the new state improved (or not) the representation" (5.2.2) -- is
+       undone (the model before it is restored) and counted as a rejection; after
+       ``max_add_attempts`` consecutive rejections the fit stops (the number of states has stopped
+       growing, the oscillation of figure 5.9).
+    3. New states are initialised in turn by the methods of 5.2.3 listed in ``init_methods``:
+       ``"residual"`` (1 - P(O|S): a seed observation drawn with probability proportional to
+       -log P_i with P_i = p(o_i|S) / max_k p(o_k|S) per observed dimension, so observations the map
+       explains badly dominate), ``"combination"`` (5.17: the average of the means and
+       covariances of N_sel randomly chosen states, N_sel uniform in 2..max(2, N-1)) and
+       ``"uniform"`` (mean uniform in the observed range of each feature).  We add ``"split"``: a
+       seed on the main axis of the state whose members are the least Gaussian (Mardia kurtosis
+       below the Gaussian value, the signature of a state spanning two places), which the three
+       thesis methods rarely find in more than 2-3 dimensions.  For residual, split and uniform the
+       covariance is that of the observations nearest to the seed (the scale of a local cluster).
+
+    Missing data: NaN marks an unobserved dimension.  inf is refused, as are all-NaN rows, never
+    observed columns, empty input and a wrong number of columns (:class:`EMInputError`, a
+    ``ValueError`` and ``CoopsimError``).
+
+    Streams: :meth:`partial_fit` keeps a fixed-size **recency buffer** (ring buffer, the last
+    ``buffer_size`` observations) and refits on it warm-started from the current states, with at
+    most ``partial_max_iter`` EM iterations per stage and ``partial_max_add_attempts`` additions, so
+    its cost depends on ``buffer_size`` and not on the length of the stream; a place that is no longer
+    observed loses its observations from the buffer and its state is pruned as empty.
+
+    State ids are stable: after each fit the new states are matched to the states before it by
+    ``scipy.optimize.linear_sum_assignment`` on the Bhattacharyya distance; pairs closer than
+    ``match_threshold`` keep the old id, the others get fresh ids; an id is never reused.
+
+    Covariances are regularised by ``reg_covar`` times each feature's variance (fixed at the first
+    fit), so the estimator is robust to data that were not standardised.
+
+    Learned attributes: ``n_states_``, ``weights_`` (c_j), ``means_``, ``covariances_``,
+    ``state_ids_``, ``n_iter_`` (EM iterations of the last call), ``converged_`` (last EM stage),
+    ``n_states_history_`` (number of states at every EM iteration of the last fit, figure 5.9; appended
+    by partial_fit, bounded), ``entropy_`` (h_j), ``occupancy_`` (n_j), ``lower_bound_`` (mean log
+    p(o_i|S)), ``n_features_in_``, ``n_seen_`` (observations received), ``events_`` (structure changes
+    of the last call: ("add", id) / ("remove", id, reason)), ``tests_`` (every entropy test of the last
+    call: iteration, n_states, occupancy, h, empty and ambiguous state indices, whether it judged an
+    addition and whether that addition failed the likelihood-gain check).
+    """
+
+    def __init__(
+        self,
+        n_init_states: int = 2,
+        max_states: int = 50,
+        min_states: int = 1,
+        H_min: float = -0.45,
+        occupancy_min: float = 0.01,
+        min_count: int | None = None,
+        tol: float = 1e-3,
+        L: int = 3,
+        max_iter: int = 100,
+        max_total_iter: int = 5000,
+        max_add_attempts: int = 6,
+        improvement: str = "bic",
+        init_methods: tuple[str, ...] = _INIT_METHODS,
+        reg_covar: float = 1e-4,
+        buffer_size: int = 5000,
+        partial_max_iter: int = 30,
+        partial_max_add_attempts: int = 1,
+        match_threshold: float = 2.0,
+        history_size: int = 100_000,
+        random_state: int | np.random.Generator | None = None,
+    ):
+        self.n_init_states = n_init_states
+        self.max_states = max_states
+        self.min_states = min_states
+        self.H_min = H_min
+        self.occupancy_min = occupancy_min
+        self.min_count = min_count
+        self.tol = tol
+        self.L = L
+        self.max_iter = max_iter
+        self.max_total_iter = max_total_iter
+        self.max_add_attempts = max_add_attempts
+        self.improvement = improvement
+        self.init_methods = init_methods
+        self.reg_covar = reg_covar
+        self.buffer_size = buffer_size
+        self.partial_max_iter = partial_max_iter
+        self.partial_max_add_attempts = partial_max_add_attempts
+        self.match_threshold = match_threshold
+        self.history_size = history_size
+        self.random_state = random_state
+
+    # ---- scikit-learn plumbing ---------------------------------------------------------------------
+
+    _PARAMS = (
+        "n_init_states",
+        "max_states",
+        "min_states",
+        "H_min",
+        "occupancy_min",
+        "min_count",
+        "tol",
+        "L",
+        "max_iter",
+        "max_total_iter",
+        "max_add_attempts",
+        "improvement",
+        "init_methods",
+        "reg_covar",
+        "buffer_size",
+        "partial_max_iter",
+        "partial_max_add_attempts",
+        "match_threshold",
+        "history_size",
+        "random_state",
+    )
+
+    def get_params(self, deep: bool = True) -> dict[str, Any]:
+        """Constructor parameters (scikit-learn convention)."""
+        return {k: getattr(self, k) for k in self._PARAMS}
+
+    def set_params(self, **params: Any) -> DynamicEM:
+        """Set constructor parameters (scikit-learn convention)."""
+        for k, v in params.items():
+            if k not in self._PARAMS:
+                raise ValueError(f"unknown parameter {k!r} for DynamicEM")
+            setattr(self, k, v)
+        return self
+
+    def __repr__(self) -> str:
+        return (
+            f"DynamicEM(n_init_states={self.n_init_states}, max_states={self.max_states}, "
+            f"H_min={self.H_min}, buffer_size={self.buffer_size})"
+        )
+
+    def _check_params(self) -> None:
+        if self.n_init_states < 1 or self.max_states < 1 or self.min_states < 1:
+            raise ValueError("n_init_states, max_states and min_states must be >= 1")
+        if self.min_states > self.max_states:
+            raise ValueError("min_states must be <= max_states")
+        if not self.H_min < 0:
+            raise ValueError(f"H_min must be negative (normalised entropy threshold), got {self.H_min}")
+        if self.L < 1 or self.max_iter < 1 or self.partial_max_iter < 1:
+            raise ValueError("L, max_iter and partial_max_iter must be >= 1")
+        if self.buffer_size < 2:
+            raise ValueError("buffer_size must be >= 2")
+        if self.reg_covar < 0 or self.tol <= 0:
+            raise ValueError("reg_covar must be >= 0 and tol > 0")
+        if self.improvement not in ("bic", "none"):
+            raise ValueError(f"improvement must be 'bic' or 'none', got {self.improvement!r}")
+        bad = [m for m in self.init_methods if m not in _INIT_METHODS]
+        if bad or not self.init_methods:
+            raise ValueError(f"init_methods must be a non-empty subset of {_INIT_METHODS}, got {bad}")
+
+    def _rng(self) -> np.random.Generator:
+        if getattr(self, "_rng_", None) is None:
+            rs = self.random_state
+            self._rng_ = rs if isinstance(rs, np.random.Generator) else np.random.default_rng(rs)
+        return self._rng_
+
+    @property
+    def _fitted(self) -> bool:
+        return hasattr(self, "means_")
+
+    def _check_fitted(self) -> None:
+        if not self._fitted:
+            raise NotFittedError("DynamicEM is not fitted yet: call fit, partial_fit or from_map first")
+
+    # ---- public API --------------------------------------------------------------------------------
+
+    def fit(self, X: Any, y: Any = None) -> DynamicEM:
+        """Cold-start dynamic EM on X (n, D), NaN = missing (thesis 5.2, figure 5.4).
+
+        Starts from ``n_init_states`` random states (uniform means in the data range (5.2.1)) and
+        adjusts their number.  The buffer for later :meth:`partial_fit` calls is set to the last
+        ``buffer_size`` rows of X.  Ids continue from previous fits (never reused).
+        """
+        self._check_params()
+        X = validate_observations(X)
+        check_columns_observed(X)
+        rng = self._rng()
+        n, D = X.shape
+        self._setup_scale(X)
+        self.n_features_in_ = D
+        self.n_seen_ = n
+        self._next_id = getattr(self, "_next_id", 0)
+        self._buf = np.empty((self.buffer_size, D))
+        self._buf_n = 0
+        self._buf_pos = 0
+        Z = self._z(X)
+        self._push(Z)
+        data = PatternData(Z)
+        N0 = min(self.n_init_states, self.max_states, n)
+        self.weights_ = np.full(N0, 1.0 / N0)
+        self.means_ = self._uniform_means(N0, rng)
+        self.covariances_ = np.repeat(np.diag(self._var * N0 ** (-2.0 / D))[None], N0, axis=0)
+        self.state_ids_ = np.full(N0, -1, dtype=int)
+        self.n_states_history_ = deque(maxlen=self.history_size)
+        try:
+            self._run(data, rng, self.max_iter, self.max_add_attempts, old=None)
+        finally:
+            self._params_from_z()
+        return self
+
+    def partial_fit(self, X: Any, y: Any = None) -> DynamicEM:
+        """Add observations and refit warm-started on the bounded recency buffer (stable state ids).
+
+        The first call on an unfitted estimator is a :meth:`fit`.  Cost per call is bounded by
+        ``buffer_size`` x states x (``partial_max_iter`` per stage), independent of the stream length.
+        """
+        self._check_params()
+        if not self._fitted:
+            return self.fit(X)
+        X = validate_observations(X, self.n_features_in_)
+        rng = self._rng()
+        saved = (self._buf.copy(), self._buf_n, self._buf_pos, self._lo.copy(), self._hi.copy())
+        self._push(self._z(X))
+        B = self._buffer()
+        try:
+            check_columns_observed(B, what="the observation buffer")
+        except EMInputError:
+            self._buf, self._buf_n, self._buf_pos, self._lo, self._hi = saved
+            raise
+        self.n_seen_ += X.shape[0]
+        self._params_to_z()
+        try:
+            old = (self.means_.copy(), self.covariances_.copy(), self.state_ids_.copy())
+            self.state_ids_ = self.state_ids_.copy()
+            self._run(PatternData(B), rng, self.partial_max_iter, self.partial_max_add_attempts, old=old)
+        finally:
+            self._params_from_z()
+        return self
+
+    def predict_proba(self, X: Any) -> np.ndarray:
+        """w_ij (5.10): (n, N) posterior state probabilities, columns in ``state_ids_`` order."""
+        return self._estep(X).resp
+
+    def predict(self, X: Any) -> np.ndarray:
+        """Index (column of ``state_ids_``) of the most probable state of every row."""
+        return np.argmax(self.predict_proba(X), axis=1)
+
+    def predict_ids(self, X: Any) -> np.ndarray:
+        """Stable state id of the most probable state of every row."""
+        return self.state_ids_[self.predict(X)]
+
+    def score_samples(self, X: Any) -> np.ndarray:
+        """log p(o_i | S) (5.5) of every row, marginal over its observed dims."""
+        return self._estep(X).log_norm
+
+    def score(self, X: Any, y: Any = None) -> float:
+        """Mean log-likelihood per observation (5.4)/t."""
+        return float(np.mean(self.score_samples(X)))
+
+    @property
+    def n_states_(self) -> int:
+        self._check_fitted()
+        return int(self.means_.shape[0])
+
+    # ---- map conversion ----------------------------------------------------------------------------
+
+    def to_map(self, feature_names: Any, base_map: Any = None) -> Any:
+        """The states as a :class:`~coopsim.topo.map.TopologicalMap` with this estimator's state ids.
+
+        With ``base_map``, a copy of it is updated: states that survive keep their annotations and
+        links, vanished states are removed, new states are added (links grow by the (3.4) rule); the
+        priors become c_j (5.13).  ``base_map`` must not have used the ids of new states (true when
+        this estimator was made by :meth:`from_map` on it or on an earlier version of it).
+        """
+        from coopsim.topo.map import MapError, TopologicalMap
+
+        self._check_fitted()
+        names = list(feature_names)
+        if len(names) != self.n_features_in_:
+            raise EMInputError(f"{len(names)} feature names for a model with {self.n_features_in_} features")
+        ids = [int(i) for i in self.state_ids_]
+        if base_map is None:
+            m = TopologicalMap(names)
+            for k, sid in enumerate(ids):
+                m.add_state(self.means_[k], self.covariances_[k][None], prior=float(self.weights_[k]), id=sid)
+            return m
+        if list(base_map.feature_names) != names:
+            raise MapError("base_map has different feature names than the ones given")
+        m = base_map.copy()
+        for sid in list(m.state_ids):
+            if sid not in ids:
+                m.remove_state(sid)
+        for k, sid in enumerate(ids):
+            if sid in m:
+                m.update_state(
+                    sid,
+                    means=self.means_[k][None],
+                    covariances=self.covariances_[k][None],
+                    weights=np.ones(1),
+                )
+            else:
+                m.add_state(self.means_[k], self.covariances_[k][None], id=sid)
+        prior = {sid: float(self.weights_[k]) for k, sid in enumerate(ids)}
+        m.set_priors(np.array([prior[sid] for sid in m.state_ids]))
+        return m
+
+    @classmethod
+    def from_map(cls, topo_map: Any, **params: Any) -> DynamicEM:
+        """A fitted estimator warm-started from a map's states (ids, means, covariances, priors).
+
+        A state with several components is collapsed to the moment-matched single Gaussian.  The
+        buffer starts empty; feed observations with :meth:`partial_fit`.
+        """
+        est = cls(**params)
+        est._check_params()
+        if topo_map.n_states == 0:
+            raise EMInputError("the map has no state to warm-start from")
+        D = topo_map.n_features
+        mus, Rs = [], []
+        for s in topo_map.states():
+            k, mu, R = s.weights, s.means, s.covariances
+            m = k @ mu
+            dm = mu - m
+            Rm = np.einsum("g,gij->ij", k, R) + np.einsum("g,gi,gj->ij", k, dm, dm)
+            mus.append(m)
+            Rs.append(Rm)
+        est.means_ = np.array(mus)
+        est.covariances_ = np.array(Rs)
+        pri = np.asarray(topo_map.priors(), dtype=float)
+        est.weights_ = pri / pri.sum() if pri.sum() > 0 else np.full(len(pri), 1.0 / len(pri))
+        est.state_ids_ = np.array(topo_map.state_ids, dtype=int)
+        est._next_id = int(topo_map.next_id)
+        est.n_features_in_ = D
+        est.n_seen_ = 0
+        # internal standardisation from the map seen as a mixture (mean and variance per feature)
+        mbar = est.weights_ @ est.means_
+        dm = est.means_ - mbar
+        tot = np.einsum("k,kii->i", est.weights_, est.covariances_) + est.weights_ @ (dm**2)
+        est._loc = mbar
+        est._scale = np.sqrt(np.maximum(tot, 1e-300))
+        est._var = np.ones(D)
+        zm = (est.means_ - mbar) / est._scale
+        est._lo = zm.min(axis=0) - 2.0
+        est._hi = zm.max(axis=0) + 2.0
+        est._buf = np.empty((est.buffer_size, D))
+        est._buf_n = 0
+        est._buf_pos = 0
+        est.n_states_history_ = deque([est.means_.shape[0]], maxlen=est.history_size)
+        est.n_iter_ = 0
+        est.converged_ = False
+        est.events_ = []
+        est.entropy_ = np.zeros(est.means_.shape[0])
+        est.occupancy_ = np.zeros(est.means_.shape[0])
+        return est
+
+    # ---- internals ---------------------------------------------------------------------------------
+
+    def _setup_scale(self, X: np.ndarray) -> None:
+        """Internal standardisation z = (x - loc) / scale, fixed at the first fit (constant columns: 1)."""
+        self._loc = np.nanmean(X, axis=0)
+        std = np.nanstd(X, axis=0)
+        self._scale = np.where(std > 0, std, 1.0)
+        self._var = np.ones(X.shape[1])  # feature variances in z units (regulariser, init scale)
+        Z = self._z(X)
+        self._lo = np.nanmin(Z, axis=0)
+        self._hi = np.nanmax(Z, axis=0)
+
+    def _z(self, X: np.ndarray) -> np.ndarray:
+        return (X - self._loc) / self._scale
+
+    def _params_to_z(self) -> None:
+        s = self._scale
+        self.means_ = (self.means_ - self._loc) / s
+        self.covariances_ = self.covariances_ / np.outer(s, s)
+
+    def _params_from_z(self) -> None:
+        s = self._scale
+        self.means_ = self.means_ * s + self._loc
+        self.covariances_ = self.covariances_ * np.outer(s, s)
+
+    def _push(self, X: np.ndarray) -> None:
+        cap = self.buffer_size
+        if X.shape[0] >= cap:
+            self._buf[:] = X[-cap:]
+            self._buf_n, self._buf_pos = cap, 0
+            return
+        n = X.shape[0]
+        end = self._buf_pos + n
+        if end <= cap:
+            self._buf[self._buf_pos : end] = X
+        else:
+            k = cap - self._buf_pos
+            self._buf[self._buf_pos :] = X[:k]
+            self._buf[: n - k] = X[k:]
+        self._buf_pos = end % cap
+        self._buf_n = min(cap, self._buf_n + n)
+        self._lo = np.fmin(self._lo, np.nanmin(X, axis=0))
+        self._hi = np.fmax(self._hi, np.nanmax(X, axis=0))
+
+    def _buffer(self) -> np.ndarray:
+        return self._buf[: self._buf_n]
+
+    def _estep(self, X: Any) -> EStepResult:
+        """E-step in original units (the log densities include the Jacobian of the standardisation)."""
+        self._check_fitted()
+        X = validate_observations(X, self.n_features_in_)
+        s = self._scale
+        es = e_step(
+            PatternData(self._z(X)),
+            self.weights_,
+            (self.means_ - self._loc) / s,
+            self.covariances_ / np.outer(s, s),
+            need_cond=False,
+        )
+        jac = np.where(np.isnan(X), 0.0, np.log(s)).sum(axis=1)
+        es.log_prob -= jac[:, None]
+        es.log_norm -= jac
+        return es
+
+    def _uniform_means(self, k: int, rng: np.random.Generator) -> np.ndarray:
+        return rng.uniform(self._lo, self._hi, size=(k, len(self._lo)))
+
+    def _thresholds(self, n: int) -> float:
+        D = self.n_features_in_
+        mc = D + 1 if self.min_count is None else self.min_count
+        return max(self.occupancy_min * n, float(mc))
+
+    def _em(self, data: PatternData, max_iter: int, budget: list[int]) -> EStepResult:
+        """EM (5.10)-(5.13) until the oscillation (5.14)-(5.15) per observation is below tol."""
+        reg = self.reg_covar * self._var
+        past: deque[np.ndarray] = deque(maxlen=self.L)
+        self.converged_ = False
+        while True:
+            es = e_step(data, self.weights_, self.means_, self.covariances_)
+            if len(past) == self.L:
+                delta = sum(float(np.abs(es.resp - w).sum()) for w in past)
+                if delta / data.n < self.tol:
+                    self.converged_ = True
+                    return es
+            if max_iter <= 0 or budget[0] <= 0:
+                return es
+            past.append(es.resp)
+            self.weights_, self.means_, self.covariances_, _ = m_step(
+                data, es.resp, self.means_, self.covariances_, es.cond, reg
+            )
+            max_iter -= 1
+            budget[0] -= 1
+            self.n_iter_ += 1
+            self.n_states_history_.append(self.means_.shape[0])
+
+    def _assess(self, es: EStepResult, n: int) -> tuple[np.ndarray, np.ndarray, list[int], list[int]]:
+        """Occupancy n_j, normalised entropy h_j = H_j/n_j (5.16), empty and ambiguous states."""
+        occ = es.resp.sum(axis=0)
+        H = state_entropy(es.resp)
+        h = np.where(occ > 0, H / np.maximum(occ, 1e-300), 0.0)
+        empty = [int(j) for j in np.flatnonzero(occ < self._thresholds(n))]
+        amb = [int(j) for j in np.flatnonzero(h < self.H_min) if j not in empty]
+        return occ, h, empty, amb
+
+    def _snapshot(self) -> tuple[np.ndarray, ...]:
+        return (
+            self.weights_.copy(),
+            self.means_.copy(),
+            self.covariances_.copy(),
+            self.state_ids_.copy(),
+            self.converged_,
+        )
+
+    def _restore(self, snap: tuple) -> None:
+        self.weights_, self.means_, self.covariances_, self.state_ids_ = (a.copy() for a in snap[:4])
+        self.converged_ = snap[4]
+        self.n_states_history_.append(self.means_.shape[0])
+
+    def _remove(self, idx: list[int]) -> None:
+        keep = np.setdiff1d(np.arange(self.means_.shape[0]), idx)
+        self.weights_ = self.weights_[keep] / self.weights_[keep].sum()
+        self.means_ = self.means_[keep]
+        self.covariances_ = self.covariances_[keep]
+        self.state_ids_ = self.state_ids_[keep]
+
+    def _new_state(
+        self, method: str, data: PatternData, es: EStepResult, rng: np.random.Generator
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Initial mean and covariance of a new state (5.2.3).
+
+        "combination" is (5.17).  For "residual" and "uniform" the mean is drawn as described in the
+        class docstring and the covariance is the (regularised) covariance of the observations
+        nearest to that mean, so the new state starts at the scale of a local cluster.
+        """
+        N, D = self.means_.shape
+        if method == "combination" and N >= 2:
+            n_sel = int(rng.integers(2, max(2, N - 1) + 1))
+            sel = rng.choice(N, size=n_sel, replace=False)
+            return self.means_[sel].mean(axis=0), self.covariances_[sel].mean(axis=0)  # (5.17)
+        if method == "residual":
+            mu = self._residual_seed(data, es, rng)
+        elif method == "split":
+            mu = self._split_seed(data, es, rng)
+        else:
+            mu = self._uniform_means(1, rng)[0]
+        return mu, self._local_covariance(data, mu)
+
+    def _split_seed(self, data: PatternData, es: EStepResult, rng: np.random.Generator) -> np.ndarray:
+        """Seed on the principal axis of the state that fits its members worst (our addition to 5.2.3).
+
+        The state is drawn with probability ~ n_j * max(0, 1 - b_j / (d(d+2))), b_j being Mardia's
+        kurtosis of its members (responsibility weighted): a state spanning two clusters is platykurtic
+        (b_j < d(d+2)).  The seed is mu_j +- sqrt(lambda_1) v_1 (largest principal axis of R_j).
+        """
+        N = self.means_.shape[0]
+        m4 = np.zeros(N)
+        wsum = np.zeros(N)
+        for pat in data.patterns:
+            d = len(pat.obs)
+            w = es.resp if pat.rows is None else es.resp[pat.rows]
+            for j in range(N):
+                S = self.covariances_[j][np.ix_(pat.obs, pat.obs)]
+                diff = pat.X_obs - self.means_[j, pat.obs]
+                m2 = np.einsum("ij,ij->i", diff @ np.linalg.inv(S), diff)
+                m4[j] += w[:, j] @ (m2 * m2) / (d * (d + 2))
+                wsum[j] += w[:, j].sum()
+        b = m4 / np.maximum(wsum, 1e-300)
+        score = wsum * np.maximum(0.0, 1.0 - b)
+        if score.sum() <= 0:
+            score = wsum.copy()
+        j = int(rng.choice(N, p=score / score.sum()))
+        lam, V = np.linalg.eigh(self.covariances_[j])
+        sign = 1.0 if rng.random() < 0.5 else -1.0
+        return self.means_[j] + sign * np.sqrt(max(lam[-1], 0.0)) * V[:, -1]
+
+    def _local_covariance(self, data: PatternData, mu: np.ndarray) -> np.ndarray:
+        """Covariance of the k observations nearest to mu (standardised distance on observed dims)."""
+        X = data.X
+        k = int(min(data.n, max(2 * self._thresholds(data.n), 4 * (X.shape[1] + 1))))
+        z = (X - mu) / np.sqrt(self._var)
+        obs = ~np.isnan(z)
+        d2 = np.where(obs, z * z, 0.0).sum(axis=1) / np.maximum(obs.sum(axis=1), 1)
+        near = X[np.argpartition(d2, k - 1)[:k]]
+        seen = (~np.isnan(near)).sum(axis=0)
+        ctr = np.where(seen > 0, np.nansum(near, axis=0) / np.maximum(seen, 1), mu)
+        dev = np.where(np.isnan(near), 0.0, near - ctr)
+        cnt = (~np.isnan(near)).astype(float)
+        R = (dev.T @ dev) / np.maximum(cnt.T @ cnt - 1.0, 1.0)
+        var_floor = np.where(cnt.sum(axis=0) > 1, 0.0, self._var / max(self.means_.shape[0], 1))
+        R[np.diag_indices_from(R)] += var_floor + max(self.reg_covar, 1e-3) * self._var
+        # make sure it is positive definite (pairwise-deletion covariances need not be)
+        w, V = np.linalg.eigh(0.5 * (R + R.T))
+        w = np.maximum(w, 1e-3 * max(float(w.max()), 1e-12))
+        return (V * w) @ V.T
+
+    def _residual_seed(self, data: PatternData, es: EStepResult, rng: np.random.Generator) -> np.ndarray:
+        """Seed for the 1 - P(O|S) initialisation (5.2.3).
+
+        P(o_i|S) is taken relative to the best-explained observation, P_i = p(o_i|S) / max_k p(o_k|S),
+        and the seed is drawn with probability proportional to -log P_i (large where 1 - P_i -> 1):
+        observations in regions the map explains badly (diffuse states, outliers) dominate.
+        """
+        ll = es.log_norm
+        # per-dimension normalisation so rows observing fewer dims are comparable
+        nobs = np.array([len(p.obs) for p in data.patterns], dtype=float)
+        dims = np.empty(data.n)
+        for pat, k in zip(data.patterns, nobs, strict=True):
+            if pat.rows is None:
+                dims[:] = k
+            else:
+                dims[pat.rows] = k
+        ll = ll / dims
+        seed_w = np.maximum(ll.max() - ll, 0.0)
+        tot = seed_w.sum()
+        if tot > 0 and np.isfinite(tot):
+            i = int(rng.choice(data.n, p=seed_w / tot))
+        else:
+            i = int(rng.integers(data.n))
+        x = data.X[i].copy()
+        miss = np.isnan(x)
+        if miss.any():  # fill missing dims with the conditional mean under the row's best state
+            j = int(np.argmax(es.resp[i]))
+            o, m = np.flatnonzero(~miss), np.flatnonzero(miss)
+            S = self.covariances_[j]
+            x[m] = self.means_[j, m] + S[np.ix_(m, o)] @ np.linalg.solve(
+                S[np.ix_(o, o)], x[o] - self.means_[j, o]
+            )
+        return x
+
+    def _add(self, mu: np.ndarray, R: np.ndarray) -> None:
+        N = self.means_.shape[0]
+        c_new = 1.0 / (N + 1)
+        self.weights_ = np.append(self.weights_ * (1 - c_new), c_new)
+        self.means_ = np.vstack([self.means_, mu[None]])
+        self.covariances_ = np.concatenate([self.covariances_, R[None]], axis=0)
+        self.state_ids_ = np.append(self.state_ids_, -1)
+        self.n_states_history_.append(N + 1)
+
+    def _run(
+        self,
+        data: PatternData,
+        rng: np.random.Generator,
+        max_iter: int,
+        max_attempts: int,
+        old: tuple[np.ndarray, np.ndarray, np.ndarray] | None,
+    ) -> None:
+        """Figure 5.4: EM stages, entropy test, pruning and additions; then id matching."""
+        self.n_iter_ = 0
+        self.events_: list[tuple] = []
+        self.tests_: list[dict] = []
+        budget = [self.max_total_iter]
+        es = self._em(data, max_iter, budget)
+        snap: tuple | None = None
+        snap_es: EStepResult | None = None
+        rejections = 0
+        while True:
+            occ, h, empty, amb = self._assess(es, data.n)
+            N = self.means_.shape[0]
+            worse = snap is not None and not (empty or amb) and not self._improved(es, snap_es, data)
+            self.tests_.append(
+                {
+                    "iteration": self.n_iter_,
+                    "n_states": N,
+                    "occupancy": occ,
+                    "h": h,
+                    "empty": empty,
+                    "ambiguous": amb,
+                    "after_addition": snap is not None,
+                    "no_gain": bool(worse),
+                    "log_likelihood": es.log_likelihood,
+                }
+            )
+            if empty or amb or worse:
+                if snap is not None:  # the last addition did not give a good representation: undo it
+                    self._restore(snap)
+                    es = snap_es
+                    snap = None
+                    rejections += 1
+                    log.debug("addition rejected (%d/%d)", rejections, max_attempts)
+                else:
+                    worst = sorted(amb, key=lambda j: h[j])[:1]
+                    drop = (empty + worst)[: max(0, N - self.min_states)]
+                    if drop:
+                        for j in drop:
+                            why = "empty" if j in empty else "ambiguous"
+                            self.events_.append(("remove", int(self.state_ids_[j]), why))
+                        self._remove(drop)
+                        self.n_states_history_.append(self.means_.shape[0])
+                        es = self._em(data, max_iter, budget)
+                        continue
+            elif snap is not None:
+                self.events_.append(("add", -1))
+                snap = None
+                rejections = 0
+            N = self.means_.shape[0]
+            if N >= self.max_states or rejections >= max_attempts or budget[0] <= 0 or N >= data.n:
+                break
+            snap, snap_es = self._snapshot(), es
+            method = self.init_methods[rejections % len(self.init_methods)]
+            mu, R = self._new_state(method, data, es, rng)
+            self._add(mu, R)
+            es = self._em(data, max_iter, budget)
+        occ, h, _, _ = self._assess(es, data.n)
+        self.occupancy_, self.entropy_ = occ, h
+        self.lower_bound_ = float(es.log_norm.mean())
+        self._assign_ids(old)
+
+    def _improved(self, es: EStepResult, before: EStepResult, data: PatternData) -> bool:
+        """Did the added state improve the representation?  BIC-style: the gain in L(S) (5.4) must
+        exceed 1/2 (number of parameters of a state) log t; always true when improvement="none"."""
+        if self.improvement == "none":
+            return True
+        D = self.n_features_in_
+        p = D + D * (D + 1) / 2 + 1
+        return es.log_likelihood - before.log_likelihood > 0.5 * p * np.log(data.n)
+
+    def _assign_ids(self, old: tuple[np.ndarray, np.ndarray, np.ndarray] | None) -> None:
+        """Match new states to the previous ones (linear_sum_assignment on Bhattacharyya distance)."""
+        N = self.means_.shape[0]
+        ids = np.full(N, -1, dtype=int)
+        if old is not None and len(old[2]):
+            cost = bhattacharyya(old[0], old[1], self.means_, self.covariances_)
+            r, c = linear_sum_assignment(cost)
+            for a, b in zip(r, c, strict=True):
+                if cost[a, b] <= self.match_threshold:
+                    ids[b] = old[2][a]
+        for b in np.flatnonzero(ids < 0):
+            ids[b] = self._next_id
+            self._next_id += 1
+        # translate the provisional events to ids
+        events = []
+        for ev in self.events_:
+            if ev[0] == "add":
+                continue
+            events.append(ev)
+        old_ids = set() if old is None else {int(i) for i in old[2]}
+        for i in ids:
+            if int(i) not in old_ids:
+                events.append(("add", int(i)))
+        for i in sorted(old_ids - {int(i) for i in ids}):
+            if not any(ev[0] == "remove" and ev[1] == i for ev in events):
+                events.append(("remove", i, "unmatched"))
+        order = np.argsort(ids, kind="stable")
+        self.state_ids_ = ids[order]
+        self.weights_ = self.weights_[order]
+        self.means_ = self.means_[order]
+        self.covariances_ = self.covariances_[order]
+        self.occupancy_ = self.occupancy_[order]
+        self.entropy_ = self.entropy_[order]
+        self.events_ = [ev for ev in events if ev[0] == "add" or ev[1] >= 0]
+        if self.events_:
+            log.info("dynamic EM: %d states after %d iterations; changes %s", N, self.n_iter_, self.events_)

@@ -1,0 +1,300 @@
+"""Numerical core of the dynamic EM (thesis 5.2): missing-data E- and M-steps on a Gaussian mixture.
+
+One Gaussian per state, N(mu_j, R_j), with mixing probabilities c_j (5.5).  Observations may have
+missing dimensions (NaN, the thesis's o_t(v_j) = empty, a robot that lacks a sensor).  Rows are
+grouped by missingness pattern once per data set (:class:`PatternData`) so that every step is a few
+BLAS calls per (pattern, state):
+
+* E-step (5.10): w_ij = eta c_j N(o_i^obs; mu_j^obs, R_j^obs,obs), the marginal over the observed
+  dimensions of row i, evaluated through the Cholesky factor of the marginal covariance
+  (``scipy.linalg.solve_triangular``).
+* M-step (5.11)-(5.13) of the missing-data EM: the missing part of o_i is replaced by its
+  conditional expectation under state j, E[o^mis | o^obs, s_j] = mu^mis + R^mis,obs (R^obs,obs)^-1
+  (o^obs - mu^obs), and the covariance gets the conditional-covariance correction
+  R^mis,mis - R^mis,obs (R^obs,obs)^-1 R^obs,mis weighted by w_ij.
+
+Nothing here imports pybullet; all functions work on plain arrays.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import solve_triangular
+from scipy.special import logsumexp
+
+from coopsim.errors import CoopsimError
+
+_LOG_2PI = math.log(2.0 * math.pi)
+
+CondCache = list[list[tuple[np.ndarray, np.ndarray] | None]]
+
+
+class EMInputError(CoopsimError, ValueError):
+    """Observations the dynamic EM cannot use (inf, empty, all-NaN row, unobserved column, bad shape)."""
+
+
+@dataclass
+class Pattern:
+    """Rows sharing one missingness pattern.
+
+    rows: indices of the rows in the data set (``None`` = all rows, the complete-data fast path).
+    obs, mis: observed / missing dimension indices.  X_obs: (n_p, |obs|) the observed values.
+    """
+
+    rows: np.ndarray | None
+    obs: np.ndarray
+    mis: np.ndarray
+    X_obs: np.ndarray
+
+    @property
+    def n(self) -> int:
+        return int(self.X_obs.shape[0])
+
+
+class PatternData:
+    """A data set grouped by missingness pattern (built once, reused by every EM iteration)."""
+
+    def __init__(self, X: np.ndarray):
+        self.X = X
+        self.n, self.D = X.shape
+        missing = np.isnan(X)
+        if not missing.any():
+            allo = np.arange(self.D)
+            self.patterns = [Pattern(None, allo, np.empty(0, dtype=int), X)]
+            return
+        uniq, inverse = np.unique(missing, axis=0, return_inverse=True)
+        inverse = inverse.ravel()
+        order = np.argsort(inverse, kind="stable")
+        bounds = np.searchsorted(inverse[order], np.arange(len(uniq) + 1))
+        self.patterns = []
+        for p, m in enumerate(uniq):
+            rows = order[bounds[p] : bounds[p + 1]]
+            obs = np.flatnonzero(~m)
+            mis = np.flatnonzero(m)
+            self.patterns.append(Pattern(rows, obs, mis, np.ascontiguousarray(X[np.ix_(rows, obs)])))
+
+    @property
+    def complete(self) -> bool:
+        return len(self.patterns) == 1 and self.patterns[0].rows is None
+
+
+def validate_observations(X: object, n_features: int | None = None, what: str = "X") -> np.ndarray:
+    """Return X as a float (n, D) array or raise :class:`EMInputError`.
+
+    NaN marks a missing dimension; inf is never allowed, nor a row with no observed dimension, nor an
+    empty array, nor a column count different from ``n_features`` (when given).
+    """
+    try:
+        X = np.asarray(X, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise EMInputError(f"{what} must be a numeric array: {exc}") from None
+    if X.ndim == 1 and n_features is not None and X.shape[0] == n_features:
+        X = X[None, :]
+    if X.ndim != 2:
+        raise EMInputError(f"{what} must be 2-D (n_samples, n_features), got shape {X.shape}")
+    if X.shape[0] == 0 or X.shape[1] == 0:
+        raise EMInputError(f"{what} is empty (shape {X.shape}); at least one observation is needed")
+    if n_features is not None and X.shape[1] != n_features:
+        raise EMInputError(f"{what} has {X.shape[1]} features but the model was fitted with {n_features}")
+    if np.isinf(X).any():
+        r, c = np.argwhere(np.isinf(X))[0]
+        raise EMInputError(f"{what} contains inf (row {r}, column {c}); use NaN for a missing value")
+    allnan = np.isnan(X).all(axis=1)
+    if allnan.any():
+        raise EMInputError(
+            f"{what} row {int(np.flatnonzero(allnan)[0])} has no observed dimension "
+            f"(all NaN); drop such rows before mapping"
+        )
+    return X
+
+
+def check_columns_observed(X: np.ndarray, what: str = "X") -> None:
+    """Raise :class:`EMInputError` if a column of X is never observed (no data to estimate it)."""
+    never = np.isnan(X).all(axis=0)
+    if never.any():
+        raise EMInputError(
+            f"{what} column(s) {np.flatnonzero(never).tolist()} are never observed; "
+            f"the mixture cannot be estimated on them"
+        )
+
+
+def _chol(S: np.ndarray) -> np.ndarray:
+    """Lower Cholesky factor, with growing jitter if S is numerically not positive definite."""
+    try:
+        return np.linalg.cholesky(S)
+    except np.linalg.LinAlgError:
+        scale = max(float(np.trace(S)) / S.shape[0], 1e-300)
+        for jit in (1e-10, 1e-8, 1e-6, 1e-4, 1e-2):
+            try:
+                return np.linalg.cholesky(S + jit * scale * np.eye(S.shape[0]))
+            except np.linalg.LinAlgError:
+                continue
+    raise CoopsimError("covariance is not positive definite even after regularisation")
+
+
+@dataclass
+class EStepResult:
+    """Output of one E-step.
+
+    log_prob: (n, N) log c_j + log N(o_i^obs; ...);  log_norm: (n,) log p(o_i | S);
+    resp: (n, N) w_ij (5.10);  cond: per (pattern, state) (B, C) with B = R^mis,obs (R^obs,obs)^-1 and
+    C the conditional covariance of the missing block (None for complete patterns).
+    """
+
+    log_prob: np.ndarray
+    log_norm: np.ndarray
+    resp: np.ndarray
+    cond: list[list[tuple[np.ndarray, np.ndarray] | None]]
+
+    @property
+    def log_likelihood(self) -> float:
+        """L(S) = sum_i log p(o_i | S) (5.4)-(5.5)."""
+        return float(self.log_norm.sum())
+
+
+def log_gaussian(
+    data: PatternData, means: np.ndarray, covariances: np.ndarray, need_cond: bool = True
+) -> tuple[np.ndarray, CondCache]:
+    """log N(o_i^obs; mu_j^obs, R_j^obs,obs) for every row i and state j (marginal over observed dims).
+
+    Returns the (n, N) log densities and, when ``need_cond``, the per (pattern, state) conditional
+    regression ``B`` and covariance ``C`` of the missing block used by the M-step (5.11)-(5.12).
+    """
+    N = means.shape[0]
+    out = np.empty((data.n, N))
+    cond: list[list[tuple[np.ndarray, np.ndarray] | None]] = []
+    for pat in data.patterns:
+        o, m = pat.obs, pat.mis
+        d = len(o)
+        row_cond: list[tuple[np.ndarray, np.ndarray] | None] = []
+        for j in range(N):
+            if pat.rows is None:
+                S = covariances[j]
+                mu = means[j]
+            else:
+                S = covariances[j][np.ix_(o, o)]
+                mu = means[j, o]
+            L = _chol(S)
+            # precision Cholesky P = L^-T, so (x-mu)^T R^-1 (x-mu) = |(x-mu) P|^2
+            P = solve_triangular(L, np.eye(d), lower=True, check_finite=False).T
+            y = pat.X_obs @ P
+            y -= mu @ P
+            maha = np.einsum("ij,ij->i", y, y)
+            logdet = 2.0 * np.log(np.diagonal(L)).sum()
+            val = -0.5 * (d * _LOG_2PI + logdet + maha)
+            if pat.rows is None:
+                out[:, j] = val
+            else:
+                out[pat.rows, j] = val
+            if need_cond and len(m):
+                S_mo = covariances[j][np.ix_(m, o)]
+                B = (S_mo @ P) @ P.T  # R^mis,obs (R^obs,obs)^-1
+                C = covariances[j][np.ix_(m, m)] - B @ S_mo.T
+                row_cond.append((B, C))
+            else:
+                row_cond.append(None)
+        cond.append(row_cond)
+    return out, cond
+
+
+def e_step(
+    data: PatternData, weights: np.ndarray, means: np.ndarray, covariances: np.ndarray, need_cond: bool = True
+) -> EStepResult:
+    """Expectation step (5.10): responsibilities w_ij = eta c_j N(o_i - mu_j, R_j) on observed dims."""
+    log_dens, cond = log_gaussian(data, means, covariances, need_cond=need_cond)
+    with np.errstate(divide="ignore"):
+        log_c = np.log(weights)
+    log_prob = log_dens + log_c
+    log_norm = logsumexp(log_prob, axis=1)
+    resp = np.exp(log_prob - log_norm[:, None])
+    return EStepResult(log_prob=log_prob, log_norm=log_norm, resp=resp, cond=cond)
+
+
+def m_step(
+    data: PatternData,
+    resp: np.ndarray,
+    means: np.ndarray,
+    covariances: np.ndarray,
+    cond: list[list[tuple[np.ndarray, np.ndarray] | None]],
+    reg: np.ndarray,
+    min_mass: float = 1e-10,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Maximization step (5.11)-(5.13) of the missing-data EM.
+
+    ``means``/``covariances`` are the parameters the E-step used (the conditional expectations of the
+    missing dims are taken under them).  Moments are accumulated around these old means and corrected
+    afterwards, which is exact.  ``reg`` (D,) is added to each covariance's diagonal.  A state whose
+    total responsibility is below ``min_mass`` keeps its old mean and covariance.
+
+    Returns (c, mu, R, occupancy) with occupancy_j = sum_i w_ij.
+    """
+    N, D = means.shape
+    S0 = np.zeros(N)
+    S1 = np.zeros((N, D))
+    S2 = np.zeros((N, D, D))
+    for p, pat in enumerate(data.patterns):
+        o, m = pat.obs, pat.mis
+        complete = len(m) == 0
+        for j in range(N):
+            w = resp[:, j] if pat.rows is None else resp[pat.rows, j]
+            sw = w.sum()
+            if sw <= 0.0:
+                continue
+            if complete:
+                d = pat.X_obs - means[j]
+            else:
+                d = np.empty((pat.n, D))
+                do = pat.X_obs - means[j, o]
+                B, C = cond[p][j]
+                d[:, o] = do
+                d[:, m] = do @ B.T
+            wd = d * w[:, None]
+            S0[j] += sw
+            S1[j] += wd.sum(axis=0)
+            S2[j] += wd.T @ d
+            if not complete:
+                S2[j][np.ix_(m, m)] += sw * C
+    occupancy = S0.copy()
+    new_means = means.copy()
+    new_covs = covariances.copy()
+    ok = S0 > min_mass
+    if ok.any():
+        delta = S1[ok] / S0[ok, None]
+        new_means[ok] = means[ok] + delta
+        R = S2[ok] / S0[ok, None, None] - delta[:, :, None] * delta[:, None, :]
+        R = 0.5 * (R + np.swapaxes(R, 1, 2))
+        R[:, np.arange(D), np.arange(D)] += reg
+        new_covs[ok] = R
+    n = resp.shape[0]
+    c = np.maximum(S0, 0.0) / n  # (5.13) with lambda = t
+    tot = c.sum()
+    c = c / tot if tot > 0 else np.full(N, 1.0 / N)
+    return c, new_means, new_covs, occupancy
+
+
+def state_entropy(resp: np.ndarray, eps: float = 1e-300) -> np.ndarray:
+    """H_j = sum_i w_ij log w_ij (5.16) for every state j (non-positive)."""
+    return np.sum(resp * np.log(np.maximum(resp, eps)), axis=0)
+
+
+def bhattacharyya(mu1: np.ndarray, R1: np.ndarray, mu2: np.ndarray, R2: np.ndarray) -> np.ndarray:
+    """Bhattacharyya distance between every pair of Gaussians of two sets: (N1, N2) array.
+
+    D_B = 1/8 d^T R^-1 d + 1/2 log(|R| / sqrt(|R1||R2|)), R = (R1 + R2)/2 (a symmetric Gaussian
+    distance used to match old and new states by ``linear_sum_assignment``).
+    """
+    n1, n2 = mu1.shape[0], mu2.shape[0]
+    out = np.empty((n1, n2))
+    ld1 = np.array([np.linalg.slogdet(R)[1] for R in R1])
+    ld2 = np.array([np.linalg.slogdet(R)[1] for R in R2])
+    for a in range(n1):
+        for b in range(n2):
+            R = 0.5 * (R1[a] + R2[b])
+            L = _chol(R)
+            z = solve_triangular(L, mu1[a] - mu2[b], lower=True, check_finite=False)
+            ld = 2.0 * np.log(np.diagonal(L)).sum()
+            out[a, b] = 0.125 * float(z @ z) + 0.5 * (ld - 0.5 * (ld1[a] + ld2[b]))
+    return out

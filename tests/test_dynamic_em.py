@@ -1,0 +1,313 @@
+"""Tests of coopsim.topo.dynamic_em (thesis ch. 5): dynamic EM, missing data, streams, map conversion."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.stats import multivariate_normal
+from sklearn.base import clone
+from sklearn.metrics import adjusted_rand_score
+from sklearn.mixture import GaussianMixture
+from threadpoolctl import threadpool_limits
+
+from coopsim.errors import CoopsimError
+from coopsim.experiments.table51 import sample_table51
+from coopsim.topo.dynamic_em import DynamicEM, NotFittedError
+from coopsim.topo.em_core import EMInputError, PatternData, e_step, m_step
+
+
+@pytest.fixture(autouse=True)
+def _single_thread_blas():
+    """Small matrices: BLAS threads only spin on the shared 2-core machine."""
+    with threadpool_limits(1):
+        yield
+
+
+def six_separated(seed: int, n: int = 150) -> tuple[np.ndarray, np.ndarray]:
+    """Six well-separated 2-D Gaussians with new random means and covariances per seed."""
+    rng = np.random.default_rng(seed)
+    means: list[np.ndarray] = []
+    while len(means) < 6:
+        m = rng.uniform(-10, 10, 2)
+        if all(np.linalg.norm(m - q) > 5 for q in means):
+            means.append(m)
+    X, y = [], []
+    for k, m in enumerate(means):
+        A = rng.normal(size=(2, 2)) * 0.5
+        X.append(rng.multivariate_normal(m, A @ A.T + 0.1 * np.eye(2), n))
+        y += [k] * n
+    p = rng.permutation(6 * n)
+    return np.vstack(X)[p], np.array(y)[p]
+
+
+def places(seed: int, K: int = 5, D: int = 6, n: int = 200) -> tuple[np.ndarray, np.ndarray]:
+    """K places in D dims; places differ by >= 8 overall and >= 4 on the shared block (dims 2, 3)."""
+    rng = np.random.default_rng(seed)
+    mus: list[np.ndarray] = []
+    while len(mus) < K:
+        m = rng.uniform(-6, 6, D)
+        if all(np.linalg.norm(m - q) >= 8 and np.linalg.norm(m[2:4] - q[2:4]) >= 4 for q in mus):
+            mus.append(m)
+    X, y = [], []
+    for k in range(K):
+        A = rng.normal(size=(D, D)) * 0.3
+        X.append(rng.multivariate_normal(mus[k], A @ A.T + 0.2 * np.eye(D), n))
+        y += [k] * n
+    p = rng.permutation(K * n)
+    return np.vstack(X)[p], np.array(y)[p]
+
+
+# ---- acceptance: number of states and ARI ----------------------------------------------------------
+
+
+def test_six_separated_gaussians_found_in_most_seeds():
+    good = 0
+    for seed in range(5):
+        X, y = six_separated(seed)
+        em = DynamicEM(random_state=seed).fit(X)
+        ari = adjusted_rand_score(y, em.predict(X))
+        good += em.n_states_ == 6 and ari >= 0.9
+    assert good >= 4
+
+
+def test_history_grows_from_two_states():
+    X, y = six_separated(1)
+    em = DynamicEM(n_init_states=2, random_state=1).fit(X)
+    hist = list(em.n_states_history_)
+    assert hist[0] == 2
+    assert max(hist) >= 6
+    assert hist[-1] == em.n_states_ == 6
+    assert em.converged_
+
+
+def test_table51_generators_ari_close_to_bic_gaussian_mixture():
+    for seed in range(2):
+        X, y = sample_table51(200, seed)
+        fits = [GaussianMixture(k, random_state=seed).fit(X) for k in range(2, 11)]
+        best = min(fits, key=lambda g: g.bic(X))
+        ari_bic = adjusted_rand_score(y, best.predict(X))
+        em = DynamicEM(random_state=seed).fit(X)
+        ari_em = adjusted_rand_score(y, em.predict(X))
+        assert ari_em >= ari_bic - 0.05, (seed, ari_em, ari_bic)
+
+
+def test_heterogeneous_rows_missing_different_blocks():
+    for seed in range(2):
+        X, y = places(seed)
+        Xh = X.copy()
+        half = np.arange(len(y)) % 2 == 0
+        Xh[half, 4:] = np.nan  # one robot kind lacks dims 4, 5
+        Xh[~half, :2] = np.nan  # the other lacks dims 0, 1; dims 2, 3 are shared
+        em = DynamicEM(random_state=seed).fit(Xh)
+        assert np.all(np.isfinite(em.means_)) and np.all(np.isfinite(em.covariances_))
+        assert adjusted_rand_score(y, em.predict(Xh)) >= 0.85
+
+
+# ---- change: a place appears, a place disappears -----------------------------------------------------
+
+
+def test_stream_adds_state_for_new_place_and_prunes_it_when_it_leaves_the_buffer():
+    rng = np.random.default_rng(0)
+    mus = np.vstack([np.zeros(4), 6 * np.eye(4)])  # 5 places in 4-D
+
+    def batch(which: list[int], n: int = 100) -> np.ndarray:
+        k = rng.choice(which, n)
+        return mus[k] + rng.normal(size=(n, 4)) * 0.7
+
+    em = DynamicEM(random_state=0, buffer_size=1000)
+    for _ in range(10):
+        em.partial_fit(batch([0, 1, 2, 3]))
+    assert em.n_states_ == 4
+    ids4 = set(em.state_ids_.tolist())
+    for _ in range(10):
+        em.partial_fit(batch([0, 1, 2, 3, 4]))
+    assert em.n_states_ == 5
+    assert ids4 < set(em.state_ids_.tolist())  # old places keep their ids
+    new_id = (set(em.state_ids_.tolist()) - ids4).pop()
+    assert new_id not in ids4
+    k5 = int(np.argmin(np.linalg.norm(em.means_ - mus[4], axis=1)))
+    assert em.state_ids_[k5] == new_id
+    pruned = False
+    for _ in range(20):  # the buffer holds 10 batches: place 5 leaves it
+        em.partial_fit(batch([0, 1, 2, 3]))
+        if new_id not in em.state_ids_:
+            pruned = True
+            assert ("remove", new_id, "empty") in em.events_
+            break
+    assert pruned
+    assert set(em.state_ids_.tolist()) == ids4
+    assert em._buffer().shape[0] <= 1000
+    assert em.n_seen_ == 100 * (20 + _ + 1)
+
+
+def test_partial_fit_ids_stable_and_never_reused():
+    X, _ = six_separated(2)
+    em = DynamicEM(random_state=0, buffer_size=600).fit(X)
+    ids0 = em.state_ids_.copy()
+    em.partial_fit(X[:300])
+    np.testing.assert_array_equal(em.state_ids_, ids0)
+    em.state_ids_  # noqa: B018
+    seen = set(ids0.tolist())
+    # remove two places from the stream: their states go; any new state gets an id never used before
+    keep = np.linalg.norm(X - em.means_[0], axis=1) > 3
+    for _ in range(6):
+        em.partial_fit(X[keep][:300])
+    now = set(em.state_ids_.tolist())
+    assert ids0[0] not in now
+    assert all(i in seen or i > max(seen) for i in now)
+
+
+# ---- missing-data EM numerics -----------------------------------------------------------------------
+
+
+def test_missing_data_em_recovers_a_gaussian():
+    rng = np.random.default_rng(0)
+    C = 2 * np.array([[1, 0.8, 0.5, 0.2], [0.8, 1, 0.6, 0.3], [0.5, 0.6, 1, 0.7], [0.2, 0.3, 0.7, 1.0]])
+    mu = np.array([1.0, 2.0, 3.0, 4.0])
+    X = rng.multivariate_normal(mu, C, 8000)
+    X[::2, 3] = np.nan
+    X[1::2, 0] = np.nan
+    data = PatternData(X)
+    w, m, R = np.ones(1), np.zeros((1, 4)), np.eye(4)[None]
+    for _ in range(100):
+        es = e_step(data, w, m, R)
+        w, m, R, _ = m_step(data, es.resp, m, R, es.cond, np.zeros(4))
+    np.testing.assert_allclose(m[0], mu, atol=0.06)
+    # pairs observed together are estimated directly; dims 0 and 3 only through the conditional model
+    np.testing.assert_allclose(R[0][1:3, 1:3], C[1:3, 1:3], atol=0.1)
+    np.testing.assert_allclose(R[0][0, 0], C[0, 0], atol=0.1)
+    np.testing.assert_allclose(R[0][3, 3], C[3, 3], atol=0.1)
+
+
+def test_e_step_matches_scipy_and_marginals():
+    rng = np.random.default_rng(1)
+    means = rng.normal(size=(3, 3))
+    covs = np.stack([(lambda A: A @ A.T + 0.3 * np.eye(3))(rng.normal(size=(3, 3))) for _ in range(3)])
+    weights = np.array([0.2, 0.3, 0.5])
+    X = rng.normal(size=(50, 3))
+    X[:10, 2] = np.nan
+    es = e_step(PatternData(X), weights, means, covs)
+    for i in (0, 20):
+        o = ~np.isnan(X[i])
+        ref = np.log(
+            sum(
+                weights[j] * multivariate_normal(means[j][o], covs[j][np.ix_(o, o)]).pdf(X[i][o])
+                for j in range(3)
+            )
+        )
+        assert es.log_norm[i] == pytest.approx(ref, rel=1e-9)
+    np.testing.assert_allclose(es.resp.sum(axis=1), 1.0)
+
+
+def test_matches_sklearn_em_iteration_on_complete_data():
+    X, _ = six_separated(3)
+    gm = GaussianMixture(3, covariance_type="full", reg_covar=0.0, max_iter=1, random_state=0).fit(X)
+    w, m, R = gm.weights_, gm.means_, gm.covariances_
+    es = e_step(PatternData(X), w, m, R)
+    w2, m2, R2, _ = m_step(PatternData(X), es.resp, m, R, es.cond, np.zeros(2))
+    _, log_resp = gm._e_step(X)
+    gm._m_step(X, log_resp)
+    np.testing.assert_allclose(m2, gm.means_, rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose(R2, gm.covariances_, rtol=1e-7, atol=1e-10)
+    np.testing.assert_allclose(w2, gm.weights_, rtol=1e-10)
+
+
+# ---- errors --------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [
+        np.array([[0.0, np.inf], [1.0, 2.0]]),
+        np.array([[np.nan, np.nan], [1.0, 2.0]]),
+        np.array([[0.0, np.nan], [1.0, np.nan]]),
+        np.empty((0, 2)),
+        np.array([1.0, 2.0, 3.0]),
+        [["a", "b"]],
+    ],
+)
+def test_fit_refuses_bad_input(bad):
+    with pytest.raises(EMInputError) as exc:
+        DynamicEM(random_state=0).fit(bad)
+    assert isinstance(exc.value, CoopsimError) and isinstance(exc.value, ValueError)
+    assert str(exc.value)
+
+
+def test_fitted_model_refuses_wrong_dimensions_and_inf():
+    X, _ = six_separated(0)
+    em = DynamicEM(random_state=0).fit(X)
+    with pytest.raises(EMInputError, match="features"):
+        em.predict(np.zeros((3, 3)))
+    with pytest.raises(EMInputError, match="features"):
+        em.partial_fit(np.zeros((3, 5)))
+    with pytest.raises(EMInputError, match="inf"):
+        em.score_samples(np.array([[0.0, -np.inf]]))
+    with pytest.raises(EMInputError, match="empty"):
+        em.partial_fit(np.empty((0, 2)))
+    means = em.means_.copy()
+    with pytest.raises(EMInputError):
+        em.partial_fit(np.array([[np.nan, np.nan]]))
+    np.testing.assert_array_equal(em.means_, means)  # a refused batch changes nothing
+    assert np.all(np.isfinite(em.score_samples(np.array([[0.0, np.nan]]))))
+
+
+def test_unfitted_and_bad_params():
+    with pytest.raises(NotFittedError):
+        DynamicEM().predict(np.zeros((2, 2)))
+    with pytest.raises(ValueError):
+        DynamicEM(H_min=0.5).fit(np.zeros((5, 2)) + np.arange(5)[:, None])
+    with pytest.raises(ValueError):
+        DynamicEM(init_methods=("bogus",)).fit(np.random.default_rng(0).normal(size=(20, 2)))
+
+
+def test_unstandardised_and_constant_features_are_handled():
+    X, y = six_separated(4)
+    Xs = np.column_stack([X[:, 0] * 1e4, X[:, 1] * 1e-3, np.full(len(X), 7.0)])
+    em = DynamicEM(random_state=4).fit(Xs)
+    assert np.all(np.isfinite(em.means_)) and np.all(np.isfinite(em.score_samples(Xs)))
+    assert adjusted_rand_score(y, em.predict(Xs)) >= 0.9
+
+
+# ---- scikit-learn conventions, determinism, maps ------------------------------------------------------
+
+
+def test_sklearn_clone_and_determinism():
+    X, _ = six_separated(5)
+    em = DynamicEM(random_state=7, max_states=9)
+    c = clone(em)
+    assert c.get_params() == em.get_params()
+    a = em.fit(X)
+    b = c.fit(X)
+    np.testing.assert_array_equal(a.means_, b.means_)
+    np.testing.assert_array_equal(a.predict(X), b.predict(X))
+    P = a.predict_proba(X)
+    assert P.shape == (len(X), a.n_states_)
+    np.testing.assert_allclose(P.sum(axis=1), 1.0)
+
+
+def test_to_map_and_from_map_round_trip():
+    from coopsim.topo.map import TopologicalMap
+
+    X, _ = six_separated(6)
+    em = DynamicEM(random_state=0).fit(X)
+    m = em.to_map(["f.a", "f.b"])
+    assert isinstance(m, TopologicalMap)
+    assert m.state_ids == em.state_ids_.tolist()
+    np.testing.assert_allclose(
+        m.log_emission(X),
+        e_step(PatternData(X), np.ones(em.n_states_) / em.n_states_, em.means_, em.covariances_).log_prob
+        - np.log(1 / em.n_states_),
+        rtol=1e-9,
+    )
+    sid = m.state_ids[0]
+    m.annotate(sid, victim=True)
+    em2 = DynamicEM.from_map(m, random_state=1, buffer_size=900)
+    np.testing.assert_allclose(em2.means_, em.means_)
+    np.testing.assert_array_equal(em2.state_ids_, em.state_ids_)
+    em2.partial_fit(X)
+    m2 = em2.to_map(["f.a", "f.b"], base_map=m)
+    assert m2.state(sid).annotations == {"victim": True}
+    assert m2.state_ids == em2.state_ids_.tolist()
+    np.testing.assert_allclose(m2.priors(), em2.weights_)
+    with pytest.raises(EMInputError):
+        em.to_map(["only-one"])
