@@ -190,3 +190,39 @@ def test_ground_action_normalisation() -> None:
     np.testing.assert_allclose(a, [0.5, -0.5], rtol=1e-6)
     np.testing.assert_allclose(ground_action(3.0, 10.0), [1.0, 1.0])
     assert a.dtype == np.float32
+
+
+def test_control_layer_does_not_import_pybullet() -> None:
+    import subprocess
+    import sys
+
+    code = "import sys, coopsim.control; sys.exit('pybullet' in sys.modules)"
+    assert subprocess.run([sys.executable, "-c", code], check=False).returncode == 0
+
+
+def _run_controller(ctrl, goal, walls, steps=4000, dt=0.05):
+    x, y, th = 0.0, 0.0, 0.0
+    clearance = math.inf
+    for _ in range(steps):
+        r = _cast(x, y, th, [], walls)
+        clearance = min(clearance, float(np.min(r)))
+        v, w = ctrl(wrap_angle(bearing((x, y), goal) - th), r, dt)
+        x, y, th = x + dt * v * math.cos(th), y + dt * v * math.sin(th), wrap_angle(th + dt * w)
+        if math.hypot(goal[0] - x, goal[1] - y) < 0.3:
+            return True, clearance
+    return False, clearance
+
+
+def test_stall_escape_gets_round_a_wide_symmetric_wall() -> None:
+    from coopsim.control.behaviors import BehaviorController
+
+    cfg = BehaviorConfig()
+    # a 16 m wall squarely across the goal direction: the plain law (4.33) stalls in front of it
+    walls = [((4.0, -8.0), (4.0, 8.0))]
+    goal = (9.0, 0.0)
+    plain, _ = _run_controller(lambda te, r, dt: behavior_command(te, r, LASER_ANGLES, cfg), goal, walls)
+    ctrl = BehaviorController(cfg)
+    reached, clearance = _run_controller(lambda te, r, dt: ctrl.step(te, r, LASER_ANGLES, dt), goal, walls)
+    assert not plain
+    assert reached and ctrl.n_detours >= 1
+    assert clearance > 0.2

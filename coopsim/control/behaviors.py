@@ -35,6 +35,7 @@ Additions to the thesis (all documented, all switchable):
 
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import dataclass
 
@@ -42,6 +43,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from coopsim.control.geometry import wrap_angle
+
+log = logging.getLogger(__name__)
 
 __all__ = [
     "BehaviorConfig",
@@ -52,6 +55,8 @@ __all__ = [
     "nearest_obstacle",
     "behavior_terms",
     "behavior_command",
+    "DetourConfig",
+    "BehaviorController",
 ]
 
 
@@ -222,3 +227,85 @@ def behavior_command(
     """
     t = behavior_terms(theta_e, ranges, angles, config if config is not None else BehaviorConfig())
     return t.v, t.omega
+
+
+# ------------------------------------------------------------------------------------ stall escape
+@dataclass(frozen=True)
+class DetourConfig:
+    """Stall escape for :class:`BehaviorController` (not in the thesis).
+
+    stall_frac, stall_time_s: "stalled" = V below stall_frac·V for stall_time_s seconds near an
+    obstacle. detour_min_s / detour_max_s: a detour lasts at least / at most this long.
+    clear_half_angle (rad), clear_distance (m): the detour ends when the returns within
+    ±clear_half_angle of the goal direction are all farther than clear_distance.
+    """
+
+    stall_frac: float = 0.2
+    stall_time_s: float = 3.0
+    detour_min_s: float = 4.0
+    detour_max_s: float = 40.0
+    clear_half_angle: float = math.radians(20.0)
+    clear_distance: float = 3.0
+
+
+class BehaviorController:
+    """The behaviour law plus a stall escape: a wide obstacle squarely across θ_d is a local minimum of
+    (4.33) — f_a and f_r cancel and V drops to 0 in front of it, as with any potential-field method.
+    When that lasts ``stall_time_s``, the controller follows the obstacle's boundary (heading error
+    θ_o ± 90°, on the freer side, kept for the whole detour and flipped on the next stall after a
+    timeout) until the goal direction is clear, then hands back to the plain law.
+    """
+
+    def __init__(self, config: BehaviorConfig | None = None, detour: DetourConfig | None = None) -> None:
+        self.config = config if config is not None else BehaviorConfig()
+        self.detour = detour if detour is not None else DetourConfig()
+        self.mode = "law"
+        self._stalled = 0.0
+        self._t_detour = 0.0
+        self._side = 0.0  # +1: boundary on the right (turn left), -1: on the left
+        self.n_detours = 0
+
+    def reset(self) -> None:
+        self.mode, self._stalled, self._t_detour, self._side = "law", 0.0, 0.0, 0.0
+
+    def _goal_clear(self, theta_e: float, ranges: ArrayLike, angles: ArrayLike) -> bool:
+        r = np.asarray(ranges, dtype=float).reshape(-1)
+        a = np.asarray(wrap_angle(np.asarray(angles, dtype=float)), dtype=float).reshape(-1)
+        near = np.abs(np.asarray(wrap_angle(a - theta_e))) <= self.detour.clear_half_angle
+        if not np.any(near):
+            return False  # the goal direction is outside the sensor's field: not known to be clear
+        with np.errstate(invalid="ignore"):
+            hit = np.isfinite(r) & (r >= self.config.min_range) & (r < self.config.max_range)
+        return bool(np.all(~hit[near] | (r[near] > self.detour.clear_distance)))
+
+    def step(
+        self, theta_e: float, ranges: ArrayLike | None, angles: ArrayLike | None, dt: float
+    ) -> tuple[float, float]:
+        """(V, Ω) like :func:`behavior_command`, with the stall escape; ``dt`` is the tick (s)."""
+        c, dc = self.config, self.detour
+        th_e = float(wrap_angle(theta_e))
+        if self.mode == "detour" and ranges is not None and angles is not None:
+            self._t_detour += dt
+            d_o, th_o = nearest_obstacle(ranges, angles, c)
+            done = self._t_detour >= dc.detour_max_s or not math.isfinite(d_o)
+            if self._t_detour >= dc.detour_min_s and self._goal_clear(th_e, ranges, angles):
+                done = True
+            if not done:
+                # follow the boundary: keep the nearest point at ∓90° (on the chosen side)
+                t = behavior_terms(wrap_angle(th_o + self._side * 0.5 * math.pi), ranges, angles, c)
+                return t.v, t.omega
+            if self._t_detour >= dc.detour_max_s:
+                self._side = -self._side  # next time try the other way round
+            self.mode, self._stalled = "law", 0.0
+        t = behavior_terms(th_e, ranges, angles, c)
+        if ranges is not None and angles is not None and math.isfinite(t.d_o) and t.v < dc.stall_frac * c.V:
+            self._stalled += dt
+            if self._stalled >= dc.stall_time_s:
+                if self._side == 0.0:
+                    self._side = 1.0 if _left_is_freer(ranges, angles, c) else -1.0
+                self.mode, self._t_detour, self._stalled = "detour", 0.0, 0.0
+                self.n_detours += 1
+                log.debug("BehaviorController: stalled at d_o=%.2f m, detour side %+.0f", t.d_o, self._side)
+        else:
+            self._stalled = 0.0
+        return t.v, t.omega
