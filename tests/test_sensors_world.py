@@ -70,9 +70,8 @@ def test_camera_facing_red_wall_sees_red():
     e.reset()
     img = e.step({})[0]["atrvjr_0"]["camera"]["image"]
     top = img[: img.shape[0] // 2].reshape(-1, 3).mean(axis=0)
-    # red dominates (the obstacle body's auto-generated white collision visuals z-fight with the red
-    # wall mesh in TinyRenderer, so about half the pixels come out pale: reported to the world owner)
-    assert top[0] > 100 and top[0] - top[1] > 50 and top[0] - top[2] > 50, top
+    # pure red, shaded by the light: no pale pixels from collision shapes drawn over the wall
+    assert top[0] > 120 and top[1] < 10 and top[2] < 10, top
     # turned away (facing south, the open lab) the picture is not red
     e2 = parallel_env(
         from_dict({**d, "robots": [{**d["robots"][0], "start": {"x": 7.0, "y": 13.0, "yaw_deg": -90.0}}]}),

@@ -7,7 +7,9 @@ What gets built (one PyBullet client):
   sloped surface for ramps, a raised block for platforms), merged into **one static body per distinct
   friction value**, so each patch keeps its own friction (contact friction = wheel × terrain).
 * **Obstacles** (buildings, collapsed rubble, walls, blocking debris, trees, parked cars, the enclosures
-  around covered victims): all collision primitives in **one** static compound body.
+  around covered victims): all collision primitives triangulated into **one** static concave mesh body
+  (PyBullet compounds hold few children; one mesh has no such limit and ray-tests fast).
+* Collision bodies are invisible to the cameras (see :meth:`Scenery._collision_body`).
 * **Visuals**: every static primitive is triangulated and merged into **one mesh body per colour**
   (visual only, no collision): rendering cost follows the number of shapes, not their size.
 * **Victims**: one small body each (distinct colour), so a segmentation mask or ray hit can name them.
@@ -45,6 +47,9 @@ COVER_HALF = (1.2, 0.8)  # inner half-sizes of a covered victim's enclosure (m),
 VICTIM_SIZE = (1.7, 0.5, 0.25)  # a person lying down (m)
 PERSON_RADIUS = 0.25
 PERSON_HEIGHT = 1.75
+
+OBSTACLE_FRICTION = 0.7
+"""Friction coefficient of buildings, rubble, walls, debris, trees, cars."""
 
 _MAX_MESH_VERTS = 60000
 
@@ -263,6 +268,7 @@ class TerrainSurface:
     heading: np.ndarray  # unit (2,)
     s0: float  # min projection of the polygon on the heading
     height: float  # top height of a ramp/platform (0 = flat patch)
+    lift: float = TERRAIN_LIFT  # the patch's base above the ground plane (m)
 
     def top(self, xy: np.ndarray) -> np.ndarray:
         xy = np.atleast_2d(xy)
@@ -271,7 +277,7 @@ class TerrainSurface:
             z = np.minimum(self.height, np.tan(self.slope) * np.maximum(s, 0.0))
         else:
             z = np.full(len(xy), self.height)
-        return TERRAIN_LIFT + z
+        return self.lift + z
 
     def contains(self, x: float, y: float) -> bool:
         from coopsim.scenario.checks import point_in_polygon
@@ -378,6 +384,16 @@ class Scenery:
 
     # -- build --------------------------------------------------------------------------------------
 
+    def _collision_body(self, col: int, friction: float) -> int:
+        """A static collision-only body. PyBullet gives a body without a visual shape an automatic one
+        drawn from its collision shape (the ground plane as a blue checkerboard, the obstacle mesh in
+        white): cameras would see those over the coloured visual meshes, z-fighting, at extra cost. A fully
+        transparent colour makes TinyRenderer skip them (images identical to removing the body)."""
+        body = p.createMultiBody(0, col, -1, physicsClientId=self.client)
+        p.changeDynamics(body, -1, lateralFriction=friction, physicsClientId=self.client)
+        p.changeVisualShape(body, -1, rgbaColor=[1.0, 1.0, 1.0, 0.0], physicsClientId=self.client)
+        return body
+
     def _add(self, shape: Shape) -> None:
         self.static_geometry.append(shape)
 
@@ -388,8 +404,7 @@ class Scenery:
         sx, sy = site.size
         # ground: infinite collision plane + site-sized visual quad
         plane = p.createCollisionShape(p.GEOM_PLANE, physicsClientId=cid)
-        self.ground_body = p.createMultiBody(0, plane, -1, physicsClientId=cid)
-        p.changeDynamics(self.ground_body, -1, lateralFriction=site.ground_friction, physicsClientId=cid)
+        self.ground_body = self._collision_body(plane, site.ground_friction)
         self._add(
             Shape(
                 "box",
@@ -426,13 +441,17 @@ class Scenery:
                 poly = poly[::-1].copy()
             hd = math.radians(t.slope_heading_deg)
             heading = np.array([math.cos(hd), math.sin(hd)])
+            # each later patch 1 mm higher: overlapping patches do not z-fight and the later one wins
             surf = TerrainSurface(
-                poly, math.radians(t.slope_deg), heading, float((poly @ heading).min()), t.height
+                poly,
+                math.radians(t.slope_deg),
+                heading,
+                float((poly @ heading).min()),
+                t.height,
+                TERRAIN_LIFT + 0.001 * i,
             )
             self.terrain_surfaces.append(surf)
             v, idx = terrain_mesh(surf)
-            v = v.copy()
-            v[:, 2] += np.where(v[:, 2] > 0, 0.001 * i, 0.0)  # overlapping flat patches: no z-fighting
             groups[float(t.friction)].append((v, idx))
             lo, hi = v.min(axis=0), v.max(axis=0)
             self._add(
@@ -457,9 +476,7 @@ class Scenery:
                 flags=p.GEOM_FORCE_CONCAVE_TRIMESH,
                 physicsClientId=self.client,
             )
-            body = p.createMultiBody(0, col, -1, physicsClientId=self.client)
-            p.changeDynamics(body, -1, lateralFriction=mu, physicsClientId=self.client)
-            self.terrain_bodies.append(body)
+            self.terrain_bodies.append(self._collision_body(col, mu))
 
     def _obstacle_shapes(self) -> list[Shape]:
         sc = self.scenario
@@ -572,43 +589,27 @@ class Scenery:
         shapes = self._obstacle_shapes()
         for s in shapes:
             self._add(s)
-        solid = [s for s in shapes if s.collides]
-        if not solid:
-            return
-        # one compound body; PyBullet limits the children per call, so chunk into a few bodies if huge
-        for k in range(0, len(solid), 512):
-            chunk = solid[k : k + 512]
-            types, radii, half, lengths, pos, orn = [], [], [], [], [], []
-            for s in chunk:
-                if s.shape == "box":
-                    types.append(p.GEOM_BOX)
-                    half.append([v / 2 for v in s.size])
-                    radii.append(0.0)
-                    lengths.append(0.0)
-                elif s.shape == "cylinder":
-                    types.append(p.GEOM_CYLINDER)
-                    half.append([0, 0, 0])
-                    radii.append(s.size[0])
-                    lengths.append(s.size[2])
-                else:
-                    types.append(p.GEOM_SPHERE)
-                    half.append([0, 0, 0])
-                    radii.append(s.size[0])
-                    lengths.append(0.0)
-                pos.append(list(s.position))
-                orn.append(list(s.orientation))
-            col = p.createCollisionShapeArray(
-                shapeTypes=types,
-                radii=radii,
-                halfExtents=half,
-                lengths=lengths,
-                collisionFramePositions=pos,
-                collisionFrameOrientations=orn,
-                physicsClientId=self.client,
-            )
-            body = p.createMultiBody(0, col, -1, physicsClientId=self.client)
-            p.changeDynamics(body, -1, lateralFriction=0.7, physicsClientId=self.client)
-            self.obstacle_bodies.append(body)
+        solid = [_primitive_mesh(s)[::2] for s in shapes if s.collides]
+        # one static concave triangle mesh (PyBullet compounds hold only 16 children; a mesh has no such
+        # limit and ray-tests fast); chunked only if it exceeds the vertex cap of one shape
+        chunk: list[tuple[np.ndarray, np.ndarray]] = []
+        count = 0
+        for part in [*solid, None]:
+            if part is None or count + len(part[0]) > _MAX_MESH_VERTS:
+                if chunk:
+                    verts, idx = _concat(chunk)
+                    col = p.createCollisionShape(
+                        p.GEOM_MESH,
+                        vertices=verts.tolist(),
+                        indices=idx.tolist(),
+                        flags=p.GEOM_FORCE_CONCAVE_TRIMESH,
+                        physicsClientId=self.client,
+                    )
+                    self.obstacle_bodies.append(self._collision_body(col, OBSTACLE_FRICTION))
+                chunk, count = [], 0
+            if part is not None:
+                chunk.append(part)
+                count += len(part[0])
 
     def _build_visuals(self) -> None:
         by_color: dict[tuple[float, ...], list[tuple[np.ndarray, np.ndarray, np.ndarray]]] = defaultdict(list)
@@ -618,14 +619,7 @@ class Scenery:
                 n = _face_normals(v, idx)
                 by_color[s.color].append((v, n, idx))
                 continue
-            if s.shape == "box":
-                v, n, idx = _box_mesh(s.size)
-            elif s.shape == "cylinder":
-                v, n, idx = _cylinder_mesh(s.size[0], s.size[2])
-            else:
-                v, n, idx = _sphere_mesh(s.size[0])
-            r = _rot(s.orientation)
-            by_color[s.color].append((v @ r.T + np.asarray(s.position), n @ r.T, idx))
+            by_color[s.color].append(_primitive_mesh(s))
         for color, parts in by_color.items():
             # chunk big groups (PyBullet caps the vertices of one shape)
             chunk: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
@@ -720,6 +714,18 @@ class Scenery:
             body = p.createMultiBody(0, col, vis, [wp[0, 0], wp[0, 1], z], physicsClientId=self.client)
             self.movers.append(Mover(m.name, m.kind, body, wp, float(m.speed), bool(m.loop), z))
         self.update_movers(0.0)
+
+
+def _primitive_mesh(s: Shape) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """World-frame (vertices, normals, indices) of a box/cylinder/sphere primitive."""
+    if s.shape == "box":
+        v, n, idx = _box_mesh(s.size)
+    elif s.shape == "cylinder":
+        v, n, idx = _cylinder_mesh(s.size[0], s.size[2])
+    else:
+        v, n, idx = _sphere_mesh(s.size[0])
+    r = _rot(s.orientation)
+    return v @ r.T + np.asarray(s.position), n @ r.T, idx
 
 
 def _concat(parts: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
