@@ -109,7 +109,12 @@ class CoopsimEnv(ParallelEnv):
     an unknown agent → ``KeyError``; a live agent missing from the dict gets the zero action; actions for
     agents that are already done are ignored):
 
-    - ATRV-Jr ``[V, Ω]``: V · 1 m/s forward speed, Ω · 120 °/s turn rate (counter-clockwise positive).
+    Every agent has the same ``Box(-1, 1, (3,))`` layout ``[forward, turn, vertical]``
+    (:data:`coopsim.world.specs.ACTION_LAYOUT`):
+
+    - ATRV-Jr ``[V, Ω, unused]``: V · 1 m/s forward speed, Ω · 120 °/s turn rate (counter-clockwise
+      positive); the third component is ignored (no vertical actuator) but must be finite. The
+      two-component ``[V, Ω]`` is accepted too.
     - blimp ``[forward, yaw, vertical]``: side-thrusters' sum (· 1.2 N), their difference as a yaw torque
       (counter-clockwise positive), vertical thruster (· 1 N, up positive).
 

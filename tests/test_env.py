@@ -19,14 +19,12 @@ from coopsim.scenario import from_dict, load, to_dict
 SCENARIOS = [s.stem for s in shipped_scenarios()]
 SMALL = {"camera_size": (16, 12)}
 
-# api_test warns for ANY Dict observation / non-Box space / heterogeneous agents unless the env's name is
-# on PettingZoo's hard-coded allow-lists (env_obs_dicts, env_obs_space, env_diff_agent_obs_size), which
-# only name PettingZoo's own envs. These three, and only these, are expected.
-ALLOWLIST_WARNINGS = {
-    "Observation is not a NumPy array",
-    "Observation space for each agent probably should be gymnasium.spaces.box or gymnasium.spaces.discrete",
-    "Agents have different observation space sizes",
-}
+# The only PettingZoo warning a shipped scenario may raise: a team of an ATRV-Jr and a blimp carries
+# different sensors, so their observation spaces differ. api_test skips this warning only for the envs on
+# its hard-coded name list (env_diff_agent_obs_size, PettingZoo's own heterogeneous MPE envs); padding
+# the observations to a union would hand agents fake readings of sensors they lack (docs/env.md). Action
+# spaces are identical for every kind (common [forward, turn, vertical] layout), so no action warning.
+HETEROGENEOUS_OBS_WARNING = "Agents have different observation space sizes"
 
 
 def test_shipped_scenarios_present():
@@ -49,7 +47,21 @@ def test_aec_api(name):
         warnings.simplefilter("always")
         api_test(e, num_cycles=4)
     msgs = {str(w.message) for w in caught}
-    assert msgs <= ALLOWLIST_WARNINGS, msgs - ALLOWLIST_WARNINGS
+    kinds = {r.kind for r in e.unwrapped.scenario.robots}
+    assert msgs == ({HETEROGENEOUS_OBS_WARNING} if len(kinds) > 1 else set()), msgs
+    e.close()
+
+
+def test_action_spaces_identical_for_every_agent():
+    e = parallel_env("earthquake", seed=0, **SMALL)
+    spaces_ = [e.action_space(a) for a in e.possible_agents]
+    assert len(spaces_) == 2 and all(s == spaces_[0] for s in spaces_)
+    assert spaces_[0].shape == (3,) and spaces_[0].dtype == np.float32
+    e.reset()
+    g0 = e.world.ground_truth("atrvjr_0")["position"]
+    for _ in range(8):  # legacy two-component [V, Ω] still drives the ATRV-Jr
+        e.step({"atrvjr_0": np.array([0.5, 0.0], dtype=np.float32)})
+    assert np.linalg.norm(e.world.ground_truth("atrvjr_0")["position"] - g0) > 0.3
     e.close()
 
 
@@ -117,8 +129,12 @@ def quake():
         ({"atrvjr_0": np.array([np.nan, 0.0])}, ValueError),
         ({"atrvjr_0": np.array([np.inf, 0.0])}, ValueError),
         ({"blimp_0": np.array([0.0, np.nan, 0.0])}, ValueError),
-        ({"atrvjr_0": np.zeros(3)}, ValueError),
+        ({"atrvjr_0": np.array([0.0, 0.0, np.nan])}, ValueError),
+        ({"atrvjr_0": np.zeros(4)}, ValueError),
+        ({"atrvjr_0": np.zeros(1)}, ValueError),
         ({"blimp_0": np.zeros((3, 1))}, ValueError),
+        ({"blimp_0": np.zeros(2)}, ValueError),
+        ({"blimp_0": "up"}, ValueError),
         ({"atrvjr_0": None}, ValueError),
         ({"robot_7": np.zeros(2)}, KeyError),
     ],

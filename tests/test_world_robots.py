@@ -11,7 +11,7 @@ import pytest
 
 from coopsim.resources import robot_urdf
 from coopsim.scenario import load
-from coopsim.world import ACTION_SPECS, ATRV_JR, BLIMP, World
+from coopsim.world import ACTION_LAYOUT, ACTION_SPECS, ATRV_JR, BLIMP, World
 from coopsim.world.specs import RHO_AIR, atrv_sonar_ring
 
 
@@ -121,8 +121,31 @@ def test_actions_validated_before_pybullet(quake: World) -> None:
     with pytest.raises(ValueError, match="inf"):
         quake.robots["blimp_0"].apply_action(np.array([0.0, np.inf, 0.0]))
     assert quake.time == t0  # nothing stepped
-    quake.step({"atrvjr_0": np.array([5.0, -7.0]), "blimp_0": np.array([2.0, 0.0, -3.0])})
-    assert quake.robots["atrvjr_0"].command.tolist() == [1.0, -1.0]
+    with pytest.raises(ValueError, match="shape"):
+        quake.step({"atrvjr_0": np.zeros(4)})
+    with pytest.raises(ValueError, match="NaN"):  # the ignored component must be finite too
+        quake.step({"atrvjr_0": np.array([0.0, 0.0, np.nan])})
+    with pytest.raises(ValueError, match="numeric"):
+        quake.step({"atrvjr_0": ["fast", "left"]})
+    assert quake.time == t0  # nothing stepped
+    quake.step({"atrvjr_0": np.array([5.0, -7.0, 9.0]), "blimp_0": np.array([2.0, 0.0, -3.0])})
+    assert quake.robots["atrvjr_0"].command.tolist() == [1.0, -1.0, 1.0]
     assert quake.robots["blimp_0"].command.tolist() == [1.0, 0.0, -1.0]
     assert quake.time == pytest.approx(t0 + quake.dt_control)
-    assert ACTION_SPECS["atrv_jr"].shape == (2,) and ACTION_SPECS["blimp"].shape == (3,)
+    quake.step({"atrvjr_0": np.array([0.5, -2.0])})  # the two-component [V, Ω] is padded
+    assert quake.robots["atrvjr_0"].command.tolist() == [0.5, -1.0, 0.0]
+    assert ACTION_SPECS["atrv_jr"].shape == ACTION_SPECS["blimp"].shape == (len(ACTION_LAYOUT),)
+    assert ACTION_SPECS["atrv_jr"].used == (True, True, False)
+
+
+def test_ignored_action_component_changes_nothing() -> None:
+    """The ATRV-Jr's third (vertical) component has no actuator: any finite value gives the same run."""
+    a, b = World(load("indoor_lab"), seed=3), World(load("indoor_lab"), seed=3)
+    try:
+        for k in range(16):
+            a.step({"atrvjr_0": np.array([0.7, 0.3 * math.sin(k), 0.0])})
+            b.step({"atrvjr_0": np.array([0.7, 0.3 * math.sin(k), (-1.0) ** k])})
+        assert np.array_equal(a.ground_truth("atrvjr_0")["pose"], b.ground_truth("atrvjr_0")["pose"])
+    finally:
+        a.close()
+        b.close()

@@ -25,13 +25,23 @@ from coopsim.world.specs import ACTION_SPECS, ATRV_JR, AtrvJrSpec
 
 
 def clip_action(action: np.ndarray, kind: str) -> np.ndarray:
-    """Validate and clip a normalised action: wrong shape or non-finite → ValueError; values → [-1, 1]."""
+    """Validate and clip a normalised action to the common layout [forward, turn, vertical] (3,).
+
+    A shape in the kind's ``legacy_shapes`` (the ATRV-Jr's ``[V, Ω]``) is zero-padded; any other shape,
+    a non-numeric value, NaN or inf → ValueError (nothing reaches PyBullet); values → [-1, 1].
+    """
     spec = ACTION_SPECS[kind]
-    a = np.asarray(action, dtype=np.float64)
+    try:
+        a = np.asarray(action, dtype=np.float64)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{kind} action must be numeric ({', '.join(spec.names)}), got {action!r}") from e
     if a.shape != spec.shape:
-        raise ValueError(
-            f"{kind} action must have shape {spec.shape} ({', '.join(spec.names)}), got {a.shape}"
-        )
+        if a.shape not in spec.legacy_shapes:
+            shapes = " or ".join(str(s) for s in (spec.shape, *spec.legacy_shapes))
+            raise ValueError(
+                f"{kind} action must have shape {shapes} ({', '.join(spec.names)}), got {a.shape}"
+            )
+        a = np.concatenate([a, np.zeros(spec.shape[0] - a.shape[0])])
     if not np.all(np.isfinite(a)):
         raise ValueError(f"{kind} action contains NaN or inf: {a.tolist()}")
     return np.clip(a, -1.0, 1.0)
@@ -62,7 +72,7 @@ class AtrvDrive:
                 physicsClientId=client,
             )
         p.changeDynamics(body_id, -1, lateralFriction=0.6, physicsClientId=client)
-        self.command = np.zeros(2)  # last clipped normalised command
+        self.command = np.zeros(3)  # last clipped normalised command (common layout)
         self.mass = sum(
             p.getDynamicsInfo(body_id, j, physicsClientId=client)[0]
             for j in range(-1, p.getNumJoints(body_id, physicsClientId=client))
@@ -84,7 +94,8 @@ class AtrvDrive:
         )
 
     def apply(self, action: np.ndarray) -> tuple[float, float]:
-        """Apply a normalised [V, Ω] action (validated/clipped); returns the wheel targets (Ω_R, Ω_L)."""
+        """Apply a normalised [V, Ω, (unused)] action (validated/clipped, ``[V, Ω]`` accepted); returns the
+        wheel targets (Ω_R, Ω_L)."""
         a = clip_action(action, "atrv_jr")
         self.command = a
         v = float(a[0]) * self.spec.v_max

@@ -189,18 +189,35 @@ class BlimpSpec:
         return math.sqrt(2 * self.side_thrust_max / self.drag_k()[0])
 
 
+ACTION_LAYOUT: tuple[str, str, str] = ("forward", "turn", "vertical")
+"""The one action layout of every robot kind: ``Box(-1, 1, (3,), float32)`` = [forward, turn, vertical].
+
+All kinds share it so that a heterogeneous team has identical action spaces (parameter sharing, one
+policy network; PettingZoo's api_test warns on differing ones). A component a kind has no actuator for
+is accepted (finite, clipped) and ignored: the ATRV-Jr has no vertical actuator. See docs/env.md.
+"""
+
+
 @dataclass(frozen=True)
 class ActionSpec:
-    """Action layout of one robot kind: every component is normalised to [-1, 1]."""
+    """Action layout of one robot kind: :data:`ACTION_LAYOUT`, every component normalised to [-1, 1].
+
+    ``names``/``scale``/``units``: the physical meaning of each component at +1 (scale 0: ignored).
+    ``legacy_shapes``: other shapes also accepted, zero-padded to the common one (the ATRV-Jr's
+    two-component ``[V, Ω]`` of earlier versions).
+    """
 
     names: tuple[str, ...]
     scale: tuple[float, ...]  # physical value at +1
     units: tuple[str, ...]
+    legacy_shapes: tuple[tuple[int, ...], ...] = ()
     low: np.ndarray = field(init=False, repr=False, compare=False)
     high: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        n = len(self.names)
+        n = len(ACTION_LAYOUT)
+        if not len(self.names) == len(self.scale) == len(self.units) == n:
+            raise ValueError(f"an action spec needs {n} names, scales and units ({ACTION_LAYOUT})")
         object.__setattr__(self, "low", -np.ones(n, dtype=np.float32))
         object.__setattr__(self, "high", np.ones(n, dtype=np.float32))
 
@@ -208,15 +225,21 @@ class ActionSpec:
     def shape(self) -> tuple[int]:
         return (len(self.names),)
 
+    @property
+    def used(self) -> tuple[bool, ...]:
+        """Per component: does this kind have an actuator for it."""
+        return tuple(s != 0 for s in self.scale)
+
 
 ATRV_JR = AtrvJrSpec()
 BLIMP = BlimpSpec()
 
 ACTION_SPECS: dict[str, ActionSpec] = {
     "atrv_jr": ActionSpec(
-        names=("V", "Omega"),
-        scale=(ATRV_JR.v_max, ATRV_JR.omega_max),
-        units=("m/s", "rad/s"),
+        names=("V", "Omega", "unused"),
+        scale=(ATRV_JR.v_max, ATRV_JR.omega_max, 0.0),
+        units=("m/s", "rad/s", "-"),
+        legacy_shapes=((2,),),
     ),
     "blimp": ActionSpec(
         names=("forward", "yaw", "vertical"),
@@ -228,7 +251,7 @@ ACTION_SPECS: dict[str, ActionSpec] = {
         units=("N", "N*m", "N"),
     ),
 }
-"""Per robot kind, the action layout (Box(-1, 1, shape)); see docs/robots.md."""
+"""Per robot kind, the meaning of the common action layout :data:`ACTION_LAYOUT`; see docs/env.md."""
 
 AGENT_DESCRIPTORS: dict[str, str] = {"atrv_jr": "atrvjr", "blimp": "blimp"}
 """Robot kind → PettingZoo agent-name descriptor (no underscore): ``atrvjr_0``, ``blimp_0``."""

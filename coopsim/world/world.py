@@ -102,7 +102,7 @@ class Robot:
 
 
 class World:
-    """Scenario → PyBullet world. See docs/robots.md for robots and action spaces."""
+    """Scenario → PyBullet world. See docs/world.md for robots and docs/env.md for actions."""
 
     def __init__(
         self,
