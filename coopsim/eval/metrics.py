@@ -17,6 +17,36 @@ from sklearn.metrics import adjusted_rand_score, normalized_mutual_info_score
 #: a victim counts as found when reported within this distance of its true position (appendix A)
 FOUND_RADIUS_M = 5.0
 
+#: the metric columns of a results table, in order, with their definitions (docs/evaluation.md lists
+#: them from here). NaN (an empty cell) means "not defined for this run", e.g. time to all when not
+#: every victim was found; summaries skip NaNs.
+METRICS: dict[str, str] = {
+    "victims_total": "victims in the scenario",
+    "victims_found": "true victims with a report within found_radius_m (5 m) of them; each counts once",
+    "victims_found_frac": "victims_found / victims_total",
+    "false_reports": "reports farther than found_radius_m from every victim",
+    "duplicate_reports": "reports near only victims already found",
+    "time_to_first_s": "sim time of the first found victim (s; NaN if none)",
+    "time_to_all_s": "sim time when the last victim was found (s; NaN unless all were found)",
+    "success": "1 if the mission goal was met (find_victims: every victim found), else 0",
+    "collisions": "control ticks a robot spent in contact with anything but the ground, summed over robots",
+    "path_length_ground_m": "length of the ground robots' true trajectories (m, summed)",
+    "path_length_air_m": "length of the blimps' true horizontal trajectories (m, summed)",
+    "localization_accuracy": "fraction of ticks whose most probable state maps to the true place "
+    "(each state mapped to the place it co-occurs with most), ground robots",
+    "map_ari": "adjusted Rand index of the observations' state assignments vs the true places",
+    "map_nmi": "normalised mutual information of the same assignments vs the true places",
+    "n_states": "number of states of the final map",
+    "link_diff_mean": "mean |a_ij(ground) - a_ij(blimp)| over the off-diagonal links of the final map",
+    "links_air_only": "links open for the blimp (a_ij >= 0.1) and blocked for the ground robot (< 0.02)",
+    "comms_delivered": "observation messages that reached the server",
+    "comms_lost": "message transmissions lost on the way (per try)",
+    "comms_resent": "message transmissions that were resends of an unacknowledged message",
+    "server_latency_s": "mean wall time from an observation batch arriving to the map update with it (s)",
+    "sim_time_s": "simulated duration of the run (s)",
+    "real_time_factor": "sim time / wall time of the mission loop",
+}
+
 
 @dataclass(frozen=True)
 class VictimScore:

@@ -90,6 +90,17 @@ def read_results(path: Path) -> list[dict[str, str]]:
     return list(reader)
 
 
+def final_rows(rows: Iterable[dict[str, str]]) -> list[dict[str, str]]:
+    """One row per run id: its ``ok`` row if it has one (a failed run retried later), else its last row;
+    in first-seen order."""
+    out: dict[str, dict[str, str]] = {}
+    for r in rows:
+        rid = r["run_id"]
+        if rid not in out or out[rid].get("status") != "ok":
+            out[rid] = r
+    return list(out.values())
+
+
 class ResultsWriter:
     """Appends rows to the results CSV, durably (flush + fsync per row)."""
 

@@ -1,0 +1,445 @@
+"""Baseline policies that bracket the topological team's numbers (docs/evaluation.md).
+
+* ``random_walk`` (:class:`RandomWalkPolicy`, lower bound): no map, no goals. The ATRV-Jr holds random
+  headings and avoids obstacles with the behaviour law (4.28)-(4.34) on its laser
+  (:class:`coopsim.control.RandomExplorer`); the blimp holds random headings at a safe altitude
+  (:class:`coopsim.control.BlimpGuidance`). Poses are the robots' own EKF estimates.
+* ``oracle`` (:class:`OraclePolicy`, upper bound, ``uses_ground_truth = True``): knows the true map —
+  the obstacles of the scenario, the victims' positions — and its true pose. The ATRV-Jr plans metric
+  shortest paths on an occupancy grid of the obstacles (inflated by its radius; Dijkstra on the
+  8-connected grid), visits the victims it can see (not covered) in greedy nearest-first order of path
+  length and faces each one for a moment; the blimp flies over the covered victims first (only it can
+  see them), then the others.
+
+Both only choose actions: the mission detects and reports victims from every robot's own cameras, for
+every policy alike, so victims found compares how well each policy brings the cameras there.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy import ndimage
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import dijkstra
+
+from coopsim.agents.base import RobotView, register
+from coopsim.control import (
+    BlimpGuidance,
+    BlimpGuidanceConfig,
+    ExplorationConfig,
+    RandomExplorer,
+    bearing,
+    behavior_command,
+    ground_action,
+    wrap_angle,
+)
+from coopsim.errors import CoopsimError
+from coopsim.scenario import KIND_RADIUS, KIND_START_Z, Scenario
+
+__all__ = [
+    "GridPlanner",
+    "OccupancyGrid",
+    "OracleConfig",
+    "OraclePolicy",
+    "RandomWalkConfig",
+    "RandomWalkPolicy",
+    "cruise_altitude",
+    "greedy_tour",
+    "occupancy_grid",
+]
+
+log = logging.getLogger(__name__)
+
+#: laser field of view of the ATRV-Jr (SICK LMS-200, DESIGN.md §2)
+LASER_FOV = math.pi
+
+
+def robot_config(view: RobotView) -> Any:
+    """The scenario ``[[robots]]`` entry of the agent ``view.name`` (``<descriptor>_<n>``: the n-th
+    robot of that kind in file order)."""
+    n = int(view.name.rsplit("_", 1)[1])
+    same = [r for r in view.scenario.robots if r.kind == view.kind]
+    if not 0 <= n < len(same):
+        raise CoopsimError(f"agent {view.name!r} has no robot of kind {view.kind} in the scenario")
+    return same[n]
+
+
+def laser_scan(obs: Mapping[str, Any]) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """Laser ranges and their robot-frame bearings (right to left over 180°), or (None, None)."""
+    laser = obs.get("laser")
+    if not laser or "ranges" not in laser:
+        return None, None
+    r = np.asarray(laser["ranges"], dtype=float)
+    return r, np.linspace(-LASER_FOV / 2, LASER_FOV / 2, len(r))
+
+
+def cruise_altitude(view: RobotView, clearance: float = 4.0) -> float:
+    """Blimp altitude (m): its start altitude, raised to ``clearance`` above the tallest intact building
+    or tree of the site (the baselines fly straight lines and must not hit them)."""
+    sc = view.scenario
+    tall = [b.height for b in sc.buildings if b.state == "intact"] + [t.height for t in sc.trees]
+    start = robot_config(view).start.z or KIND_START_Z["blimp"]
+    return float(max([start] + [h + clearance for h in tall]))
+
+
+def _dt(view: RobotView) -> float:
+    return 1.0 / float(view.scenario.mission.control_hz)
+
+
+# -------------------------------------------------------------------------------------- random walk
+
+
+@dataclass(frozen=True)
+class RandomWalkConfig:
+    """exploration: heading hold times and escapes (its bounds are set to the site);
+    blimp_lookahead: distance (m) of the point along θ_d the blimp flies toward."""
+
+    exploration: ExplorationConfig = field(default_factory=ExplorationConfig)
+    blimp: BlimpGuidanceConfig = field(default_factory=BlimpGuidanceConfig)
+    blimp_lookahead: float = 15.0
+
+
+class RandomWalkPolicy:
+    """Seeded random walk with obstacle avoidance (lower bound); one instance per robot."""
+
+    uses_ground_truth = False
+
+    def __init__(self, config: RandomWalkConfig | None = None) -> None:
+        self.config = config if config is not None else RandomWalkConfig()
+        self.explorer: RandomExplorer | None = None
+        self.guidance: BlimpGuidance | None = None
+        self._z_ref = 0.0
+        self._z_prev: float | None = None
+
+    def reset(self, view: RobotView, rng: np.random.Generator) -> None:
+        c = self.config
+        sx, sy = view.scenario.site.size
+        margin = min(c.exploration.bounds_margin, 0.2 * min(sx, sy))
+        ex = ExplorationConfig(
+            **{**vars(c.exploration), "bounds": (0.0, 0.0, sx, sy), "bounds_margin": margin}
+        )
+        self.explorer = RandomExplorer(ex, rng, theta0=float(view.pose[2]))
+        if view.kind == "blimp":
+            self.guidance = BlimpGuidance(c.blimp)
+            self._z_ref = cruise_altitude(view)
+        self._z_prev = None
+
+    def act(self, obs: Mapping[str, Any], view: RobotView) -> np.ndarray:
+        if self.explorer is None:
+            raise RuntimeError("RandomWalkPolicy.act before reset")
+        dt = _dt(view)
+        if view.kind == "atrv_jr":
+            ranges, angles = laser_scan(obs)
+            v, w = self.explorer.step(view.pose, ranges, angles, dt)
+            return ground_action(v, w)
+        self.explorer.step(view.pose, None, None, dt)  # only for θ_d (hold times, site bounds)
+        baro = obs.get("barometer")
+        z = float(np.asarray(baro["altitude"]).reshape(-1)[0]) if baro else self._z_ref
+        vz = 0.0 if self._z_prev is None else (z - self._z_prev) / dt
+        self._z_prev = z
+        th = self.explorer.theta_d
+        L = self.config.blimp_lookahead
+        target = (float(view.pose[0]) + L * math.cos(th), float(view.pose[1]) + L * math.sin(th))
+        imu = obs.get("imu")
+        rate = float(np.asarray(imu["rates"]).reshape(-1)[2]) if imu else None
+        assert self.guidance is not None
+        return self.guidance.go_to(view.pose, z, vz, target, self._z_ref, dt, yaw_rate=rate).astype(
+            np.float32
+        )
+
+
+# ----------------------------------------------------------------------------------- occupancy grid
+
+
+@dataclass(frozen=True)
+class OccupancyGrid:
+    """Cells of ``resolution`` m over the site; ``blocked[i, j]`` for the cell centred at
+    (x0 + (j + ½)·res, y0 + (i + ½)·res); ``clearance`` = distance (m) from a cell to the nearest
+    blocked cell."""
+
+    origin: tuple[float, float]
+    resolution: float
+    blocked: np.ndarray
+    clearance: np.ndarray
+
+    def cell(self, xy: Any) -> tuple[int, int]:
+        x, y = float(xy[0]), float(xy[1])
+        i = int(np.clip((y - self.origin[1]) // self.resolution, 0, self.blocked.shape[0] - 1))
+        j = int(np.clip((x - self.origin[0]) // self.resolution, 0, self.blocked.shape[1] - 1))
+        return i, j
+
+    def center(self, ij: tuple[int, int]) -> np.ndarray:
+        i, j = ij
+        r = self.resolution
+        return np.array([self.origin[0] + (j + 0.5) * r, self.origin[1] + (i + 0.5) * r])
+
+
+def _rect(xx: np.ndarray, yy: np.ndarray, center: Any, size: Any, yaw: float) -> np.ndarray:
+    c, s = math.cos(yaw), math.sin(yaw)
+    dx, dy = xx - center[0], yy - center[1]
+    lx, ly = c * dx + s * dy, -s * dx + c * dy
+    return (np.abs(lx) <= size[0] / 2) & (np.abs(ly) <= size[1] / 2)
+
+
+def occupancy_grid(
+    sc: Scenario, resolution: float = 0.5, cover_radius: float = 2.0, victim_radius: float = 1.0
+) -> OccupancyGrid:
+    """What blocks the ATRV-Jr, from the scenario: buildings (intact or collapsed), walls, debris with
+    ``blocks_ground``, tree trunks, parked cars, victims (a disc of ``victim_radius``) and the
+    enclosures of covered victims (``cover_radius``). Moving people and cars are not in it (the
+    behaviour law avoids them)."""
+    if resolution <= 0:
+        raise ValueError("resolution must be positive")
+    sx, sy = sc.site.size
+    ny, nx = int(math.ceil(sy / resolution)), int(math.ceil(sx / resolution))
+    xx, yy = np.meshgrid((np.arange(nx) + 0.5) * resolution, (np.arange(ny) + 0.5) * resolution)
+    b = np.zeros((ny, nx), dtype=bool)
+    for bd in sc.buildings:
+        b |= _rect(xx, yy, bd.center, bd.size, math.radians(bd.yaw_deg))
+    for w in sc.walls:
+        (x0, y0), (x1, y1) = w.start, w.end
+        mid = ((x0 + x1) / 2, (y0 + y1) / 2)
+        size = (math.hypot(x1 - x0, y1 - y0) + w.thickness, max(w.thickness, resolution))
+        b |= _rect(xx, yy, mid, size, math.atan2(y1 - y0, x1 - x0))
+    for d in sc.debris:
+        if d.blocks_ground:
+            b |= _rect(xx, yy, d.center, d.size, math.radians(d.yaw_deg))
+    for t in sc.trees:
+        b |= np.hypot(xx - t.position[0], yy - t.position[1]) <= max(t.trunk_radius, resolution / 2)
+    for car in sc.cars:
+        b |= _rect(xx, yy, car.position, car.size, math.radians(car.yaw_deg))
+    for v in sc.victims:
+        r = cover_radius if v.covered else victim_radius
+        b |= np.hypot(xx - v.position[0], yy - v.position[1]) <= r
+    clearance = ndimage.distance_transform_edt(~b) * resolution
+    return OccupancyGrid((0.0, 0.0), float(resolution), b, clearance)
+
+
+class GridPlanner:
+    """Metric shortest paths on an :class:`OccupancyGrid` (Dijkstra, 8-connected). Cells closer than
+    ``inflate`` m to an obstacle are forbidden; cells closer than ``prefer`` m cost up to
+    ``1 + penalty`` times more per metre, so paths keep off walls where there is room."""
+
+    def __init__(self, grid: OccupancyGrid, inflate: float, prefer: float = 2.0, penalty: float = 2.0):
+        self.grid = grid
+        ny, nx = grid.blocked.shape
+        self.free = grid.clearance >= inflate
+        cost = 1.0 + penalty * np.clip((prefer - grid.clearance) / max(prefer - inflate, 1e-9), 0.0, 1.0)
+        idx = np.arange(ny * nx).reshape(ny, nx)
+        rows, cols, w = [], [], []
+        for di, dj in ((0, 1), (1, 0), (1, 1), (1, -1)):
+            a = (slice(0, ny - di), slice(max(0, -dj), nx - max(0, dj)))
+            b = (slice(di, ny), slice(max(0, dj), nx + min(0, dj)))
+            ok = self.free[a] & self.free[b]
+            rows.append(idx[a][ok])
+            cols.append(idx[b][ok])
+            w.append(grid.resolution * math.hypot(di, dj) * 0.5 * (cost[a][ok] + cost[b][ok]))
+        r, c, ww = np.concatenate(rows), np.concatenate(cols), np.concatenate(w)
+        n = ny * nx
+        self.graph = coo_matrix((np.r_[ww, ww], (np.r_[r, c], np.r_[c, r])), shape=(n, n)).tocsr()
+
+    def nearest_free(self, xy: Any) -> int:
+        """Index of the free cell nearest to ``xy`` (its own cell if free)."""
+        i, j = self.grid.cell(xy)
+        nx = self.free.shape[1]
+        if self.free[i, j]:
+            return i * nx + j
+        fi, fj = np.nonzero(self.free)
+        if not len(fi):
+            raise CoopsimError("the occupancy grid has no free cell")
+        k = int(np.argmin((fi - i) ** 2 + (fj - j) ** 2))
+        return int(fi[k] * nx + fj[k])
+
+    def distances(self, sources: list[int]) -> tuple[np.ndarray, np.ndarray]:
+        """Weighted path lengths (m) and predecessors from each source cell to every cell."""
+        return dijkstra(self.graph, directed=False, indices=sources, return_predecessors=True)
+
+    def path(self, pred: np.ndarray, goal: int) -> np.ndarray:
+        """Cell centres (n, 2) from the source of ``pred`` to ``goal`` (just the goal if unreachable)."""
+        cells = [goal]
+        while pred[cells[-1]] >= 0:
+            cells.append(int(pred[cells[-1]]))
+        nx = self.free.shape[1]
+        return np.array([self.grid.center((c // nx, c % nx)) for c in reversed(cells)])
+
+
+def greedy_tour(dist: np.ndarray) -> list[int]:
+    """Greedy nearest-first order over targets 1..n starting from node 0, given the (n+1)×(n+1)
+    distances; unreachable targets (inf) are left out."""
+    order: list[int] = []
+    cur, left = 0, set(range(1, len(dist)))
+    while left:
+        nxt = min(left, key=lambda k: (dist[cur, k], k))
+        if not np.isfinite(dist[cur, nxt]):
+            break
+        order.append(nxt)
+        left.remove(nxt)
+        cur = nxt
+    return order
+
+
+# ------------------------------------------------------------------------------------------- oracle
+
+
+@dataclass(frozen=True)
+class OracleConfig:
+    """resolution: grid cell (m); margin: clearance added to the robot radius when planning (m);
+    arrive_m: a victim is reached when the robot is this close (m); dwell_s: time spent facing it so
+    the camera sees it; lookahead_m: pure-pursuit look-ahead along the path (m); replan_s: the ground
+    path is re-planned from the current pose this often (s); blimp_z_m: blimp cruise altitude (None:
+    :func:`cruise_altitude`); blimp_arrive_m: horizontal arrival radius of the blimp (m)."""
+
+    resolution: float = 0.5
+    margin: float = 0.45
+    arrive_m: float = 2.5
+    dwell_s: float = 2.0
+    lookahead_m: float = 2.0
+    replan_s: float = 5.0
+    blimp_z_m: float | None = None
+    blimp_arrive_m: float = 3.0
+    blimp: BlimpGuidanceConfig = field(default_factory=BlimpGuidanceConfig)
+
+
+class OraclePolicy:
+    """Metric planner with the true map and the true pose (upper bound); one instance per robot."""
+
+    uses_ground_truth = True
+
+    def __init__(self, config: OracleConfig | None = None) -> None:
+        self.config = config if config is not None else OracleConfig()
+        self.targets: list[np.ndarray] = []  # victim positions in visiting order
+        self.visited: list[int] = []  # indices into targets
+        self.path: np.ndarray = np.zeros((0, 2))
+        self._planner: GridPlanner | None = None
+        self._goal_cells: list[int] = []
+        self._since_plan = 0.0
+        self._dwell = 0.0
+        self._guidance: BlimpGuidance | None = None
+        self._z_ref = 0.0
+
+    @staticmethod
+    def _truth(view: RobotView) -> Mapping[str, Any]:
+        if view.truth is None or "ground_truth" not in view.truth:
+            raise CoopsimError(f"{view.name}: the oracle policy needs ground truth (RobotView.truth)")
+        return view.truth["ground_truth"]
+
+    def _pose(self, view: RobotView) -> np.ndarray:
+        pose = np.asarray(self._truth(view)["pose"], dtype=float)
+        return np.array([pose[0], pose[1], pose[5]])
+
+    def reset(self, view: RobotView, rng: np.random.Generator) -> None:
+        c = self.config
+        sc = view.scenario
+        pose = self._pose(view)
+        self.visited, self._dwell = [], 0.0
+        if view.kind == "atrv_jr":
+            victims = [np.asarray(v.position, dtype=float) for v in sc.victims if not v.covered]
+            self._planner = GridPlanner(
+                occupancy_grid(sc, c.resolution), inflate=KIND_RADIUS["atrv_jr"] + c.margin
+            )
+            nodes = [self._planner.nearest_free(pose[:2])] + [self._planner.nearest_free(v) for v in victims]
+            dist, _ = self._planner.distances(nodes)
+            tour = greedy_tour(dist[:, nodes])
+            if len(tour) < len(victims):
+                log.info(
+                    "%s oracle: %d victim(s) unreachable on the ground", view.name, len(victims) - len(tour)
+                )
+            self._goal_cells = [nodes[k] for k in tour]
+            self.targets = [victims[k - 1] for k in tour]
+            self._replan(pose)
+            return
+        self._guidance = BlimpGuidance(c.blimp)
+        self._z_ref = float(c.blimp_z_m) if c.blimp_z_m is not None else cruise_altitude(view)
+        self.targets = []
+        cur = pose[:2]
+        for covered in (True, False):
+            pts = [np.asarray(v.position, dtype=float) for v in sc.victims if v.covered == covered]
+            while pts:
+                cur = pts.pop(int(np.argmin([np.hypot(*(q - cur)) for q in pts])))
+                self.targets.append(cur)
+
+    def _replan(self, pose: np.ndarray) -> None:
+        """Shortest path from the current pose to the next victim of the tour."""
+        assert self._planner is not None
+        self._since_plan = 0.0
+        k = len(self.visited)
+        if k >= len(self.targets):
+            self.path = np.zeros((0, 2))
+            return
+        _, pred = self._planner.distances([self._planner.nearest_free(pose[:2])])
+        self.path = self._planner.path(pred[0], self._goal_cells[k])
+
+    def act(self, obs: Mapping[str, Any], view: RobotView) -> np.ndarray:
+        return self._ground(obs, view) if view.kind == "atrv_jr" else self._air(view)
+
+    def _ground(self, obs: Mapping[str, Any], view: RobotView) -> np.ndarray:
+        c = self.config
+        pose = self._pose(view)
+        k = len(self.visited)
+        if k >= len(self.targets):
+            return ground_action(0.0, 0.0)
+        goal = self.targets[k]
+        if np.hypot(*(goal - pose[:2])) <= c.arrive_m:
+            # face the victim for dwell_s so the camera sees it, then plan the next leg
+            err = float(wrap_angle(bearing(pose[:2], goal) - pose[2]))
+            self._dwell += _dt(view)
+            if self._dwell >= c.dwell_s and abs(err) < 0.3:
+                self.visited.append(k)
+                self._dwell = 0.0
+                self._replan(pose)
+            return ground_action(0.0, float(np.clip(2.0 * err, -1.5, 1.5)))
+        self._since_plan += _dt(view)
+        if self._since_plan >= c.replan_s:
+            self._replan(pose)
+        target = self._lookahead(pose[:2], goal)
+        ranges, angles = laser_scan(obs)
+        v, w = behavior_command(float(wrap_angle(bearing(pose[:2], target) - pose[2])), ranges, angles)
+        return ground_action(v, w)
+
+    def _lookahead(self, xy: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        """The first path point at least lookahead_m away, after the path point nearest to ``xy``."""
+        if len(self.path) == 0:
+            return goal
+        i = int(np.argmin(np.hypot(*(self.path - xy).T)))
+        ahead = np.flatnonzero(np.hypot(*(self.path[i:] - xy).T) >= self.config.lookahead_m)
+        return self.path[i + ahead[0]] if len(ahead) else goal
+
+    def _air(self, view: RobotView) -> np.ndarray:
+        c = self.config
+        g = self._truth(view)
+        pose = self._pose(view)
+        k = len(self.visited)
+        if k < len(self.targets) and np.hypot(*(self.targets[k] - pose[:2])) <= c.blimp_arrive_m:
+            self.visited.append(k)
+            k += 1
+        target = self.targets[min(k, len(self.targets) - 1)] if self.targets else pose[:2]
+        assert self._guidance is not None
+        act = self._guidance.go_to(
+            pose,
+            float(np.asarray(g["position"])[2]),
+            float(np.asarray(g["linear_velocity"])[2]),
+            target,
+            self._z_ref,
+            _dt(view),
+            yaw_rate=float(np.asarray(g["angular_velocity"])[2]),
+            v_forward=float(np.asarray(g["body_velocity"])[0]),
+        )
+        return act.astype(np.float32)
+
+
+@register("random_walk")
+def _random_walk(config: RandomWalkConfig | None = None, **_: Any) -> RandomWalkPolicy:
+    """The mission's keyword arguments (robot, kind, scenario, endpoint) are not needed: the policy is
+    built per robot and reads the rest from its RobotView."""
+    return RandomWalkPolicy(config)
+
+
+@register("oracle")
+def _oracle(config: OracleConfig | None = None, **_: Any) -> OraclePolicy:
+    return OraclePolicy(config)

@@ -1,0 +1,376 @@
+"""Evaluation configs: which scenarios × seeds × variants a batch runs (docs/evaluation.md).
+
+A config is a TOML file::
+
+    title = "Team comparison on the earthquake site"
+    scenarios = ["earthquake"]          # shipped names, or paths relative to this file
+    seeds = "0-9"                        # "0-19", "0,3,5-7", 4 or [0, 1, 2]
+    time_limit_s = 300                   # optional: shortens every run (mission.time_limit_s)
+
+    [variants.team]                      # one table per variant; the table name names it
+    policy = "topological"
+    [variants.random_walk]
+    policy = "random_walk"
+    [variants.ground_only]
+    team = ["ground"]
+    comms_loss = 0.3                     # shorthands for scenario fields ...
+    overrides = { "robots[0].sensors.laser.beams" = 361 }   # ... or any scenario field path
+
+Every variant becomes the keyword options of one :class:`coopsim.mission.MissionOptions` (``team``,
+``policy``, ``overrides`` = scenario field paths, ``time_limit_s`` and the extra ``options``). The
+whole batch is checked when the config is read — each variant's overrides are applied to each scenario
+and re-validated — so a typo fails at once with the file and the field named, not as N failed runs.
+"""
+
+from __future__ import annotations
+
+import re
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, Strict, ValidationError, field_validator
+
+from coopsim.eval.runner import EvalError, RunSpec, plan_runs
+from coopsim.scenario import ScenarioError, format_loc, load, override, parse_assignment
+
+#: policies a variant may name (coopsim.agents.base.POLICIES registers them)
+POLICY_NAMES = ("topological", "random_walk", "oracle")
+
+#: variant shorthands → the scenario field each one sets
+SHORTHANDS: dict[str, str] = {
+    "features": "mission.features",
+    "comms_loss": "comms.loss",
+    "start": "mission.start",
+    "map_file": "mission.map_file",
+}
+
+_NAME = r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$"
+VariantName = Annotated[str, Strict(), Field(pattern=_NAME, max_length=64)]
+Seed = Annotated[int, Strict(), Field(ge=0, lt=2**63)]
+
+
+def parse_seeds(text: str | int | list[int]) -> tuple[int, ...]:
+    """``"0-19"`` → 0..19; ``"0,3,5-7"`` → 0, 3, 5, 6, 7; an int n → 0..n−1; a list as is.
+
+    Raises ``ValueError`` on bad ranges, negative or repeated seeds.
+    """
+    if isinstance(text, bool):
+        raise ValueError("seeds must be a range like '0-19', a count or a list of integers")
+    if isinstance(text, int):
+        if text < 1:
+            raise ValueError(f"a seed count must be >= 1, got {text}")
+        return tuple(range(text))
+    if isinstance(text, (list, tuple)):
+        seeds = list(text)
+        if not all(isinstance(s, int) and not isinstance(s, bool) for s in seeds):
+            raise ValueError(f"seeds must be integers, got {seeds!r}")
+    else:
+        seeds = []
+        for part in str(text).split(","):
+            part = part.strip()
+            m = re.fullmatch(r"(\d+)(?:\s*-\s*(\d+))?", part)
+            if not m:
+                raise ValueError(f"bad seed range {part!r} (expected e.g. '0-19' or '0,3,5-7')")
+            lo, hi = int(m.group(1)), int(m.group(2) or m.group(1))
+            if hi < lo:
+                raise ValueError(f"bad seed range {part!r}: the end is before the start")
+            seeds += range(lo, hi + 1)
+    if not seeds:
+        raise ValueError("no seeds")
+    if any(s < 0 for s in seeds):
+        raise ValueError("seeds must be >= 0")
+    if len(set(seeds)) != len(seeds):
+        raise ValueError(f"repeated seeds in {text!r}")
+    return tuple(seeds)
+
+
+class Variant(BaseModel):
+    """One setting of the team/mission compared in a batch."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    policy: Literal["topological", "random_walk", "oracle"] = "topological"
+    """controller of every robot: the topological agent, the random-walk lower bound or the oracle"""
+    team: tuple[Annotated[str, Strict()], ...] | None = None
+    """robot names (scenario ``robots[].name``) or agent names (``atrvjr_0``) to field; None = all"""
+    features: tuple[Annotated[str, Strict()], ...] | None = None
+    """feature groups or prefixes used for mapping (sets ``mission.features``)"""
+    comms_loss: Annotated[float, Strict(), Field(ge=0, le=1)] | None = None
+    """packet loss per hop (sets ``comms.loss``)"""
+    start: Literal["cold", "warm"] | None = None
+    """cold (learning phase) or warm start from ``map_file`` (sets ``mission.start``)"""
+    map_file: Annotated[str, Strict()] | None = None
+    """map for a warm start, relative to the config file (sets ``mission.map_file``)"""
+    overrides: dict[str, Any] = Field(default_factory=dict)
+    """any scenario field by path, e.g. ``"robots[0].sensors.laser.beams" = 361``"""
+    options: dict[str, Any] = Field(default_factory=dict)
+    """further :class:`coopsim.mission.MissionOptions` fields (e.g. the planning horizon)"""
+
+    def scenario_overrides(self, base: Path | None) -> dict[str, Any]:
+        """The scenario field paths this variant sets (shorthands expanded, map_file made absolute)."""
+        out: dict[str, Any] = {}
+        for key, path in SHORTHANDS.items():
+            value = getattr(self, key)
+            if value is None:
+                continue
+            if key == "features":
+                value = list(value)
+            if key == "map_file" and base is not None and not Path(value).is_absolute():
+                value = str((base / value).resolve())
+            out[path] = value
+        clash = sorted(set(out) & set(self.overrides))
+        if clash:
+            raise ValueError(f"{', '.join(clash)} set both by a shorthand and in overrides")
+        return {**out, **self.overrides}
+
+
+class EvalConfig(BaseModel):
+    """An evaluation batch (see the module docstring)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    title: Annotated[str, Strict()] = "coopsim evaluation"
+    """heading of summary.md"""
+    scenarios: Annotated[tuple[Annotated[str, Strict()], ...], Field(min_length=1)]
+    """scenario files (relative to the config file) or shipped scenario names"""
+    seeds: tuple[Seed, ...] = (0, 1, 2)
+    """seeds: "0-19", "0,3,5-7", a count n (0..n-1) or a list"""
+    time_limit_s: Annotated[float, Strict(), Field(gt=0)] | None = None
+    """cap on every run's simulated duration (s); None = each scenario's mission.time_limit_s"""
+    workers: Annotated[int, Strict(), Field(ge=1, le=256)] = 2
+    """parallel runs (worker processes, or Ray tasks)"""
+    backend: Literal["process", "ray"] = "process"
+    """process pool on this machine, or a Ray cluster"""
+    address: Annotated[str, Strict()] | None = None
+    """Ray cluster address (None: start a local Ray instance)"""
+    out: Annotated[str, Strict()] | None = None
+    """results folder, relative to the config file (default eval_out/<config name>)"""
+    metrics: tuple[Annotated[str, Strict()], ...] | None = None
+    """metrics shown in summary.md (default: all; the table always holds all)"""
+    variants: Annotated[dict[VariantName, Variant], Field(min_length=1)]
+    """the variants compared, one table each: [variants.<name>]"""
+
+    @field_validator("seeds", mode="before")
+    @classmethod
+    def _seeds(cls, v: Any) -> Any:
+        return parse_seeds(v)
+
+    @field_validator("metrics")
+    @classmethod
+    def _known_metrics(cls, v: tuple[str, ...] | None) -> tuple[str, ...] | None:
+        from coopsim.eval.metrics import METRICS
+
+        bad = [m for m in v or () if m not in METRICS]
+        if bad:
+            raise ValueError(f"unknown metric(s) {bad}; known: {', '.join(METRICS)}")
+        return v
+
+
+@dataclass(frozen=True)
+class Batch:
+    """A loaded config: the validated model, where it came from and the resolved scenario files."""
+
+    config: EvalConfig
+    source: Path | None
+    scenarios: tuple[str, ...]
+
+    @property
+    def base(self) -> Path | None:
+        return self.source.parent if self.source is not None else None
+
+    def out_dir(self) -> Path:
+        if self.config.out is not None:
+            return (self.base or Path.cwd()) / self.config.out
+        stem = self.source.stem if self.source is not None else "batch"
+        return Path("eval_out") / stem
+
+    def specs(self) -> list[RunSpec]:
+        """Every run of the batch (scenario × variant × seed)."""
+        variants = {
+            name: mission_options(self.config, v, self.base) for name, v in self.config.variants.items()
+        }
+        return plan_runs(self.scenarios, self.config.seeds, variants)
+
+
+def mission_options(cfg: EvalConfig, v: Variant, base: Path | None) -> dict[str, Any]:
+    """The keyword options of :class:`coopsim.mission.MissionOptions` for one variant (minus the seed)."""
+    opts: dict[str, Any] = {"policy": v.policy, "overrides": v.scenario_overrides(base)}
+    if v.team is not None:
+        opts["team"] = list(v.team)
+    if cfg.time_limit_s is not None:
+        opts["time_limit_s"] = cfg.time_limit_s
+    clash = sorted(set(opts) & set(v.options))
+    if clash:
+        raise ValueError(f"options {clash} have their own variant keys")
+    return {**opts, **v.options}
+
+
+def _describe(exc: ValidationError) -> list[tuple[str, str]]:
+    out = []
+    for err in exc.errors(include_url=False):
+        msg = str(err.get("msg", "")).removeprefix("Value error, ")
+        if err.get("type") == "extra_forbidden":
+            msg = "unknown key"
+        elif err.get("type") == "missing":
+            msg = "missing required field"
+        elif "input" in err and err.get("type") not in ("model_type", "dict_type"):
+            text = repr(err["input"])
+            msg += f" (got {text if len(text) <= 60 else text[:57] + '...'})"
+        out.append((format_loc(tuple(err.get("loc", ()))), msg))
+    return out
+
+
+class ConfigError(EvalError):
+    """A bad evaluation config; names the file and each bad field."""
+
+    def __init__(self, file: str | Path | None, problems: list[tuple[str, str]]):
+        self.file = str(file) if file is not None else "<eval config>"
+        self.problems = problems
+        lines = [f"{p}: {m}" if p else m for p, m in problems]
+        text = f"{self.file}: " + (
+            lines[0] if len(lines) == 1 else f"{len(lines)} problems:\n" + "\n".join(f"  {x}" for x in lines)
+        )
+        super().__init__(text)
+
+
+def _resolve_scenario(name: str, base: Path | None) -> str:
+    if base is not None and (base / name).is_file():
+        return str((base / name).resolve())
+    return name
+
+
+def from_dict(data: dict[str, Any], source: str | Path | None = None) -> Batch:
+    """Validate a config mapping; checks every scenario × variant override. Raises :class:`ConfigError`."""
+    src = Path(source) if source is not None else None
+    try:
+        cfg = EvalConfig.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(src, _describe(exc)) from None
+    base = src.parent if src is not None else None
+    scenarios = tuple(_resolve_scenario(s, base) for s in cfg.scenarios)
+    problems: list[tuple[str, str]] = []
+    loaded = []
+    for i, name in enumerate(scenarios):
+        try:
+            loaded.append(load(name))
+        except ScenarioError as exc:
+            problems.append((f"scenarios[{i}]", str(exc)))
+    for vname, v in cfg.variants.items():
+        where = f"variants.{vname}"
+        try:
+            changes = v.scenario_overrides(base)
+            mission_options(cfg, v, base)
+        except ValueError as exc:
+            problems.append((where, str(exc)))
+            continue
+        if cfg.time_limit_s is not None:
+            changes = {**changes, "mission.time_limit_s": float(cfg.time_limit_s)}
+        for sc in loaded:
+            try:
+                sc2 = override(sc, changes) if changes else sc
+            except ScenarioError as exc:
+                problems += [(f"{where}.overrides", f"{sc.name}: {p}: {m}") for p, m in exc.problems]
+                continue
+            problems += [(f"{where}.team", f"{sc.name}: {m}") for m in _team_problems(sc2, v.team)]
+    if problems:
+        raise ConfigError(src, problems)
+    return Batch(cfg, src, scenarios)
+
+
+def _team_problems(sc: Any, team: tuple[str, ...] | None) -> list[str]:
+    if team is None:
+        return []
+    from coopsim.env import _agent_names
+
+    agents = _agent_names(sc)
+    known = set(agents) | {r.name for r in sc.robots if r.name}
+    bad = [t for t in team if t not in known]
+    out = [f"no robot {t!r} (robots: {', '.join(sorted(known))})" for t in bad]
+    if not team:
+        out.append("the team is empty")
+    return out
+
+
+def read_config(path: str | Path) -> dict[str, Any]:
+    """The raw TOML mapping of a config file (not validated yet)."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(p, [("", f"cannot read file: {exc}")]) from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(p, [("", f"not valid TOML: {exc}")]) from None
+
+
+def load_config(path: str | Path, replace: dict[str, Any] | None = None) -> Batch:
+    """Read and validate an evaluation config file; ``replace`` sets top-level keys first (the CLI
+    flags), e.g. ``{"seeds": "0-4"}``."""
+    return from_dict({**read_config(path), **(replace or {})}, path)
+
+
+def variants_from_args(texts: list[str], config_variants: dict[str, Any]) -> dict[str, Any]:
+    """The variant tables chosen by ``--variant`` flags: a bare name picks a variant of the config, a
+    ``key=value,...`` list defines a new one."""
+    out: dict[str, Any] = {}
+    for text in texts:
+        name, table = parse_variant(text)
+        if not table:
+            if name not in config_variants:
+                known = ", ".join(sorted(config_variants)) or "none"
+                raise EvalError(f"--variant {name!r}: no such variant in the config (variants: {known})")
+            table = config_variants[name]
+        if name in out:
+            raise EvalError(f"--variant {name!r} given twice")
+        out[name] = table
+    return out
+
+
+def _split_pairs(text: str) -> list[str]:
+    """Split ``a=1,b=[1, 2],c="x,y"`` on the commas outside brackets and quotes."""
+    parts, depth, quote, cur = [], 0, "", ""
+    for ch in text:
+        if quote:
+            quote = "" if ch == quote else quote
+        elif ch in "\"'":
+            quote = ch
+        elif ch in "[{":
+            depth += 1
+        elif ch in "]}":
+            depth -= 1
+        elif ch == "," and depth == 0:
+            parts.append(cur)
+            cur = ""
+            continue
+        cur += ch
+    parts.append(cur)
+    return [p.strip() for p in parts if p.strip()]
+
+
+def parse_variant(text: str) -> tuple[str | None, dict[str, Any]]:
+    """``--variant`` text → (name, variant table). ``NAME`` alone selects a config variant (empty
+    table); ``key=value,...`` defines one (``name=...`` names it; keys with a dot or bracket are
+    scenario field paths and go to ``overrides``; values are TOML literals)."""
+    pairs = _split_pairs(text)
+    if len(pairs) == 1 and "=" not in pairs[0]:
+        return pairs[0], {}
+    table: dict[str, Any] = {}
+    name = None
+    for pair in pairs:
+        try:
+            key, value = parse_assignment(pair)
+        except ScenarioError:
+            raise EvalError(f"--variant {text!r}: expected key=value pairs, got {pair!r}") from None
+        if key == "name":
+            name = str(value)
+        elif "." in key or "[" in key:
+            table.setdefault("overrides", {})[key] = value
+        else:
+            table[key] = value
+    if name is None:
+        name = "_".join(f"{k}-{v}" for k, v in table.items() if k != "overrides") or "custom"
+        name = re.sub(r"[^A-Za-z0-9_.\-]", "", name)[:64] or "custom"
+    return name, table
