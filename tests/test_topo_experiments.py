@@ -9,6 +9,7 @@ from coopsim.experiments.localization import (
     ExperimentConfig,
     boundary_peak_ratio,
     build_map,
+    jump_by_phase,
     main,
     run_case,
 )
@@ -17,8 +18,10 @@ from coopsim.experiments.localization import (
 def test_accuracy_falls_with_noise() -> None:
     cfg = ExperimentConfig(seeds=2)
     m = build_map(cfg)
-    acc = {k: np.mean([run_case(m, VIA_1, k, 14, True, cfg, s)["acc_filtered"] for s in range(2)])
-           for k in (1, 2, 4, 8)}
+    acc = {
+        k: np.mean([run_case(m, VIA_1, k, 14, True, cfg, s)["acc_filtered"] for s in range(2)])
+        for k in (1, 2, 4, 8)
+    }
     assert acc[1] > 0.8
     assert acc[1] > acc[2] > acc[4] > acc[8]
     assert acc[1] - acc[8] > 0.3
@@ -27,13 +30,16 @@ def test_accuracy_falls_with_noise() -> None:
 def test_normalisation_removes_window_start_peaks() -> None:
     cfg = ExperimentConfig()
     m = build_map(cfg)
-    ratio = {}
+    ratio, phase = {}, {}
     for norm in (False, True):
-        ratio[norm] = np.mean([run_case(m, VIA_1, 1, T, norm, cfg, s)["peak_ratio"]
-                               for T in (10, 14, 22) for s in range(3)])
-    assert ratio[False] > 1.35
-    assert ratio[True] < 1.25
-    assert ratio[False] - ratio[True] > 0.3
+        runs = [run_case(m, VIA_1, 1, T, norm, cfg, s) for T in (10, 14, 22) for s in range(3)]
+        ratio[norm] = np.mean([r["peak_ratio"] for r in runs])
+        phase[norm] = np.mean([jump_by_phase(r["posteriors"], 14) for r in runs[3:6]], axis=0)
+    assert ratio[False] > 2.5
+    assert ratio[True] < 1.3
+    # the restart peak sits at the window's first step and decays within a few steps
+    assert phase[False][0] > 2.5 * np.median(phase[False])
+    assert phase[True][0] < 1.5 * np.median(phase[True])
 
 
 def test_peak_ratio_statistic() -> None:
@@ -52,7 +58,16 @@ def test_peak_ratio_statistic() -> None:
 def test_script_writes_figures(tmp_path, capsys) -> None:
     assert main(["--out", str(tmp_path), "--seeds", "1"]) == 0
     names = {p.name for p in tmp_path.iterdir()}
-    for fig in ("fig3_08_map_exp1.png", "fig3_09.png", "fig3_12.png", "fig3_13.png", "fig3_16.png",
-                "fig3_20_map_exp4.png", "fig3_21.png", "results.json"):
+    for fig in (
+        "fig3_08_map_exp1.png",
+        "fig3_09.png",
+        "fig3_12.png",
+        "fig3_13.png",
+        "fig3_16.png",
+        "fig3_20_map_exp4.png",
+        "fig3_21.png",
+        "fig3_peaks_by_phase.png",
+        "results.json",
+    ):
         assert fig in names
     assert "acc filter" in capsys.readouterr().out

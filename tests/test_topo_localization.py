@@ -69,8 +69,11 @@ def test_equal_to_hmmlearn(seed) -> None:
     assert vlp == pytest.approx(vlp_ref, rel=1e-10, abs=1e-8)
     # the path achieves its log-prob
     lA = np.log(np.where(A > 0, A, 1e-300))
-    score = np.log(pi[path[0]]) + log_b[0, path[0]] + sum(
-        lA[path[t - 1], path[t]] + log_b[t, path[t]] for t in range(1, T))
+    score = (
+        np.log(pi[path[0]])
+        + log_b[0, path[0]]
+        + sum(lA[path[t - 1], path[t]] + log_b[t, path[t]] for t in range(1, T))
+    )
     assert score == pytest.approx(vlp, rel=1e-10, abs=1e-8)
     # filtered = normalised alpha: last filtered row equals last smoothed row
     alpha = forward_filter(log_b, A, pi)

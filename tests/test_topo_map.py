@@ -23,8 +23,12 @@ def make_map(seed: int = 0, n: int = 5, d: int = 3, mixture: bool = True) -> Top
     m = TopologicalMap([f"f{k}" for k in range(d)])
     for i in range(n):
         if mixture and i == n - 1:
-            m.add_state(rng.normal(size=(2, d)) * 3, np.stack([_spd(rng, d), _spd(rng, d)]),
-                        weights=[0.25, 0.75], annotations={"victims": [i], "traversable": True})
+            m.add_state(
+                rng.normal(size=(2, d)) * 3,
+                np.stack([_spd(rng, d), _spd(rng, d)]),
+                weights=[0.25, 0.75],
+                annotations={"victims": [i], "traversable": True},
+            )
         else:
             m.add_state(rng.normal(size=d) * 3, _spd(rng, d), annotations={"name": f"s{i}"})
     links = m.initial_links()
@@ -83,8 +87,10 @@ def test_log_emission_matches_scipy_marginals() -> None:
             if not o.any():
                 assert lb[t, i] == 0.0
                 continue
-            p = sum(w * mvn(s.means[g, o], s.covariances[g][np.ix_(o, o)]).pdf(X[t, o])
-                    for g, w in enumerate(s.weights))
+            p = sum(
+                w * mvn(s.means[g, o], s.covariances[g][np.ix_(o, o)]).pdf(X[t, o])
+                for g, w in enumerate(s.weights)
+            )
             assert lb[t, i] == pytest.approx(np.log(p), abs=1e-9)
 
 
@@ -191,6 +197,7 @@ def _set(path, value):
         for k in path[:-1]:
             obj = obj[k]
         obj[path[-1]] = value
+
     return edit
 
 

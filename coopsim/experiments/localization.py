@@ -1,6 +1,6 @@
 """Thesis section 3.4, experiments 1, 2 and 4: windowed localization on a 6-state, 5-attribute map.
 
-    python -m coopsim.experiments.localization --out DIR [--seeds 5] [--quick]
+    python -m coopsim.experiments.localization --out DIR [--seeds 5] [--sigma 0.05] [--state-sd 0.1]
 
 Setting (3.4): six states s1..s6, each one Gaussian over five attributes v1..v5 with diagonal
 covariance; a robot follows a path given by via points at 0.125 s per iteration; at each iteration it
@@ -44,14 +44,16 @@ ATTRIBUTES = ("v1", "v2", "v3", "v4", "v5")
 POSITIONS = np.array([[0.0, 0.0], [4.0, 0.0], [7.0, 1.5], [8.0, 5.0], [3.0, 7.0], [4.0, 3.5]])
 
 #: attribute means of s1..s6 (the coloured bars of figure 3.8); s4-s6 resemble s1/s2
-MEANS = np.array([
-    [0.9, 0.2, 0.5, 0.3, 0.7],
-    [0.3, 0.8, 0.4, 0.6, 0.2],
-    [0.6, 0.5, 0.9, 0.1, 0.4],
-    [0.8, 0.3, 0.4, 0.4, 0.6],
-    [0.4, 0.7, 0.2, 0.7, 0.3],
-    [0.2, 0.4, 0.6, 0.8, 0.8],
-])
+MEANS = np.array(
+    [
+        [0.9, 0.2, 0.5, 0.3, 0.7],
+        [0.3, 0.8, 0.4, 0.6, 0.2],
+        [0.6, 0.5, 0.9, 0.1, 0.4],
+        [0.8, 0.3, 0.4, 0.4, 0.6],
+        [0.4, 0.7, 0.2, 0.7, 0.3],
+        [0.2, 0.4, 0.6, 0.8, 0.8],
+    ]
+)
 
 #: experiment 1/2 via points: through the states s1 s2 s3 s4 s5 s6 s2 s1
 VIA_1 = POSITIONS[[0, 1, 2, 3, 4, 5, 1, 0]]
@@ -62,16 +64,37 @@ def _mid(a: int, b: int) -> np.ndarray:
 
 
 #: experiment 4 via points: between states (ambiguous places)
-VIA_4 = np.array([POSITIONS[0], _mid(0, 1), _mid(1, 5) * 0.5 + _mid(0, 1) * 0.5, _mid(1, 2), _mid(2, 5),
-                  _mid(1, 5), _mid(5, 4), _mid(4, 3), _mid(3, 5), _mid(3, 2), _mid(2, 1), _mid(1, 0),
-                  _mid(2, 3), _mid(3, 4) * 0.5 + _mid(2, 3) * 0.5, POSITIONS[3]])
+VIA_4 = np.array(
+    [
+        POSITIONS[0],
+        _mid(0, 1),
+        _mid(1, 5) * 0.5 + _mid(0, 1) * 0.5,
+        _mid(1, 2),
+        _mid(2, 5),
+        _mid(1, 5),
+        _mid(5, 4),
+        _mid(4, 3),
+        _mid(3, 5),
+        _mid(3, 2),
+        _mid(2, 1),
+        _mid(1, 0),
+        _mid(2, 3),
+        _mid(3, 4) * 0.5 + _mid(2, 3) * 0.5,
+        POSITIONS[3],
+    ]
+)
 
 
 @dataclass
 class ExperimentConfig:
     """Parameters of the 3.4 experiments (symbols as in the thesis where it has them).
 
-    sigma: base observation noise standard deviation (also the map's state standard deviation).
+    sigma: base observation noise standard deviation (the sensor's; experiments use k*sigma).
+    state_sd: standard deviation of every attribute in the map's states (the diagonal covariance of
+        3.4: how much a place's attributes spread).  With state_sd = sigma the emissions are so
+        decisive (~100 nats between states) that the prior, and so the window restart (3.44), hardly
+        matters; with state_sd = 2 sigma one observation is worth a few nats, like the transition
+        prior, and the restart peaks of figures 3.9-3.12 appear.
     c: a_ii of the initial transition matrix (3.4) used as the robot's A.
     speed, dt: robot speed (m/s) and iteration period (s) (0.125 s in the thesis).
     p_dist: the observation blends the attributes of the states with weights proportional to
@@ -83,6 +106,7 @@ class ExperimentConfig:
     """
 
     sigma: float = 0.05
+    state_sd: float = 0.1
     c: float = 0.99
     speed: float = 0.4
     dt: float = 0.125
@@ -95,10 +119,10 @@ class ExperimentConfig:
 
 
 def build_map(cfg: ExperimentConfig) -> TopologicalMap:
-    """The 6-state map: one Gaussian per state, diagonal covariance sigma^2, A from (3.4)."""
+    """The 6-state map: one Gaussian per state, diagonal covariance state_sd^2, A from (3.4)."""
     m = TopologicalMap(ATTRIBUTES)
     for mu in MEANS:
-        m.add_state(mu, np.eye(len(ATTRIBUTES)) * cfg.sigma**2)
+        m.add_state(mu, np.eye(len(ATTRIBUTES)) * cfg.state_sd**2)
     A = initial_transition_matrix(m.state_means(), cfg.c)
     m.set_links("robot_0", Links.from_A(A))
     return m
@@ -117,8 +141,9 @@ def path_points(via: np.ndarray, cfg: ExperimentConfig) -> tuple[np.ndarray, lis
     return np.array(pts), marks
 
 
-def simulate_observations(pts: np.ndarray, noise_sd: float, cfg: ExperimentConfig,
-                          rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+def simulate_observations(
+    pts: np.ndarray, noise_sd: float, cfg: ExperimentConfig, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
     """Observations (n, 5) and true (nearest) state indices (n,) along the path."""
     d = np.linalg.norm(pts[:, None, :] - POSITIONS[None, :, :], axis=-1)
     truth = d.argmin(axis=1)
@@ -142,12 +167,30 @@ def run_localizer(m: TopologicalMap, X: np.ndarray, T: int, normalise: bool) -> 
             starts.append(t)
         full = t - loc.window_start + 1 == loc.T
         if full or t == n - 1:
-            smooth[loc.window_start:t + 1] = loc.window_posteriors()
+            smooth[loc.window_start : t + 1] = loc.window_posteriors()
     return {"smoothed": smooth, "filtered": filt, "window_starts": np.array(starts)}
 
 
 def accuracy(post: np.ndarray, truth: np.ndarray) -> float:
     return float(np.mean(post.argmax(axis=1) == truth))
+
+
+def log_jumps(post: np.ndarray, log_floor: float = -10.0) -> np.ndarray:
+    """jump[t-1] = max_i |L_t(i) - L_{t-1}(i)|, L = max(log P, log_floor): the step-to-step change."""
+    with np.errstate(divide="ignore"):
+        L = np.maximum(np.log(post), log_floor)
+    return np.abs(np.diff(L, axis=0)).max(axis=1)
+
+
+def jump_by_phase(post: np.ndarray, T: int, log_floor: float = -10.0) -> np.ndarray:
+    """Mean log jump into step t grouped by the position t mod T in the window, (T,).
+
+    Entry 0 is the jump into a window's first step (windows start at multiples of T); a flat profile
+    means the windows are invisible, a spike at 0 is the restart peak of figures 3.9-3.12.
+    """
+    jump = log_jumps(post, log_floor)
+    phase = np.arange(1, len(post)) % T
+    return np.array([jump[phase == k].mean() if np.any(phase == k) else np.nan for k in range(T)])
 
 
 def boundary_peak_ratio(post: np.ndarray, window_starts: np.ndarray, log_floor: float = -10.0) -> float:
@@ -158,9 +201,7 @@ def boundary_peak_ratio(post: np.ndarray, window_starts: np.ndarray, log_floor: 
     starts show peaks (figures 3.9-3.12).  Computed on the filtered (online) posterior, which with
     (3.53) equals the full-sequence filter, so boundaries are invisible by construction.
     """
-    with np.errstate(divide="ignore"):
-        L = np.maximum(np.log(post), log_floor)
-    jump = np.abs(np.diff(L, axis=0)).max(axis=1)  # jump[t-1] is between t-1 and t
+    jump = log_jumps(post, log_floor)
     starts = window_starts[window_starts > 0]
     at = np.zeros(len(jump), dtype=bool)
     at[starts - 1] = True
@@ -170,8 +211,15 @@ def boundary_peak_ratio(post: np.ndarray, window_starts: np.ndarray, log_floor: 
     return float(jump[at].mean() / max(inner, 1e-12))
 
 
-def run_case(m: TopologicalMap, via: np.ndarray, noise_k: float, T: int, normalise: bool,
-             cfg: ExperimentConfig, seed: int) -> dict:
+def run_case(
+    m: TopologicalMap,
+    via: np.ndarray,
+    noise_k: float,
+    T: int,
+    normalise: bool,
+    cfg: ExperimentConfig,
+    seed: int,
+) -> dict:
     rng = np.random.default_rng(seed)
     pts, marks = path_points(via, cfg)
     X, truth = simulate_observations(pts, noise_k * cfg.sigma, cfg, rng)
@@ -184,13 +232,15 @@ def run_case(m: TopologicalMap, via: np.ndarray, noise_k: float, T: int, normali
         "posteriors": r["filtered"],
         "smoothed": r["smoothed"],
         "truth": truth,
+        "window_starts": r["window_starts"],
         "marks": marks,
         "pts": pts,
     }
 
 
-def summarise(m: TopologicalMap, via: np.ndarray, noise_k: float, T: int, normalise: bool,
-              cfg: ExperimentConfig) -> tuple[dict, dict]:
+def summarise(
+    m: TopologicalMap, via: np.ndarray, noise_k: float, T: int, normalise: bool, cfg: ExperimentConfig
+) -> tuple[dict, dict]:
     """Mean (and std) over seeds; returns (summary, the run of the first seed for plotting)."""
     runs = [run_case(m, via, noise_k, T, normalise, cfg, seed) for seed in range(cfg.seeds)]
     out = {"noise": f"{noise_k:g}sigma", "T": T, "normalised": normalise}
@@ -212,21 +262,25 @@ def _plot_posteriors(run: dict, title: str, path: Path, cfg: ExperimentConfig) -
     import matplotlib.pyplot as plt
 
     post = run["posteriors"]
+    floor = cfg.log_floor
     with np.errstate(divide="ignore"):
-        L = np.maximum(np.log(post), cfg.log_floor)
+        L = np.maximum(np.log(post), floor)
     fig, axes = plt.subplots(post.shape[1], 1, figsize=(9, 8), sharex=True)
     for i, ax in enumerate(axes):
+        for t in run["window_starts"][1:]:
+            ax.axvline(t, color="C3", lw=0.3, alpha=0.4)
         ax.plot(L[:, i], lw=0.8)
         truth_i = run["truth"] == i
-        ax.fill_between(np.arange(len(L)), cfg.log_floor, 0, where=truth_i, color="0.85", step="mid")
+        ax.fill_between(np.arange(len(L)), floor, 0, where=truth_i, color="0.85", step="mid")
         for k, t in enumerate(run["marks"]):
             ax.plot(t, L[t, i], "o", ms=4, mfc="none", color="k")
             if i == 0:
                 ax.annotate(str(k + 1), (t, 0), fontsize=6, ha="center", va="bottom")
-        ax.set_ylim(cfg.log_floor - 1, 1)
+        ax.set_ylim(floor - 1, 1)
         ax.set_ylabel(f"s{i + 1}", rotation=0, labelpad=12)
     axes[-1].set_xlabel("iteration (0.125 s)")
-    axes[0].set_title(title + "\nlog P(q_t = s_i | o_1..o_t), online; grey = true nearest state", fontsize=9)
+    sub = "log P(q_t = s_i | o_1..o_t), online; grey: true nearest state; red: window starts"
+    axes[0].set_title(f"{title}\n{sub}", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
@@ -256,6 +310,36 @@ def _plot_map(via: np.ndarray, run: dict, title: str, path: Path) -> None:
     ax2.set_xticks(np.arange(6) + 0.4 - width / 2, [f"s{i + 1}" for i in range(6)])
     ax2.legend(fontsize=7)
     ax2.set_title("state attributes", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def _plot_phase(m: TopologicalMap, cfg: ExperimentConfig, path: Path) -> None:
+    """Mean log jump by position in the window, with and without (3.53), for every window T."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(cfg.windows), figsize=(3 * len(cfg.windows), 3), sharey=True)
+    for ax, T in zip(np.atleast_1d(axes), cfg.windows, strict=True):
+        for norm, style in ((False, "o-C3"), (True, "s-C0")):
+            prof = np.nanmean(
+                [
+                    jump_by_phase(run_case(m, VIA_1, 1, T, norm, cfg, seed)["posteriors"], T, cfg.log_floor)
+                    for seed in range(cfg.seeds)
+                ],
+                axis=0,
+            )
+            ax.plot(np.arange(T), prof, style, ms=3, lw=0.8, label="(3.53)" if norm else "restart (3.44)")
+        ax.set_title(f"T = {T}", fontsize=9)
+        ax.set_xlabel("step in window (t mod T)")
+    np.atleast_1d(axes)[0].set_ylabel("mean max_i |log P_t - log P_t-1|")
+    np.atleast_1d(axes)[0].legend(fontsize=7)
+    fig.suptitle(
+        "Experiment 1, noise sigma: the peak at window starts without the normalisation (3.53)", fontsize=9
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
@@ -295,27 +379,36 @@ def run_all(cfg: ExperimentConfig, out: Path | None) -> list[dict]:
     figs["3.21"] = (run4, "Experiment 4: path between states, T = 14, (3.53)")
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
-        _plot_map(VIA_1, figs["3.9"][0], "Experiment 1: states, via points, path (fig. 3.8)",
-                  out / "fig3_08_map_exp1.png")
-        _plot_map(VIA_4, run4, "Experiment 4: states, via points, path (fig. 3.20)",
-                  out / "fig3_20_map_exp4.png")
+        _plot_map(
+            VIA_1,
+            figs["3.9"][0],
+            "Experiment 1: states, via points, path (fig. 3.8)",
+            out / "fig3_08_map_exp1.png",
+        )
+        _plot_map(
+            VIA_4, run4, "Experiment 4: states, via points, path (fig. 3.20)", out / "fig3_20_map_exp4.png"
+        )
         for fig, (run, title) in figs.items():
             major, minor = fig.split(".")
             _plot_posteriors(run, f"Figure {fig} - {title}", out / f"fig{major}_{int(minor):02d}.png", cfg)
+        _plot_phase(m, cfg, out / "fig3_peaks_by_phase.png")
         with open(out / "results.json", "w") as fh:
             json.dump({"config": asdict(cfg), "rows": rows}, fh, indent=1)
     return rows
 
 
 def format_table(rows: list[dict]) -> str:
-    head = (f"{'exp':<12}{'noise':>7}{'T':>4}{'(3.53)':>8}{'acc smooth':>14}{'acc filter':>14}"
-            f"{'peak ratio':>14}")
+    head = (
+        f"{'exp':<12}{'noise':>7}{'T':>4}{'(3.53)':>8}{'acc smooth':>14}{'acc filter':>14}{'peak ratio':>14}"
+    )
     lines = [head, "-" * len(head)]
     for r in rows:
-        lines.append(f"{r['experiment']:<12}{r['noise']:>7}{r['T']:>4}{'yes' if r['normalised'] else 'no':>8}"
-                     f"{r['acc_smoothed']:>9.3f}±{r['acc_smoothed_std']:.3f}"
-                     f"{r['acc_filtered']:>9.3f}±{r['acc_filtered_std']:.3f}"
-                     f"{r['peak_ratio']:>9.2f}±{r['peak_ratio_std']:.2f}")
+        lines.append(
+            f"{r['experiment']:<12}{r['noise']:>7}{r['T']:>4}{'yes' if r['normalised'] else 'no':>8}"
+            f"{r['acc_smoothed']:>9.3f}±{r['acc_smoothed_std']:.3f}"
+            f"{r['acc_filtered']:>9.3f}±{r['acc_filtered_std']:.3f}"
+            f"{r['peak_ratio']:>9.2f}±{r['peak_ratio_std']:.2f}"
+        )
     return "\n".join(lines)
 
 
@@ -323,10 +416,11 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--out", type=Path, default=None, help="directory for the PNG figures and results.json")
     ap.add_argument("--seeds", type=int, default=5, help="random seeds averaged per case")
-    ap.add_argument("--sigma", type=float, default=0.05)
+    ap.add_argument("--sigma", type=float, default=0.05, help="base observation noise standard deviation")
+    ap.add_argument("--state-sd", type=float, default=0.1, help="attribute standard deviation of the states")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO)
-    cfg = ExperimentConfig(seeds=args.seeds, sigma=args.sigma)
+    cfg = ExperimentConfig(seeds=args.seeds, sigma=args.sigma, state_sd=args.state_sd)
     rows = run_all(cfg, args.out)
     sys.stdout.write(format_table(rows) + "\n")
     if args.out is not None:

@@ -50,8 +50,9 @@ class LinkLearnerConfig:
             raise LinkLearningError("LinkLearnerConfig: kappa must be >= 0 and n_iter >= 1")
 
 
-def expected_transitions(log_b: Any, A: Any, pi: Any,
-                         headings: Any = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def expected_transitions(
+    log_b: Any, A: Any, pi: Any, headings: Any = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Sum over t of xi_t(i, j) = P(q_t=s_i, q_{t+1}=s_j | O) (Baum-Welch E-step).
 
     xi_t(i, j) = alpha_t(i) a_ij b_j(o_{t+1}) beta_{t+1}(j) / P(O), computed in log form.
@@ -74,7 +75,7 @@ def expected_transitions(log_b: Any, A: Any, pi: Any,
     step = max(1, 2_000_000 // max(N * N, 1))
     for s0 in range(0, T - 1, step):
         s1 = min(T - 1, s0 + step)
-        lx = la[s0:s1, :, None] + logA[None] + (log_b[s0 + 1:s1 + 1] + lbeta[s0 + 1:s1 + 1])[:, None, :]
+        lx = la[s0:s1, :, None] + logA[None] + (log_b[s0 + 1 : s1 + 1] + lbeta[s0 + 1 : s1 + 1])[:, None, :]
         lx -= logsumexp(lx.reshape(s1 - s0, -1), axis=1)[:, None, None]
         xi = np.exp(lx)
         xi_sum += xi.sum(0)
@@ -95,8 +96,9 @@ def transition_matrix(counts: np.ndarray, A0: np.ndarray, kappa: float) -> np.nd
     return out
 
 
-def merge_headings(theta: np.ndarray, count: np.ndarray, cos_sum: np.ndarray, sin_sum: np.ndarray,
-                   weight: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def merge_headings(
+    theta: np.ndarray, count: np.ndarray, cos_sum: np.ndarray, sin_sum: np.ndarray, weight: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Circular mean of the old heading (count unit vectors at theta) and new weighted samples."""
     old = np.where(np.isfinite(theta), theta, 0.0)
     C = count * np.cos(old) + cos_sum
@@ -109,9 +111,16 @@ def merge_headings(theta: np.ndarray, count: np.ndarray, cos_sum: np.ndarray, si
     return new_theta, n
 
 
-def learn_links(topo_map: Any, key: str, X: Any, headings: Any = None, kind: str | None = None,
-                config: LinkLearnerConfig | None = None, pi: Any = None,
-                accumulate: bool = True) -> Links:
+def learn_links(
+    topo_map: Any,
+    key: str,
+    X: Any,
+    headings: Any = None,
+    kind: str | None = None,
+    config: LinkLearnerConfig | None = None,
+    pi: Any = None,
+    accumulate: bool = True,
+) -> Links:
     """Update and store the links of ``key`` (a robot) from its observation stream X (T, D).
 
     E-step with the robot's current A (falling back to its kind's or the (3.4) links), then
@@ -136,8 +145,13 @@ def learn_links(topo_map: Any, key: str, X: Any, headings: Any = None, kind: str
     off = xi.copy()
     np.fill_diagonal(off, 0.0)
     if headings is not None:
-        theta, tc = merge_headings(prev.theta if accumulate else np.full((N, N), np.nan),
-                                   prev.theta_count if accumulate else np.zeros((N, N)), cs, sn, off)
+        theta, tc = merge_headings(
+            prev.theta if accumulate else np.full((N, N), np.nan),
+            prev.theta_count if accumulate else np.zeros((N, N)),
+            cs,
+            sn,
+            off,
+        )
     else:
         theta, tc = prev.theta, prev.theta_count
     links = Links(A=A, theta=theta, theta_count=tc, counts=base_counts + xi)
@@ -145,8 +159,9 @@ def learn_links(topo_map: Any, key: str, X: Any, headings: Any = None, kind: str
     return links
 
 
-def aggregate_links(topo_map: Any, keys: Iterable[str], kind: str,
-                    config: LinkLearnerConfig | None = None) -> Links:
+def aggregate_links(
+    topo_map: Any, keys: Iterable[str], kind: str, config: LinkLearnerConfig | None = None
+) -> Links:
     """Links of a robot kind ("kind:<kind>") from the summed counts and headings of its robots."""
     cfg = config if config is not None else LinkLearnerConfig()
     N = topo_map.n_states

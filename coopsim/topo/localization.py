@@ -212,8 +212,9 @@ def entropy(p: np.ndarray) -> float:
 # window length from the tau bound
 
 
-def window_from_tau(A: np.ndarray, delta: np.ndarray, epsilon: float = 0.01, T_min: int = 4,
-                    T_max: int = 64) -> tuple[int, float]:
+def window_from_tau(
+    A: np.ndarray, delta: np.ndarray, epsilon: float = 0.01, T_min: int = 4, T_max: int = 64
+) -> tuple[int, float]:
     """Window length T from the decay bound beta <= tau^k (3.50)-(3.52).
 
     tau = max_i sum_j a_ij delta_j (3.50), where delta_j < 1 bounds the (normalised) emission of
@@ -301,8 +302,14 @@ class Localizer:
     reset it: new states get ``new_state_mass`` and removed states' mass is renormalised away.
     """
 
-    def __init__(self, topo_map: Any, robot: str, kind: str | None = None,
-                 config: LocalizerConfig | None = None, pi: dict[int, float] | None = None):
+    def __init__(
+        self,
+        topo_map: Any,
+        robot: str,
+        kind: str | None = None,
+        config: LocalizerConfig | None = None,
+        pi: dict[int, float] | None = None,
+    ):
         self.map = topo_map
         self.robot = robot
         self.kind = kind
@@ -355,8 +362,9 @@ class Localizer:
         if self.config.T is not None:
             self.T = self.config.T
         else:
-            self.T, self.tau = window_from_tau(self._A, self.map.recognisability(), self.config.epsilon,
-                                               self.config.T_min, self.config.T_max)
+            self.T, self.tau = window_from_tau(
+                self._A, self.map.recognisability(), self.config.epsilon, self.config.T_min, self.config.T_max
+            )
         if self._start is None:
             self._pi0 = self._uniform()  # unknown start (2.3)
             if self._pi_user is not None:
@@ -444,9 +452,14 @@ class Localizer:
         n = len(self._ids)
         ambiguous = n > 1 and H > self.config.H_lost * math.log(n)
         outside = bool(d_obs > 0 and maha2 > chi2.ppf(self.config.outside_quantile, d_obs))
-        return LocalizationEstimate(t=self.t, state_id=self._ids[int(np.argmax(post))],
-                                    posterior=dict(zip(self._ids, post.tolist(), strict=True)),
-                                    entropy=H, ambiguous=bool(ambiguous), outside=outside)
+        return LocalizationEstimate(
+            t=self.t,
+            state_id=self._ids[int(np.argmax(post))],
+            posterior=dict(zip(self._ids, post.tolist(), strict=True)),
+            entropy=H,
+            ambiguous=bool(ambiguous),
+            outside=outside,
+        )
 
     def _emission_and_distance(self, x: np.ndarray) -> tuple[np.ndarray, float, int]:
         if hasattr(self.map, "log_emission_and_distance"):

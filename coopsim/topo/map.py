@@ -125,8 +125,9 @@ class Links:
         """Links with transition matrix A, no headings and no counts."""
         A = np.asarray(A, dtype=float)
         n = A.shape[0]
-        return cls(A=A.copy(), theta=np.full((n, n), np.nan), theta_count=np.zeros((n, n)),
-                   counts=np.zeros((n, n)))
+        return cls(
+            A=A.copy(), theta=np.full((n, n), np.nan), theta_count=np.zeros((n, n)), counts=np.zeros((n, n))
+        )
 
     def copy(self) -> Links:
         return Links(self.A.copy(), self.theta.copy(), self.theta_count.copy(), self.counts.copy())
@@ -180,7 +181,7 @@ def initial_transition_matrix(means: np.ndarray, c: float = 0.5) -> np.ndarray:
     total = d.sum(axis=1, keepdims=True)
     with np.errstate(invalid="ignore", divide="ignore"):
         off = (1.0 - c) / (n - 2) * (1.0 - d / total)
-    degenerate = (total[:, 0] <= 0.0)
+    degenerate = total[:, 0] <= 0.0
     off[degenerate] = (1.0 - c) / (n - 1)
     np.fill_diagonal(off, c)
     return off
@@ -276,8 +277,9 @@ class TopologicalMap:
 
     # ---- states -----------------------------------------------------------------------------------
 
-    def _make_state(self, sid: int, means: Any, covariances: Any, weights: Any, prior: float,
-                    annotations: dict | None) -> StateModel:
+    def _make_state(
+        self, sid: int, means: Any, covariances: Any, weights: Any, prior: float, annotations: dict | None
+    ) -> StateModel:
         D = self.n_features
         mu = _as_float_array(means, "means")
         if mu.ndim == 1:
@@ -316,11 +318,19 @@ class TopologicalMap:
             json.dumps(ann, allow_nan=False)
         except (TypeError, ValueError) as exc:
             raise MapError(f"state {sid}: annotations must be JSON-serialisable: {exc}") from None
-        return StateModel(id=sid, weights=k, means=mu, covariances=R, prior=float(prior),
-                          annotations=copy.deepcopy(ann))
+        return StateModel(
+            id=sid, weights=k, means=mu, covariances=R, prior=float(prior), annotations=copy.deepcopy(ann)
+        )
 
-    def add_state(self, means: Any, covariances: Any, weights: Any = None, prior: float | None = None,
-                  annotations: dict | None = None, id: int | None = None) -> int:
+    def add_state(
+        self,
+        means: Any,
+        covariances: Any,
+        weights: Any = None,
+        prior: float | None = None,
+        annotations: dict | None = None,
+        id: int | None = None,
+    ) -> int:
         """Add a state and return its id (the next unused id unless ``id`` is given and unused).
 
         ``prior`` None -> 1/N_new for the new state with the others scaled by (N_new-1)/N_new.
@@ -348,8 +358,15 @@ class TopologicalMap:
         self._touch()
         return sid
 
-    def update_state(self, state_id: int, means: Any = None, covariances: Any = None, weights: Any = None,
-                     prior: float | None = None, annotations: dict | None = None) -> None:
+    def update_state(
+        self,
+        state_id: int,
+        means: Any = None,
+        covariances: Any = None,
+        weights: Any = None,
+        prior: float | None = None,
+        annotations: dict | None = None,
+    ) -> None:
         """Replace some parameters of a state (others kept); the id stays."""
         old = self.state(state_id)
         mu = old.means if means is None else means
@@ -359,8 +376,14 @@ class TopologicalMap:
             k = old.weights if g == old.n_components else None
         else:
             k = old.weights if weights is None else weights
-        st = self._make_state(state_id, mu, R, k, old.prior if prior is None else prior,
-                              old.annotations if annotations is None else annotations)
+        st = self._make_state(
+            state_id,
+            mu,
+            R,
+            k,
+            old.prior if prior is None else prior,
+            old.annotations if annotations is None else annotations,
+        )
         self._states[state_id] = st
         self._touch()
 
@@ -488,8 +511,8 @@ class TopologicalMap:
             mu, Linv, const, owner, slot, o = self._pattern_factors(pat)
             Xo = X[np.ix_(rows, o)]
             for start in range(0, len(rows), step):
-                chunk = Xo[start:start + step]
-                r = rows[start:start + step]
+                chunk = Xo[start : start + step]
+                r = rows[start : start + step]
                 diff = chunk[None, :, :] - mu[:, None, :]  # (K, t, d)
                 z = np.einsum("kij,ktj->kti", Linv, diff)
                 m2 = np.einsum("kti,kti->kt", z, z)  # (K, t)
@@ -574,15 +597,21 @@ class TopologicalMap:
         if not isinstance(d, dict):
             raise bad("not a coopsim topological map (top level is not an object)")
         if d.get("format") != FORMAT_NAME:
-            raise bad(f"not a coopsim topological map (format is {d.get('format')!r}, "
-                      f"expected {FORMAT_NAME!r})")
+            raise bad(
+                f"not a coopsim topological map (format is {d.get('format')!r}, expected {FORMAT_NAME!r})"
+            )
         fv = d.get("format_version")
         if not isinstance(fv, int) or isinstance(fv, bool):
             raise bad("missing or non-integer 'format_version'")
         if fv > FORMAT_VERSION or fv < 1:
             raise bad(f"unsupported format_version {fv} (this coopsim reads up to {FORMAT_VERSION})")
-        for key, typ in (("feature_names", list), ("version", int), ("next_id", int), ("states", list),
-                         ("links", (dict, list))):
+        for key, typ in (
+            ("feature_names", list),
+            ("version", int),
+            ("next_id", int),
+            ("states", list),
+            ("links", (dict, list)),
+        ):
             if key not in d:
                 raise bad(f"missing field {key!r}")
             if not isinstance(d[key], typ) or isinstance(d[key], bool):
@@ -615,8 +644,9 @@ class TopologicalMap:
                 if any(p is None for p in parts):
                     raise bad(f"states[{k}] is missing means, covariances or weights")
             else:
-                parts = [_member(arrays, f"state_{sid}_{n}", source) for n in ("means", "covariances",
-                                                                                  "weights")]
+                parts = [
+                    _member(arrays, f"state_{sid}_{n}", source) for n in ("means", "covariances", "weights")
+                ]
             mu, R, w = parts
             if np.ndim(mu) != 2:
                 raise bad(f"state {sid}: means must be 2-D (G, D)")
@@ -640,19 +670,26 @@ class TopologicalMap:
             items = [(key, None) for key in d["links"]]
         for j, (key, ld) in enumerate(items):
             if arrays is None:
-                if not isinstance(ld, dict) or any(f not in ld for f in ("A", "theta", "theta_count",
-                                                                         "counts")):
+                if not isinstance(ld, dict) or any(
+                    f not in ld for f in ("A", "theta", "theta_count", "counts")
+                ):
                     raise bad(f"links[{key!r}] must have A, theta, theta_count and counts")
                 try:
-                    L = Links(_as_float_array(ld["A"], "A"), _as_float_array(_none_to_nan(ld["theta"]),
-                                                                             "theta"),
-                              _as_float_array(ld["theta_count"], "theta_count"),
-                              _as_float_array(ld["counts"], "counts"))
+                    L = Links(
+                        _as_float_array(ld["A"], "A"),
+                        _as_float_array(_none_to_nan(ld["theta"]), "theta"),
+                        _as_float_array(ld["theta_count"], "theta_count"),
+                        _as_float_array(ld["counts"], "counts"),
+                    )
                 except MapError as exc:
                     raise bad(f"links[{key!r}]: {exc}") from None
             else:
-                L = Links(*[_member(arrays, f"links_{j}_{f}", source) for f in ("A", "theta", "theta_count",
-                                                                                  "counts")])
+                L = Links(
+                    *[
+                        _member(arrays, f"links_{j}_{f}", source)
+                        for f in ("A", "theta", "theta_count", "counts")
+                    ]
+                )
             try:
                 L.validate(n, where=f"links[{key!r}]")
             except MapError as exc:
@@ -671,8 +708,9 @@ class TopologicalMap:
             "version": self.version,
             "next_id": self._next_id,
             "init_links": {"c": self.init_links.c},
-            "states": [{"id": s.id, "prior": s.prior, "annotations": s.annotations}
-                       for s in self._states.values()],
+            "states": [
+                {"id": s.id, "prior": s.prior, "annotations": s.annotations} for s in self._states.values()
+            ],
             "links": list(self.links),
         }
         arrays: dict[str, np.ndarray] = {}
@@ -730,8 +768,9 @@ class TopologicalMap:
                 raise MapFileError(f"{src}: header.json is not valid JSON ({exc})") from None
             if not isinstance(header, dict) or header.get("format") != FORMAT_NAME:
                 fmt = header.get("format") if isinstance(header, dict) else None
-                raise MapFileError(f"{src}: not a coopsim topological map (format is {fmt!r}, "
-                                   f"expected {FORMAT_NAME!r})")
+                raise MapFileError(
+                    f"{src}: not a coopsim topological map (format is {fmt!r}, expected {FORMAT_NAME!r})"
+                )
             checks = header.get("checksums")
             if not isinstance(checks, dict):
                 raise MapFileError(f"{src}: header has no 'checksums' object")
@@ -797,5 +836,6 @@ def _shrink_links(L: Links, k: int, A0: np.ndarray) -> Links:
         A[dead] = A0[dead]
         rs = A.sum(axis=1)
     A = A / rs[:, None]
-    return Links(A, L.theta[np.ix_(keep, keep)], L.theta_count[np.ix_(keep, keep)],
-                 L.counts[np.ix_(keep, keep)])
+    return Links(
+        A, L.theta[np.ix_(keep, keep)], L.theta_count[np.ix_(keep, keep)], L.counts[np.ix_(keep, keep)]
+    )

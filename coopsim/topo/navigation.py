@@ -52,8 +52,7 @@ def _log(x: np.ndarray) -> np.ndarray:
         return np.log(x)
 
 
-def best_sequence_log(A: Any, weights: Any, start: int, goal: int,
-                      horizon: int) -> tuple[list[int], float]:
+def best_sequence_log(A: Any, weights: Any, start: int, goal: int, horizon: int) -> tuple[list[int], float]:
     """Max-product DP in log space; returns (states, log_prob) with log_prob = -inf when infeasible.
 
     states has length horizon+1, states[0] = start, states[-1] = goal, and maximises
@@ -90,8 +89,9 @@ def best_sequence(A: Any, weights: Any, start: int, goal: int, horizon: int) -> 
     return states, (math.exp(lp) if lp > -math.inf else 0.0)
 
 
-def best_sequence_bruteforce(A: Any, weights: Any, start: int, goal: int,
-                             horizon: int) -> tuple[list[int], float]:
+def best_sequence_bruteforce(
+    A: Any, weights: Any, start: int, goal: int, horizon: int
+) -> tuple[list[int], float]:
     """The same optimum by enumerating every sequence (the literal (4.19), O((2N)^Delta), 4.1.2).
 
     Test oracle: every sequence l(1..Delta) of N^Delta from ``start`` is scored with its Delta
@@ -114,8 +114,7 @@ def best_sequence_bruteforce(A: Any, weights: Any, start: int, goal: int,
     return best, best_p
 
 
-def best_sequence_variable(A: Any, weights: Any, start: int, goal: int,
-                           L: int) -> tuple[list[int], float]:
+def best_sequence_variable(A: Any, weights: Any, start: int, goal: int, L: int) -> tuple[list[int], float]:
     """Best sequence over every horizon Delta = 1..L (variable Delta, (4.3)).
 
     Returns the (states, prob) of the Delta with the highest product (shortest on ties).
@@ -181,8 +180,9 @@ class Navigator:
     robot stays on the sequence the plan is truncated to start at the current state (4.4).
     """
 
-    def __init__(self, topo_map: Any, robot: str, kind: str | None = None,
-                 config: NavigatorConfig | None = None):
+    def __init__(
+        self, topo_map: Any, robot: str, kind: str | None = None, config: NavigatorConfig | None = None
+    ):
         self.map = topo_map
         self.robot = robot
         self.kind = kind
@@ -232,7 +232,7 @@ class Navigator:
             if self.sequence:
                 log.debug("%s: re-planned %s", self.robot, self.sequence)
         else:
-            self.sequence = self.sequence[self.sequence.index(current):]
+            self.sequence = self.sequence[self.sequence.index(current) :]
         nxt = next((s for s in self.sequence if s != current), None)
         theta = math.nan
         if nxt is not None:
