@@ -555,30 +555,70 @@ class DynamicEM:
     def _split_seed(self, data: PatternData, es: EStepResult, rng: np.random.Generator) -> np.ndarray:
         """Seed on the principal axis of the state that fits its members worst (our addition to 5.2.3).
 
-        The state is drawn with probability ~ n_j * max(0, 1 - b_j / (d(d+2))), b_j being Mardia's
-        kurtosis of its members (responsibility weighted): a state spanning two clusters is platykurtic
-        (b_j < d(d+2)).  The seed is mu_j +- sqrt(lambda_1) v_1 (largest principal axis of R_j).
+        The members of each state (responsibility weighted) are projected on the state's largest
+        principal axis v_1; their kurtosis there, k_j = E[z^4] / E[z^2]^2, is 3 for a Gaussian and
+        falls towards 1 for a state spanning two places along v_1.  The state is drawn with
+        probability ~ n_j * max(0, 1 - k_j / 3) (~ n_j if no state is platykurtic) and the seed is
+        mu_j +- sqrt(lambda_1) v_1, where one of the two places sits.  (Mardia's multivariate
+        kurtosis would dilute the signal of one axis over all d dimensions.)  With missing
+        dimensions a row is projected on the observed part of v_1.
         """
         N = self.means_.shape[0]
+        lam, V = np.linalg.eigh(self.covariances_)
+        axis, sd = V[:, :, -1], np.sqrt(np.maximum(lam[:, -1], 0.0))
+        m2 = np.zeros(N)
         m4 = np.zeros(N)
         wsum = np.zeros(N)
         for pat in data.patterns:
-            d = len(pat.obs)
             w = es.resp if pat.rows is None else es.resp[pat.rows]
-            for j in range(N):
-                S = self.covariances_[j][np.ix_(pat.obs, pat.obs)]
-                diff = pat.X_obs - self.means_[j, pat.obs]
-                m2 = np.einsum("ij,ij->i", diff @ np.linalg.inv(S), diff)
-                m4[j] += w[:, j] @ (m2 * m2) / (d * (d + 2))
-                wsum[j] += w[:, j].sum()
-        b = m4 / np.maximum(wsum, 1e-300)
-        score = wsum * np.maximum(0.0, 1.0 - b)
+            proj = pat.X_obs @ axis[:, pat.obs].T - np.einsum(
+                "jd,jd->j", self.means_[:, pat.obs], axis[:, pat.obs]
+            )
+            z2 = proj * proj
+            m2 += np.einsum("ij,ij->j", w, z2)
+            m4 += np.einsum("ij,ij->j", w, z2 * z2)
+            wsum += w.sum(axis=0)
+        ok = m2 > 0
+        kurt = np.full(N, 3.0)
+        kurt[ok] = m4[ok] * wsum[ok] / (m2[ok] * m2[ok])
+        score = wsum * np.maximum(0.0, 1.0 - kurt / 3.0)
         if score.sum() <= 0:
             score = wsum.copy()
         j = int(rng.choice(N, p=score / score.sum()))
-        lam, V = np.linalg.eigh(self.covariances_[j])
-        sign = 1.0 if rng.random() < 0.5 else -1.0
-        return self.means_[j] + sign * np.sqrt(max(lam[-1], 0.0)) * V[:, -1]
+        return self._two_means_seed(data, es.resp[:, j], self.means_[j], sd[j] * axis[j])
+
+    @staticmethod
+    def _two_means_seed(
+        data: PatternData, w: np.ndarray, mu: np.ndarray, half_axis: np.ndarray, n_iter: int = 5
+    ) -> np.ndarray:
+        """Centroid of the tighter half of a state's members after a weighted 2-means.
+
+        The two centroids start at mu +- half_axis; distances and centroids use the observed
+        dimensions only.  When a state spans three places or more, mu +- half_axis can fall between
+        them, but the tighter of the two 2-means halves is then (close to) a single place.
+        """
+        sel = np.flatnonzero(w > 0.1)
+        if sel.size < 4:
+            return mu + half_axis
+        X, w = data.X[sel], w[sel]
+        obs = ~np.isnan(X)
+        X0 = np.where(obs, X, 0.0)
+        cent = np.stack([mu + half_axis, mu - half_axis])
+        for _ in range(n_iter):
+            d2 = np.stack([np.where(obs, (X0 - c) ** 2, 0.0).sum(axis=1) / obs.sum(axis=1) for c in cent])
+            lab = np.argmin(d2, axis=0)
+            for k in range(2):
+                wk = np.where(lab == k, w, 0.0)[:, None] * obs
+                tot = wk.sum(axis=0)
+                if tot.sum() > 0:
+                    cent[k] = np.where(tot > 0, (wk * X0).sum(axis=0) / np.maximum(tot, 1e-300), cent[k])
+        spread = [
+            np.sum(np.where(lab == k, w * d2[k], 0.0)) / max(np.sum(np.where(lab == k, w, 0.0)), 1e-300)
+            if np.any(lab == k)
+            else np.inf
+            for k in range(2)
+        ]
+        return cent[int(np.argmin(spread))]
 
     def _local_covariance(self, data: PatternData, mu: np.ndarray) -> np.ndarray:
         """Covariance of the k observations nearest to mu (standardised distance on observed dims)."""

@@ -23,7 +23,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.linalg import solve_triangular
-from scipy.special import logsumexp
 
 from coopsim.errors import CoopsimError
 
@@ -155,48 +154,66 @@ class EStepResult:
         return float(self.log_norm.sum())
 
 
+def _batched_chol(S: np.ndarray) -> np.ndarray:
+    """Lower Cholesky factors of a stack (N, d, d); a state that fails gets :func:`_chol`'s jitter."""
+    try:
+        return np.linalg.cholesky(S)
+    except np.linalg.LinAlgError:
+        return np.stack([_chol(s) for s in S])
+
+
+#: rows x states x dims handled per block of the E-step (bounds the temporary memory to ~32 MB)
+_BLOCK_ELEMENTS = 1 << 22
+
+
 def log_gaussian(
     data: PatternData, means: np.ndarray, covariances: np.ndarray, need_cond: bool = True
 ) -> tuple[np.ndarray, CondCache]:
     """log N(o_i^obs; mu_j^obs, R_j^obs,obs) for every row i and state j (marginal over observed dims).
+
+    Per missingness pattern, the Cholesky factors L_j of the marginal covariances are computed as one
+    batch and the whitened residuals of all states come from a single matrix product
+    X_obs [L_1^-T ... L_N^-T], so (x - mu_j)^T R_j^-1 (x - mu_j) = |x L_j^-T - mu_j L_j^-T|^2.
 
     Returns the (n, N) log densities and, when ``need_cond``, the per (pattern, state) conditional
     regression ``B`` and covariance ``C`` of the missing block used by the M-step (5.11)-(5.12).
     """
     N = means.shape[0]
     out = np.empty((data.n, N))
-    cond: list[list[tuple[np.ndarray, np.ndarray] | None]] = []
+    cond: CondCache = []
     for pat in data.patterns:
         o, m = pat.obs, pat.mis
         d = len(o)
-        row_cond: list[tuple[np.ndarray, np.ndarray] | None] = []
-        for j in range(N):
+        if pat.rows is None:
+            S, mu = covariances, means
+        else:
+            S, mu = covariances[:, o[:, None], o[None, :]], means[:, o]
+        L = _batched_chol(S)
+        # P_j = L_j^-T (precision Cholesky); W = [P_1 ... P_N] is (d, N d)
+        P = np.swapaxes(np.linalg.inv(L), 1, 2)
+        W = np.ascontiguousarray(np.swapaxes(P, 0, 1).reshape(d, N * d))
+        shift = np.einsum("jd,jde->je", mu, P).reshape(N * d)
+        logdet = 2.0 * np.log(np.diagonal(L, axis1=1, axis2=2)).sum(axis=1)
+        const = -0.5 * (d * _LOG_2PI + logdet)
+        step = max(1, _BLOCK_ELEMENTS // (N * d))
+        for a in range(0, pat.n, step):
+            Y = pat.X_obs[a : a + step] @ W
+            Y -= shift
+            Y *= Y
+            val = Y.reshape(-1, N, d).sum(axis=2)
+            val *= -0.5
+            val += const
             if pat.rows is None:
-                S = covariances[j]
-                mu = means[j]
+                out[a : a + step] = val
             else:
-                S = covariances[j][np.ix_(o, o)]
-                mu = means[j, o]
-            L = _chol(S)
-            # precision Cholesky P = L^-T, so (x-mu)^T R^-1 (x-mu) = |(x-mu) P|^2
-            P = solve_triangular(L, np.eye(d), lower=True, check_finite=False).T
-            y = pat.X_obs @ P
-            y -= mu @ P
-            maha = np.einsum("ij,ij->i", y, y)
-            logdet = 2.0 * np.log(np.diagonal(L)).sum()
-            val = -0.5 * (d * _LOG_2PI + logdet + maha)
-            if pat.rows is None:
-                out[:, j] = val
-            else:
-                out[pat.rows, j] = val
-            if need_cond and len(m):
-                S_mo = covariances[j][np.ix_(m, o)]
-                B = (S_mo @ P) @ P.T  # R^mis,obs (R^obs,obs)^-1
-                C = covariances[j][np.ix_(m, m)] - B @ S_mo.T
-                row_cond.append((B, C))
-            else:
-                row_cond.append(None)
-        cond.append(row_cond)
+                out[pat.rows[a : a + step]] = val
+        if need_cond and len(m):
+            S_mo = covariances[:, m[:, None], o[None, :]]
+            B = (S_mo @ P) @ np.swapaxes(P, 1, 2)  # R^mis,obs (R^obs,obs)^-1
+            C = covariances[:, m[:, None], m[None, :]] - B @ np.swapaxes(S_mo, 1, 2)
+            cond.append([(B[j], C[j]) for j in range(N)])
+        else:
+            cond.append([None] * N)
     return out, cond
 
 
@@ -204,12 +221,14 @@ def e_step(
     data: PatternData, weights: np.ndarray, means: np.ndarray, covariances: np.ndarray, need_cond: bool = True
 ) -> EStepResult:
     """Expectation step (5.10): responsibilities w_ij = eta c_j N(o_i - mu_j, R_j) on observed dims."""
-    log_dens, cond = log_gaussian(data, means, covariances, need_cond=need_cond)
+    log_prob, cond = log_gaussian(data, means, covariances, need_cond=need_cond)
     with np.errstate(divide="ignore"):
-        log_c = np.log(weights)
-    log_prob = log_dens + log_c
-    log_norm = logsumexp(log_prob, axis=1)
-    resp = np.exp(log_prob - log_norm[:, None])
+        log_prob += np.log(weights)
+    top = log_prob.max(axis=1, keepdims=True)
+    resp = np.exp(log_prob - top)
+    tot = resp.sum(axis=1, keepdims=True)
+    resp /= tot
+    log_norm = (top + np.log(tot)).ravel()
     return EStepResult(log_prob=log_prob, log_norm=log_norm, resp=resp, cond=cond)
 
 
