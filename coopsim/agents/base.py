@@ -10,8 +10,11 @@ Ground truth reaches a policy only through ``RobotView.truth`` and only when the
 ``uses_ground_truth = True`` (oracle baselines); the mission loop passes ``None`` otherwise.
 
 Policies are registered by name in :data:`POLICIES` (``register("name")`` decorator on a factory
-``factory(**kwargs) -> Policy``); :func:`make_policy` builds one. The mission's ``--policy`` option
-and the evaluation batches pick policies by these names.
+``factory(**kwargs) -> Policy``); :func:`make_policy` builds one. The mission calls every factory with
+the keyword arguments ``robot`` (agent name), ``kind``, ``scenario`` and ``endpoint`` (a
+:class:`coopsim.server.ClientEndpoint` to the mapping server through the world's radio, for policies
+that use the shared map); factories must accept and ignore the ones they do not need (``**_``).
+The mission's ``--policy`` option and the evaluation batches pick policies by these names.
 """
 
 from __future__ import annotations
@@ -69,6 +72,13 @@ class RobotView:
     """``infos[agent]`` from the env (ground truth) — ONLY for policies with ``uses_ground_truth``"""
     detections: list[Detection] = field(default_factory=list)
     """this robot's own victim detections so far"""
+    z: float = 0.0
+    """estimated altitude (m) from the robot's barometric filter (blimp); 0 for ground robots"""
+    vz: float = 0.0
+    """estimated vertical speed (m/s) from the same filter"""
+    teammates: dict[str, np.ndarray] = field(default_factory=dict)
+    """other robots' estimated (x, y, yaw) as last received over the radio (their own EKF estimates);
+    empty when no message got through"""
 
 
 @runtime_checkable

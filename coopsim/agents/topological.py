@@ -1,0 +1,529 @@
+"""The topological agent: one robot's local loop on the shared map (DESIGN.md §5-6, thesis 2.1, 7.2,
+appendix A).
+
+Every ``obs_every`` control ticks (2 Hz at the default 8 Hz) the agent turns its raw sensor data into a
+feature vector (``coopsim.features``), sends it to the mapping server through its
+:class:`~coopsim.server.RobotClient` (with its heading and any new victim sightings), and localizes on
+the robot's marginal view of the newest shared map (:class:`~coopsim.topo.Localizer` with its own links
+A^(r)). Every tick it chooses an action:
+
+* **Learning phase** (cold start, ``learn_s`` seconds, 5.5): the ATRV-Jr explores at random
+  (:class:`~coopsim.control.RandomExplorer`), the blimp starts its lawn-mower coverage; the raw samples
+  are kept. At the end the feature model is learned (:func:`~coopsim.features.learn_feature_model`:
+  bases, selection of the ``lc`` least correlated appearance groups (5.22)-(5.26), standardisation);
+  the GPS position group is always kept and standardised with a fixed, site-wide scale (the same for
+  every robot, so that ground and air observations of one place fall in the same states). Then the
+  robot says hello to the server and sends every learning-phase observation, followed by the live ones.
+* **Blimp** (appendix A): flies the coverage pattern over the site at ``coverage_altitude`` (its down
+  camera marks victims for the team), then follows the ground robot in formation as a radio relay
+  (:func:`~coopsim.control.formation_target`, pulled toward the base station by ``relay_weight``).
+* **ATRV-Jr**: its goals are the places the server's map annotates with victims seen by *other*
+  robots, that its own links reach (a plan of probability > ``min_plan_prob`` with A^(ground), the
+  best plan first). It drives there with the :class:`~coopsim.topo.Navigator` (re-planning when the
+  localization leaves the sequence) and the behaviour law with the stall escape
+  (:class:`~coopsim.control.BehaviorController`), heading θ_d = θ_ij^(r) where that link's heading is
+  learned (``theta_min_count`` samples), else toward the next state's GPS mean; inside the goal state,
+  or within ``direct_radius_m`` of the sighting, it heads for the sighting's position. A goal is done
+  when the robot's own camera reports a victim within ``confirm_radius_m`` of it; it is given up after
+  looking around on arrival (``look_s``) or after ``goal_timeout_s``. Without goals it explores.
+
+Victim reports come from the mission's perception of the robot's own cameras (``RobotView.detections``,
+:mod:`coopsim.agents.perception`), never from ground truth.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from coopsim.agents.base import RobotView, register
+from coopsim.control import (
+    BehaviorConfig,
+    BlimpGuidance,
+    BlimpGuidanceConfig,
+    CoveragePlanner,
+    ExplorationConfig,
+    FormationConfig,
+    RandomExplorer,
+    bearing,
+    camera_swath,
+    ground_action,
+    lawnmower,
+    wrap_angle,
+)
+from coopsim.control.behaviors import BehaviorController
+from coopsim.features import (
+    FeatureExtractor,
+    FeatureModel,
+    FeatureSpace,
+    FreeArea,
+    FreeAreaConfig,
+    GPSPosition,
+    HueHistogram,
+    SaturationHistogram,
+    SelectionConfig,
+    Standardizer,
+    learn_feature_model,
+)
+from coopsim.scenario import Scenario
+from coopsim.server import RobotClient, VictimSighting
+from coopsim.server.transport import ClientEndpoint
+from coopsim.topo import Localizer, LocalizerConfig, Navigator, NavigatorConfig, TopologicalMap
+from coopsim.topo.navigation import best_sequence_variable
+
+__all__ = [
+    "GPS_DIMS",
+    "TopologicalAgent",
+    "TopologicalConfig",
+    "candidate_extractors",
+    "global_feature_names",
+    "gps_standardization",
+    "laser_scan",
+    "raw_inputs",
+    "state_positions",
+]
+
+log = logging.getLogger(__name__)
+
+GPS_DIMS = ("gps.x", "gps.y")
+LASER_FOV = math.pi  # SICK LMS-200: 180° in front
+
+
+def laser_scan(obs: Mapping[str, Any]) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """Laser ranges and robot-frame bearings (right to left over 180°), or (None, None)."""
+    laser = obs.get("laser")
+    if not laser or "ranges" not in laser:
+        return None, None
+    r = np.asarray(laser["ranges"], dtype=float)
+    return r, np.linspace(-LASER_FOV / 2, LASER_FOV / 2, len(r))
+
+
+def candidate_extractors(kind: str) -> list[FeatureExtractor]:
+    """The feature groups a robot kind can produce (before selection). ``gps`` = the EKF position
+    (GPS fused with odometry/compass, so it is defined at every tick)."""
+    out: list[FeatureExtractor] = [GPSPosition()]
+    if kind == "atrv_jr":
+        out += [
+            FreeArea(FreeAreaConfig(max_range=30.0), "laser"),
+            HueHistogram(None, "cam"),
+            SaturationHistogram(None, "cam"),
+        ]
+    elif kind == "blimp":
+        out += [HueHistogram(None, "down_cam"), SaturationHistogram(None, "down_cam")]
+    return out
+
+
+def global_feature_names(scenario: Scenario) -> tuple[str, ...]:
+    """The mapping server's global feature space: every candidate dimension of the scenario's robot
+    kinds, in a fixed order (the server maps only the dimensions robots actually send)."""
+    names: list[str] = []
+    for kind in dict.fromkeys(r.kind for r in scenario.robots):
+        for ext in candidate_extractors(kind):
+            names += [n for n in ext.dim_names if n not in names]
+    return tuple(names)
+
+
+def gps_standardization(scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
+    """(centre, scale) of the GPS dims, shared by all robots: the site centre and the standard deviation
+    of a uniform distribution over the site, size/√12 per axis."""
+    sx, sy = (float(v) for v in scenario.site.size)
+    return np.array([sx / 2, sy / 2]), np.array([sx, sy]) / math.sqrt(12.0)
+
+
+def state_positions(topo_map: TopologicalMap, scenario: Scenario) -> np.ndarray:
+    """(N, 2) world positions of the states: their GPS means de-standardised; NaN without GPS dims."""
+    out = np.full((topo_map.n_states, 2), np.nan)
+    if not all(n in topo_map.feature_names for n in GPS_DIMS) or topo_map.n_states == 0:
+        return out
+    idx = topo_map.feature_index(list(GPS_DIMS))
+    centre, scale = gps_standardization(scenario)
+    return topo_map.state_means()[:, idx] * scale + centre
+
+
+def raw_inputs(obs: Mapping[str, Any], pose: Sequence[float]) -> dict[str, Any]:
+    """The raw-data mapping (source → raw) the extractors read from one observation dict."""
+    raw: dict[str, Any] = {"gps": np.asarray(pose, dtype=float)[:2]}
+    r, a = laser_scan(obs)
+    if r is not None:
+        raw["laser"] = (r, a)
+    if obs.get("camera"):
+        raw["cam"] = obs["camera"]["image"]
+    if obs.get("down_camera"):
+        raw["down_cam"] = obs["down_camera"]["image"]
+    return raw
+
+
+@dataclass(frozen=True)
+class TopologicalConfig:
+    """Parameters of the topological agent (see the module docstring for their roles)."""
+
+    learn_s: float = 40.0
+    obs_every: int = 4
+    lc: int = 1
+    localizer: LocalizerConfig = field(default_factory=LocalizerConfig)
+    navigator: NavigatorConfig = field(default_factory=lambda: NavigatorConfig(L=16))
+    behavior: BehaviorConfig = field(default_factory=lambda: BehaviorConfig(V=0.8, omega_max=1.2))
+    exploration_hold_s: tuple[float, float] = (8.0, 25.0)
+    theta_min_count: float = 3.0
+    direct_radius_m: float = 15.0
+    arrive_m: float = 3.0
+    look_s: float = 10.0
+    goal_timeout_s: float = 150.0
+    min_plan_prob: float = 1e-30
+    confirm_radius_m: float = 5.0
+    coverage_altitude: float = 20.0
+    coverage_overlap: float = 0.15
+    coverage_margin: float = 6.0
+    blimp: BlimpGuidanceConfig = field(default_factory=lambda: BlimpGuidanceConfig(cruise=0.7))
+    formation: FormationConfig = field(
+        default_factory=lambda: FormationConfig(offset_xy=(-4.0, 0.0), altitude_above=15.0, relay_weight=0.5)
+    )
+
+
+@dataclass
+class Goal:
+    """A victim sighting of another robot that the ground robot drives to."""
+
+    xy: np.ndarray
+    state_id: int | None
+    t_start: float
+    t_arrived: float | None = None
+
+
+class TopologicalAgent:
+    """One robot's topological loop (see the module docstring)."""
+
+    uses_ground_truth = False
+
+    def __init__(
+        self,
+        robot: str,
+        kind: str,
+        scenario: Scenario,
+        endpoint: ClientEndpoint | None = None,
+        config: TopologicalConfig | None = None,
+    ) -> None:
+        self.name, self.kind, self.scenario = robot, kind, scenario
+        self.endpoint = endpoint
+        self.config = config if config is not None else TopologicalConfig()
+        self.dt = 1.0 / float(scenario.mission.control_hz)
+        self.client: RobotClient | None = None
+        self.model: FeatureModel | None = None
+        self.phase = "learn"
+        self.samples: list[dict[str, Any]] = []
+        self._sample_meta: list[tuple[float, float]] = []  # (t, heading) of each learning sample
+        self.map: TopologicalMap | None = None
+        self.map_version = -1
+        self.localizer: Localizer | None = None
+        self.navigator: Navigator | None = None
+        self.estimate = None  # last LocalizationEstimate
+        self.goal: Goal | None = None
+        self.failed: list[np.ndarray] = []
+        self.done: list[np.ndarray] = []
+        self.events: list[tuple[float, str, str]] = []  # (t, kind, text) for the recorder
+        self.n_observations = 0
+        self._tick = -1
+        self._sent_detections = 0
+        self._map_cols: np.ndarray | None = None
+        self._last_x: np.ndarray | None = None
+
+    # ----------------------------------------------------------------------------------- set-up
+    def reset(self, view: RobotView, rng: np.random.Generator) -> None:
+        c = self.config
+        sx, sy = (float(v) for v in self.scenario.site.size)
+        self.rng = rng
+        if self.kind == "atrv_jr":
+            ex = ExplorationConfig(
+                hold_min_s=c.exploration_hold_s[0],
+                hold_max_s=c.exploration_hold_s[1],
+                bounds=(0.0, 0.0, sx, sy),
+                bounds_margin=min(3.0, 0.2 * min(sx, sy)),
+                behavior=c.behavior,
+            )
+            self.explorer = RandomExplorer(ex, rng, theta0=float(view.pose[2]))
+            self.controller = BehaviorController(c.behavior)
+        else:
+            self.guidance = BlimpGuidance(c.blimp)
+            fov = math.radians(self._down_fov())
+            swath = camera_swath(c.coverage_altitude, fov, c.coverage_overlap)
+            m = min(c.coverage_margin, 0.25 * min(sx, sy))
+            pts = lawnmower(0.0, 0.0, sx, sy, swath, margin=m)
+            # start with the lane end nearest to the start position
+            if np.linalg.norm(pts[-1] - view.pose[:2]) < np.linalg.norm(pts[0] - view.pose[:2]):
+                pts = pts[::-1]
+            self.coverage = CoveragePlanner(pts, accept_radius=4.0)
+        self.phase = "learn"
+
+    def _down_fov(self) -> float:
+        for r in self.scenario.robots:
+            if r.kind == "blimp" and r.sensors.down_camera is not None:
+                return float(r.sensors.down_camera.fov_deg)
+        return 60.0
+
+    # -------------------------------------------------------------------------------- features
+    def _learn(self, t: float) -> None:
+        """End of the learning phase: feature model, client, backlog of observations."""
+        c = self.config
+        cands = candidate_extractors(self.kind)
+        gps, others = cands[0], cands[1:]
+        chosen: list[FeatureExtractor] = []
+        st_other: Standardizer | None = None
+        if others and c.lc > 0:
+            try:
+                m, res = learn_feature_model(self.samples, others, SelectionConfig(lc=min(c.lc, len(others))))
+                chosen, st_other = list(m.space.extractors), m.standardizer
+                log.info("%s: learning phase selected %s", self.name, res.selected)
+            except ValueError as exc:  # e.g. too few samples or no spread: map on GPS only
+                log.warning("%s: feature selection failed (%s); GPS only", self.name, exc)
+        centre, scale = gps_standardization(self.scenario)
+        names = list(gps.dim_names) + (list(st_other.names) if st_other else [])
+        mean = np.r_[centre, st_other.mean if st_other else []]
+        sc = np.r_[scale, st_other.scale if st_other else []]
+        zero = np.r_[[False, False], st_other.zero_spread if st_other else []].astype(bool)
+        unobs = np.r_[[False, False], st_other.unobserved if st_other else []].astype(bool)
+        nobs = np.r_[[len(self.samples)] * 2, st_other.n_obs if st_other else []]
+        std = Standardizer(tuple(names), mean, sc, zero, unobs, nobs)
+        self.model = FeatureModel(FeatureSpace([gps, *chosen]), std)
+        if self.endpoint is not None:
+            self.client = RobotClient(self.endpoint, self.name, self.kind, self.model.names, clock=lambda: t)
+            for raw, (ts, heading) in zip(self.samples, self._sample_meta, strict=True):
+                self.client.add_observation(ts, self.model(raw), heading=heading)
+                self.n_observations += 1
+        self.samples = []
+        self.phase = "mission"
+        self.events.append((t, "phase", f"{self.name}: learning done, features {list(self.model.names)}"))
+
+    # ------------------------------------------------------------------------------------ map
+    def _sync_map(self, t: float) -> None:
+        if self.client is None or self.client.map_version == self.map_version:
+            return
+        m = self.client.map
+        if m is None or m.n_states == 0:
+            return
+        self.map, self.map_version = m, self.client.map_version
+        assert self.model is not None
+        pos = {n: k for k, n in enumerate(self.model.names)}
+        self._map_cols = np.array([pos.get(n, -1) for n in m.feature_names], dtype=np.intp)
+        if not (self._map_cols >= 0).any():
+            return
+        if self.localizer is None:
+            self.localizer = Localizer(m, self.name, self.kind, self.config.localizer)
+            self.navigator = Navigator(m, self.name, self.kind, self.config.navigator)
+        else:
+            self.localizer.on_map_update(m)
+            assert self.navigator is not None
+            self.navigator.map = m
+            if self.navigator.goal is not None and self.navigator.goal not in m.state_ids:
+                self.navigator.goal = None
+
+    def map_vector(self, x_robot: np.ndarray) -> np.ndarray:
+        """The robot's standardised observation in the current map's feature order (NaN elsewhere)."""
+        assert self.map is not None and self._map_cols is not None
+        out = np.full(self.map.n_features, np.nan)
+        ok = self._map_cols >= 0
+        out[ok] = x_robot[self._map_cols[ok]]
+        return out
+
+    # -------------------------------------------------------------------------------- the tick
+    def act(self, obs: Mapping[str, Any], view: RobotView) -> np.ndarray:
+        self._tick += 1
+        t = view.t
+        c = self.config
+        if self._tick % c.obs_every == 0:
+            raw = raw_inputs(obs, view.pose)
+            if self.phase == "learn":
+                self.samples.append(raw)
+                self._sample_meta.append((t, float(view.pose[2])))
+                if t >= c.learn_s and len(self.samples) >= 30:
+                    self._learn(t)
+            else:
+                self._observe(t, raw, view)
+        if self.client is not None:
+            self.client.step(t)
+            self._sync_map(t)
+        if self.kind == "blimp":
+            return self._act_blimp(obs, view)
+        return self._act_ground(obs, view)
+
+    def _observe(self, t: float, raw: Mapping[str, Any], view: RobotView) -> None:
+        assert self.model is not None
+        x = self.model(raw)
+        new = view.detections[self._sent_detections :]
+        self._sent_detections = len(view.detections)
+        sightings = [
+            VictimSighting(d.t, (float(d.position[0]), float(d.position[1])), self.name, d.confidence)
+            for d in new
+        ]
+        if self.client is not None:
+            self.client.add_observation(t, x, heading=float(view.pose[2]), sightings=sightings)
+            self.n_observations += 1
+        self._last_x = x
+        if self.localizer is not None and self.map is not None:
+            self.estimate = self.localizer.update(self.map_vector(x))
+
+    # ----------------------------------------------------------------------------------- ground
+    def _victim_candidates(self, view: RobotView) -> list[tuple[np.ndarray, int | None]]:
+        if self.client is None or self.client.map_update is None:
+            return []
+        out: list[tuple[np.ndarray, int | None]] = []
+        own = [np.asarray(d.position, dtype=float) for d in view.detections]
+        r = self.config.confirm_radius_m
+        for v in self.client.map_update.annotations.get("victims", []):
+            if v.get("robot_id") == self.name:
+                continue
+            xy = np.array([float(v["x"]), float(v["y"])])
+            if any(np.linalg.norm(xy - p) <= r for p in own + self.failed + self.done):
+                continue
+            if any(np.linalg.norm(xy - p) <= 1.0 for p, _ in out):
+                continue
+            sid = v.get("state_id")
+            out.append(
+                (xy, int(sid) if sid is not None and self.map is not None and sid in self.map else None)
+            )
+        return out
+
+    def _choose_goal(self, view: RobotView) -> None:
+        cands = self._victim_candidates(view)
+        if not cands:
+            return
+        cur = self.estimate.state_id if self.estimate is not None else None
+        best, best_key = None, None
+        for xy, sid in cands:
+            d = float(np.linalg.norm(xy - view.pose[:2]))
+            prob = 1.0
+            if sid is not None and cur is not None and self.map is not None and sid != cur:
+                ids = self.map.state_ids
+                A = self.map.get_links(self.name, self.kind).A
+                _, prob = best_sequence_variable(
+                    A,
+                    self.map.recognisability(),
+                    ids.index(cur),
+                    ids.index(sid),
+                    self.config.navigator.L or 16,
+                )
+            if prob <= self.config.min_plan_prob:
+                continue
+            key = -math.log(max(prob, 1e-300)) + d / 10.0
+            if best_key is None or key < best_key:
+                best, best_key = (xy, sid), key
+        if best is not None:
+            self.goal = Goal(best[0], best[1], view.t)
+            if best[1] is not None and self.navigator is not None:
+                self.navigator.set_goal(best[1])
+            self.events.append(
+                (
+                    view.t,
+                    "replan",
+                    f"{self.name}: goal victim at ({best[0][0]:.1f}, {best[0][1]:.1f}) state {best[1]}",
+                )
+            )
+
+    def _goal_heading(self, view: RobotView) -> float:
+        """Desired world heading toward the goal: topological plan, or direct when close."""
+        assert self.goal is not None
+        pose = view.pose
+        direct = bearing(pose[:2], self.goal.xy)
+        d = float(np.linalg.norm(self.goal.xy - pose[:2]))
+        est = self.estimate
+        if (
+            d <= self.config.direct_radius_m
+            or self.goal.state_id is None
+            or self.navigator is None
+            or est is None
+            or est.lost
+            or self.map is None
+            or self.navigator.goal is None
+        ):
+            return direct
+        cmd = self.navigator.step(est.state_id)
+        if cmd.replanned:
+            self.events.append((view.t, "replan", f"{self.name}: plan {cmd.sequence}"))
+        if cmd.reached or cmd.next_state is None:
+            return direct
+        ids = self.map.state_ids
+        links = self.map.get_links(self.name, self.kind)
+        i, j = ids.index(est.state_id), ids.index(cmd.next_state)
+        if math.isfinite(cmd.theta_d) and links.theta_count[i, j] >= self.config.theta_min_count:
+            return float(cmd.theta_d)
+        pos = state_positions(self.map, self.scenario)[j]
+        return bearing(pose[:2], pos) if np.all(np.isfinite(pos)) else direct
+
+    def _act_ground(self, obs: Mapping[str, Any], view: RobotView) -> np.ndarray:
+        c = self.config
+        ranges, angles = laser_scan(obs)
+        if self.phase == "mission":
+            if self.goal is not None:
+                own = [np.asarray(d.position, dtype=float) for d in view.detections]
+                if any(np.linalg.norm(self.goal.xy - p) <= c.confirm_radius_m for p in own):
+                    self.done.append(self.goal.xy)
+                    self.events.append((view.t, "mission", f"{self.name}: confirmed victim at goal"))
+                    self.goal = None
+                elif view.t - self.goal.t_start > c.goal_timeout_s or (
+                    self.goal.t_arrived is not None and view.t - self.goal.t_arrived > c.look_s
+                ):
+                    self.failed.append(self.goal.xy)
+                    self.events.append((view.t, "mission", f"{self.name}: gave up goal, no victim seen"))
+                    self.goal = None
+            if self.goal is None and self._tick % 8 == 0:
+                self._choose_goal(view)
+        if self.goal is None:
+            v, w = self.explorer.step(view.pose, ranges, angles, self.dt)
+            return ground_action(v, w)
+        d = float(np.linalg.norm(self.goal.xy - view.pose[:2]))
+        if d <= c.arrive_m or self.goal.t_arrived is not None:
+            if self.goal.t_arrived is None:
+                self.goal.t_arrived = view.t
+            return ground_action(0.0, 0.6)  # look around on the spot
+        theta_d = self._goal_heading(view)
+        v, w = self.controller.step(float(wrap_angle(theta_d - view.pose[2])), ranges, angles, self.dt)
+        return ground_action(v, w)
+
+    # ------------------------------------------------------------------------------------ blimp
+    def _act_blimp(self, obs: Mapping[str, Any], view: RobotView) -> np.ndarray:
+        c = self.config
+        z = view.z
+        rate = float(np.asarray(obs["imu"]["rates"]).reshape(-1)[2]) if obs.get("imu") else None
+        target = self.coverage.target(view.pose[:2])
+        if target is not None:
+            act = self.guidance.go_to(
+                view.pose, z, view.vz, target, c.coverage_altitude, self.dt, yaw_rate=rate
+            )
+            return act.astype(np.float32)
+        if self.phase == "learn":
+            self._learn(view.t)
+        ground = sorted(n for n in view.teammates if not n.startswith("blimp"))
+        if not ground:  # nobody to follow: hold over the site centre
+            sx, sy = self.scenario.site.size
+            act = self.guidance.go_to(
+                view.pose, z, view.vz, (sx / 2, sy / 2), c.coverage_altitude, self.dt, yaw_rate=rate
+            )
+            return act.astype(np.float32)
+        base = self.scenario.comms.base_station[:2] if self.scenario.comms is not None else None
+        act = self.guidance.follow(
+            view.pose,
+            z,
+            view.vz,
+            view.teammates[ground[0]],
+            self.dt,
+            c.formation,
+            base_xy=base,
+            yaw_rate=rate,
+        )
+        return act.astype(np.float32)
+
+
+@register("topological")
+def _topological(
+    robot: str,
+    kind: str,
+    scenario: Scenario,
+    endpoint: ClientEndpoint | None = None,
+    config: TopologicalConfig | None = None,
+    **_: Any,
+) -> TopologicalAgent:
+    return TopologicalAgent(robot, kind, scenario, endpoint, config)

@@ -1,0 +1,92 @@
+"""``coopsim run SCENARIO``: run a mission end to end with a progress bar; write the recording and report.
+
+See docs/mission.md. Exit status 0 when the run finished (whatever it found), 2 on a user error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from pathlib import Path
+
+from coopsim.errors import CoopsimError
+
+log = logging.getLogger(__name__)
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "run",
+        help="run a mission (robots + mapping server + radio) and write a recording and a report",
+        description="Run SCENARIO to its end: the robots' agents, the mapping server (in this process, or "
+        "`coopsim serve` at --server ADDRESS), the radio links of the scenario. Writes a Rerun recording "
+        "(--record) and a report (report.json, report.md, PNG plots) into --out.",
+    )
+    p.add_argument("scenario", help="scenario file or shipped scenario name (see `coopsim scenario list`)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the run (default 0)")
+    p.add_argument("--record", type=Path, default=None, metavar="RUN.rrd", help="write a Rerun recording")
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="report folder (default: <recording stem>_report/ next to --record, else run_report/)",
+    )
+    p.add_argument(
+        "--server",
+        default="inproc",
+        metavar="inproc|ADDRESS",
+        help="in-process mapping server (default) or the Zenoh address of `coopsim serve`",
+    )
+    p.add_argument("--team", nargs="+", default=None, metavar="ROBOT", help="robots to keep (name or kind)")
+    p.add_argument("--policy", default="topological", help="registered policy (default: topological)")
+    p.add_argument("--time-limit", type=float, default=None, metavar="S", help="stop after S sim seconds")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="PATH=VALUE",
+        help="override a scenario field, e.g. --set mission.time_limit_s=120 (repeatable)",
+    )
+    p.add_argument("--no-radio", action="store_true", help="perfect links instead of the scenario's comms")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from coopsim.mission import MissionOptions, run_mission
+    from coopsim.scenario import parse_assignment
+
+    overrides = {}
+    for text in args.set:
+        try:
+            k, v = parse_assignment(text)
+        except (ValueError, CoopsimError) as exc:
+            raise CoopsimError(f"--set {text!r}: {exc}") from None
+        overrides[k] = v
+    out = args.out
+    if out is None:
+        out = args.record.with_name(args.record.stem + "_report") if args.record else Path("run_report")
+    opts = MissionOptions(
+        seed=args.seed,
+        team=tuple(args.team) if args.team else None,
+        policy=args.policy,
+        overrides=overrides,
+        record=args.record,
+        out_dir=out,
+        server=args.server,
+        progress=not args.no_progress,
+        time_limit_s=args.time_limit,
+        radio=not args.no_radio,
+    )
+    result = run_mission(args.scenario, opts)
+    m = result.metrics
+    print(
+        f"{m['scenario']} seed {m['seed']}: {m['victims_found']}/{m['victims_total']} victims found, "
+        f"{m['n_states']} states, {m['sim_time_s']:.0f} s simulated in {m['wall_s']:.0f} s "
+        f"(x{m['real_time_factor']:.1f})"
+    )
+    print(f"report: {result.report_path}")
+    if result.record_path is not None:
+        print(f"recording: {result.record_path}")
+    return 0

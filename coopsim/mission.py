@@ -1,0 +1,653 @@
+"""Run a scenario end to end: env + a policy per robot + mapping server + radio + recorder (docs/mission.md).
+
+>>> from coopsim.mission import MissionOptions, run_mission
+>>> result = run_mission("scenarios/earthquake.toml", MissionOptions(seed=0, record=Path("run.rrd")))
+>>> result.metrics["victims_found"]
+
+The loop, per control tick (DESIGN.md §6, figure 2.3):
+
+1. every robot's :class:`~coopsim.agents.estimation.PoseTracker` (pose EKF, altitude filter) takes the
+   tick's observation; fresh camera frames go through victim perception
+   (:mod:`coopsim.agents.perception`) and reportable sightings become the robot's detections;
+2. each policy gets the observation and a :class:`~coopsim.agents.base.RobotView` and returns an action;
+   the topological agent talks to the mapping server through its endpoint;
+3. the radio (:class:`Radio`) carries every message between robots and the server over the world's
+   links (:class:`~coopsim.world.comms.CommsModel`: range, line of sight, loss, latency, blimp relay);
+4. the in-process :class:`~coopsim.server.MappingServer` handles what arrived and refits the map at its
+   low rate (or a server in another process does, with ``server=ADDRESS``);
+5. the env steps; the recorder logs poses, scans, images, map versions, posteriors, plans and events.
+
+Victims count as found when some robot reported a victim within ``mission.found_radius_m`` (5 m) of its
+true position (:func:`coopsim.eval.metrics.score_victims`); reports come from the robots' own cameras,
+for every policy alike. Ground truth is read only by the scoring and the recorder.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from coopsim.agents.base import Detection, RobotView, make_policy
+from coopsim.agents.estimation import PoseTracker
+from coopsim.agents.perception import (
+    CameraGeometry,
+    DetectorConfig,
+    SightingTracker,
+    find_blobs,
+    locate_blobs,
+)
+from coopsim.errors import CoopsimError
+from coopsim.scenario import Scenario, from_dict, load, override, to_dict
+
+__all__ = ["MissionError", "MissionOptions", "MissionResult", "Radio", "run_mission"]
+
+log = logging.getLogger(__name__)
+
+#: camera mounts in the body frame (robots/*.urdf: camera_joint, down_camera_joint)
+CAMERA_OFFSETS = {"camera": (0.12, 0.0, 0.49), "down_camera": (0.1, 0.0, -0.085)}
+#: nominal height of the ATRV-Jr base frame above the ground (m)
+ATRV_BASE_Z = 0.11
+#: antenna height above a robot's base for line-of-sight tests (m)
+ANTENNA_Z = {"atrv_jr": 0.8, "blimp": 0.0}
+
+
+class MissionError(CoopsimError):
+    """Bad mission options (unknown team member, server address, ...)."""
+
+
+@dataclass
+class MissionOptions:
+    """How to run a mission.
+
+    team: robots to keep (scenario ``name``, agent name like ``atrvjr_0``, or kind); None = all.
+    policy: registered policy name (:data:`coopsim.agents.POLICIES`).
+    overrides: scenario field-path overrides ``{"mission.time_limit_s": 120.0}``.
+    record: write a Rerun recording there. out_dir: write report.json, report.md and plots there.
+    server: ``"inproc"`` (in-process server, deterministic) or a Zenoh address of ``coopsim serve``.
+    time_limit_s: stop earlier than the scenario's time limit. radio: route messages through the world's
+    comms model (False: perfect links). record_every: log poses every n ticks.
+    """
+
+    seed: int = 0
+    team: tuple[str, ...] | None = None
+    policy: str = "topological"
+    overrides: dict[str, Any] = field(default_factory=dict)
+    record: Path | None = None
+    out_dir: Path | None = None
+    server: str = "inproc"
+    progress: bool = False
+    time_limit_s: float | None = None
+    radio: bool = True
+    record_every: int = 2
+    server_config: Any = None
+    detector: DetectorConfig = field(default_factory=DetectorConfig)
+
+
+@dataclass
+class MissionResult:
+    metrics: dict[str, float | int | str]
+    report_path: Path | None = None
+    record_path: Path | None = None
+    reports: list[tuple[float, float, float, str]] = field(default_factory=list)
+    trajectories: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+# ------------------------------------------------------------------------------------------- radio
+
+
+class Radio:
+    """Carries robot↔server messages over the world's :class:`~coopsim.world.comms.CommsModel`.
+
+    Each robot gets an endpoint (:meth:`endpoint`) wrapping its real transport endpoint. Uplink: a
+    message sent by a robot is transmitted robot → base (or robot → blimp → base) at the current sim
+    time, and handed to the real endpoint when it arrives. Downlink: everything the server sent to the
+    robot (its real endpoint received it) is transmitted base → robot and handed over on arrival. A lost
+    message is gone: the protocol's acks and resends recover. Map queries need a route at that moment.
+    With ``comms=None`` links are perfect (no loss, no latency)."""
+
+    def __init__(self, comms: Any | None) -> None:
+        self.comms = comms
+        self.inner: dict[str, Any] = {}
+        self.inbox: dict[str, list[bytes]] = {}
+        self.t = 0.0
+        self.positions: dict[str, np.ndarray] = {}
+        self.uplink_delivered = 0
+        self.arrivals: list[float] = []  # wall times of uplink deliveries since the last map update
+
+    def endpoint(self, robot: str, inner: Any) -> _RadioEndpoint:
+        self.inner[robot] = inner
+        self.inbox[robot] = []
+        return _RadioEndpoint(self, robot)
+
+    def set_state(self, t: float, positions: Mapping[str, np.ndarray]) -> None:
+        self.t = float(t)
+        self.positions = dict(positions)
+
+    def send_up(self, robot: str, data: bytes) -> None:
+        if self.comms is None:
+            self._arrive_up(robot, data)
+        elif robot in self.positions:
+            self.comms.send(robot, "base", data, self.t, self.positions)
+
+    def _arrive_up(self, robot: str, data: bytes) -> None:
+        self.uplink_delivered += 1
+        self.arrivals.append(time.perf_counter())
+        self.inner[robot].send(data)
+
+    def pump(self) -> None:
+        """Deliver what is due, then put the server's new messages on the air."""
+        if self.comms is not None:
+            for d in self.comms.deliver_messages(self.t):
+                if d.dst == "base":
+                    if d.src in self.inner:
+                        self._arrive_up(d.src, d.payload)
+                elif d.dst in self.inbox:
+                    self.inbox[d.dst].append(d.payload)
+        for robot, ep in self.inner.items():
+            for data in ep.receive(0.0):
+                if self.comms is None:
+                    self.inbox[robot].append(data)
+                elif robot in self.positions:
+                    self.comms.send("base", robot, data, self.t, self.positions)
+
+    def route_up(self, robot: str) -> bool:
+        if self.comms is None:
+            return True
+        return robot in self.positions and self.comms.route(robot, "base", self.positions) is not None
+
+
+class _RadioEndpoint:
+    """A robot's ClientEndpoint through the :class:`Radio`."""
+
+    def __init__(self, radio: Radio, robot: str) -> None:
+        self.radio, self.robot_id = radio, robot
+
+    def send(self, data: bytes) -> None:
+        self.radio.send_up(self.robot_id, bytes(data))
+
+    def receive(self, timeout: float = 0.0) -> list[bytes]:
+        box = self.radio.inbox[self.robot_id]
+        out = list(box)
+        box.clear()
+        return out
+
+    def query(self, data: bytes, timeout: float = 1.0) -> bytes | None:
+        if not self.radio.route_up(self.robot_id):
+            return None
+        return self.radio.inner[self.robot_id].query(data, timeout)
+
+    def close(self) -> None:
+        self.radio.inner[self.robot_id].close()
+
+
+# ------------------------------------------------------------------------------------------ set-up
+
+
+def _select_team(sc: Scenario, team: tuple[str, ...] | None) -> Scenario:
+    if not team:
+        return sc
+    from coopsim.env import _agent_names
+
+    names = _agent_names(sc)
+    keep = []
+    for k, (r, agent) in enumerate(zip(sc.robots, names, strict=True)):
+        if any(m in (r.name, agent, r.kind) for m in team):
+            keep.append(k)
+    known = {r.name for r in sc.robots} | set(names) | {r.kind for r in sc.robots}
+    unknown = [m for m in team if m not in known]
+    if unknown or not keep:
+        raise MissionError(
+            f"--team: unknown robot(s) {unknown or list(team)}; "
+            f"the scenario has {sorted(x for x in known if x)}"
+        )
+    d = to_dict(sc)
+    d["robots"] = [d["robots"][k] for k in keep]
+    return from_dict(d)
+
+
+def _camera_geometry(key: str, settings: Any) -> CameraGeometry:
+    kind = "down" if key == "down_camera" else "forward"
+    pan = math.radians(getattr(settings, "pan_deg", 0.0)) if kind == "forward" else 0.0
+    tilt = math.radians(getattr(settings, "tilt_deg", 0.0)) if kind == "forward" else 0.0
+    return CameraGeometry(
+        int(settings.width),
+        int(settings.height),
+        math.radians(float(settings.fov_deg)),
+        kind,
+        CAMERA_OFFSETS[key],
+        pan,
+        tilt,
+    )
+
+
+@dataclass
+class _Robot:
+    """Robot-side runtime that every policy shares: pose tracking, perception, detections."""
+
+    name: str
+    kind: str
+    tracker: PoseTracker
+    cameras: dict[str, CameraGeometry]
+    sightings: SightingTracker
+    policy: Any
+    detections: list[Detection] = field(default_factory=list)
+    last_action: np.ndarray | None = None
+    alive: bool = True
+
+
+def _line_of_sight(world: Any) -> Any:
+    import pybullet as p
+
+    robots = {r.body_id for r in world.robots.values()}
+    victims = set(world.victim_bodies.values())
+    cid = world.client
+
+    def los(a: np.ndarray, b: np.ndarray) -> bool:
+        hit = p.rayTest(list(map(float, a)), list(map(float, b)), physicsClientId=cid)[0]
+        return hit[0] < 0 or hit[0] in robots or hit[0] in victims
+
+    return los
+
+
+def _static_boxes(world: Any) -> list[dict]:
+    out = []
+    for s in world.static_geometry:
+        if s.role == "ground":
+            continue
+        x, y, z, w = s.orientation
+        yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+        half = [0.5 * s.size[0], 0.5 * s.size[1], 0.5 * s.size[2]]
+        if s.shape in ("cylinder", "sphere"):
+            half = [s.size[0], s.size[1], 0.5 * s.size[2] if s.shape == "cylinder" else s.size[2]]
+        out.append(
+            {"center": list(s.position), "half_size": half, "yaw": yaw, "color": s.color[:3], "group": s.role}
+        )
+    return out
+
+
+# -------------------------------------------------------------------------------------------- run
+
+
+def run_mission(scenario: str | Path | Scenario, options: MissionOptions | None = None) -> MissionResult:
+    """Run one mission to its end (time limit, or every robot done) and return its metrics."""
+    from coopsim.mission_report import collect_metrics, write_report
+
+    opts = options if options is not None else MissionOptions()
+    sc = scenario if isinstance(scenario, Scenario) else load(scenario)
+    if opts.overrides:
+        sc = override(sc, opts.overrides)
+    sc = _select_team(sc, opts.team)
+    limit = float(sc.mission.time_limit_s)
+    if opts.time_limit_s is not None:
+        if not opts.time_limit_s > 0:
+            raise MissionError(f"time limit must be > 0 s, got {opts.time_limit_s}")
+        limit = min(limit, float(opts.time_limit_s))
+        sc = override(sc, {"mission.time_limit_s": limit})
+    run = _Mission(sc, opts)
+    try:
+        run.loop()
+    finally:
+        run.close()
+    metrics = collect_metrics(run)
+    report_path = None
+    if opts.out_dir is not None:
+        report_path = write_report(run, metrics, Path(opts.out_dir))
+    return MissionResult(
+        metrics,
+        report_path,
+        opts.record,
+        reports=run.reports,
+        trajectories={a: np.asarray(v) for a, v in run.truth_xy.items()},
+    )
+
+
+class _Mission:
+    """State of one running mission (the loop, and what the report needs afterwards)."""
+
+    def __init__(self, sc: Scenario, opts: MissionOptions) -> None:
+        from coopsim.env import parallel_env
+        from coopsim.world.comms import CommsConfig, CommsModel
+
+        self.sc, self.opts = sc, opts
+        self.env = parallel_env(sc, seed=opts.seed)
+        self.obs, self.infos = self.env.reset(seed=opts.seed)
+        self.world = self.env.world
+        self.names = list(self.env.possible_agents)
+        self.kinds = {a: r.kind for a, r in zip(self.names, sc.robots, strict=True)}
+        self.dt = float(self.world.dt_control)
+        ss = np.random.SeedSequence(opts.seed)
+        comms_seed, policy_seed = ss.spawn(2)
+        comms = None
+        if opts.radio and sc.comms is not None:
+            comms = CommsModel(
+                CommsConfig.from_scenario(sc.comms),
+                np.random.default_rng(comms_seed),
+                los=_line_of_sight(self.world),
+                kinds={a: ("air" if k == "blimp" else "ground") for a, k in self.kinds.items()},
+            )
+        self.radio = Radio(comms)
+        self.server = None
+        self.server_endpoint = None
+        self._setup_server()
+        prngs = [np.random.default_rng(s) for s in policy_seed.spawn(len(self.names))]
+        self.robots: dict[str, _Robot] = {}
+        for a, rcfg, rng in zip(self.names, sc.robots, prngs, strict=True):
+            st = rcfg.start
+            z0 = float(st.z or 0.0)
+            tracker = PoseTracker(
+                rcfg.kind, rcfg.sensors, (st.x, st.y, math.radians(st.yaw_deg), z0), self.dt
+            )
+            cams = {}
+            for key in ("camera", "down_camera"):
+                s = getattr(rcfg.sensors, key, None)
+                if s is not None and s.enabled:
+                    cams[key] = _camera_geometry(key, s)
+            endpoint = self.radio.endpoint(a, self._client_endpoint(a))
+            policy = make_policy(opts.policy, robot=a, kind=rcfg.kind, scenario=sc, endpoint=endpoint)
+            self.robots[a] = _Robot(a, rcfg.kind, tracker, cams, SightingTracker(), policy)
+            self.robots[a].rng = rng  # type: ignore[attr-defined]
+        self.recorder = None
+        if opts.record is not None:
+            from coopsim.record import Recorder
+
+            self.recorder = Recorder(
+                opts.record,
+                robots=self.names,
+                kinds=sorted(set(self.kinds.values())),
+                run_id=f"coopsim-{sc.name}-{opts.seed}",
+            )
+            self.recorder.log_static_world(
+                _static_boxes(self.world), [(v.position[0], v.position[1], 0.3) for v in sc.victims]
+            )
+        # what the metrics and the report need
+        self.reports: list[tuple[float, float, float, str]] = []  # (t, x, y, robot)
+        self.truth_xy: dict[str, list[tuple[float, float]]] = {a: [] for a in self.names}
+        self.est_xy: dict[str, list[tuple[float, float]]] = {a: [] for a in self.names}
+        self.truth_t: list[float] = []
+        self.localization: dict[str, list[tuple[float, int, float, float]]] = {a: [] for a in self.names}
+        self.n_states_t: list[tuple[float, int]] = []
+        self.map_latencies: list[float] = []
+        self.collisions = 0
+        self.t = 0.0
+        self.steps = 0
+        self.wall_s = 0.0
+        self._last_map_version = -1
+        self._events: list[tuple[float, str, str]] = []
+
+    # -- server ---------------------------------------------------------------------------------
+    def _setup_server(self) -> None:
+        from coopsim.agents.topological import global_feature_names
+
+        if self.opts.server == "inproc":
+            from coopsim.server import InProcessHub, MappingServer, ServerConfig
+
+            self.hub = InProcessHub()
+            cfg = self.opts.server_config or ServerConfig(synchronous="NORMAL", random_state=self.opts.seed)
+            self.server = MappingServer(global_feature_names(self.sc), cfg, db_path=":memory:")
+            self.server_endpoint = self.hub.server_endpoint()
+            self.server_endpoint.set_query_handler(self.server.answer_query)
+        else:
+            try:
+                from coopsim.server import connect  # noqa: F401
+            except ImportError as exc:  # pragma: no cover - depends on the server package
+                raise MissionError(
+                    f"--server {self.opts.server}: no network transport available ({exc})"
+                ) from exc
+            self.hub = None
+
+    def _client_endpoint(self, robot: str) -> Any:
+        if self.hub is not None:
+            return self.hub.client_endpoint(robot)
+        from coopsim.server import connect
+
+        try:
+            return connect(self.opts.server, robot)
+        except CoopsimError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - zenoh errors carry no common type
+            raise MissionError(f"--server {self.opts.server}: cannot connect ({exc})") from exc
+
+    # -- one tick -------------------------------------------------------------------------------
+    def _perceive(self, r: _Robot, obs: Mapping[str, Any]) -> None:
+        for key, cam in r.cameras.items():
+            d = obs.get(key)
+            if not d or not bool(np.asarray(d.get("fresh", 1))):
+                continue
+            blobs = find_blobs(d["image"], self.opts.detector)
+            if not blobs:
+                continue
+            roll, pitch = float(r.tracker.rpy[0]), float(r.tracker.rpy[1])
+            body_z = r.tracker.z if r.kind == "blimp" else ATRV_BASE_Z
+            for xy in locate_blobs(
+                blobs, cam, r.tracker.pose, body_z, roll, pitch, self.opts.detector.max_range_m
+            ):
+                tr = r.sightings.add(self.t, xy)
+                if tr is not None:
+                    det = Detection(self.t, (float(tr.position[0]), float(tr.position[1])), 1.0, key)
+                    r.detections.append(det)
+                    self.reports.append((self.t, det.position[0], det.position[1], r.name))
+                    self._event(
+                        "victim_reported",
+                        f"{r.name} reports a victim at ({det.position[0]:.1f}, "
+                        f"{det.position[1]:.1f}) from its {key}",
+                    )
+
+    def _event(self, kind: str, text: str) -> None:
+        self._events.append((self.t, kind, text))
+        if self.recorder is not None:
+            self.recorder.log_event(kind, f"t={self.t:.1f}s {text}")
+
+    def _positions(self) -> dict[str, np.ndarray]:
+        out = {}
+        for a in self.env.agents:
+            g = self.infos[a]["ground_truth"]["position"]
+            out[a] = np.array([g[0], g[1], g[2] + ANTENNA_Z[self.kinds[a]]])
+        return out
+
+    def loop(self) -> None:
+        limit = float(self.sc.mission.time_limit_s)
+        n_steps = int(round(limit / self.dt))
+        bar = None
+        if self.opts.progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=n_steps, unit="tick", desc=f"{self.sc.name} seed {self.opts.seed}")
+        t0 = time.perf_counter()
+        for a, r in self.robots.items():
+            r.tracker.update(self.obs[a])
+            r.policy.reset(self._view(r), r.rng)  # type: ignore[attr-defined]
+        self._event("mission", f"start: {len(self.names)} robots, policy {self.opts.policy}")
+        while self.env.agents and self.steps < n_steps:
+            self._tick()
+            if bar is not None:
+                bar.update(1)
+                if self.steps % 40 == 0:
+                    bar.set_postfix(found=self._n_found(), states=self._n_states())
+        self.wall_s = time.perf_counter() - t0
+        if bar is not None:
+            bar.close()
+        self._event("mission", f"end at t={self.t:.1f}s: {self._n_found()} victims found")
+
+    def _n_found(self) -> int:
+        from coopsim.eval.metrics import score_victims
+
+        if not self.reports:
+            return 0
+        v = np.array([x.position for x in self.sc.victims], dtype=float)
+        return score_victims([r[:3] for r in self.reports], v, self.sc.mission.found_radius_m).n_found
+
+    def _n_states(self) -> int:
+        return self.n_states_t[-1][1] if self.n_states_t else 0
+
+    def _view(self, r: _Robot) -> RobotView:
+        truth = self.infos.get(r.name) if r.policy.uses_ground_truth else None
+        mates = {a: o.tracker.pose for a, o in self.robots.items() if a != r.name and o.alive}
+        return RobotView(
+            r.name,
+            r.kind,
+            self.t,
+            r.tracker.pose,
+            self.sc,
+            truth,
+            r.detections,
+            r.tracker.z,
+            r.tracker.vz,
+            mates,
+        )
+
+    def _tick(self) -> None:
+        positions = self._positions()
+        self.radio.set_state(self.t, positions)
+        actions = {}
+        for a in self.env.agents:
+            r = self.robots[a]
+            self._perceive(r, self.obs[a])
+            act = np.asarray(r.policy.act(self.obs[a], self._view(r)), dtype=np.float32)
+            actions[a] = act
+            r.last_action = act
+        self.radio.pump()
+        if self.server is not None:
+            self._pump_server()
+        self.radio.pump()
+        self._record()
+        obs, _, term, trunc, infos = self.env.step(actions)
+        self.steps += 1
+        self.t = float(self.world.time)
+        for a in list(obs):
+            self.obs[a], self.infos[a] = obs[a], infos[a]
+            self.collisions += int(self.world.contacts(a) > 0)
+            if term.get(a):
+                self.robots[a].alive = False
+                self._event("mission", f"{a} terminated")
+        for a in self.env.agents:
+            self.robots[a].tracker.update(self.obs[a], self.robots[a].last_action)
+        self._collect()
+
+    def _pump_server(self) -> None:
+        assert self.server is not None and self.server_endpoint is not None
+        before = self.server.map_version
+        self.server.pump(self.server_endpoint)
+        if self.server.map_version != before:
+            now = time.perf_counter()
+            self.map_latencies += [now - a for a in self.radio.arrivals]
+            self.radio.arrivals = []
+
+    # -- bookkeeping ----------------------------------------------------------------------------
+    def _collect(self) -> None:
+        self.truth_t.append(self.t)
+        for a in self.names:
+            if a in self.infos:
+                g = self.infos[a]["ground_truth"]["position"]
+                self.truth_xy[a].append((float(g[0]), float(g[1])))
+                p = self.robots[a].tracker.pose
+                self.est_xy[a].append((float(p[0]), float(p[1])))
+        for a, r in self.robots.items():
+            pol = r.policy
+            est = getattr(pol, "estimate", None)
+            if est is not None and getattr(pol, "_tick", 0) % getattr(pol.config, "obs_every", 1) == 0:
+                g = self.infos[a]["ground_truth"]["position"]
+                self.localization[a].append((self.t, int(est.state_id), float(g[0]), float(g[1])))
+            for ev in getattr(pol, "events", [])[:]:
+                self._event(ev[1], ev[2])
+            if getattr(pol, "events", None):
+                pol.events.clear()
+        m = self._current_map()
+        if m is not None and self._last_map_version != self._map_version():
+            self._last_map_version = self._map_version()
+            self.n_states_t.append((self.t, m.n_states))
+            self._event("map_updated", f"map v{self._last_map_version}: {m.n_states} states")
+            if self.recorder is not None:
+                self._record_map(m)
+
+    def _map_version(self) -> int:
+        if self.server is not None:
+            return self.server.map_version
+        versions = [getattr(r.policy, "map_version", -1) for r in self.robots.values()]
+        return max(versions) if versions else -1
+
+    def _current_map(self) -> Any:
+        if self.server is not None:
+            return self.server.map
+        best = None
+        for r in self.robots.values():
+            m = getattr(r.policy, "map", None)
+            if m is not None and (best is None or r.policy.map_version > best[0]):
+                best = (r.policy.map_version, m)
+        return None if best is None else best[1]
+
+    def _record_map(self, m: Any) -> None:
+        from coopsim.agents.topological import state_positions
+
+        assert self.recorder is not None
+        pos = state_positions(m, self.sc)
+        pos = np.where(np.isfinite(pos), pos, 0.0)
+        xyz = np.c_[pos, np.full(len(pos), 1.0)]
+        links = {}
+        for kind in sorted(set(self.kinds.values())):
+            L = m.get_links(f"kind:{kind}")
+            links[kind] = (L.A, L.theta)
+        self.recorder.set_time(self.steps, self.t)
+        self.recorder.log_map(self._last_map_version, m.state_ids, xyz, links)
+
+    def _record(self) -> None:
+        rec = self.recorder
+        if rec is None:
+            return
+        every = max(1, int(self.opts.record_every))
+        if self.steps % every:
+            return
+        rec.set_time(self.steps, self.t)
+        for a in self.env.agents:
+            g = self.infos[a]["ground_truth"]
+            pos, rpy = g["position"], g["rpy"]
+            r = self.robots[a]
+            p = r.tracker.pose
+            rec.log_pose(a, (pos[0], pos[1], pos[2], rpy[2]), (p[0], p[1], r.tracker.z or pos[2], p[2]))
+            obs = self.obs[a]
+            if self.steps % 8 == 0 and obs.get("laser"):
+                rr_ = np.asarray(obs["laser"]["ranges"], dtype=float)
+                ang = np.linspace(-math.pi / 2, math.pi / 2, len(rr_)) + rpy[2]
+                ok = rr_ < 29.5
+                pts = np.c_[
+                    pos[0] + rr_[ok] * np.cos(ang[ok]),
+                    pos[1] + rr_[ok] * np.sin(ang[ok]),
+                    np.full(ok.sum(), pos[2] + 0.3),
+                ]
+                rec.log_scan(a, pts)
+            for key in ("camera", "down_camera"):
+                d = obs.get(key)
+                if d and bool(np.asarray(d.get("fresh", 0))):
+                    rec.log_image(a, key, np.asarray(d["image"]))
+            est = getattr(r.policy, "estimate", None)
+            if est is not None:
+                ids = list(est.posterior)
+                rec.log_posterior(a, ids, np.array([est.posterior[i] for i in ids]), lost=bool(est.outside))
+            nav = getattr(r.policy, "navigator", None)
+            m = getattr(r.policy, "map", None)
+            if nav is not None and m is not None and nav.sequence and self.steps % 16 == 0:
+                from coopsim.agents.topological import state_positions
+
+                sp = state_positions(m, self.sc)
+                idx = [m.state_ids.index(s) for s in nav.sequence if s in m.state_ids]
+                if idx:
+                    rec.log_plan(a, [m.state_ids[i] for i in idx], np.c_[sp[idx], np.full(len(idx), 0.5)])
+
+    def close(self) -> None:
+        if self.recorder is not None:
+            self.recorder.close()
+        self.env.close()
+
+    # -- for the report -------------------------------------------------------------------------
+    def events(self) -> list[tuple[float, str, str]]:
+        return list(self._events)
+
+    def summary_json(self) -> str:
+        return json.dumps({"scenario": self.sc.name, "seed": self.opts.seed})

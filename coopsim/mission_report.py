@@ -1,0 +1,381 @@
+"""Metrics and the report of a finished mission (docs/mission.md): ``report.json``, ``report.md`` and
+the plots (trajectories with victims found/missed, number of states over time, localization, per-kind
+transition matrices).
+
+The metric names are the evaluation table's columns (:data:`coopsim.eval.metrics.METRICS`) plus a few
+mission-only ones (``wall_s``, per-robot path lengths, the debris-crossing links). Ground truth is read
+here, for scoring only.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from coopsim.eval.metrics import (
+    link_difference,
+    localization_accuracy,
+    map_quality,
+    path_length,
+    place_labels,
+    score_victims,
+)
+
+__all__ = ["collect_metrics", "debris_links", "write_report"]
+
+
+def _segment_hits_rect(p: np.ndarray, q: np.ndarray, center: Any, size: Any, yaw: float, n: int = 64) -> bool:
+    c, s = math.cos(yaw), math.sin(yaw)
+    pts = p[None, :] + np.linspace(0.0, 1.0, n)[:, None] * (q - p)[None, :]
+    d = pts - np.asarray(center, dtype=float)[None, :]
+    lx, ly = c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]
+    return bool(np.any((np.abs(lx) <= size[0] / 2) & (np.abs(ly) <= size[1] / 2)))
+
+
+def debris_links(topo_map: Any, scenario: Any, max_dist_m: float = 30.0) -> dict[str, Any]:
+    """Links a_ij (i ≠ j) between states whose positions lie on opposite sides of ground-blocking debris
+    (the segment between the two state positions crosses a debris footprint, and they are at most
+    ``max_dist_m`` apart), per robot kind: their number, mean and max a_ij, and the pairs."""
+    from coopsim.agents.topological import state_positions
+
+    pos = state_positions(topo_map, scenario)
+    ids = topo_map.state_ids
+    pairs = []
+    for i in range(len(ids)):
+        for j in range(len(ids)):
+            if i == j or not (np.all(np.isfinite(pos[i])) and np.all(np.isfinite(pos[j]))):
+                continue
+            if np.linalg.norm(pos[i] - pos[j]) > max_dist_m:
+                continue
+            for d in scenario.debris:
+                if d.blocks_ground and _segment_hits_rect(
+                    pos[i], pos[j], d.center, d.size, math.radians(d.yaw_deg)
+                ):
+                    pairs.append((i, j))
+                    break
+    out: dict[str, Any] = {"n_pairs": len(pairs), "pairs": [(ids[i], ids[j]) for i, j in pairs]}
+    for kind in ("atrv_jr", "blimp"):
+        key = f"kind:{kind}"
+        if key not in topo_map.links:
+            continue
+        A = topo_map.links[key].A
+        vals = np.array([A[i, j] for i, j in pairs]) if pairs else np.zeros(0)
+        out[kind] = {
+            "mean": float(vals.mean()) if len(vals) else float("nan"),
+            "max": float(vals.max()) if len(vals) else float("nan"),
+            "counts": float(sum(topo_map.links[key].counts[i, j] for i, j in pairs)),
+        }
+    return out
+
+
+def _map_assignments(run: Any) -> tuple[np.ndarray, np.ndarray] | None:
+    """(state index per stored observation under the final map, true place label of each)."""
+    from coopsim.server.builder import assign_states
+
+    srv, m = run.server, run.server.map if run.server is not None else None
+    if m is None or m.n_states == 0:
+        return None
+    cols = np.array([srv.feature_names.index(n) for n in m.feature_names])
+    t_arr = np.asarray(run.truth_t)
+    places = [p.polygon for p in run.sc.places]
+    states, labels = [], []
+    for rows in srv.store.iter_observations():
+        X = rows.X[:, cols]
+        ok = ~np.isnan(X).all(axis=1)
+        if not ok.any():
+            continue
+        k = assign_states(m, X[ok])[1]
+        xy = []
+        for rid, t in zip(np.asarray(rows.robot_ids)[ok], rows.times[ok], strict=True):
+            traj = np.asarray(run.truth_xy.get(str(rid), []))
+            if len(traj) == 0:
+                xy.append((np.nan, np.nan))
+                continue
+            i = int(np.clip(np.searchsorted(t_arr, t), 0, len(traj) - 1))
+            xy.append(tuple(traj[i]))
+        states.append(k)
+        labels.append(place_labels(np.asarray(xy), places))
+    if not states:
+        return None
+    return np.concatenate(states), np.concatenate(labels)
+
+
+def collect_metrics(run: Any) -> dict[str, Any]:
+    """The flat metrics dict of a finished mission."""
+    sc = run.sc
+    victims = np.array([v.position for v in sc.victims], dtype=float).reshape(-1, 2)
+    score = score_victims([r[:3] for r in run.reports], victims, sc.mission.found_radius_m)
+    m: dict[str, Any] = {
+        "scenario": sc.name,
+        "seed": int(run.opts.seed),
+        "policy": run.opts.policy,
+        "team": ",".join(run.names),
+        "victims_total": score.n_victims,
+        "victims_found": score.n_found,
+        "victims_found_frac": score.n_found / score.n_victims if score.n_victims else float("nan"),
+        "false_reports": score.n_false,
+        "duplicate_reports": score.n_duplicates,
+        "time_to_first_s": score.time_to_first,
+        "time_to_all_s": score.time_to_all,
+        "success": int(score.n_victims > 0 and score.n_found == score.n_victims),
+        "collisions": int(run.collisions),
+    }
+    ground = air = 0.0
+    for a in run.names:
+        L = path_length(np.asarray(run.truth_xy[a])) if run.truth_xy[a] else 0.0
+        m[f"path_length_{a}_m"] = L
+        if run.kinds[a] == "blimp":
+            air += L
+        else:
+            ground += L
+    m["path_length_ground_m"], m["path_length_air_m"] = ground, air
+    # victims found per robot (first finder)
+    for a in run.names:
+        own = [r[:3] for r in run.reports if r[3] == a]
+        m[f"victims_found_{a}"] = score_victims(own, victims, sc.mission.found_radius_m).n_found if own else 0
+    # localization accuracy of ground robots against the true places
+    places = [p.polygon for p in sc.places]
+    est, lab = [], []
+    for a in run.names:
+        if run.kinds[a] != "atrv_jr" or not run.localization[a]:
+            continue
+        loc = np.asarray(run.localization[a], dtype=float)
+        est.append(loc[:, 1].astype(int))
+        lab.append(place_labels(loc[:, 2:4], places))
+    m["localization_accuracy"] = (
+        localization_accuracy(np.concatenate(est), np.concatenate(lab)) if est and places else float("nan")
+    )
+    final = run.server.map if run.server is not None else run._current_map()
+    m["map_ari"] = m["map_nmi"] = float("nan")
+    if run.server is not None and places:
+        asg = _map_assignments(run)
+        if asg is not None:
+            m["map_ari"], m["map_nmi"] = map_quality(*asg)
+    m["n_states"] = int(final.n_states) if final is not None else 0
+    m["map_updates"] = int(run.server.stats.map_updates) if run.server is not None else 0
+    m["link_diff_mean"] = m["links_air_only"] = float("nan")
+    m["debris_link_pairs"] = 0
+    m["debris_links_ground_mean"] = m["debris_links_air_mean"] = float("nan")
+    m["debris_links_ground_max"] = m["debris_links_air_max"] = float("nan")
+    if final is not None and "kind:atrv_jr" in final.links and "kind:blimp" in final.links:
+        ld = link_difference(final.links["kind:atrv_jr"].A, final.links["kind:blimp"].A)
+        m["link_diff_mean"] = ld["mean_abs_diff"]
+        m["links_air_only"] = ld["open_b_blocked_a"]
+        dl = debris_links(final, sc)
+        m["debris_link_pairs"] = dl["n_pairs"]
+        m["debris_links_ground_mean"], m["debris_links_ground_max"] = (
+            dl["atrv_jr"]["mean"],
+            dl["atrv_jr"]["max"],
+        )
+        m["debris_links_air_mean"], m["debris_links_air_max"] = dl["blimp"]["mean"], dl["blimp"]["max"]
+    comms = run.radio.comms
+    m["comms_delivered"] = int(run.radio.uplink_delivered)
+    m["comms_lost"] = int(comms.stats.lost) if comms is not None else 0
+    m["comms_relayed"] = int(comms.stats.relayed) if comms is not None else 0
+    resent = 0
+    for r in run.robots.values():
+        client = getattr(r.policy, "client", None)
+        if client is not None:
+            resent += int(client.stats.resent)
+    m["comms_resent"] = resent
+    m["observations_stored"] = int(run.server.store.count_observations()) if run.server is not None else 0
+    m["server_latency_s"] = float(np.mean(run.map_latencies)) if run.map_latencies else float("nan")
+    m["sim_time_s"] = float(run.t)
+    m["wall_s"] = float(run.wall_s)
+    m["real_time_factor"] = float(run.t / run.wall_s) if run.wall_s > 0 else float("nan")
+    return m
+
+
+# --------------------------------------------------------------------------------------------- report
+
+
+def _jsonable(v: Any) -> Any:
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, (np.integer,)):
+        return int(v)
+    if isinstance(v, (np.floating,)):
+        return _jsonable(float(v))
+    return v
+
+
+def _plot_site(ax: Any, sc: Any) -> None:
+    import matplotlib.patches as mp
+
+    sx, sy = sc.site.size
+    ax.add_patch(mp.Rectangle((0, 0), sx, sy, fill=False, color="0.5"))
+    for b in sc.buildings:
+        ax.add_patch(
+            mp.Rectangle(
+                (b.center[0] - b.size[0] / 2, b.center[1] - b.size[1] / 2),
+                b.size[0],
+                b.size[1],
+                angle=b.yaw_deg,
+                rotation_point="center",
+                color="0.55" if b.state == "intact" else "0.75",
+            )
+        )
+    for d in sc.debris:
+        ax.add_patch(
+            mp.Rectangle(
+                (d.center[0] - d.size[0] / 2, d.center[1] - d.size[1] / 2),
+                d.size[0],
+                d.size[1],
+                angle=d.yaw_deg,
+                rotation_point="center",
+                color="saddlebrown" if d.blocks_ground else "burlywood",
+                alpha=0.8,
+            )
+        )
+    ax.set_xlim(-2, sx + 2)
+    ax.set_ylim(-2, sy + 2)
+    ax.set_aspect("equal")
+
+
+def write_report(run: Any, metrics: dict[str, Any], out_dir: Path) -> Path:
+    """Write report.json, report.md and the PNG plots into ``out_dir``; returns the report.json path."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from coopsim.agents.topological import state_positions
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    sc = run.sc
+    victims = np.array([v.position for v in sc.victims], dtype=float).reshape(-1, 2)
+    score = score_victims([r[:3] for r in run.reports], victims, sc.mission.found_radius_m)
+    found_t = dict(zip(score.found, score.found_times, strict=True))
+    pngs = []
+    # trajectories with victims found / missed
+    fig, ax = plt.subplots(figsize=(10, 8))
+    _plot_site(ax, sc)
+    colors = {"atrv_jr": "tab:blue", "blimp": "tab:purple"}
+    for a in run.names:
+        tr = np.asarray(run.truth_xy[a])
+        if len(tr):
+            ax.plot(tr[:, 0], tr[:, 1], color=colors.get(run.kinds[a], "k"), lw=1.2, label=f"{a} (truth)")
+    for k, v in enumerate(sc.victims):
+        ok = k in found_t
+        ax.plot(
+            *v.position,
+            "o",
+            ms=11,
+            mfc="none" if v.covered else ("g" if ok else "r"),
+            mec="g" if ok else "r",
+            mew=2,
+        )
+        ax.annotate(
+            f"{v.name}" + (f" {found_t[k]:.0f}s" if ok else " missed"),
+            v.position,
+            fontsize=7,
+            xytext=(5, 5),
+            textcoords="offset points",
+        )
+    for _, x, y, who in run.reports:
+        ax.plot(x, y, "x", color=colors.get(run.kinds.get(who, ""), "k"), ms=7)
+    final = run.server.map if run.server is not None else run._current_map()
+    if final is not None and final.n_states:
+        sp = state_positions(final, sc)
+        ax.plot(sp[:, 0], sp[:, 1], "s", color="gold", ms=5, mec="k", label="map states (GPS means)")
+    ax.legend(loc="upper right", fontsize=7)
+    ax.set_title(
+        f"{sc.name} seed {run.opts.seed}: {score.n_found}/{score.n_victims} victims found "
+        f"(filled: found, red: missed, hollow: covered; x: reports)"
+    )
+    fig.tight_layout()
+    fig.savefig(out_dir / "trajectories.png", dpi=100)
+    plt.close(fig)
+    pngs.append("trajectories.png")
+    # number of states over time (figure 5.9) and localization
+    fig, ax = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
+    if run.n_states_t:
+        ns = np.asarray(run.n_states_t)
+        ax[0].step(ns[:, 0], ns[:, 1], where="post")
+    ax[0].set(ylabel="states", title="number of map states over time (figure 5.9)")
+    for a in run.names:
+        loc = np.asarray(run.localization[a]) if run.localization[a] else np.zeros((0, 4))
+        if len(loc):
+            ax[1].plot(loc[:, 0], loc[:, 1], ".", ms=2, label=a)
+    ax[1].set(xlabel="sim time (s)", ylabel="most probable state id", title="localization (argmax α_t)")
+    ax[1].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out_dir / "states.png", dpi=100)
+    plt.close(fig)
+    pngs.append("states.png")
+    # transition matrices per kind
+    if final is not None and final.n_states:
+        kinds = [k for k in ("atrv_jr", "blimp") if f"kind:{k}" in final.links]
+        if kinds:
+            fig, ax = plt.subplots(1, len(kinds), figsize=(5.5 * len(kinds), 5), squeeze=False)
+            for i, k in enumerate(kinds):
+                im = ax[0, i].imshow(final.links[f"kind:{k}"].A, vmin=0, vmax=1, cmap="viridis")
+                ax[0, i].set(title=f"A^({k}) (final map)", xlabel="to state", ylabel="from state")
+                fig.colorbar(im, ax=ax[0, i], fraction=0.046)
+            fig.tight_layout()
+            fig.savefig(out_dir / "links.png", dpi=100)
+            plt.close(fig)
+            pngs.append("links.png")
+    victims_rows = []
+    for k, v in enumerate(sc.victims):
+        first = next(
+            (
+                r
+                for r in sorted(run.reports)
+                if np.hypot(r[1] - v.position[0], r[2] - v.position[1]) <= sc.mission.found_radius_m
+            ),
+            None,
+        )
+        victims_rows.append(
+            {
+                "name": v.name,
+                "position": list(v.position),
+                "covered": bool(v.covered),
+                "found": k in found_t,
+                "time_s": found_t.get(k),
+                "by": first[3] if first and k in found_t else None,
+            }
+        )
+    report = {
+        "scenario": sc.name,
+        "seed": int(run.opts.seed),
+        "policy": run.opts.policy,
+        "robots": {a: run.kinds[a] for a in run.names},
+        "metrics": {k: _jsonable(v) for k, v in metrics.items()},
+        "victims": victims_rows,
+        "reports": [{"t": t, "x": x, "y": y, "robot": who} for t, x, y, who in run.reports],
+        "events": [{"t": t, "kind": k, "text": s} for t, k, s in run.events()],
+        "plots": pngs,
+        "recording": str(run.opts.record) if run.opts.record is not None else None,
+    }
+    path = out_dir / "report.json"
+    path.write_text(json.dumps(report, indent=1, default=str))
+    md = [
+        f"# coopsim run: {sc.name}, seed {run.opts.seed}, policy {run.opts.policy}",
+        "",
+        f"Robots: {', '.join(f'{a} ({run.kinds[a]})' for a in run.names)}. "
+        f"Sim time {metrics['sim_time_s']:.0f} s in {metrics['wall_s']:.0f} s wall "
+        f"(real-time factor {metrics['real_time_factor']:.1f}).",
+        "",
+        f"**Victims found: {metrics['victims_found']} / {metrics['victims_total']}**"
+        f" (first at {metrics['time_to_first_s']:.0f} s).",
+        "",
+        "| victim | position | covered | found | time (s) | by |",
+        "|---|---|---|---|---|---|",
+    ]
+    for row in victims_rows:
+        md.append(
+            f"| {row['name']} | ({row['position'][0]:.0f}, {row['position'][1]:.0f}) | "
+            f"{'yes' if row['covered'] else 'no'} | {'yes' if row['found'] else '**no**'} | "
+            f"{'' if row['time_s'] is None else round(row['time_s'])} | {row['by'] or ''} |"
+        )
+    md += ["", "| metric | value |", "|---|---|"]
+    for k, v in metrics.items():
+        md.append(f"| {k} | {v:.4g} |" if isinstance(v, float) else f"| {k} | {v} |")
+    md += [""] + [f"![{p}]({p})" for p in pngs] + [""]
+    (out_dir / "report.md").write_text("\n".join(md))
+    return path
