@@ -46,6 +46,9 @@ SHORTHANDS: dict[str, str] = {
     "map_file": "mission.map_file",
 }
 
+#: MissionOptions fields the batch sets itself (a variant may not)
+BATCH_OWNED = frozenset({"seed", "record", "out_dir", "progress"})
+
 _NAME = r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$"
 VariantName = Annotated[str, Strict(), Field(pattern=_NAME, max_length=64)]
 Seed = Annotated[int, Strict(), Field(ge=0, lt=2**63)]
@@ -94,7 +97,7 @@ class Variant(BaseModel):
     policy: Literal["topological", "random_walk", "oracle"] = "topological"
     """controller of every robot: the topological agent, the random-walk lower bound or the oracle"""
     team: tuple[Annotated[str, Strict()], ...] | None = None
-    """robot names (scenario ``robots[].name``) or agent names (``atrvjr_0``) to field; None = all"""
+    """robots to field: scenario ``robots[].name``, agent names (``atrvjr_0``) or kinds; None = all"""
     features: tuple[Annotated[str, Strict()], ...] | None = None
     """feature groups or prefixes used for mapping (sets ``mission.features``)"""
     comms_loss: Annotated[float, Strict(), Field(ge=0, le=1)] | None = None
@@ -204,6 +207,14 @@ def mission_options(cfg: EvalConfig, v: Variant, base: Path | None) -> dict[str,
     clash = sorted(set(opts) & set(v.options))
     if clash:
         raise ValueError(f"options {clash} have their own variant keys")
+    from dataclasses import fields
+
+    from coopsim.mission import MissionOptions
+
+    allowed = {f.name for f in fields(MissionOptions)} - BATCH_OWNED
+    bad = sorted(set(v.options) - allowed)
+    if bad:
+        raise ValueError(f"options: unknown or batch-owned {bad}; allowed: {', '.join(sorted(allowed))}")
     return {**opts, **v.options}
 
 
@@ -285,7 +296,7 @@ def _team_problems(sc: Any, team: tuple[str, ...] | None) -> list[str]:
     from coopsim.env import _agent_names
 
     agents = _agent_names(sc)
-    known = set(agents) | {r.name for r in sc.robots if r.name}
+    known = set(agents) | {r.name for r in sc.robots if r.name} | {r.kind for r in sc.robots}
     bad = [t for t in team if t not in known]
     out = [f"no robot {t!r} (robots: {', '.join(sorted(known))})" for t in bad]
     if not team:

@@ -1,0 +1,160 @@
+"""Evaluation configs: seeds, variants → mission options, and bad configs refused naming file and field."""
+
+from pathlib import Path
+
+import pytest
+
+from coopsim import cli
+from coopsim.eval.config import (
+    ConfigError,
+    load_config,
+    parse_seeds,
+    parse_variant,
+    variants_from_args,
+)
+from coopsim.eval.runner import EvalError
+
+CONFIGS = Path(__file__).resolve().parents[1] / "configs" / "eval"
+
+
+def _write(tmp_path: Path, text: str, name: str = "cfg.toml") -> Path:
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+GOOD = """
+title = "t"
+scenarios = ["earthquake"]
+seeds = "0-2"
+time_limit_s = 30
+[variants.team]
+policy = "topological"
+[variants.ground]
+policy = "random_walk"
+team = ["ground"]
+comms_loss = 0.3
+features = ["laser", "cam"]
+overrides = { "robots[0].sensors.laser.beams" = 361 }
+"""
+
+
+def test_seed_ranges():
+    assert parse_seeds("0-19") == tuple(range(20))
+    assert parse_seeds("0,3,5-7") == (0, 3, 5, 6, 7)
+    assert parse_seeds(3) == (0, 1, 2)
+    assert parse_seeds([4, 2]) == (4, 2)
+    for bad in ("5-2", "a", "1,1", "", "-3", 0, True, [1, "x"]):
+        with pytest.raises(ValueError):
+            parse_seeds(bad)
+
+
+def test_good_config_expands_to_mission_options(tmp_path):
+    batch = load_config(_write(tmp_path, GOOD))
+    specs = batch.specs()
+    assert len(specs) == 2 * 3
+    ground = [s for s in specs if s.variant == "ground"][0]
+    assert ground.overrides == {
+        "policy": "random_walk",
+        "team": ["ground"],
+        "time_limit_s": 30.0,
+        "overrides": {
+            "comms.loss": 0.3,
+            "mission.features": ["laser", "cam"],
+            "robots[0].sensors.laser.beams": 361,
+        },
+    }
+    assert [s.seed for s in specs if s.variant == "team"] == [0, 1, 2]
+    assert batch.out_dir() == Path("eval_out") / "cfg"
+
+
+@pytest.mark.parametrize(
+    "text, where",
+    [
+        ('scenarios = ["earthquake"]\n[variants.a]\npolicy = "nope"\n', "variants.a.policy"),
+        ('scenarios = ["earthquake"]\n[variants.a]\npolcy = "oracle"\n', "variants.a.polcy: unknown key"),
+        ('scenarios = ["earthquake"]\nseeds = "3-1"\n[variants.a]\n', "seeds"),
+        ('scenarios = ["earthquake"]\n', "variants: missing required field"),
+        ("scenarios = []\n[variants.a]\n", "scenarios"),
+        ('scenarios = ["no_such_scenario"]\n[variants.a]\n', "scenarios[0]"),
+        ('scenarios = ["earthquake"]\n[variants.a]\nteam = ["ghost"]\n', "variants.a.team"),
+        ('scenarios = ["earthquake"]\n[variants.a]\ncomms_loss = 1.5\n', "variants.a.comms_loss"),
+        (
+            'scenarios = ["earthquake"]\n[variants.a]\noverrides = { "mission.time_limit_s" = -1 }\n',
+            "variants.a.overrides: earthquake: mission.time_limit_s",
+        ),
+        (
+            'scenarios = ["earthquake"]\n[variants.a]\noverrides = { "robots[7].start.x" = 1 }\n',
+            "robots[7]",
+        ),
+        (
+            'scenarios = ["earthquake"]\n[variants.a]\ncomms_loss = 0.1\n'
+            'overrides = { "comms.loss" = 0.2 }\n',
+            "set both",
+        ),
+        ('scenarios = ["earthquake"]\nmetrics = ["victims_fund"]\n[variants.a]\n', "metrics"),
+        ('scenarios = ["earthquake"]\n[variants."a|b"]\n', "variants.a|b"),
+        ('scenarios = ["earthquake"]\nworkers = 0\n[variants.a]\n', "workers"),
+        ("scenarios = [", "not valid TOML"),
+    ],
+)
+def test_bad_configs_name_file_and_field(tmp_path, text, where):
+    path = _write(tmp_path, text)
+    with pytest.raises(ConfigError) as exc:
+        load_config(path)
+    msg = str(exc.value)
+    assert str(path) in msg and where in msg, msg
+
+
+def test_missing_config_file(tmp_path, capsys):
+    assert cli.main(["eval", str(tmp_path / "none.toml")]) == 2
+    err = capsys.readouterr().err
+    assert "none.toml" in err and "Traceback" not in err
+
+
+def test_bad_config_exits_2_via_cli(tmp_path, capsys):
+    path = _write(tmp_path, 'scenarios = ["earthquake"]\n[variants.a]\npolicy = "nope"\n')
+    assert cli.main(["eval", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert "variants.a.policy" in err and "Traceback" not in err
+
+
+def test_variant_flags():
+    assert parse_variant("team") == ("team", {})
+    name, table = parse_variant('policy=random_walk,team=["ground", "air"],mission.features=["imu"]')
+    assert table == {
+        "policy": "random_walk",
+        "team": ["ground", "air"],
+        "overrides": {"mission.features": ["imu"]},
+    }
+    assert name == "policy-random_walk_team-groundair"
+    assert parse_variant("name=lossy,comms_loss=0.3") == ("lossy", {"comms_loss": 0.3})
+    chosen = variants_from_args(["b", "name=c,policy=oracle"], {"a": {}, "b": {"policy": "random_walk"}})
+    assert chosen == {"b": {"policy": "random_walk"}, "c": {"policy": "oracle"}}
+    with pytest.raises(EvalError, match="no such variant"):
+        variants_from_args(["zz"], {"a": {}})
+    with pytest.raises(EvalError, match="key=value"):
+        parse_variant("policy=oracle,junk")
+
+
+def test_shipped_example_configs_are_valid():
+    files = sorted(CONFIGS.glob("*.toml"))
+    assert {f.stem for f in files} >= {"team_comparison", "feature_sets"}
+    for f in files:
+        batch = load_config(f)
+        assert len(batch.specs()) >= 2
+
+
+def test_options_checked_against_mission_options(tmp_path):
+    base = 'scenarios = ["earthquake"]\n[variants.a]\n'
+    assert (
+        load_config(_write(tmp_path, base + "options = { radio = false }\n")).specs()[0].overrides["radio"]
+        is False
+    )
+    for bad in (
+        "options = { seed = 3 }\n",
+        "options = { nonsense = 1 }\n",
+        'options = { policy = "oracle" }\n',
+    ):
+        with pytest.raises(ConfigError, match="variants.a"):
+            load_config(_write(tmp_path, base + bad))
