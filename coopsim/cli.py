@@ -17,7 +17,7 @@ from coopsim import __version__
 from coopsim.errors import CoopsimError
 
 #: subcommand modules, in the order they appear in ``--help``
-COMMANDS: tuple[str, ...] = ("scenario", "review", "eval", "run")
+COMMANDS: tuple[str, ...] = ("scenario", "review", "serve", "eval", "run")
 
 log = logging.getLogger("coopsim")
 

@@ -501,11 +501,35 @@ class MappingServer:
             endpoint.publish(upd)
         return len(envs)
 
-    def serve(self, endpoint: ServerEndpoint, should_stop: Callable[[], bool], poll_s: float = 0.05) -> None:
-        """Serve until ``should_stop()`` is true (checked at least every ``poll_s`` seconds)."""
+    def serve(
+        self,
+        endpoint: ServerEndpoint,
+        should_stop: Callable[[], bool],
+        poll_s: float = 0.05,
+        report_every_s: float = 0.0,
+    ) -> None:
+        """Serve until ``should_stop()`` is true (checked at least every ``poll_s`` seconds); log the
+        ingest statistics every ``report_every_s`` wall seconds (0 = never)."""
         endpoint.set_query_handler(self.answer_query)
+        t_last, n_last, b_last = _time.monotonic(), self.stats.observations_new, -1
         while not should_stop():
             self.pump(endpoint, timeout=poll_s)
+            now = _time.monotonic()
+            if report_every_s > 0 and now - t_last >= report_every_s and self.stats.batches != b_last:
+                st = self.stats
+                log.info(
+                    "server: ingest %.0f obs/s; %d stored, %d new, %d duplicates, %d batches, "
+                    "%d robots, map v%d, errors %s",
+                    (st.observations_new - n_last) / (now - t_last),
+                    self._n_stored,
+                    st.observations_new,
+                    st.observations_duplicate,
+                    st.batches,
+                    len(self.robots),
+                    self.map_version,
+                    dict(st.errors) or "none",
+                )
+                t_last, n_last, b_last = now, st.observations_new, st.batches
 
     def close(self) -> None:
         self.store.close()

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import sqlite3
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
@@ -86,6 +87,11 @@ class Store:
             parent = Path(self.path).resolve().parent
             if not parent.is_dir():
                 raise StoreError(f"database {self.path}: folder {parent} does not exist")
+            target = Path(self.path)
+            if target.exists() and not os.access(target, os.R_OK | os.W_OK):
+                raise StoreError(f"database {self.path}: not writable (permission denied)")
+            if not target.exists() and not os.access(parent, os.W_OK | os.X_OK):
+                raise StoreError(f"database {self.path}: folder {parent} is not writable")
         try:
             self.db = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False)
             self.db.execute("PRAGMA busy_timeout=5000")
@@ -97,6 +103,26 @@ class Store:
         if self.path != ":memory:" and mode.lower() != "wal":
             raise StoreError(f"database {self.path}: could not switch to WAL mode (got {mode})")
         self._check_meta()
+
+    @staticmethod
+    def stored_feature_names(path: str | Path) -> tuple[str, ...] | None:
+        """Feature names recorded in an existing store file (None if the file does not exist)."""
+        if str(path) == ":memory:" or not Path(path).is_file():
+            return None
+        try:
+            db = sqlite3.connect(f"file:{Path(path).resolve()}?mode=ro", uri=True)
+            try:
+                if Path(path).stat().st_size == 0:
+                    return None
+                tables = {r[0] for r in db.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+                if "meta" not in tables:
+                    raise StoreError(f"database {path}: not a coopsim server store (no meta table)")
+                row = db.execute("SELECT value FROM meta WHERE key='feature_names'").fetchone()
+            finally:
+                db.close()
+        except sqlite3.DatabaseError as exc:
+            raise StoreError(f"database {path}: cannot read ({exc})") from None
+        return None if row is None else tuple(json.loads(row[0]))
 
     # ---- meta --------------------------------------------------------------------------------------
 

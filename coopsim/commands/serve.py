@@ -1,0 +1,189 @@
+"""``coopsim serve``: run the mapping server as its own process over the network (Zenoh) transport.
+
+Exit codes: 0 after a clean shutdown (SIGINT or SIGTERM), 2 on a user error (bad address, unwritable
+or foreign database, no feature names), 1 on an unexpected failure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import threading
+from pathlib import Path
+
+from coopsim.errors import CoopsimError
+
+log = logging.getLogger("coopsim.serve")
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "serve",
+        help="run the mapping server (Zenoh network transport, SQLite store)",
+        description=(
+            "Run the mapping server in this process: robots connect over Zenoh (peer mode, no router) "
+            "to --listen; observations and maps are stored in --db, so a restart resumes where it "
+            "stopped. The feature space comes from --features / --feature-names, from --map, or from "
+            "an existing --db."
+        ),
+    )
+    p.add_argument(
+        "--listen",
+        action="append",
+        required=True,
+        metavar="ADDRESS",
+        help="Zenoh endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable)",
+    )
+    p.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="ADDRESS",
+        help="also connect to this peer endpoint (repeatable)",
+    )
+    p.add_argument("--db", required=True, metavar="FILE", help="SQLite store (created if missing)")
+    p.add_argument(
+        "--features", metavar="FILE", help="global feature names: a JSON list or one name per line"
+    )
+    p.add_argument("--feature-names", metavar="A,B,...", help="global feature names, comma separated")
+    p.add_argument("--map", metavar="FILE", help="warm start from this map file (if the db has no map)")
+    p.add_argument("--prefix", default="coopsim", help="Zenoh key prefix (default: coopsim)")
+    p.add_argument(
+        "--map-period",
+        type=float,
+        default=5.0,
+        metavar="S",
+        help="sim seconds between map updates (default 5)",
+    )
+    p.add_argument(
+        "--map-every", type=int, default=400, metavar="N", help="or every N new observations (default 400)"
+    )
+    p.add_argument(
+        "--min-observations",
+        type=int,
+        default=30,
+        metavar="N",
+        help="observations before the first map (default 30)",
+    )
+    p.add_argument(
+        "--buffer",
+        type=int,
+        default=2000,
+        metavar="N",
+        help="bounded buffer of recent observations for mapping (default 2000)",
+    )
+    p.add_argument(
+        "--synchronous",
+        choices=("FULL", "NORMAL"),
+        default="FULL",
+        help="SQLite synchronous mode (default FULL)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of the map builder")
+    p.add_argument(
+        "--stats-every",
+        type=float,
+        default=10.0,
+        metavar="S",
+        help="log ingest statistics every S wall seconds (default 10, 0 = only at shutdown)",
+    )
+    p.set_defaults(func=run)
+
+
+def _feature_names(args: argparse.Namespace, initial_map: object | None) -> tuple[str, ...]:
+    from coopsim.server.store import Store
+
+    if args.features and args.feature_names:
+        raise CoopsimError("give --features or --feature-names, not both")
+    names: tuple[str, ...] | None = None
+    if args.features:
+        path = Path(args.features)
+        try:
+            text = path.read_text()
+        except OSError as exc:
+            raise CoopsimError(f"--features {path}: cannot read ({exc.strerror})") from None
+        if text.lstrip().startswith("["):
+            try:
+                data = json.loads(text)
+            except json.JSONDecodeError as exc:
+                raise CoopsimError(f"--features {path}: not a JSON list ({exc})") from None
+            if not isinstance(data, list) or not all(isinstance(n, str) for n in data):
+                raise CoopsimError(f"--features {path}: expected a JSON list of strings")
+            names = tuple(data)
+        else:
+            names = tuple(
+                line.strip() for line in text.splitlines() if line.strip() and not line.startswith("#")
+            )
+    elif args.feature_names:
+        names = tuple(n.strip() for n in args.feature_names.split(",") if n.strip())
+    elif initial_map is not None:
+        names = tuple(initial_map.feature_names)  # type: ignore[attr-defined]
+    stored = Store.stored_feature_names(args.db)
+    if names is None:
+        names = stored
+    if not names:
+        raise CoopsimError(
+            f"no feature names: give --features FILE or --feature-names (the db {args.db} does not exist yet)"
+        )
+    if len(set(names)) != len(names):
+        raise CoopsimError("feature names must be unique")
+    return names
+
+
+def run(args: argparse.Namespace) -> int:
+    from coopsim.server.server import MappingServer, ServerConfig
+    from coopsim.server.zenoh_transport import ZenohServerEndpoint, parse_address
+    from coopsim.topo.map import TopologicalMap
+
+    listen = [e for a in args.listen for e in parse_address(a)]
+    connect = [e for a in args.connect for e in parse_address(a)]
+    db = Path(args.db)
+    if db.exists() and db.is_dir():
+        raise CoopsimError(f"--db {db}: is a folder, expected a file")
+    initial_map = TopologicalMap.load(args.map) if args.map else None
+    names = _feature_names(args, initial_map)
+    config = ServerConfig(
+        map_period_s=args.map_period,
+        map_every=args.map_every,
+        min_observations=args.min_observations,
+        buffer_size=args.buffer,
+        synchronous=args.synchronous,
+        random_state=args.seed,
+    )
+    server = MappingServer(names, config, db_path=db, initial_map=initial_map)
+    stop = threading.Event()
+
+    def _on_signal(signum: int, _frame: object) -> None:
+        log.info("received %s, shutting down", signal.Signals(signum).name)
+        stop.set()
+
+    old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    endpoint = None
+    try:
+        endpoint = ZenohServerEndpoint(listen, connect, prefix=args.prefix)
+        log.info(
+            "listening on %s (prefix %s), db %s, %d feature dims, %d observations stored, map v%d",
+            ", ".join(listen),
+            args.prefix,
+            db,
+            len(names),
+            server.store.count_observations(),
+            server.map_version,
+        )
+        server.serve(endpoint, stop.is_set, poll_s=0.05, report_every_s=args.stats_every)
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+        if endpoint is not None:
+            endpoint.close()
+        server.close()
+    st = server.stats
+    log.info(
+        "stopped: %d new observations, %d duplicates, %d map updates, errors %s",
+        st.observations_new,
+        st.observations_duplicate,
+        st.map_updates,
+        dict(st.errors) or "none",
+    )
+    return 0

@@ -1,0 +1,339 @@
+"""Network transport over Zenoh (eclipse-zenoh 1.x), peer mode, no router.
+
+The server's session *listens* on one or more endpoints (``tcp/127.0.0.1:7447``); each robot's session
+*connects* to them. Multicast scouting and gossip are off, so sessions only talk to the endpoints given
+(parallel test runs on one machine cannot see each other). Key expressions, under a ``prefix``
+(default ``coopsim``):
+
+* ``<prefix>/up/<robot_id>`` — robot -> server (hello, observation batches, map requests); the
+  server subscribes to ``<prefix>/up/*`` and takes the sender from the key;
+* ``<prefix>/down/<robot_id>`` — server -> one robot (welcome, acks, errors);
+* ``<prefix>/map`` — server -> every robot (map updates);
+* ``<prefix>/query/map`` — the server's queryable: a late joiner ``get``s the current map at once.
+
+Everything that must arrive is published RELIABLE with ``CongestionControl.BLOCK`` (Zenoh's default
+for put is DROP under congestion); the protocol still acks at the application level, because a put
+made before the peers have matched, or during a reconnection, is lost. Subscribers use callbacks that
+only append to an unbounded Python queue, so a slow consumer never stalls Zenoh's network threads
+(a full FifoChannel would). Open endpoints inside the process that uses them: a Zenoh session does not
+survive ``fork()``; an endpoint used in another process than the one that opened it raises
+:class:`~coopsim.server.transport.TransportError`.
+
+Public factories (the in-process :class:`~coopsim.server.transport.InProcessHub` is the other
+implementation of the same interfaces)::
+
+    from coopsim.server import connect, listen
+    endpoint = connect("tcp/127.0.0.1:7447", "atrvjr_0")   # ClientEndpoint of one robot
+    server_endpoint = listen("tcp/127.0.0.1:7447")          # ServerEndpoint (what `coopsim serve` uses)
+
+An address is one Zenoh endpoint ``<proto>/<host>:<port>`` or several separated by commas.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import queue
+import re
+import threading
+import time
+from collections.abc import Sequence
+
+from coopsim.server.messages import NAME_RE
+from coopsim.server.transport import ClientEndpoint, Envelope, QueryHandler, ServerEndpoint, TransportError
+
+log = logging.getLogger(__name__)
+
+ENDPOINT_RE = re.compile(r"^(tcp|udp|quic|tls|ws)/(\[[0-9a-fA-F:]+\]|[A-Za-z0-9.\-]+):(\d{1,5})$")
+DEFAULT_PREFIX = "coopsim"
+PREFIX_RE = re.compile(r"^[A-Za-z0-9_\-]+(/[A-Za-z0-9_\-]+)*$")
+
+
+def check_endpoint(address: str) -> str:
+    """Return ``address`` if it is a Zenoh endpoint like ``tcp/127.0.0.1:7447``, else TransportError."""
+    m = ENDPOINT_RE.match(address)
+    if not m or not 0 <= int(m.group(3)) <= 65535:
+        raise TransportError(
+            f"bad network address {address!r}: expected <proto>/<host>:<port> such as tcp/127.0.0.1:7447"
+        )
+    return address
+
+
+def parse_address(address: str) -> list[str]:
+    """``"tcp/127.0.0.1:7447"`` or several comma-separated endpoints -> the list of endpoints."""
+    if not isinstance(address, str):
+        raise TransportError(f"network address must be a string, got {type(address).__name__}")
+    if address.strip() == "inproc":
+        raise TransportError(
+            "'inproc' is the in-process transport: use InProcessHub().client_endpoint(robot_id), "
+            "not a network address"
+        )
+    parts = [a.strip() for a in address.split(",") if a.strip()]
+    if not parts:
+        raise TransportError(f"empty network address {address!r}: expected e.g. tcp/127.0.0.1:7447")
+    return [check_endpoint(a) for a in parts]
+
+
+def connect(
+    address: str, robot_id: str, prefix: str = DEFAULT_PREFIX, wait_for_server_s: float = 0.0
+) -> ZenohClientEndpoint:
+    """The network :class:`ClientEndpoint` of robot ``robot_id``, connected to the server at ``address``
+    (``coopsim serve --listen ADDRESS``). Returns at once; the session keeps retrying until the server
+    is up (give ``wait_for_server_s`` to wait for it). Call it inside the process that uses it."""
+    return ZenohClientEndpoint(
+        robot_id, parse_address(address), prefix=prefix, wait_for_server_s=wait_for_server_s
+    )
+
+
+def listen(address: str, prefix: str = DEFAULT_PREFIX) -> ZenohServerEndpoint:
+    """The network :class:`ServerEndpoint` listening on ``address`` (TransportError if the port is taken)."""
+    return ZenohServerEndpoint(parse_address(address), prefix=prefix)
+
+
+def _config(listen: Sequence[str], connect: Sequence[str]):
+    import zenoh
+
+    cfg = zenoh.Config()
+    cfg.insert_json5("mode", '"peer"')
+    cfg.insert_json5("scouting/multicast/enabled", "false")
+    cfg.insert_json5("scouting/gossip/enabled", "false")
+    cfg.insert_json5("listen/endpoints", json.dumps([check_endpoint(a) for a in listen]))
+    cfg.insert_json5("connect/endpoints", json.dumps([check_endpoint(a) for a in connect]))
+    # keep retrying the connection to the server if it is not up yet or restarts (first retry after
+    # 0.1 s, backing off to 1 s, so a restarted server is found again within about a second)
+    cfg.insert_json5("connect/timeout_ms", "-1")
+    cfg.insert_json5("connect/exit_on_failure", "false")
+    cfg.insert_json5(
+        "connect/retry", '{"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}'
+    )
+    cfg.insert_json5("listen/exit_on_failure", "true")
+    return cfg
+
+
+def _open(listen: Sequence[str], connect: Sequence[str]):
+    import zenoh
+
+    cfg = _config(listen, connect)
+    try:
+        return zenoh.open(cfg)
+    except zenoh.ZError as exc:
+        where = ", ".join(list(listen) + list(connect))
+        raise TransportError(f"cannot open a Zenoh session on {where}: {exc}") from None
+
+
+def _check_prefix(prefix: str) -> str:
+    if not PREFIX_RE.match(prefix):
+        raise TransportError(f"bad key prefix {prefix!r}: use letters, digits, '_', '-' and '/' separators")
+    return prefix
+
+
+class _OwnedSession:
+    """A Zenoh session with the id of the process that opened it (sessions do not survive fork())."""
+
+    def __init__(self, listen: Sequence[str], connect: Sequence[str]) -> None:
+        self.pid = os.getpid()
+        self.session = _open(listen, connect)
+
+    def check(self, what: str) -> None:
+        if os.getpid() != self.pid:
+            raise TransportError(
+                f"{what} was opened in process {self.pid} and cannot be used in process {os.getpid()} "
+                "(Zenoh sessions do not survive fork(): open the endpoint inside each process)"
+            )
+
+    def close(self) -> None:
+        if os.getpid() != self.pid:
+            return  # the parent's session: not ours to close
+        try:
+            self.session.close()
+        except Exception:  # noqa: BLE001
+            log.debug("zenoh: error on close", exc_info=True)
+
+
+class _Inbox:
+    """Unbounded queue fed by Zenoh callbacks (never blocks the network thread)."""
+
+    def __init__(self) -> None:
+        self.q: queue.SimpleQueue = queue.SimpleQueue()
+
+    def put(self, item: object) -> None:
+        self.q.put(item)
+
+    def take(self, timeout: float, limit: int | None) -> list:
+        out = []
+        try:
+            out.append(self.q.get(timeout=timeout) if timeout > 0 else self.q.get_nowait())
+        except queue.Empty:
+            return out
+        while limit is None or len(out) < limit:
+            try:
+                out.append(self.q.get_nowait())
+            except queue.Empty:
+                break
+        return out
+
+
+def _reliable_publisher(session, key: str):
+    import zenoh
+
+    return session.declare_publisher(
+        key, congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE
+    )
+
+
+class ZenohServerEndpoint(ServerEndpoint):
+    """Server side: listens on ``listen`` (and optionally connects to other peers)."""
+
+    def __init__(
+        self, listen: Sequence[str], connect: Sequence[str] = (), prefix: str = DEFAULT_PREFIX
+    ) -> None:
+        if not listen and not connect:
+            raise TransportError("the server needs at least one listen (or connect) endpoint")
+        self.prefix = _check_prefix(prefix)
+        self._owner = _OwnedSession(listen, connect)
+        self.session = self._owner.session
+        self._inbox = _Inbox()
+        self._handler: QueryHandler | None = None
+        self._pubs: dict[str, object] = {}
+        self._lock = threading.Lock()
+        self._closed = False
+        self._sub = self.session.declare_subscriber(f"{prefix}/up/*", self._on_sample)
+        self._map_pub = _reliable_publisher(self.session, f"{prefix}/map")
+        self._queryable = self.session.declare_queryable(f"{prefix}/query/map", self._on_query)
+        log.info("zenoh server endpoint on %s (prefix %s)", ", ".join(list(listen) + list(connect)), prefix)
+
+    def _on_sample(self, sample) -> None:  # zenoh thread
+        try:
+            sender = str(sample.key_expr).rsplit("/", 1)[-1]
+            self._inbox.put(Envelope(sender, sample.payload.to_bytes()))
+        except Exception:  # noqa: BLE001 - never raise into zenoh
+            log.exception("zenoh server: bad sample")
+
+    def _on_query(self, query) -> None:  # zenoh thread
+        try:
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            fn = self._handler
+            if fn is None:
+                query.reply_err(b"server not ready")
+                return
+            query.reply(f"{self.prefix}/query/map", fn(payload))
+        except Exception:  # noqa: BLE001
+            log.exception("zenoh server: query failed")
+
+    def _usable(self) -> None:
+        if self._closed:
+            raise TransportError("zenoh server endpoint is closed")
+        self._owner.check("zenoh server endpoint")
+
+    def receive(self, timeout: float = 0.0, max_messages: int | None = None) -> list[Envelope]:
+        self._usable()
+        return self._inbox.take(timeout, max_messages)
+
+    def _pub(self, robot_id: str):
+        with self._lock:
+            pub = self._pubs.get(robot_id)
+            if pub is None:
+                pub = _reliable_publisher(self.session, f"{self.prefix}/down/{robot_id}")
+                self._pubs[robot_id] = pub
+            return pub
+
+    def send(self, robot_id: str, data: bytes) -> None:
+        self._usable()
+        if not NAME_RE.match(robot_id):
+            log.debug("zenoh server: not replying to bad address %r", robot_id)
+            return
+        self._pub(robot_id).put(data)
+
+    def publish(self, data: bytes) -> None:
+        self._usable()
+        self._map_pub.put(data)
+
+    def set_query_handler(self, fn: QueryHandler) -> None:
+        self._handler = fn
+
+    def close(self) -> None:
+        if not self._closed:
+            self._closed = True
+            self._owner.close()
+
+
+class ZenohClientEndpoint(ClientEndpoint):
+    """Robot side: connects to the server's endpoint(s)."""
+
+    def __init__(
+        self,
+        robot_id: str,
+        connect: Sequence[str],
+        listen: Sequence[str] = (),
+        prefix: str = DEFAULT_PREFIX,
+        wait_for_server_s: float = 0.0,
+    ) -> None:
+        if not isinstance(robot_id, str) or not NAME_RE.match(robot_id):
+            raise TransportError(f"robot id {robot_id!r} cannot be used in a key expression")
+        if not connect and not listen:
+            raise TransportError("a robot endpoint needs the server's address to connect to")
+        self.robot_id = robot_id
+        self.prefix = _check_prefix(prefix)
+        self._owner = _OwnedSession(listen, connect)
+        self.session = self._owner.session
+        self._inbox = _Inbox()
+        self._closed = False
+        self._pub = _reliable_publisher(self.session, f"{prefix}/up/{robot_id}")
+        self._subs = [
+            self.session.declare_subscriber(f"{prefix}/down/{robot_id}", self._on_sample),
+            self.session.declare_subscriber(f"{prefix}/map", self._on_sample),
+        ]
+        if wait_for_server_s > 0:
+            self.wait_for_server(wait_for_server_s)
+
+    def _on_sample(self, sample) -> None:  # zenoh thread
+        try:
+            self._inbox.put(sample.payload.to_bytes())
+        except Exception:  # noqa: BLE001
+            log.exception("zenoh client: bad sample")
+
+    def _usable(self) -> None:
+        if self._closed:
+            raise TransportError(f"endpoint of {self.robot_id} is closed")
+        self._owner.check(f"zenoh endpoint of {self.robot_id}")
+
+    def server_matched(self) -> bool:
+        """Is a subscriber (the server) currently reachable for our publications?"""
+        try:
+            return bool(self._pub.matching_status.matching)
+        except Exception:  # noqa: BLE001
+            return False
+
+    def wait_for_server(self, timeout: float) -> bool:
+        """Wait up to ``timeout`` s until the server is reachable; True if it is."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if self.server_matched():
+                return True
+            time.sleep(0.02)
+        return self.server_matched()
+
+    def send(self, data: bytes) -> None:
+        self._usable()
+        self._pub.put(data)
+
+    def receive(self, timeout: float = 0.0) -> list[bytes]:
+        self._usable()
+        return self._inbox.take(timeout, None)
+
+    def query(self, data: bytes, timeout: float = 1.0) -> bytes | None:
+        self._usable()
+        try:
+            replies = self.session.get(f"{self.prefix}/query/map", payload=data, timeout=timeout)
+            for reply in replies:
+                if reply.ok is not None:
+                    return reply.ok.payload.to_bytes()
+        except Exception as exc:  # noqa: BLE001 - a failed query is "no answer"
+            log.debug("zenoh client %s: map query failed: %s", self.robot_id, exc)
+        return None
+
+    def close(self) -> None:
+        if not self._closed:
+            self._closed = True
+            self._owner.close()
