@@ -311,3 +311,133 @@ def test_to_map_and_from_map_round_trip():
     np.testing.assert_allclose(m2.priors(), em2.weights_)
     with pytest.raises(EMInputError):
         em.to_map(["only-one"])
+
+
+# ---- entropy test (5.16) and the initialisations of 5.2.3 --------------------------------------------
+
+
+def three_clusters(seed: int = 0, n: int = 300) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    mus = np.array([[0.0, 0.0], [8.0, 0.0], [0.0, 8.0]])
+    y = np.repeat(np.arange(3), n)
+    return mus[y] + rng.normal(size=(3 * n, 2)), y, mus
+
+
+def map_with(means: np.ndarray, var: float = 1.0):
+    from coopsim.topo.map import TopologicalMap
+
+    m = TopologicalMap(["f.a", "f.b"])
+    for mu in means:
+        m.add_state(np.asarray(mu, float), (var * np.eye(2))[None])
+    return m
+
+
+def test_entropy_test_prunes_empty_and_ambiguous_states_that_raw_h_cannot_tell_apart():
+    X, _, mus = three_clusters()
+    # states: the three places, a duplicate of place 0 (ambiguous) and one far from every observation
+    m = map_with(np.vstack([mus, mus[0] + 0.05, [40.0, -40.0]]))
+    em = DynamicEM.from_map(m, random_state=0, partial_max_add_attempts=0, partial_max_iter=3)
+    ids = em.state_ids_.copy()
+    em.partial_fit(X)
+    first = em.tests_[0]
+    occ, h = first["occupancy"], first["h"]
+    H = h * occ  # the thesis's H_j = sum_i w_ij log w_ij (5.16)
+    # raw H_j: ~0 for the empty state AND for the states owning their places; the duplicate is very negative
+    assert abs(H[4]) < 1e-6 and np.all(np.abs(H[1:3]) < 0.05 * occ[1:3])
+    assert occ[4] < 1e-6 and np.all(occ[1:3] > 250)
+    assert first["empty"] == [4]
+    assert set(first["ambiguous"]) <= {0, 3} and first["ambiguous"]
+    assert h[first["ambiguous"]].max() < em.H_min < h[1:3].min()
+    removed = {ev[1]: ev[2] for ev in em.events_ if ev[0] == "remove"}
+    assert removed[int(ids[4])] == "empty"
+    assert sorted(removed) == sorted([int(ids[4]), int(ids[0]) if int(ids[0]) in removed else int(ids[3])])
+    assert em.n_states_ == 3
+    assert sorted(np.round(em.means_[np.argsort(em.means_[:, 0] + 2 * em.means_[:, 1])]).tolist()) == sorted(
+        np.round(mus).tolist()
+    )
+
+
+def _seed_context(means: np.ndarray, X: np.ndarray, seed: int = 0):
+    """An estimator warm-started on ``means`` with its E-step on X, in its internal units."""
+    em = DynamicEM.from_map(map_with(means), random_state=seed)
+    em._params_to_z()
+    data = PatternData(em._z(X))
+    es = e_step(data, em.weights_, em.means_, em.covariances_)
+    return em, data, es
+
+
+def test_residual_init_seeds_where_the_map_explains_nothing():
+    X, _, mus = three_clusters()
+    em, data, es = _seed_context(mus[:2], X)  # place 3 has no state
+    rng = np.random.default_rng(0)
+    hits = 0
+    for _ in range(20):
+        mu, R = em._new_state("residual", data, es, rng)
+        x = mu * em._scale + em._loc
+        hits += np.linalg.norm(x - mus[2]) < 4
+        assert np.all(np.linalg.eigvalsh(R) > 0)
+    assert hits >= 16
+
+
+def test_combination_init_is_5_17_average_of_states():
+    X, _, mus = three_clusters()
+    em, data, es = _seed_context(mus, X)
+    rng = np.random.default_rng(3)
+    for _ in range(10):
+        mu, R = em._new_state("combination", data, es, rng)
+        # N = 3 -> N_sel = 2: the mean and covariance of two of the states
+        pairs = [(a, b) for a in range(3) for b in range(a + 1, 3)]
+        ok = [
+            np.allclose(mu, em.means_[[a, b]].mean(axis=0))
+            and np.allclose(R, em.covariances_[[a, b]].mean(axis=0))
+            for a, b in pairs
+        ]
+        assert any(ok)
+
+
+def test_uniform_init_inside_observed_range():
+    X, _, mus = three_clusters()
+    em, data, es = _seed_context(mus, X)
+    em.partial_fit(X)  # the observed range now comes from the data
+    em._params_to_z()
+    rng = np.random.default_rng(0)
+    seeds = np.array([em._new_state("uniform", data, es, rng)[0] for _ in range(200)])
+    assert np.all(seeds >= em._lo - 1e-12) and np.all(seeds <= em._hi + 1e-12)
+    assert np.all(seeds.max(axis=0) - seeds.min(axis=0) > 0.8 * (em._hi - em._lo))
+
+
+def test_split_init_seeds_on_one_place_of_a_state_spanning_three():
+    X, _, mus = three_clusters()
+    wide = np.cov(X.T)
+    from coopsim.topo.map import TopologicalMap
+
+    m = TopologicalMap(["f.a", "f.b"])
+    m.add_state(X.mean(axis=0), wide[None])
+    m.add_state(np.array([30.0, 30.0]), np.eye(2)[None])  # a normal, far state: never the one split
+    em = DynamicEM.from_map(m, random_state=0)
+    em._params_to_z()
+    data = PatternData(em._z(X))
+    es = e_step(data, em.weights_, em.means_, em.covariances_)
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        mu, _ = em._new_state("split", data, es, rng)
+        x = mu * em._scale + em._loc
+        assert np.min(np.linalg.norm(mus - x, axis=1)) < 1.0
+
+
+@pytest.mark.parametrize("method", ["residual", "split", "uniform"])
+def test_each_init_method_alone_grows_the_map(method):
+    X, y = six_separated(1)
+    em = DynamicEM(random_state=1, init_methods=(method,), max_add_attempts=8).fit(X)
+    assert em.n_states_ >= 5
+    assert adjusted_rand_score(y, em.predict(X)) >= 0.8
+
+
+def test_stream_memory_is_bounded():
+    rng = np.random.default_rng(0)
+    em = DynamicEM(random_state=0, buffer_size=300, history_size=50, partial_max_iter=3)
+    for _ in range(30):
+        em.partial_fit(rng.normal(size=(100, 3)) + rng.integers(2, size=(100, 1)) * 6)
+    assert em._buffer().shape == (300, 3)
+    assert len(em.n_states_history_) == 50
+    assert em.n_seen_ == 3000

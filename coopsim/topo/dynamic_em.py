@@ -431,7 +431,10 @@ class DynamicEM:
         self.covariances_ = self.covariances_ * np.outer(s, s)
 
     def _push(self, X: np.ndarray) -> None:
+        """Append rows to the ring buffer (the oldest leave it) and widen the observed range."""
         cap = self.buffer_size
+        self._lo = np.fmin(self._lo, np.fmin.reduce(X, axis=0))
+        self._hi = np.fmax(self._hi, np.fmax.reduce(X, axis=0))
         if X.shape[0] >= cap:
             self._buf[:] = X[-cap:]
             self._buf_n, self._buf_pos = cap, 0
@@ -446,8 +449,6 @@ class DynamicEM:
             self._buf[: n - k] = X[k:]
         self._buf_pos = end % cap
         self._buf_n = min(cap, self._buf_n + n)
-        self._lo = np.fmin(self._lo, np.nanmin(X, axis=0))
-        self._hi = np.fmax(self._hi, np.nanmax(X, axis=0))
 
     def _buffer(self) -> np.ndarray:
         return self._buf[: self._buf_n]
@@ -578,9 +579,10 @@ class DynamicEM:
             m2 += np.einsum("ij,ij->j", w, z2)
             m4 += np.einsum("ij,ij->j", w, z2 * z2)
             wsum += w.sum(axis=0)
-        ok = m2 > 0
+        ok = (wsum > 1e-6) & (m2 > 1e-12 * np.maximum(wsum, 1e-300))
         kurt = np.full(N, 3.0)
-        kurt[ok] = m4[ok] * wsum[ok] / (m2[ok] * m2[ok])
+        v = m2[ok] / wsum[ok]
+        kurt[ok] = m4[ok] / wsum[ok] / (v * v)
         score = wsum * np.maximum(0.0, 1.0 - kurt / 3.0)
         if score.sum() <= 0:
             score = wsum.copy()

@@ -199,8 +199,8 @@ def log_gaussian(
         for a in range(0, pat.n, step):
             Y = pat.X_obs[a : a + step] @ W
             Y -= shift
-            Y *= Y
-            val = Y.reshape(-1, N, d).sum(axis=2)
+            Y3 = Y.reshape(-1, N, d)
+            val = np.einsum("ijk,ijk->ij", Y3, Y3)
             val *= -0.5
             val += const
             if pat.rows is None:
@@ -232,21 +232,44 @@ def e_step(
     return EStepResult(log_prob=log_prob, log_norm=log_norm, resp=resp, cond=cond)
 
 
+def _weighted_moments(pat: Pattern, W: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-state moments of a pattern's observed values: sum_i w_ij, sum_i w_ij x_i, sum_i w_ij x_i x_i^T.
+
+    The second moments come from one matrix product W^T [x_i,a x_i,b]_(a<=b) per block of rows (the
+    upper triangle of every x_i x_i^T as a row), instead of one weighted outer product per state.
+    """
+    N, d = W.shape[1], pat.X_obs.shape[1]
+    iu0, iu1 = np.triu_indices(d)
+    M0 = W.sum(axis=0)
+    M1 = W.T @ pat.X_obs
+    M2u = np.zeros((N, iu0.size))
+    step = max(1, _BLOCK_ELEMENTS // iu0.size)
+    for a in range(0, pat.n, step):
+        Xb = pat.X_obs[a : a + step]
+        M2u += W[a : a + step].T @ (Xb[:, iu0] * Xb[:, iu1])
+    M2 = np.empty((N, d, d))
+    M2[:, iu0, iu1] = M2u
+    M2[:, iu1, iu0] = M2u
+    return M0, M1, M2
+
+
 def m_step(
     data: PatternData,
     resp: np.ndarray,
     means: np.ndarray,
     covariances: np.ndarray,
-    cond: list[list[tuple[np.ndarray, np.ndarray] | None]],
+    cond: CondCache,
     reg: np.ndarray,
     min_mass: float = 1e-10,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Maximization step (5.11)-(5.13) of the missing-data EM.
 
-    ``means``/``covariances`` are the parameters the E-step used (the conditional expectations of the
-    missing dims are taken under them).  Moments are accumulated around these old means and corrected
-    afterwards, which is exact.  ``reg`` (D,) is added to each covariance's diagonal.  A state whose
-    total responsibility is below ``min_mass`` keeps its old mean and covariance.
+    ``means`` are the parameters the E-step used: under state j a row's missing block is completed by
+    its conditional expectation x^mis = mu^mis + B_j (x^obs - mu^obs), linear in x^obs, so the
+    completed moments follow exactly from the moments of x^obs (:func:`_weighted_moments`), and
+    the conditional covariance C_j is added to the missing block of the second moment.  ``reg`` (D,)
+    is added to each covariance's diagonal.  A state whose total responsibility is below
+    ``min_mass`` keeps its old mean and covariance.
 
     Returns (c, mu, R, occupancy) with occupancy_j = sum_i w_ij.
     """
@@ -256,42 +279,47 @@ def m_step(
     S2 = np.zeros((N, D, D))
     for p, pat in enumerate(data.patterns):
         o, m = pat.obs, pat.mis
-        complete = len(m) == 0
-        for j in range(N):
-            w = resp[:, j] if pat.rows is None else resp[pat.rows, j]
-            sw = w.sum()
-            if sw <= 0.0:
-                continue
-            if complete:
-                d = pat.X_obs - means[j]
-            else:
-                d = np.empty((pat.n, D))
-                do = pat.X_obs - means[j, o]
-                B, C = cond[p][j]
-                d[:, o] = do
-                d[:, m] = do @ B.T
-            wd = d * w[:, None]
-            S0[j] += sw
-            S1[j] += wd.sum(axis=0)
-            S2[j] += wd.T @ d
-            if not complete:
-                S2[j][np.ix_(m, m)] += sw * C
+        W = resp if pat.rows is None else resp[pat.rows]
+        M0, M1, M2 = _weighted_moments(pat, W)
+        S0 += M0
+        if len(m) == 0:
+            S1 += M1
+            S2 += M2
+            continue
+        B = np.stack([cond[p][j][0] for j in range(N)])  # (N, |m|, d)
+        C = np.stack([cond[p][j][1] for j in range(N)])  # (N, |m|, |m|)
+        c = means[:, m] - np.einsum("jmd,jd->jm", B, means[:, o])  # x^mis = B x^obs + c
+        BM1 = np.einsum("jmd,jd->jm", B, M1)
+        BM2 = B @ M2  # (N, |m|, d)
+        S1[:, o] += M1
+        S1[:, m] += BM1 + M0[:, None] * c
+        S2[:, o[:, None], o[None, :]] += M2
+        cross = BM2 + c[:, :, None] * M1[:, None, :]  # sum w x^mis x^obs^T
+        S2[:, m[:, None], o[None, :]] += cross
+        S2[:, o[:, None], m[None, :]] += np.swapaxes(cross, 1, 2)
+        cm = BM1[:, :, None] * c[:, None, :]
+        S2[:, m[:, None], m[None, :]] += (
+            BM2 @ np.swapaxes(B, 1, 2)
+            + cm
+            + np.swapaxes(cm, 1, 2)
+            + M0[:, None, None] * (c[:, :, None] * c[:, None, :] + C)
+        )
     occupancy = S0.copy()
     new_means = means.copy()
     new_covs = covariances.copy()
     ok = S0 > min_mass
     if ok.any():
-        delta = S1[ok] / S0[ok, None]
-        new_means[ok] = means[ok] + delta
-        R = S2[ok] / S0[ok, None, None] - delta[:, :, None] * delta[:, None, :]
+        mu = S1[ok] / S0[ok, None]
+        new_means[ok] = mu
+        R = S2[ok] / S0[ok, None, None] - mu[:, :, None] * mu[:, None, :]
         R = 0.5 * (R + np.swapaxes(R, 1, 2))
         R[:, np.arange(D), np.arange(D)] += reg
         new_covs[ok] = R
     n = resp.shape[0]
-    c = np.maximum(S0, 0.0) / n  # (5.13) with lambda = t
-    tot = c.sum()
-    c = c / tot if tot > 0 else np.full(N, 1.0 / N)
-    return c, new_means, new_covs, occupancy
+    w = np.maximum(S0, 0.0) / n  # (5.13) with lambda = t
+    tot = w.sum()
+    w = w / tot if tot > 0 else np.full(N, 1.0 / N)
+    return w, new_means, new_covs, occupancy
 
 
 def state_entropy(resp: np.ndarray, eps: float = 1e-300) -> np.ndarray:
