@@ -4,9 +4,9 @@ Six 2-D Gaussians (the ones of table 5.1, used here as generators) produce mixed
 dynamic EM starts from 2 states and adjusts their number with the entropy test (5.16).  The script
 writes:
 
-* ``states_per_iteration.png`` -- number of states along the EM iterations (figure 5.9);
-* ``map.png`` -- the observations and the 1-sigma ellipses of the estimated states (figure 5.8-b);
-* ``table51.md`` -- the estimated Gaussians next to table 5.1, ARI against the generating Gaussian,
+* ``fig5_09_states_per_iteration.png`` -- number of states along the EM iterations (figure 5.9);
+* ``fig5_08_map.png`` -- the observations and the 1-sigma ellipses of the estimated states (figure 5.8-b);
+* ``table5_1.md`` -- the estimated Gaussians next to table 5.1, ARI against the generating Gaussian,
   the entropy test of the final states (occupancy n_j and normalised entropy h_j) and the tests that
   pruned states or rejected additions during the fit.
 
@@ -84,7 +84,7 @@ def run(out: Path, seed: int = 0, n_per_state: int = 300) -> dict:
     ax.set_yticks(range(1, int(hist.max()) + 2))
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(out / "states_per_iteration.png", dpi=120)
+    fig.savefig(out / "fig5_09_states_per_iteration.png", dpi=120)
     plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(5, 5))
@@ -105,7 +105,7 @@ def run(out: Path, seed: int = 0, n_per_state: int = 300) -> dict:
     ax.set_ylabel("Feature B")
     ax.set_title("estimated states (black) vs table 5.1 means (+)")
     fig.tight_layout()
-    fig.savefig(out / "map.png", dpi=120)
+    fig.savefig(out / "fig5_08_map.png", dpi=120)
     plt.close(fig)
 
     lines = [
@@ -168,7 +168,7 @@ def run(out: Path, seed: int = 0, n_per_state: int = 300) -> dict:
             f"| {t['iteration']} | {t['n_states']} | {'; '.join(verdict)} | "
             f"{np.round(t['occupancy']).astype(int).tolist()} | {np.round(t['h'], 2).tolist()} |"
         )
-    (out / "table51.md").write_text("\n".join(lines) + "\n")
+    (out / "table5_1.md").write_text("\n".join(lines) + "\n")
     log.info(
         "table 5.1: %d states, ARI %.3f (BIC GaussianMixture: %d, ARI %.3f)",
         em.n_states_,
