@@ -3,6 +3,7 @@
 Pure numpy/scipy: nothing here imports pybullet.
 """
 
+from coopsim.topo.dynamic_em import DynamicEM, EMInputError, NotFittedError
 from coopsim.topo.links import (
     LinkLearnerConfig,
     LinkLearningError,
@@ -42,6 +43,9 @@ from coopsim.topo.navigation import (
 )
 
 __all__ = [
+    "DynamicEM",
+    "EMInputError",
+    "NotFittedError",
     "LinkLearnerConfig",
     "LinkLearningError",
     "aggregate_links",
