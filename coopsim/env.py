@@ -172,9 +172,6 @@ class CoopsimEnv(ParallelEnv):
         n = len(self.possible_agents)
         self._state_dim = 1 + n * 14 + nv
         self.state_space = spaces.Box(-S.POS_MAX, S.POS_MAX, shape=(self._state_dim,), dtype=np.float64)
-        self._victims_xyz = np.array(
-            [[v.position[0], v.position[1], 0.5] for v in self.scenario.victims]
-        ).reshape(-1, 3)
         self._victims_covered = np.array([v.covered for v in self.scenario.victims], dtype=bool)
         self.victims_seen = np.zeros(nv, dtype=bool)
         self._last_frame: np.ndarray | None = None
@@ -209,11 +206,7 @@ class CoopsimEnv(ParallelEnv):
         def mount(name: str) -> S.Mount:
             if robot is None:
                 return S.Mount(-1)
-            try:
-                return S.Mount(robot.body_id, int(robot.link(name)))
-            except (KeyError, ValueError):
-                log.warning("%s: no mount link %r, using the base frame", agent, name)
-                return S.Mount(robot.body_id, -1)
+            return robot.mount(name)
 
         suite = S.SensorSuite()
         for si, key in enumerate(S.SENSOR_ORDER):
@@ -278,6 +271,7 @@ class CoopsimEnv(ParallelEnv):
         self.frames = S.FrameCache(self.world.client)
         self.suites = {a: self._build_suite(a, self.world.robots[a], ep_seed) for a in self.possible_agents}
         self.agents = list(self.possible_agents)
+        self._locate_victims()
         self.victims_seen[:] = False
         self._steps = 0
         self._speed = {a: 0.0 for a in self.possible_agents}
@@ -364,14 +358,10 @@ class CoopsimEnv(ParallelEnv):
     def _update_seen(self, agents: list[str] | None = None) -> dict[str, int]:
         """Mark victims newly seen (range + line of sight, ground truth); returns agent → count."""
         agents = self.agents if agents is None else agents
-        if not len(self._victims_xyz):
+        if not len(self._victim_bodies):
             return {}
         pairs, starts, ends = [], [], []
-        vbodies = self._victim_bodies()
-        targets = self._victims_xyz.copy()
-        for v, b in enumerate(vbodies):
-            if b >= 0:
-                targets[v] = p.getBasePositionAndOrientation(b, physicsClientId=self.world.client)[0]
+        vbodies, targets = self._victim_bodies, self._victim_targets
         for a in agents:
             robot = self.world.robots[a]
             pos, _ = self.frames.link_frame(robot.body_id, -1)
@@ -404,9 +394,13 @@ class CoopsimEnv(ParallelEnv):
             self.victims_seen[v] = True
         return gained
 
-    def _victim_bodies(self) -> list[int]:
-        bodies = getattr(self.world, "victim_bodies", {}) or {}
-        return [int(bodies.get(v.name, -1)) for v in self.scenario.victims]
+    def _locate_victims(self) -> None:
+        """Victim bodies and their centres (static bodies: looked up once per episode)."""
+        bodies = self.world.victim_bodies
+        self._victim_bodies = [int(bodies[v.name]) for v in self.scenario.victims]
+        cid = self.world.client
+        xyz = [p.getBasePositionAndOrientation(b, physicsClientId=cid)[0] for b in self._victim_bodies]
+        self._victim_targets = np.array(xyz, dtype=float).reshape(-1, 3)
 
     def _info(self, agent: str) -> dict[str, Any]:
         return {

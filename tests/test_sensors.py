@@ -435,3 +435,21 @@ def test_config_from_settings_ignores_unknown_and_keeps_defaults():
     assert cfg.beams == 361 and cfg.sigma == 0.02 and cfg.min_range == 0.05
     cam = S.CameraConfig.from_settings(None, width=40)
     assert cam.width == 40 and cam.height == 60
+
+
+def test_pixel_noise_is_rounded_gaussian_and_clipped():
+    rng = np.random.default_rng(3)
+    sigma = 2.0
+    img = np.full((200, 200, 3), 128, np.uint8)
+    noise = S.add_pixel_noise(img, sigma, rng).astype(int) - 128
+    assert abs(noise.mean()) < 0.02
+    assert noise.std() == pytest.approx(math.sqrt(sigma**2 + 1 / 12), rel=0.02)  # rounding adds 1/12
+    for k in range(-3, 4):  # P(k) = Φ((k + ½)/σ) − Φ((k − ½)/σ)
+        pk = 0.5 * (
+            math.erf((k + 0.5) / (sigma * math.sqrt(2))) - math.erf((k - 0.5) / (sigma * math.sqrt(2)))
+        )
+        assert np.mean(noise == k) == pytest.approx(pk, abs=0.004)
+    edges = S.add_pixel_noise(np.array([[[0, 255, 1]]] * 4000, np.uint8), sigma, rng)
+    assert edges.dtype == np.uint8 and edges[..., 0].max() > 0 and edges[..., 1].min() < 255
+    same = [S.add_pixel_noise(img[:4], sigma, np.random.default_rng(9)) for _ in range(2)]
+    assert np.array_equal(*same)  # seeded

@@ -7,10 +7,11 @@ import math
 from typing import Any
 
 import numpy as np
+import pybullet as p
 import pytest
 
 from coopsim.scenario import from_dict, load, to_dict
-from coopsim.world import ATRV_JR, World
+from coopsim.world import ATRV_JR, BLIMP, World
 
 
 def flat(robots: list[dict[str, Any]], **extra: Any) -> Any:
@@ -223,6 +224,62 @@ def test_blimp_speed_and_yaw_direction() -> None:
         _fly(w, 10.0, 12.0, (0.0, 1.0))
         g = w.ground_truth("blimp_0")
         assert g["body_angular_velocity"][2] > 0.1  # +yaw command turns counter-clockwise
+    finally:
+        w.close()
+
+
+def _quat_matrix(q) -> np.ndarray:
+    return np.array(p.getMatrixFromQuaternion(q)).reshape(3, 3)
+
+
+def test_blimp_aero_wrench_matches_the_model() -> None:
+    """BlimpAero.apply (plain floats, merged body) against the documented model written with numpy:
+    drag on the envelope centre's airspeed, rotational drag, thrust moments about the envelope centre,
+    buoyancy up at the envelope centre."""
+    w = World(_blimp_scenario(), seed=0)
+    try:
+        r = w.robots["blimp_0"]
+        aero, spec, cid = r.aero, BLIMP, w.client
+        q = p.getQuaternionFromEuler([0.2, -0.1, 1.0])
+        p.resetBasePositionAndOrientation(r.body_id, [10.0, 20.0, 12.0], q, physicsClientId=cid)
+        v, om = np.array([0.8, -0.3, 0.2]), np.array([0.05, -0.1, 0.3])
+        p.resetBaseVelocity(r.body_id, v.tolist(), om.tolist(), physicsClientId=cid)
+        aero.set_action(np.array([0.5, -0.4, 0.3]))
+        wind = (0.5, 0.2, 0.0)
+        aero.apply(wind)
+        R = _quat_matrix(q)
+        c = R @ -np.asarray(p.getDynamicsInfo(r.body_id, -1, physicsClientId=cid)[3])  # COM → centre
+        u = R.T @ (v + np.cross(om, c) - np.asarray(wind))
+        wb = R.T @ om
+        tl, tr, tv = aero.thrust
+        assert (tl, tr, tv) == pytest.approx(
+            (0.9 * spec.side_thrust_max, 0.1 * spec.side_thrust_max, 0.3 * spec.vertical_thrust_max)
+        )
+        f_thr = {"thruster_left": [tl, 0, 0], "thruster_right": [tr, 0, 0], "thruster_vertical": [0, 0, tv]}
+        m_thr = sum(np.cross(aero.r_thr[k], f) for k, f in f_thr.items())
+        f_body = np.sum(list(f_thr.values()), axis=0) - spec.drag_k() * np.abs(u) * u
+        m_body = m_thr - np.asarray(spec.rot_drag) * np.abs(wb) * wb - spec.rot_damping * wb
+        assert np.allclose(aero.last_force, R @ f_body + [0, 0, spec.buoyancy], atol=1e-9)
+        assert np.allclose(aero.last_torque, R @ m_body, atol=1e-9)
+        assert c[2] > 0.3  # the envelope centre (centre of buoyancy) is well above the centre of mass
+    finally:
+        w.close()
+
+
+def test_blimp_rights_itself() -> None:
+    """Tilted 25° and released in still air, buoyancy above the centre of mass brings it back upright."""
+    w = World(_blimp_scenario(mean=[0.0, 0.0], gust_sigma=0.0), seed=0)
+    try:
+        r = w.robots["blimp_0"]
+        pos, _ = p.getBasePositionAndOrientation(r.body_id, physicsClientId=w.client)
+        q = p.getQuaternionFromEuler([math.radians(25), math.radians(-15), 0.0])
+        p.resetBasePositionAndOrientation(r.body_id, pos, q, physicsClientId=w.client)
+        tilt = []
+        for _ in range(int(20 / w.dt_control)):
+            w.step({"blimp_0": np.array([0.0, 0.0, 0.18])})
+            rpy = w.ground_truth("blimp_0")["rpy"]
+            tilt.append(math.degrees(math.hypot(rpy[0], rpy[1])))
+        assert max(tilt[:4]) > 15 and max(tilt[-16:]) < 3.0, (tilt[:4], tilt[-16:])
     finally:
         w.close()
 

@@ -12,6 +12,7 @@ import pytest
 from coopsim.resources import robot_urdf
 from coopsim.scenario import load
 from coopsim.world import ACTION_LAYOUT, ACTION_SPECS, ATRV_JR, BLIMP, World
+from coopsim.world.sensors import FrameCache, Mount
 from coopsim.world.specs import RHO_AIR, atrv_sonar_ring
 
 
@@ -89,20 +90,26 @@ def test_agents_links_and_mount_directions(quake: World) -> None:
     atrv, blimp = quake.robots["atrvjr_0"], quake.robots["blimp_0"]
     assert atrv.kind == "atrv_jr" and blimp.kind == "blimp"
     assert atrv.mass == pytest.approx(55.0)
-    for m in ATRV_JR.mounts:
-        assert atrv.link(m) >= 0
-    for m in BLIMP.mounts:
-        assert blimp.link(m) >= 0
+    for robot, mounts in ((atrv, ATRV_JR.mounts), (blimp, BLIMP.mounts)):
+        for m in mounts:
+            assert robot.mount(m).body == robot.body_id
     with pytest.raises(KeyError, match="no mount"):
-        atrv.link("down_camera")
+        atrv.mount("down_camera")
+    # fixed links are merged into the base (only the ATRV-Jr's wheels stay links); their frames still
+    # come from the URDF: the mount offsets are the URDF joint origins
+    assert p.getNumJoints(atrv.body_id, physicsClientId=quake.client) == 4
+    assert p.getNumJoints(blimp.body_id, physicsClientId=quake.client) == 0
+    laser = _urdf("atrv_jr").find("joint[@name='laser_joint']/origin").get("xyz").split()
+    assert atrv.mount("laser").xyz == pytest.approx([float(v) for v in laser])
+    dc = blimp.mount("down_camera")  # on the gondola, 0.72 m below the envelope centre
+    assert dc.xyz == pytest.approx((0.1, 0.0, -0.72 - 0.085))
+    assert atrv.mount("front_left_wheel").link == atrv.link("front_left_wheel")
+    assert atrv.mount("base_link") == Mount(atrv.body_id, -1)
     # the down camera looks down (its x axis), the ATRV-Jr camera forward, sonar_5 to the left
-    cid = quake.client
+    frames = FrameCache(quake.client)
 
     def axis(robot, mount: str) -> np.ndarray:
-        st = p.getLinkState(
-            robot.body_id, robot.link(mount), computeForwardKinematics=True, physicsClientId=cid
-        )
-        return np.array(p.getMatrixFromQuaternion(st[5])).reshape(3, 3)[:, 0]
+        return frames.mount_frame(robot.mount(mount))[1][:, 0]
 
     assert axis(blimp, "down_camera") @ np.array([0, 0, -1.0]) > 0.99
     yaw0 = quake.ground_truth("atrvjr_0")["rpy"][2]

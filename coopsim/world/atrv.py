@@ -109,13 +109,14 @@ class AtrvDrive:
         if not self.grounded:
             return
         cid = self.client
-        pos, orn = p.getBasePositionAndOrientation(self.body_id, physicsClientId=cid)
-        lin = p.getBaseVelocity(self.body_id, physicsClientId=cid)[0]
-        r = np.array(p.getMatrixFromQuaternion(orn)).reshape(3, 3)
-        y_axis = r[:, 1]
-        vy = float(y_axis @ np.asarray(lin))
-        f = float(np.clip(-self._grip_k * vy, -self._grip_max, self._grip_max))
-        p.applyExternalForce(self.body_id, -1, (f * y_axis).tolist(), pos, p.WORLD_FRAME, physicsClientId=cid)
+        pos, (qx, qy, qz, qw) = p.getBasePositionAndOrientation(self.body_id, physicsClientId=cid)
+        vx, vy, vz = p.getBaseVelocity(self.body_id, physicsClientId=cid)[0]
+        # body y axis in the world frame (second column of the rotation matrix); plain floats, per substep
+        yx, yy, yz = 2 * (qx * qy - qz * qw), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz + qx * qw)
+        f = min(self._grip_max, max(-self._grip_max, -self._grip_k * (yx * vx + yy * vy + yz * vz)))
+        p.applyExternalForce(
+            self.body_id, -1, [f * yx, f * yy, f * yz], pos, p.WORLD_FRAME, physicsClientId=cid
+        )
 
     def update_grounded(self, contacts: list) -> None:
         """Set ``grounded`` from this tick's contact points of the robot (any wheel touching anything)."""

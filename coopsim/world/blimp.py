@@ -9,9 +9,11 @@ Every physics substep :meth:`BlimpAero.apply` computes, from the base pose and v
 * thrust of the three thrusters at their mount points (body-frame forces, their moments about the
   envelope centre);
 
-and applies the resultant as ONE world-frame force at the base position plus ONE world-frame torque.
-(``applyExternalForce(..., WORLD_FRAME)`` takes the application point in world coordinates; the base
-position PyBullet reports is the base inertial frame, which for the blimp is the envelope centre.)
+and applies the resultant as ONE world-frame force at the envelope centre plus ONE world-frame torque
+(the thrusters' moments about that centre). ``applyExternalForce(..., WORLD_FRAME)`` takes the
+application point in world coordinates; the base position PyBullet reports is the centre of mass of the
+(merged) body, below the envelope centre, so gravity there and buoyancy at the centre give the righting
+moment.
 PyBullet's default linear/angular damping is switched off for the blimp: all damping is modelled here.
 
 The wind is the scenario's constant mean plus Ornstein-Uhlenbeck gusts (per horizontal axis,
@@ -21,6 +23,7 @@ std ``gust_sigma``, correlation time ``gust_tau``) drawn from the world generato
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 import pybullet as p
@@ -55,41 +58,43 @@ class WindField:
         return self.mean + self.gust
 
 
-def _quat_to_matrix(q: tuple[float, float, float, float]) -> np.ndarray:
-    x, y, z, w = q
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-
-
 class BlimpAero:
-    """Forces on one blimp body; set the thrust with :meth:`set_action`, call :meth:`apply` every substep."""
+    """Forces on one blimp body; set the thrust with :meth:`set_action`, call :meth:`apply` every substep.
 
-    def __init__(self, client: int, body_id: int, spec: BlimpSpec = BLIMP) -> None:
+    ``thrusters``: thruster name → mount position (3,) in the URDF base frame (the envelope centre, the
+    centre of buoyancy). The body is one rigid base (fixed links merged), whose centre of mass lies below
+    the envelope centre (the gondola): PyBullet reports the pose and velocity of that centre of mass, so
+    the envelope centre is ``c = R·(−p_com)`` away from it and moves at ``v + ω × c``.
+    """
+
+    def __init__(
+        self,
+        client: int,
+        body_id: int,
+        thrusters: Mapping[str, Sequence[float]],
+        spec: BlimpSpec = BLIMP,
+    ) -> None:
         self.client = client
         self.body_id = body_id
         self.spec = spec
         n = p.getNumJoints(body_id, physicsClientId=client)
         for link in range(-1, n):
             p.changeDynamics(body_id, link, linearDamping=0.0, angularDamping=0.0, physicsClientId=client)
-        names = {p.getJointInfo(body_id, j, physicsClientId=client)[12].decode(): j for j in range(n)}
-        pos, orn = p.getBasePositionAndOrientation(body_id, physicsClientId=client)
-        r0 = _quat_to_matrix(orn)
-        self.r_thr = {}  # thruster positions relative to the envelope centre, body frame
-        for t in spec.thrusters:
-            st = p.getLinkState(body_id, names[t], computeForwardKinematics=True, physicsClientId=client)
-            self.r_thr[t] = r0.T @ (np.array(st[4]) - np.array(pos))
-        self.drag_k = spec.drag_k()
-        self.rot_k = np.asarray(spec.rot_drag, float)
+        missing = set(spec.thrusters) - set(thrusters)
+        if missing:
+            raise ValueError(f"blimp: thruster mounts {sorted(missing)} not given")
+        self.r_thr = {t: np.asarray(thrusters[t], dtype=float) for t in spec.thrusters}
+        dyn = p.getDynamicsInfo(body_id, -1, physicsClientId=client)
+        self._to_centre = tuple(-float(v) for v in dyn[3])  # COM → envelope centre, body frame
+        self.drag_k = tuple(float(v) for v in spec.drag_k())
+        self.rot_k = tuple(float(v) for v in spec.rot_drag)
+        self._buoyancy = spec.buoyancy
         self.thrust = np.zeros(3)  # N: left, right, vertical (body x, body x, body z)
-        self._force_body = np.zeros(3)
-        self._moment_body = np.zeros(3)
+        self._force_body = (0.0, 0.0, 0.0)
+        self._moment_body = (0.0, 0.0, 0.0)
         self.command = np.zeros(3)
         self.last_force = np.zeros(3)  # world-frame resultant of the last substep (without gravity)
+        self.last_torque = np.zeros(3)  # world-frame torque about the envelope centre, last substep
         self._update_thrust_wrench()
 
     def set_action(self, action: np.ndarray) -> np.ndarray:
@@ -101,8 +106,8 @@ class BlimpAero:
         tmax = self.spec.side_thrust_max
         self.thrust = np.array(
             [
-                float(np.clip(f - y, -1, 1)) * tmax,
-                float(np.clip(f + y, -1, 1)) * tmax,
+                min(1.0, max(-1.0, f - y)) * tmax,
+                min(1.0, max(-1.0, f + y)) * tmax,
                 v * self.spec.vertical_thrust_max,
             ]
         )
@@ -110,27 +115,63 @@ class BlimpAero:
         return self.thrust
 
     def _update_thrust_wrench(self) -> None:
-        tl, tr, tv = self.thrust
-        forces = {
-            "thruster_left": np.array([tl, 0.0, 0.0]),
-            "thruster_right": np.array([tr, 0.0, 0.0]),
-            "thruster_vertical": np.array([0.0, 0.0, tv]),
-        }
-        self._force_body = sum(forces.values())
-        self._moment_body = sum(np.cross(self.r_thr[k], f) for k, f in forces.items())
+        """Body-frame resultant force of the thrusters and its moment about the envelope centre."""
+        tl, tr, tv = (float(v) for v in self.thrust)
+        (_, ly, lz), (_, ry, rz), (vx, vy, _) = (self.r_thr[t] for t in self.spec.thrusters)
+        # side thrusters push along body x, the vertical one along body z: r × f written out
+        self._force_body = (tl + tr, 0.0, tv)
+        self._moment_body = (vy * tv, lz * tl + rz * tr - vx * tv, -ly * tl - ry * tr)
 
-    def apply(self, wind: np.ndarray) -> None:
-        """Apply buoyancy, drag, thrust for the coming substep (PyBullet clears external forces each step)."""
+    def apply(self, wind: Sequence[float]) -> None:
+        """Apply buoyancy, drag, thrust for the coming substep (PyBullet clears external forces each step).
+
+        Plain-float arithmetic (no numpy): this runs 30 times per control tick."""
         cid = self.client
-        pos, orn = p.getBasePositionAndOrientation(self.body_id, physicsClientId=cid)
-        lin, ang = p.getBaseVelocity(self.body_id, physicsClientId=cid)
-        r = _quat_to_matrix(orn)
-        u = r.T @ (np.asarray(lin) - wind)
-        w = r.T @ np.asarray(ang)
-        f_body = self._force_body - self.drag_k * np.abs(u) * u
-        m_body = self._moment_body - self.rot_k * np.abs(w) * w - self.spec.rot_damping * w
-        force = r @ f_body
-        force[2] += self.spec.buoyancy
+        pos, (qx, qy, qz, qw) = p.getBasePositionAndOrientation(self.body_id, physicsClientId=cid)
+        (vx, vy, vz), (wx, wy, wz) = p.getBaseVelocity(self.body_id, physicsClientId=cid)
+        # rotation matrix body → world (rows r0, r1, r2)
+        r00, r01, r02 = 1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qz * qw), 2 * (qx * qz + qy * qw)
+        r10, r11, r12 = 2 * (qx * qy + qz * qw), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qx * qw)
+        r20, r21, r22 = 2 * (qx * qz - qy * qw), 2 * (qy * qz + qx * qw), 1 - 2 * (qx * qx + qy * qy)
+        bx, by, bz = self._to_centre
+        cx, cy, cz = (
+            r00 * bx + r01 * by + r02 * bz,
+            r10 * bx + r11 * by + r12 * bz,
+            r20 * bx + r21 * by + r22 * bz,
+        )
+        # airspeed of the envelope centre, v + ω × c − wind, in the body frame
+        ax = vx + wy * cz - wz * cy - wind[0]
+        ay = vy + wz * cx - wx * cz - wind[1]
+        az = vz + wx * cy - wy * cx - wind[2]
+        ux, uy, uz = (
+            r00 * ax + r10 * ay + r20 * az,
+            r01 * ax + r11 * ay + r21 * az,
+            r02 * ax + r12 * ay + r22 * az,
+        )
+        ox, oy, oz = (
+            r00 * wx + r10 * wy + r20 * wz,
+            r01 * wx + r11 * wy + r21 * wz,
+            r02 * wx + r12 * wy + r22 * wz,
+        )
+        kx, ky, kz = self.drag_k
+        fx, fy, fz = self._force_body
+        fx, fy, fz = fx - kx * abs(ux) * ux, fy - ky * abs(uy) * uy, fz - kz * abs(uz) * uz
+        jx, jy, jz = self.rot_k
+        d = self.spec.rot_damping
+        mx, my, mz = self._moment_body
+        mx, my, mz = mx - (jx * abs(ox) + d) * ox, my - (jy * abs(oy) + d) * oy, mz - (jz * abs(oz) + d) * oz
+        force = [
+            r00 * fx + r01 * fy + r02 * fz,
+            r10 * fx + r11 * fy + r12 * fz,
+            r20 * fx + r21 * fy + r22 * fz + self._buoyancy,
+        ]
+        torque = [
+            r00 * mx + r01 * my + r02 * mz,
+            r10 * mx + r11 * my + r12 * mz,
+            r20 * mx + r21 * my + r22 * mz,
+        ]
         self.last_force = force
-        p.applyExternalForce(self.body_id, -1, force.tolist(), pos, p.WORLD_FRAME, physicsClientId=cid)
-        p.applyExternalTorque(self.body_id, -1, (r @ m_body).tolist(), p.WORLD_FRAME, physicsClientId=cid)
+        self.last_torque = torque
+        centre = [pos[0] + cx, pos[1] + cy, pos[2] + cz]
+        p.applyExternalForce(self.body_id, -1, force, centre, p.WORLD_FRAME, physicsClientId=cid)
+        p.applyExternalTorque(self.body_id, -1, torque, p.WORLD_FRAME, physicsClientId=cid)

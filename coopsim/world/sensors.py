@@ -22,8 +22,8 @@ Noise models (all draws from the ``numpy.random.Generator`` each sensor is given
   with ``crosstalk_prob`` a transducer hears a neighbour's (ring index ±1) echo first and reports
   ``min(own, neighbour)``. Gaussian noise σ; clipped to [min_range, max_range].
 - camera / down camera: ``getCameraImage`` with ``ER_TINY_RENDERER``; H×W×3 uint8; optional Gaussian
-  pixel noise. The ATRV-Jr camera has pan/tilt (pan positive to the left, tilt positive up) relative to
-  its mount.
+  pixel noise σ (grey levels, rounded, clipped to [0, 255]; :func:`add_pixel_noise`). The ATRV-Jr
+  camera has pan/tilt (pan positive to the left, tilt positive up) relative to its mount.
 - GPS: antenna position (ENU metres, site frame) + Gaussian σ per horizontal axis (2σ vertical). No fix
   (``valid = 0``, position zeros) when the antenna is within ``dropout_near_m`` of tall scenery
   (a building footprint or a tree crown higher than the antenna) and with probability ``dropout_prob``
@@ -42,6 +42,7 @@ Noise models (all draws from the ``numpy.random.Generator`` each sensor is given
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 import time
@@ -97,6 +98,15 @@ def rot_x(a: float) -> np.ndarray:
 def rpy_matrix(rpy: Sequence[float]) -> np.ndarray:
     """R = Rz(yaw)·Ry(pitch)·Rx(roll) (URDF / REP 103)."""
     return rot_z(rpy[2]) @ rot_y(rpy[1]) @ rot_x(rpy[0])
+
+
+@functools.lru_cache(maxsize=1024)
+def _mount_offset(xyz: tuple[float, ...], rpy: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """A mount's fixed offset as arrays, computed once (read-only: never modify the result)."""
+    t, R = np.asarray(xyz, dtype=float), rpy_matrix(rpy)
+    t.flags.writeable = False
+    R.flags.writeable = False
+    return t, R
 
 
 def quat_matrix(q: Sequence[float]) -> np.ndarray:
@@ -164,7 +174,8 @@ class FrameCache:
         pos, R = self.link_frame(mount.body, mount.link)
         if mount.xyz == (0.0, 0.0, 0.0) and mount.rpy == (0.0, 0.0, 0.0):
             return pos, R
-        return pos + R @ np.asarray(mount.xyz, dtype=float), R @ rpy_matrix(mount.rpy)
+        xyz, rot = _mount_offset(mount.xyz, mount.rpy)
+        return pos + R @ xyz, R @ rot
 
     def base_velocity(self, body: int) -> tuple[np.ndarray, np.ndarray]:
         """(linear, angular) world-frame velocity of the base."""
@@ -407,6 +418,10 @@ class SonarRing(Sensor):
             )
         self._cone = np.stack(dirs)  # (n, 3) in the mount frame
         self._cos_spec = math.cos(math.radians(cfg.specular_angle_deg))
+        # per transducer, its cone and position in the frame of the link it is mounted on
+        offsets = [_mount_offset(m.xyz, m.rpy) for m in self.mounts]
+        self._cone_link = np.stack([self._cone @ rot.T for _, rot in offsets])  # (count, n, 3)
+        self._pos_link = np.stack([xyz for xyz, _ in offsets])  # (count, 3)
 
     @property
     def count(self) -> int:
@@ -419,14 +434,11 @@ class SonarRing(Sensor):
     def _measure(self, t: float, frames: FrameCache) -> dict[str, Any]:
         c = self.cfg
         n = self._cone.shape[0]
-        starts, dirs = [], []
-        for m in self.mounts:
-            pos, R = frames.mount_frame(m)
-            d = self._cone @ R.T
-            dirs.append(d)
-            starts.append(np.broadcast_to(pos, d.shape))
-        D = np.concatenate(dirs)
-        P = np.concatenate(starts)
+        links = [frames.link_frame(m.body, m.link) for m in self.mounts]  # one pose per body, cached
+        Rl = np.stack([R for _, R in links])
+        pos = np.stack([t for t, _ in links]) + np.einsum("mij,mj->mi", Rl, self._pos_link)
+        D = np.einsum("mij,mkj->mki", Rl, self._cone_link).reshape(-1, 3)
+        P = np.repeat(pos, n, axis=0)
         a = P + D * c.min_range
         b = P + D * c.max_range
         res = p.rayTestBatch(a.tolist(), b.tolist(), numThreads=c.num_threads, physicsClientId=self.client)
@@ -502,11 +514,30 @@ class Camera(Sensor):
         )
         img = render(self.client, c.width, c.height, view, self._proj)
         if c.pixel_sigma > 0:
-            noisy = img.astype(np.int16) + np.rint(self.rng.normal(0.0, c.pixel_sigma, img.shape)).astype(
-                np.int16
-            )
-            img = np.clip(noisy, 0, 255).astype(np.uint8)
+            img = add_pixel_noise(img, c.pixel_sigma, self.rng)
         return {"image": img}
+
+
+@functools.lru_cache(maxsize=16)
+def _rounded_normal_table(sigma: float) -> np.ndarray:
+    """Inverse CDF of the rounded normal ``rint(N(0, σ²))`` on a 16-bit grid: ``table[u]`` for
+    u ∈ [0, 65536) is the noise value k with ``Φ((k − ½)/σ) ≤ (u + ½)/65536 < Φ((k + ½)/σ)``."""
+    k_max = max(1, math.ceil(6 * sigma))
+    k = np.arange(-k_max, k_max + 1)
+    upper = np.array([0.5 * (1 + math.erf((kk + 0.5) / (sigma * math.sqrt(2)))) for kk in k])
+    table = k[np.minimum(np.searchsorted(upper, (np.arange(65536) + 0.5) / 65536), len(k) - 1)]
+    table = table.astype(np.int16)
+    table.flags.writeable = False
+    return table
+
+
+def add_pixel_noise(img: np.ndarray, sigma: float, rng: np.random.Generator) -> np.ndarray:
+    """``clip(img + rint(N(0, σ²)), 0, 255)`` per channel, uint8. The rounded normal is drawn by inverse-CDF
+    lookup from 16-bit uniform integers (5× cheaper than ``rng.normal`` on an image; same distribution up
+    to the 2⁻¹⁶ grid of its probabilities)."""
+    u = rng.integers(0, 65536, size=img.shape, dtype=np.uint16)
+    noisy = img.astype(np.int16) + _rounded_normal_table(float(sigma))[u]
+    return np.clip(noisy, 0, 255).astype(np.uint8)
 
 
 def render(client: int, width: int, height: int, view: Sequence[float], proj: Sequence[float]) -> np.ndarray:

@@ -11,9 +11,16 @@ deterministic overlapping pairs (same seed → same run).
 
 from __future__ import annotations
 
+import ctypes
+import functools
 import logging
 import math
-from collections.abc import Mapping
+import os
+import sys
+import xml.etree.ElementTree as ET
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
+from pathlib import Path
 
 import numpy as np
 import pybullet as p
@@ -22,9 +29,60 @@ from coopsim.resources import robot_urdf
 from coopsim.world.atrv import AtrvDrive, clip_action
 from coopsim.world.blimp import BlimpAero, WindField
 from coopsim.world.scenery import Scenery, Shape
+from coopsim.world.sensors import Mount, matrix_rpy, rpy_matrix
 from coopsim.world.specs import ACTION_SPECS, AGENT_DESCRIPTORS, ATRV_JR, BLIMP, URDF_NAMES, G
 
 log = logging.getLogger(__name__)
+
+
+@functools.cache
+def urdf_fixed_frames(path: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Every link of a URDF rigidly attached to ``base_link`` (a chain of fixed joints): link name →
+    (position (3,), rotation (3, 3)) of its frame in the base_link frame. ``base_link`` itself included."""
+    root = ET.parse(path).getroot()
+    joints = {}
+    for j in root.findall("joint"):
+        o = j.find("origin")
+        xyz = [float(v) for v in (o.get("xyz", "0 0 0") if o is not None else "0 0 0").split()]
+        rpy = [float(v) for v in (o.get("rpy", "0 0 0") if o is not None else "0 0 0").split()]
+        joints[j.find("child").get("link")] = (j.get("type"), j.find("parent").get("link"), xyz, rpy)
+    out: dict[str, tuple[np.ndarray, np.ndarray]] = {"base_link": (np.zeros(3), np.eye(3))}
+
+    def frame(link: str) -> tuple[np.ndarray, np.ndarray] | None:
+        if link in out:
+            return out[link]
+        kind, parent, xyz, rpy = joints[link]
+        up = frame(parent) if kind == "fixed" else None
+        if up is None:
+            return None
+        t, R = up
+        out[link] = (t + R @ np.asarray(xyz), R @ rpy_matrix(rpy))
+        return out[link]
+
+    for link in joints:
+        frame(link)
+    return out
+
+
+@contextmanager
+def _quiet_c_stdout() -> Iterator[None]:
+    """PyBullet prints each merged link ("merge laser into base_link!") on the C stdout: keep it off the
+    process's output (a CLI's JSON, a pipe)."""
+    try:
+        fd = sys.stdout.fileno()
+    except (AttributeError, OSError, ValueError):  # no real stdout (captured / replaced)
+        fd = 1
+    sys.stdout.flush()
+    libc = ctypes.CDLL(None)
+    saved = os.dup(fd)
+    try:
+        with open(os.devnull, "wb") as null:
+            os.dup2(null.fileno(), fd)
+        yield
+    finally:
+        libc.fflush(None)
+        os.dup2(saved, fd)
+        os.close(saved)
 
 
 class Robot:
@@ -43,18 +101,23 @@ class Robot:
             z = ground + ATRV_JR.wheel_radius + 0.01 + st.z
         else:
             z = ground + max(st.z, 1.0)
-        self.body_id: int = p.loadURDF(
-            str(robot_urdf(URDF_NAMES[self.kind])),
-            [st.x, st.y, z],
-            p.getQuaternionFromEuler([0, 0, yaw]),
-            flags=p.URDF_USE_INERTIA_FROM_FILE,
-            physicsClientId=cid,
-        )
-        self._links: dict[str, int] = {}
+        urdf = robot_urdf(URDF_NAMES[self.kind])
+        # fixed links (sensor mounts, the blimp's gondola and thrusters) are merged into the base: the
+        # multibody keeps only its moving links (the ATRV-Jr's wheels), which makes a physics step ≈ 3×
+        # cheaper (DESIGN.md §10); the mount frames are kept from the URDF (`urdf_fixed_frames`)
+        with _quiet_c_stdout():
+            self.body_id: int = p.loadURDF(
+                str(urdf),
+                [st.x, st.y, z],
+                p.getQuaternionFromEuler([0, 0, yaw]),
+                flags=p.URDF_USE_INERTIA_FROM_FILE | p.URDF_MERGE_FIXED_LINKS,
+                physicsClientId=cid,
+            )
+        self._links: dict[str, int] = {"base_link": -1}
         for j in range(p.getNumJoints(self.body_id, physicsClientId=cid)):
             info = p.getJointInfo(self.body_id, j, physicsClientId=cid)
             self._links[info[12].decode()] = j
-        self._links["base_link"] = -1
+        self._fixed = {k: v for k, v in urdf_fixed_frames(urdf).items() if k not in self._links}
         dyn = p.getDynamicsInfo(self.body_id, -1, physicsClientId=cid)
         self._inertial_pos = np.asarray(dyn[3], float)  # base inertial frame in the URDF base frame
         self.mass = float(dyn[0]) + sum(
@@ -65,7 +128,8 @@ class Robot:
         if self.kind == "atrv_jr":
             self.drive = AtrvDrive(cid, self.body_id)
         else:
-            self.aero = BlimpAero(cid, self.body_id)
+            thrusters = {t: self._fixed[t][0] for t in BLIMP.thrusters}
+            self.aero = BlimpAero(cid, self.body_id, thrusters)
         self.contact_count = 0
         self._prev_vel = np.zeros(3)
         self.acceleration = np.zeros(3)  # world-frame linear acceleration over the last tick (m/s²)
@@ -74,15 +138,26 @@ class Robot:
     def action_spec(self):  # noqa: ANN201 - ActionSpec
         return ACTION_SPECS[self.kind]
 
-    def link(self, mount_name: str) -> int:
-        """Link index of a mount frame ("laser", "sonar_0".."sonar_16", "camera", "down_camera", "gps",
-        "compass", "imu", "baro", thruster and wheel links; "base_link" → -1)."""
+    def link(self, name: str) -> int:
+        """PyBullet link index of a moving link (the ATRV-Jr's wheels; "base_link" → -1)."""
         try:
-            return self._links[mount_name]
+            return self._links[name]
         except KeyError:
             raise KeyError(
-                f"{self.name} ({self.kind}) has no mount {mount_name!r}; it has {sorted(self._links)}"
+                f"{self.name} ({self.kind}) has no moving link {name!r}; it has {sorted(self._links)}"
             ) from None
+
+    def mount(self, name: str) -> Mount:
+        """Frame of a URDF link ("laser", "sonar_0".."sonar_16", "camera", "down_camera", "gps", "compass",
+        "imu", "baro", thrusters, wheels, "base_link") as a sensor :class:`Mount`: a moving link by index,
+        a fixed (merged) link as the base frame plus its URDF offset."""
+        if name in self._links:
+            return Mount(self.body_id, self._links[name])
+        if name not in self._fixed:
+            known = sorted([*self._links, *self._fixed])
+            raise KeyError(f"{self.name} ({self.kind}) has no mount {name!r}; it has {known}")
+        t, R = self._fixed[name]
+        return Mount(self.body_id, -1, tuple(float(v) for v in t), matrix_rpy(R))
 
     @property
     def mounts(self) -> tuple[str, ...]:
@@ -157,7 +232,7 @@ class World:
             for r in self.robots.values():
                 if r.aero is not None:
                     p.resetBaseVelocity(r.body_id, [0, 0, 0], [0, 0, 0], physicsClientId=cid)
-                    r.aero.apply(np.zeros(3))
+                    r.aero.apply((0.0, 0.0, 0.0))
             p.stepSimulation(physicsClientId=cid)
         for r in self.robots.values():
             if r.aero is not None:
@@ -218,7 +293,7 @@ class World:
         for name, r in self.robots.items():
             r.apply_action(clipped[name])
         self.wind.step(self.dt_control)
-        wind = self.wind.velocity
+        wind = tuple(float(v) for v in self.wind.velocity)
         self.scenery.update_movers(self.time + self.dt_control)
         cid = self.client
         aeros = [r.aero for r in self.robots.values() if r.aero is not None]
@@ -283,8 +358,16 @@ class World:
         pos, orn = p.getBasePositionAndOrientation(r.body_id, physicsClientId=cid)
         lin, ang = p.getBaseVelocity(r.body_id, physicsClientId=cid)
         rot = np.array(p.getMatrixFromQuaternion(orn)).reshape(3, 3)
-        position = np.asarray(pos) - rot @ r._inertial_pos
-        lin = np.asarray(lin) - np.cross(np.asarray(ang), rot @ r._inertial_pos)
+        c = rot @ r._inertial_pos  # base frame origin → centre of mass, world
+        position = np.asarray(pos) - c
+        w = ang
+        lin = np.array(  # v_origin = v_com − ω × c
+            [
+                lin[0] - (w[1] * c[2] - w[2] * c[1]),
+                lin[1] - (w[2] * c[0] - w[0] * c[2]),
+                lin[2] - (w[0] * c[1] - w[1] * c[0]),
+            ]
+        )
         rpy = np.asarray(p.getEulerFromQuaternion(orn))
         return {
             "position": position,
