@@ -9,6 +9,7 @@ import pytest
 from coopsim.features import (
     AngleConfig,
     AngleFeature,
+    FeatureError,
     FeatureSpace,
     FreeArea,
     FreeAreaConfig,
@@ -43,7 +44,7 @@ def hsv_image(hue_deg: float | np.ndarray, sat: float = 1.0, val: float = 1.0, s
 
 
 def hue_means_deg(v: np.ndarray, k: int = 3) -> np.ndarray:
-    sc = v[k:3 * k].reshape(k, 2)
+    sc = v[k : 3 * k].reshape(k, 2)
     return np.rad2deg(np.arctan2(sc[:, 0], sc[:, 1])) % 360.0
 
 
@@ -91,21 +92,33 @@ def test_free_area_inf_is_max_range_nan_beams_dropped():
     assert np.all(np.isnan(FreeArea()((np.full(181, np.nan), angles))))
 
 
-@pytest.mark.parametrize("raw", [
-    (np.ones(5), np.ones(4)),
-    (np.ones((2, 3)), np.ones((2, 3))),
-    (np.array([]), np.array([])),
-    (np.array([1.0, -1.0]), np.array([0.0, 0.1])),
-    "not a scan",
-])
+@pytest.mark.parametrize(
+    "raw",
+    [
+        (np.ones(5), np.ones(4)),
+        (np.ones((2, 3)), np.ones((2, 3))),
+        (np.array([]), np.array([])),
+        (np.array([1.0, -1.0]), np.array([0.0, 0.1])),
+        "not a scan",
+    ],
+)
 def test_free_area_bad_input_raises(raw):
-    with pytest.raises(ValueError):
+    with pytest.raises(FeatureError, match="laser.free_area"):  # a CoopsimError naming the group
         FreeArea()(raw)
 
 
 def test_none_gives_nan_for_every_extractor():
-    exts = (FreeArea(), VerticalEdges(), HueHistogram(), SaturationHistogram(), HSRegions(), GPSPosition(),
-            *inertial_extractors(), heading_extractor(), ScalarFeature("baro", "altitude"))
+    exts = (
+        FreeArea(),
+        VerticalEdges(),
+        HueHistogram(),
+        SaturationHistogram(),
+        HSRegions(),
+        GPSPosition(),
+        *inertial_extractors(),
+        heading_extractor(),
+        ScalarFeature("baro", "altitude"),
+    )
     for ext in exts:
         out = ext(None)
         assert out.shape == (len(ext.dim_names),) and np.all(np.isnan(out)), ext.name
@@ -142,8 +155,8 @@ def test_horizontal_and_diagonal_lines_are_not_vertical_edges():
 
 def test_strongest_edges_kept_and_gap_representation_and_value_padding():
     img = np.zeros((60, 80, 3), np.uint8)
-    img[:, 10:20] = 255          # full-height bar: 2 strong edges
-    img[40:, 50:60] = 255        # short bar: weaker edges (1/3 of the height)
+    img[:, 10:20] = 255  # full-height bar: 2 strong edges
+    img[40:, 50:60] = 255  # short bar: weaker edges (1/3 of the height)
     v = VerticalEdges(VerticalEdgesConfig(k_edges=2))(img)
     assert v[0] == 2 and v[1] * 79 < 25 and v[2] * 79 < 25
     g = VerticalEdges(VerticalEdgesConfig(k_edges=3, representation="gaps", pad="value", min_votes_frac=0.9))
@@ -156,9 +169,14 @@ def test_strongest_edges_kept_and_gap_representation_and_value_padding():
 
 def test_image_inputs_validated():
     ext = VerticalEdges()
-    for bad in (np.zeros((10, 10)), np.zeros((0, 10, 3)), np.full((8, 8, 3), np.nan),
-                np.full((8, 8, 3), 2.0), np.zeros((8, 8, 2))):
-        with pytest.raises(ValueError):
+    for bad in (
+        np.zeros((10, 10)),
+        np.zeros((0, 10, 3)),
+        np.full((8, 8, 3), np.nan),
+        np.full((8, 8, 3), 2.0),
+        np.zeros((8, 8, 2)),
+    ):
+        with pytest.raises(FeatureError, match="cam.edges"):
             ext(bad)
     # float [0,1] and uint8 give the same answer
     img = np.zeros((60, 80, 3), np.uint8)
@@ -209,8 +227,9 @@ def test_grey_image_has_no_hue_but_has_saturation():
 
 
 def test_saturation_means_match_two_levels():
-    img = np.concatenate([hsv_image(100.0, sat=0.2, shape=(30, 40)),
-                          hsv_image(100.0, sat=0.8, shape=(10, 40))])
+    img = np.concatenate(
+        [hsv_image(100.0, sat=0.2, shape=(30, 40)), hsv_image(100.0, sat=0.8, shape=(10, 40))]
+    )
     s = SaturationHistogram()(img)
     assert s[0] == pytest.approx(0.75, abs=0.01) and s[3] == pytest.approx(0.2, abs=0.01)
     assert s[1] == pytest.approx(0.25, abs=0.01) and s[4] == pytest.approx(0.8, abs=0.01)
@@ -220,8 +239,8 @@ def test_saturation_means_match_two_levels():
 # -- 2-D H-S regions (5.20) ---------------------------------------------------------------------------
 def test_hs_regions_boxes_of_known_colour_patches():
     img = hsv_image(0.0, sat=0.0, val=0.02, shape=(60, 80))  # dark background (left out)
-    img[10:30, 5:25] = hsv_image(120.0, shape=(20, 20))     # green 20x20 box
-    img[40:50, 20:80] = hsv_image(240.0, shape=(10, 60))    # blue 10x60 box (more pixels)
+    img[10:30, 5:25] = hsv_image(120.0, shape=(20, 20))  # green 20x20 box
+    img[40:50, 20:80] = hsv_image(240.0, shape=(10, 60))  # blue 10x60 box (more pixels)
     ext = HSRegions(HS2DConfig(k_2dhist=3))
     v = dict(zip(ext.dim_names, ext(img), strict=True))
     assert v["cam.hs2d.b1.width"] == pytest.approx(60 / 80)
@@ -268,12 +287,23 @@ def test_gps_position_and_dropout():
 
 # -- feature space ----------------------------------------------------------------------------------------
 def test_feature_space_missing_groups_are_nan_not_zero():
-    space = FeatureSpace([FreeArea(), FreeArea(prefix="sonar"), HueHistogram(),
-                          HueHistogram(prefix="down_cam"), GPSPosition(), *inertial_extractors()])
+    space = FeatureSpace(
+        [
+            FreeArea(),
+            FreeArea(prefix="sonar"),
+            HueHistogram(),
+            HueHistogram(prefix="down_cam"),
+            GPSPosition(),
+            *inertial_extractors(),
+        ]
+    )
     assert len(space.names) == len(set(space.names)) == 3 + 3 + 12 + 12 + 2 + 6
     angles = np.deg2rad(np.linspace(-90, 90, 181))
-    raw = {"laser": (rect_scan(0, 0, 2, 3, angles), angles), "gps": np.array([1.0, 2.0]),
-           "imu": np.array([0.0, 0.1, 0.2])}
+    raw = {
+        "laser": (rect_scan(0, 0, 2, 3, angles), angles),
+        "gps": np.array([1.0, 2.0]),
+        "imu": np.array([0.0, 0.1, 0.2]),
+    }
     v = space.extract(raw)  # a ground robot: no downward camera, no camera image this tick
     parts = space.split(v)
     assert np.all(np.isnan(parts["down_cam.hue"])) and np.all(np.isnan(parts["cam.hue"]))

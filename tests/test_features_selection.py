@@ -25,9 +25,9 @@ from coopsim.features.synthetic import route_images
 def test_standardizer_nan_aware_and_flags_zero_spread():
     rng = np.random.default_rng(1)
     x = rng.normal([5.0, -2.0, 0.0, 0.0], [2.0, 0.1, 1.0, 1.0], size=(200, 4))
-    x[:, 2] = 7.0          # constant
-    x[:, 3] = np.nan       # never observed (e.g. a downward camera on the ground robot)
-    x[::3, 0] = np.nan     # missing sometimes
+    x[:, 2] = 7.0  # constant
+    x[:, 3] = np.nan  # never observed (e.g. a downward camera on the ground robot)
+    x[::3, 0] = np.nan  # missing sometimes
     st = Standardizer.fit(x, ["a", "b", "c", "d"])
     assert st.mean[0] == pytest.approx(np.nanmean(x[:, 0]))
     assert st.scale[0] == pytest.approx(np.nanstd(x[:, 0]))
@@ -82,8 +82,8 @@ def test_group_correlation_normalised_and_unit_free():
     rng = np.random.default_rng(4)
     a = rng.laplace(size=(400, 3))
     q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
-    b = a @ q                               # invertible re-mixing of a: redundant (figure 5.20)
-    c = rng.normal(size=(400, 2))           # independent of a
+    b = a @ q  # invertible re-mixing of a: redundant (figure 5.20)
+    c = rng.normal(size=(400, 2))  # independent of a
     x = np.hstack([a, b, c])
     ia, ib, ic = np.arange(3), np.arange(3, 6), np.arange(6, 8)
     rho = pairwise_correlation(x)
@@ -102,7 +102,7 @@ def _groups_data(rng, n=400):
     a = rng.normal(size=(n, 3))
     b = a @ rng.normal(size=(3, 3)) + 0.1 * rng.normal(size=(n, 3))  # redundant with a
     c = rng.normal(size=(n, 2))
-    d = np.full((n, 2), 3.0)                                          # no spread
+    d = np.full((n, 2), 3.0)  # no spread
     e = rng.normal(size=(n, 1))
     x = np.hstack([a, b, c, d, e])
     names = [f"a{i}" for i in range(3)] + ["b0", "b1", "b2", "c0", "c1", "d0", "d1", "e0"]
@@ -126,11 +126,11 @@ def test_select_keeps_least_correlated_and_drops_no_spread():
 def test_select_with_missing_groups_and_units():
     rng = np.random.default_rng(6)
     x, names, groups = _groups_data(rng)
-    x[:, 6:8] *= 1e4                       # C in other units: same selection
-    x[:200, 0:3] = np.nan                  # A seen only by one robot kind half the time
+    x[:, 6:8] *= 1e4  # C in other units: same selection
+    x[:200, 0:3] = np.nan  # A seen only by one robot kind half the time
     x = np.hstack([x, np.full((x.shape[0], 1), np.nan)])
     names = names + ["f0"]
-    groups["F"] = ["f0"]                   # never observed
+    groups["F"] = ["f0"]  # never observed
     res = select_features(x, names, groups, SelectionConfig(lc=3))
     assert res.dropped["F"] == "too few observations" and res.dropped["D"] == "no spread"
     assert res.pair("A", "B") > 0.6 and res.pairs()[1][2] < 0.1
@@ -226,11 +226,24 @@ def test_learn_feature_model_round_trip(route):
     samples = []
     for im, lab in zip(images, labels, strict=True):
         ranges = np.full(61, 2.0 + lab) + rng.normal(0, 0.05, 61)
-        samples.append({"cam": im, "laser": (ranges, angles), "imu": np.array([0.0, 0.05 * lab, 1.0]),
-                        "compass": float(rng.uniform(-np.pi, np.pi))})
+        samples.append(
+            {
+                "cam": im,
+                "laser": (ranges, angles),
+                "imu": np.array([0.0, 0.05 * lab, 1.0]),
+                "compass": float(rng.uniform(-np.pi, np.pi)),
+            }
+        )
     cfg = SubImageConfig(k_comp=3, random_state=0)
-    exts = [FreeArea(), VerticalEdges(), HueHistogram(), PCAProjection(cfg), ICAProjection(cfg),
-            *inertial_extractors(), heading_extractor()]
+    exts = [
+        FreeArea(),
+        VerticalEdges(),
+        HueHistogram(),
+        PCAProjection(cfg),
+        ICAProjection(cfg),
+        *inertial_extractors(),
+        heading_extractor(),
+    ]
     model, res = learn_feature_model(samples, exts, SelectionConfig(lc=3), max_fit_samples=25)
     assert res.dropped == {"imu.roll": "no spread", "imu.yaw": "no spread"}
     assert not {"cam.pca", "cam.ica"} <= set(res.selected) and len(res.selected) == 3
@@ -243,7 +256,8 @@ def test_learn_feature_model_round_trip(route):
     with pytest.raises(ValueError):
         extractor_from_dict({"type": "Nope"})
     with pytest.raises(ValueError):
-        extractor_from_dict({"type": "FreeArea", "prefix": "laser", "source": "laser",
-                             "config": {"bogus": 1}})
+        extractor_from_dict(
+            {"type": "FreeArea", "prefix": "laser", "source": "laser", "config": {"bogus": 1}}
+        )
     with pytest.raises(ValueError):
         FeatureModel.from_dict({"version": 0})

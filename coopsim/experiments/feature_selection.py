@@ -44,8 +44,13 @@ class ExperimentData:
     groups: dict[str, tuple[str, ...]]
 
 
-def build_data(n_images: int = 300, seed: int = 0, n_places: int = 6, n_train: int = 40,
-               sub: SubImageConfig | None = None) -> ExperimentData:
+def build_data(
+    n_images: int = 300,
+    seed: int = 0,
+    n_places: int = 6,
+    n_train: int = 40,
+    sub: SubImageConfig | None = None,
+) -> ExperimentData:
     """Images of a route, PCA/ICA bases learned on ``n_train`` of them, all feature vectors extracted."""
     rng = np.random.default_rng(seed)
     images, labels = route_images(rng, n_images, n_places, SceneConfig())
@@ -57,23 +62,37 @@ def build_data(n_images: int = 300, seed: int = 0, n_places: int = 6, n_train: i
     space = FeatureSpace([VerticalEdges(), HueHistogram(), SaturationHistogram(), HSRegions(), pca, ica])
     x = np.stack([space.extract({"cam": im}) for im in images])
     g = space.groups
-    groups = {"edges": g["cam.edges"], "histograms": g["cam.hue"] + g["cam.sat"], "2Dhist": g["cam.hs2d"],
-              "PCA": g["cam.pca"], "ICA": g["cam.ica"]}
+    groups = {
+        "edges": g["cam.edges"],
+        "histograms": g["cam.hue"] + g["cam.sat"],
+        "2Dhist": g["cam.hs2d"],
+        "PCA": g["cam.pca"],
+        "ICA": g["cam.ica"],
+    }
     return ExperimentData(space, x, labels, groups)
 
 
-def run(data: ExperimentData, lc: int = 2, methods: Sequence[str] = ("rv", "mean_abs", "cca"),
-        ) -> dict[str, SelectionResult]:
+def run(
+    data: ExperimentData,
+    lc: int = 2,
+    methods: Sequence[str] = ("rv", "mean_abs", "cca"),
+) -> dict[str, SelectionResult]:
     """Selection result per correlation measure."""
-    return {m: select_features(data.x, data.space.names, data.groups, SelectionConfig(lc=lc, method=m))
-            for m in methods}
+    return {
+        m: select_features(data.x, data.space.names, data.groups, SelectionConfig(lc=lc, method=m))
+        for m in methods
+    }
 
 
 def format_report(results: dict[str, SelectionResult]) -> str:
     methods = list(results)
     first = results[methods[0]]
-    pairs = [(a, b) for a, b, _ in sorted(first.pairs(), key=lambda t: (first.groups.index(t[0]),
-                                                                        first.groups.index(t[1])))]
+    pairs = [
+        (a, b)
+        for a, b, _ in sorted(
+            first.pairs(), key=lambda t: (first.groups.index(t[0]), first.groups.index(t[1]))
+        )
+    ]
     lines = [f"{'pair':<26}" + "".join(f"{m:>10}" for m in methods)]
     for a, b in pairs:
         lines.append(f"{a + ' & ' + b:<26}" + "".join(f"{results[m].pair(a, b):>10.3f}" for m in methods))

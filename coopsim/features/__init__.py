@@ -4,7 +4,14 @@ Pure numpy/scipy/OpenCV/scikit-learn; never imports pybullet. See docs/features.
 dimensions, units and parameters.
 """
 
-from coopsim.features.base import FeatureExtractor, FeatureSpace, angle_sincos, as_image, nan_vector
+from coopsim.features.base import (
+    FeatureError,
+    FeatureExtractor,
+    FeatureSpace,
+    angle_sincos,
+    as_image,
+    nan_vector,
+)
 from coopsim.features.inertial import (
     AngleConfig,
     AngleFeature,
@@ -41,14 +48,41 @@ from coopsim.features.vision import (
 )
 
 __all__ = [
-    "FeatureExtractor", "FeatureSpace", "angle_sincos", "as_image", "nan_vector",
-    "AngleConfig", "AngleFeature", "GPSConfig", "GPSPosition", "ScalarFeature", "heading_extractor",
+    "FeatureError",
+    "FeatureExtractor",
+    "FeatureSpace",
+    "angle_sincos",
+    "as_image",
+    "nan_vector",
+    "AngleConfig",
+    "AngleFeature",
+    "GPSConfig",
+    "GPSPosition",
+    "ScalarFeature",
+    "heading_extractor",
     "inertial_extractors",
-    "FreeArea", "FreeAreaConfig", "scan_area",
-    "FeatureModel", "extractor_from_dict", "extractor_to_dict", "learn_feature_model",
-    "SelectionConfig", "SelectionResult", "group_correlation", "pairwise_correlation", "select_features",
+    "FreeArea",
+    "FreeAreaConfig",
+    "scan_area",
+    "FeatureModel",
+    "extractor_from_dict",
+    "extractor_to_dict",
+    "learn_feature_model",
+    "SelectionConfig",
+    "SelectionResult",
+    "group_correlation",
+    "pairwise_correlation",
+    "select_features",
     "Standardizer",
-    "ICAProjection", "PCAProjection", "SubImageConfig", "SubImageProjection",
-    "HistogramConfig", "HS2DConfig", "HSRegions", "HueHistogram", "SaturationHistogram",
-    "VerticalEdges", "VerticalEdgesConfig",
+    "ICAProjection",
+    "PCAProjection",
+    "SubImageConfig",
+    "SubImageProjection",
+    "HistogramConfig",
+    "HS2DConfig",
+    "HSRegions",
+    "HueHistogram",
+    "SaturationHistogram",
+    "VerticalEdges",
+    "VerticalEdgesConfig",
 ]

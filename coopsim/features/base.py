@@ -15,9 +15,15 @@ from typing import Any
 
 import numpy as np
 
+from coopsim.errors import CoopsimError
+
 logger = logging.getLogger(__name__)
 
-__all__ = ["FeatureExtractor", "FeatureSpace", "nan_vector", "as_image", "angle_sincos"]
+__all__ = ["FeatureError", "FeatureExtractor", "FeatureSpace", "nan_vector", "as_image", "angle_sincos"]
+
+
+class FeatureError(CoopsimError, ValueError):
+    """Input a feature extractor, the selection or the standardiser cannot use (names what is wrong)."""
 
 
 def nan_vector(n: int) -> np.ndarray:
@@ -41,19 +47,19 @@ def as_image(image: Any, what: str = "image") -> np.ndarray | None:
         return None
     arr = np.asarray(image)
     if arr.ndim != 3 or arr.shape[2] not in (3, 4):
-        raise ValueError(f"{what}: expected an RGB array of shape (H, W, 3), got shape {arr.shape}")
+        raise FeatureError(f"{what}: expected an RGB array of shape (H, W, 3), got shape {arr.shape}")
     if arr.shape[0] < 2 or arr.shape[1] < 2:
-        raise ValueError(f"{what}: image too small or empty, shape {arr.shape}")
+        raise FeatureError(f"{what}: image too small or empty, shape {arr.shape}")
     arr = arr[:, :, :3]
     if arr.dtype == np.uint8:
         return arr.astype(np.float32) / 255.0
     if not np.issubdtype(arr.dtype, np.floating):
-        raise ValueError(f"{what}: images must be uint8 (0..255) or float (0..1), got dtype {arr.dtype}")
+        raise FeatureError(f"{what}: images must be uint8 (0..255) or float (0..1), got dtype {arr.dtype}")
     arr = arr.astype(np.float32)
     if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{what}: image contains NaN or inf")
+        raise FeatureError(f"{what}: image contains NaN or inf")
     if arr.min() < 0.0 or arr.max() > 1.0:
-        raise ValueError(f"{what}: float images must have values in [0, 1] (got {arr.min()}..{arr.max()})")
+        raise FeatureError(f"{what}: float images must have values in [0, 1] (got {arr.min()}..{arr.max()})")
     return arr
 
 
@@ -79,7 +85,7 @@ class FeatureExtractor:
         self.config = config
         self.prefix = prefix if prefix is not None else self.default_prefix
         if not self.prefix or "." in self.prefix or " " in self.prefix:
-            raise ValueError(f"invalid feature prefix {self.prefix!r}")
+            raise FeatureError(f"invalid feature prefix {self.prefix!r}")
         self.source = source if source is not None else self.prefix
 
     # -- naming --------------------------------------------------------------------------------------
@@ -140,13 +146,13 @@ class FeatureSpace:
         slices: dict[str, slice] = {}
         for ext in self.extractors:
             if ext.name in seen:
-                raise ValueError(f"duplicate feature group {ext.name!r}")
+                raise FeatureError(f"duplicate feature group {ext.name!r}")
             seen.add(ext.name)
             start = len(names)
             names.extend(ext.dim_names)
             slices[ext.name] = slice(start, len(names))
         if len(set(names)) != len(names):
-            raise ValueError("duplicate feature dimension names in the feature space")
+            raise FeatureError("duplicate feature dimension names in the feature space")
         self.names: tuple[str, ...] = tuple(names)
         self._slices = slices
         self._index = {n: i for i, n in enumerate(names)}
@@ -186,7 +192,7 @@ class FeatureSpace:
             sl = self.group_slice(group)
             arr = np.asarray(values, dtype=np.float64).reshape(-1)
             if arr.size != sl.stop - sl.start:
-                raise ValueError(f"group {group!r}: expected {sl.stop - sl.start} values, got {arr.size}")
+                raise FeatureError(f"group {group!r}: expected {sl.stop - sl.start} values, got {arr.size}")
             vec[sl] = arr
         return vec
 
@@ -194,7 +200,7 @@ class FeatureSpace:
         """Inverse of :meth:`assemble`: group name -> its slice of a global vector."""
         v = np.asarray(vector, dtype=np.float64)
         if v.shape[-1] != self.dim:
-            raise ValueError(f"expected vectors of length {self.dim}, got {v.shape}")
+            raise FeatureError(f"expected vectors of length {self.dim}, got {v.shape}")
         return {g: v[..., sl] for g, sl in self._slices.items()}
 
     def extract(self, raw: Mapping[str, Any]) -> np.ndarray:

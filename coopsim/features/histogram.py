@@ -9,11 +9,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from coopsim.features.base import FeatureError
+
 __all__ = ["fit_histogram_gmm", "fit_circular_histogram_gmm", "refine_on_samples", "merge_close"]
 
 
-def merge_close(c: np.ndarray, mu: np.ndarray, var: np.ndarray, tol: float,
-                period: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def merge_close(
+    c: np.ndarray, mu: np.ndarray, var: np.ndarray, tol: float, period: float | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Merge components whose means are closer than ``tol`` (moment matching); freed slots are empty.
 
     With fewer histogram modes than k_hist, EM splits one mode into several identical components; they
@@ -34,8 +37,10 @@ def merge_close(c: np.ndarray, mu: np.ndarray, var: np.ndarray, tol: float,
             if abs(d) < tol:
                 w = out_c[j] + c[i]
                 m = out_mu[j] + c[i] / w * d
-                v = (out_c[j] * (out_var[j] + (out_mu[j] - m) ** 2)
-                     + c[i] * (var[i] + (out_mu[j] + d - m) ** 2)) / w
+                v = (
+                    out_c[j] * (out_var[j] + (out_mu[j] - m) ** 2)
+                    + c[i] * (var[i] + (out_mu[j] + d - m) ** 2)
+                ) / w
                 out_c[j], out_mu[j], out_var[j] = w, (m % period if period else m), v
                 break
         else:
@@ -51,8 +56,9 @@ def merge_close(c: np.ndarray, mu: np.ndarray, var: np.ndarray, tol: float,
     return cc, mm, vv
 
 
-def refine_on_samples(samples: np.ndarray, c: np.ndarray, mu: np.ndarray, var: np.ndarray,
-                      var_floor: float, n_iter: int = 2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def refine_on_samples(
+    samples: np.ndarray, c: np.ndarray, mu: np.ndarray, var: np.ndarray, var_floor: float, n_iter: int = 2
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A few EM iterations on the raw samples, started from the histogram fit.
 
     Removes the bin quantisation of the means (a single-valued image gives exactly that value rather than
@@ -71,13 +77,15 @@ def refine_on_samples(samples: np.ndarray, c: np.ndarray, mu: np.ndarray, var: n
         live = nk > 1e-9
         c = nk / nk.sum()
         mu = np.where(live, (r * x[:, None]).sum(axis=0) / np.maximum(nk, 1e-300), mu)
-        var = np.where(live, (r * (x[:, None] - mu[None, :]) ** 2).sum(axis=0) / np.maximum(nk, 1e-300)
-                       + var_floor, var)
+        var = np.where(
+            live, (r * (x[:, None] - mu[None, :]) ** 2).sum(axis=0) / np.maximum(nk, 1e-300) + var_floor, var
+        )
     return c, mu, var
 
 
-def fit_histogram_gmm(centers: np.ndarray, counts: np.ndarray, k: int, var_floor: float,
-                      max_iter: int = 200, tol: float = 1e-8) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def fit_histogram_gmm(
+    centers: np.ndarray, counts: np.ndarray, k: int, var_floor: float, max_iter: int = 200, tol: float = 1e-8
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Weighted EM of a k-component 1-D Gaussian mixture on histogram bins.
 
     Args:
@@ -95,7 +103,7 @@ def fit_histogram_gmm(centers: np.ndarray, counts: np.ndarray, k: int, var_floor
     w = np.asarray(counts, dtype=np.float64)
     total = w.sum()
     if total <= 0:
-        raise ValueError("histogram is empty")
+        raise FeatureError("histogram is empty")
     p = w / total
     cdf = np.cumsum(p)
     q = (np.arange(k) + 0.5) / k
@@ -117,17 +125,29 @@ def fit_histogram_gmm(centers: np.ndarray, counts: np.ndarray, k: int, var_floor
         live = nk > 1e-12
         c = nk / nk.sum()
         mu = np.where(live, (p[:, None] * r * x[:, None]).sum(axis=0) / np.maximum(nk, 1e-300), mu)
-        var = np.where(live, (p[:, None] * r * (x[:, None] - mu[None, :]) ** 2).sum(axis=0)
-                       / np.maximum(nk, 1e-300), var0) + var_floor
+        var = (
+            np.where(
+                live,
+                (p[:, None] * r * (x[:, None] - mu[None, :]) ** 2).sum(axis=0) / np.maximum(nk, 1e-300),
+                var0,
+            )
+            + var_floor
+        )
         if abs(ll - prev) < tol:
             break
         prev = ll
     return c, mu, var
 
 
-def fit_circular_histogram_gmm(centers_deg: np.ndarray, counts: np.ndarray, k: int, var_floor: float,
-                               max_iter: int = 200, samples_deg: np.ndarray | None = None,
-                               refine_iter: int = 2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def fit_circular_histogram_gmm(
+    centers_deg: np.ndarray,
+    counts: np.ndarray,
+    k: int,
+    var_floor: float,
+    max_iter: int = 200,
+    samples_deg: np.ndarray | None = None,
+    refine_iter: int = 2,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(5.19) on a circular histogram (hue): unwrap around the emptiest arc, fit, wrap the means back.
 
     The circle is cut at the middle of the longest circular run of empty bins (or at the least-filled
@@ -156,6 +176,7 @@ def fit_circular_histogram_gmm(centers_deg: np.ndarray, counts: np.ndarray, k: i
     order = np.argsort(xs)
     c, mu, var = fit_histogram_gmm(xs[order], w[order], k, var_floor, max_iter=max_iter)
     if samples_deg is not None:
-        c, mu, var = refine_on_samples((np.asarray(samples_deg) - cut) % 360.0, c, mu, var, var_floor,
-                                       refine_iter)
+        c, mu, var = refine_on_samples(
+            (np.asarray(samples_deg) - cut) % 360.0, c, mu, var, var_floor, refine_iter
+        )
     return c, (mu + cut) % 360.0, var

@@ -10,20 +10,27 @@ from typing import Any
 
 import numpy as np
 
-from coopsim.features.base import FeatureExtractor, nan_vector
+from coopsim.features.base import FeatureError, FeatureExtractor, nan_vector
 
-__all__ = ["AngleConfig", "AngleFeature", "inertial_extractors", "heading_extractor",
-           "GPSConfig", "GPSPosition", "ScalarFeature"]
+__all__ = [
+    "AngleConfig",
+    "AngleFeature",
+    "inertial_extractors",
+    "heading_extractor",
+    "GPSConfig",
+    "GPSPosition",
+    "ScalarFeature",
+]
 
 
 def _pick(raw: Any, index: int | None, what: str) -> float:
     arr = np.asarray(raw, dtype=np.float64)
     if index is None:
         if arr.ndim != 0 and arr.size != 1:
-            raise ValueError(f"{what}: expected a scalar, got shape {arr.shape}")
+            raise FeatureError(f"{what}: expected a scalar, got shape {arr.shape}")
         return float(arr.reshape(()))
     if arr.ndim != 1 or arr.size <= index:
-        raise ValueError(f"{what}: expected a 1-D array longer than {index}, got shape {arr.shape}")
+        raise FeatureError(f"{what}: expected a 1-D array longer than {index}, got shape {arr.shape}")
     return float(arr[index])
 
 
@@ -50,10 +57,15 @@ class AngleFeature(FeatureExtractor):
 
     default_prefix = "imu"
 
-    def __init__(self, kind: str, config: AngleConfig | None = None, prefix: str | None = None,
-                 source: str | None = None) -> None:
+    def __init__(
+        self,
+        kind: str,
+        config: AngleConfig | None = None,
+        prefix: str | None = None,
+        source: str | None = None,
+    ) -> None:
         if not kind or " " in kind:
-            raise ValueError(f"invalid angle kind {kind!r}")
+            raise FeatureError(f"invalid angle kind {kind!r}")
         super().__init__(config or AngleConfig(), prefix, source)
         self.kind = kind
 
@@ -65,21 +77,25 @@ class AngleFeature(FeatureExtractor):
         if np.isnan(a):
             return nan_vector(2)
         if not np.isfinite(a):
-            raise ValueError(f"{self.name}: infinite angle")
+            raise FeatureError(f"{self.name}: infinite angle")
         if self.config.degrees:
             a = np.deg2rad(a)
         return np.array([np.sin(a), np.cos(a)])
 
 
-def inertial_extractors(prefix: str = "imu", source: str | None = None,
-                        degrees: bool = False) -> tuple[AngleFeature, AngleFeature, AngleFeature]:
+def inertial_extractors(
+    prefix: str = "imu", source: str | None = None, degrees: bool = False
+) -> tuple[AngleFeature, AngleFeature, AngleFeature]:
     """Roll, pitch, yaw groups (``imu.roll``, ``imu.pitch``, ``imu.yaw``) reading [roll, pitch, yaw]."""
-    return tuple(AngleFeature(k, AngleConfig(index=i, degrees=degrees), prefix, source)  # type: ignore[return-value]
-                 for i, k in enumerate(("roll", "pitch", "yaw")))
+    return tuple(
+        AngleFeature(k, AngleConfig(index=i, degrees=degrees), prefix, source)  # type: ignore[return-value]
+        for i, k in enumerate(("roll", "pitch", "yaw"))
+    )
 
 
-def heading_extractor(prefix: str = "compass", source: str | None = None,
-                      degrees: bool = False) -> AngleFeature:
+def heading_extractor(
+    prefix: str = "compass", source: str | None = None, degrees: bool = False
+) -> AngleFeature:
     """Heading group ``compass.heading`` (sin, cos) from a scalar heading (ENU yaw, rad by default)."""
     return AngleFeature("heading", AngleConfig(degrees=degrees), prefix, source)
 
@@ -105,8 +121,9 @@ class GPSPosition(FeatureExtractor):
     kind = ""
     default_prefix = "gps"
 
-    def __init__(self, config: GPSConfig | None = None, prefix: str | None = None,
-                 source: str | None = None) -> None:
+    def __init__(
+        self, config: GPSConfig | None = None, prefix: str | None = None, source: str | None = None
+    ) -> None:
         super().__init__(config or GPSConfig(), prefix, source)
 
     def _local_dims(self) -> tuple[str, ...]:
@@ -115,12 +132,12 @@ class GPSPosition(FeatureExtractor):
     def _extract(self, raw: Any) -> np.ndarray:
         arr = np.asarray(raw, dtype=np.float64)
         if arr.ndim != 1 or arr.size not in (2, 3):
-            raise ValueError(f"{self.name}: expected [x, y] or [x, y, z], got shape {arr.shape}")
+            raise FeatureError(f"{self.name}: expected [x, y] or [x, y, z], got shape {arr.shape}")
         xy = arr[:2]
         if np.any(np.isnan(xy)):
             return nan_vector(2)
         if not np.all(np.isfinite(xy)):
-            raise ValueError(f"{self.name}: infinite coordinates")
+            raise FeatureError(f"{self.name}: infinite coordinates")
         return xy - np.asarray(self.config.origin, dtype=np.float64)
 
 
@@ -132,7 +149,7 @@ class ScalarFeature(FeatureExtractor):
 
     def __init__(self, prefix: str, kind: str, index: int | None = None, source: str | None = None) -> None:
         if not kind or "." in kind:
-            raise ValueError(f"invalid scalar kind {kind!r}")
+            raise FeatureError(f"invalid scalar kind {kind!r}")
         super().__init__(None, prefix, source)
         self.kind = kind
         self.index = index
@@ -147,5 +164,5 @@ class ScalarFeature(FeatureExtractor):
     def _extract(self, raw: Any) -> np.ndarray:
         v = _pick(raw, self.index, self.name)
         if np.isinf(v):
-            raise ValueError(f"{self.name}: infinite value")
+            raise FeatureError(f"{self.name}: infinite value")
         return np.array([v])

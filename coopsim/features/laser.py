@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from coopsim.features.base import FeatureExtractor, nan_vector
+from coopsim.features.base import FeatureError, FeatureExtractor, nan_vector
 
 logger = logging.getLogger(__name__)
 
@@ -68,8 +68,9 @@ class FreeArea(FeatureExtractor):
     kind = "free_area"
     default_prefix = "laser"
 
-    def __init__(self, config: FreeAreaConfig | None = None, prefix: str | None = None,
-                 source: str | None = None) -> None:
+    def __init__(
+        self, config: FreeAreaConfig | None = None, prefix: str | None = None, source: str | None = None
+    ) -> None:
         super().__init__(config or FreeAreaConfig(), prefix, source)
 
     def _local_dims(self) -> tuple[str, ...]:
@@ -81,22 +82,22 @@ class FreeArea(FeatureExtractor):
             try:
                 ranges, angles = raw["ranges"], raw["angles"]
             except KeyError as exc:
-                raise ValueError(f"{self.name}: scan mapping needs 'ranges' and 'angles' ({exc})") from None
+                raise FeatureError(f"{self.name}: scan mapping needs 'ranges' and 'angles' ({exc})") from None
         else:
             try:
                 ranges, angles = raw
             except (TypeError, ValueError):
-                raise ValueError(f"{self.name}: want (ranges, angles), not {type(raw).__name__}") from None
+                raise FeatureError(f"{self.name}: want (ranges, angles), not {type(raw).__name__}") from None
         r = np.asarray(ranges, dtype=np.float64)
         a = np.asarray(angles, dtype=np.float64)
         if r.ndim != 1 or a.shape != r.shape:
-            raise ValueError(f"{self.name}: ranges {r.shape} and angles {a.shape} must be equal-length 1-D")
+            raise FeatureError(f"{self.name}: ranges {r.shape} and angles {a.shape} must be equal-length 1-D")
         if r.size < 2:
-            raise ValueError(f"{self.name}: a scan needs at least 2 beams, got {r.size}")
+            raise FeatureError(f"{self.name}: a scan needs at least 2 beams, got {r.size}")
         if not np.all(np.isfinite(a)):
-            raise ValueError(f"{self.name}: beam angles must be finite")
+            raise FeatureError(f"{self.name}: beam angles must be finite")
         if np.any(r < 0):
-            raise ValueError(f"{self.name}: negative ranges in scan")
+            raise FeatureError(f"{self.name}: negative ranges in scan")
         valid = ~np.isnan(r)
         if valid.mean() < cfg.min_valid_fraction or valid.sum() < 2:
             logger.debug("%s: only %d/%d valid beams, output NaN", self.name, valid.sum(), r.size)

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from coopsim.features.base import FeatureExtractor, FeatureSpace
+from coopsim.features.base import FeatureError, FeatureExtractor, FeatureSpace
 from coopsim.features.inertial import AngleConfig, AngleFeature, GPSConfig, GPSPosition, ScalarFeature
 from coopsim.features.laser import FreeArea, FreeAreaConfig
 from coopsim.features.selection import SelectionConfig, SelectionResult, select_features
@@ -50,7 +50,7 @@ def _cfg_from(cls: type, d: Mapping[str, Any]) -> Any:
     fields = cls.__dataclass_fields__
     unknown = set(d) - set(fields)
     if unknown:
-        raise ValueError(f"{cls.__name__}: unknown config fields {sorted(unknown)}")
+        raise FeatureError(f"{cls.__name__}: unknown config fields {sorted(unknown)}")
     return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
 
 
@@ -67,7 +67,7 @@ def extractor_to_dict(ext: FeatureExtractor) -> dict[str, Any]:
     elif t in _SIMPLE:
         d["config"] = _cfg_dict(ext.config)
     else:
-        raise ValueError(f"extractor type {t} is not serialisable")
+        raise FeatureError(f"extractor type {t} is not serialisable")
     return d
 
 
@@ -85,8 +85,8 @@ def extractor_from_dict(d: Mapping[str, Any]) -> FeatureExtractor:
             cls, cfg_cls = _SIMPLE[t]
             return cls(_cfg_from(cfg_cls, d["config"]), d["prefix"], d["source"])  # type: ignore[call-arg]
     except KeyError as exc:
-        raise ValueError(f"extractor {t}: missing field {exc}") from None
-    raise ValueError(f"unknown extractor type {t!r}")
+        raise FeatureError(f"extractor {t}: missing field {exc}") from None
+    raise FeatureError(f"unknown extractor type {t!r}")
 
 
 @dataclass
@@ -102,7 +102,7 @@ class FeatureModel:
 
     def __post_init__(self) -> None:
         if tuple(self.standardizer.names) != tuple(self.space.names):
-            raise ValueError("standardizer dimensions do not match the feature space")
+            raise FeatureError("standardizer dimensions do not match the feature space")
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -117,21 +117,27 @@ class FeatureModel:
         return self.standardizer.transform(self.space.extract(raw))
 
     def to_dict(self) -> dict[str, Any]:
-        return {"version": _VERSION, "extractors": [extractor_to_dict(e) for e in self.space.extractors],
-                "standardizer": self.standardizer.to_dict()}
+        return {
+            "version": _VERSION,
+            "extractors": [extractor_to_dict(e) for e in self.space.extractors],
+            "standardizer": self.standardizer.to_dict(),
+        }
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> FeatureModel:
         if not isinstance(d, Mapping) or d.get("version") != _VERSION:
-            raise ValueError(f"not a feature model of version {_VERSION}")
+            raise FeatureError(f"not a feature model of version {_VERSION}")
         space = FeatureSpace(extractor_from_dict(e) for e in d["extractors"])
         return cls(space, Standardizer.from_dict(d["standardizer"]))
 
 
-def learn_feature_model(samples: Sequence[Mapping[str, Any]], extractors: Sequence[FeatureExtractor],
-                        config: SelectionConfig | None = None,
-                        groups: Mapping[str, Sequence[str]] | None = None,
-                        max_fit_samples: int = 200) -> tuple[FeatureModel, SelectionResult]:
+def learn_feature_model(
+    samples: Sequence[Mapping[str, Any]],
+    extractors: Sequence[FeatureExtractor],
+    config: SelectionConfig | None = None,
+    groups: Mapping[str, Sequence[str]] | None = None,
+    max_fit_samples: int = 200,
+) -> tuple[FeatureModel, SelectionResult]:
     """Cold-start learning phase (5.5): bases, feature selection (5.22)-(5.26), standardisation.
 
     Args:
@@ -148,13 +154,13 @@ def learn_feature_model(samples: Sequence[Mapping[str, Any]], extractors: Sequen
         the selection result with the group correlation matrix).
     """
     if not samples:
-        raise ValueError("learning phase has no samples")
+        raise FeatureError("learning phase has no samples")
     for ext in extractors:
         fit = getattr(ext, "fit", None)
         if callable(fit):
             data = [s.get(ext.source) for s in samples if s.get(ext.source) is not None]
             if not data:
-                raise ValueError(f"{ext.name}: no learning-phase data from source {ext.source!r} to fit on")
+                raise FeatureError(f"{ext.name}: no learning-phase data from source {ext.source!r} to fit on")
             stride = max(1, int(np.ceil(len(data) / max_fit_samples)))
             fit(data[::stride])
     space = FeatureSpace(extractors)

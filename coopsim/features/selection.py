@@ -38,10 +38,17 @@ from typing import Literal
 
 import numpy as np
 
+from coopsim.features.base import FeatureError
+
 logger = logging.getLogger(__name__)
 
-__all__ = ["SelectionConfig", "SelectionResult", "pairwise_correlation", "group_correlation",
-           "select_features"]
+__all__ = [
+    "SelectionConfig",
+    "SelectionResult",
+    "pairwise_correlation",
+    "group_correlation",
+    "select_features",
+]
 
 Method = Literal["rv", "mean_abs", "cca"]
 
@@ -69,9 +76,9 @@ class SelectionConfig:
 
     def __post_init__(self) -> None:
         if self.lc < 1:
-            raise ValueError("lc must be >= 1")
+            raise FeatureError("lc must be >= 1")
         if self.method not in ("rv", "mean_abs", "cca"):
-            raise ValueError(f"unknown correlation method {self.method!r}")
+            raise FeatureError(f"unknown correlation method {self.method!r}")
 
 
 @dataclass
@@ -101,8 +108,10 @@ class SelectionResult:
 
     def pairs(self) -> list[tuple[str, str, float]]:
         """All pairs (a, b, corr) with a before b in candidate order, highest correlation first."""
-        out = [(self.groups[i], self.groups[j], float(self.corr[i, j]))
-               for i, j in itertools.combinations(range(len(self.groups)), 2)]
+        out = [
+            (self.groups[i], self.groups[j], float(self.corr[i, j]))
+            for i, j in itertools.combinations(range(len(self.groups)), 2)
+        ]
         return sorted(out, key=lambda t: -np.nan_to_num(t[2], nan=-1.0))
 
     def selected_dims(self) -> tuple[str, ...]:
@@ -129,9 +138,9 @@ def pairwise_correlation(x: np.ndarray, min_rows: int = 10) -> np.ndarray:
     """
     arr = np.asarray(x, dtype=np.float64)
     if arr.ndim != 2:
-        raise ValueError(f"expected an (n, D) matrix, got shape {arr.shape}")
+        raise FeatureError(f"expected an (n, D) matrix, got shape {arr.shape}")
     if np.isinf(arr).any():
-        raise ValueError("feature data contains inf (use NaN for missing values)")
+        raise FeatureError("feature data contains inf (use NaN for missing values)")
     m = np.isfinite(arr).astype(np.float64)
     # centre and scale each column first (numerical conditioning only; rho is invariant to it)
     cnt = np.maximum(m.sum(axis=0), 1.0)
@@ -140,7 +149,7 @@ def pairwise_correlation(x: np.ndarray, min_rows: int = 10) -> np.ndarray:
     sd = np.sqrt((z**2).sum(axis=0) / cnt)
     z = z / np.where(sd > 0, sd, 1.0)
     n = m.T @ m
-    sx = z.T @ m            # sx[i, j] = sum of z_i over rows where j present (z_i = 0 where i missing)
+    sx = z.T @ m  # sx[i, j] = sum of z_i over rows where j present (z_i = 0 where i missing)
     sxx = (z**2).T @ m
     sxy = z.T @ z
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -160,8 +169,9 @@ def _inv_sqrt(r: np.ndarray, ridge: float) -> np.ndarray:
     return (v / np.sqrt(w)) @ v.T
 
 
-def group_correlation(rho: np.ndarray, ia: np.ndarray, ib: np.ndarray, method: Method = "rv",
-                      ridge: float = 1e-3) -> float:
+def group_correlation(
+    rho: np.ndarray, ia: np.ndarray, ib: np.ndarray, method: Method = "rv", ridge: float = 1e-3
+) -> float:
     """Correlation between two groups from the dimension correlation matrix ``rho`` (undefined = NaN).
 
     ``ia``, ``ib`` index the dimensions of each group; see the module docstring for the measures.
@@ -208,8 +218,12 @@ def _choose(c: np.ndarray, lc: int, max_combinations: int) -> list[int]:
     return sorted(chosen)
 
 
-def select_features(x: np.ndarray, names: Sequence[str], groups: Mapping[str, Sequence[str]],
-                    config: SelectionConfig | None = None) -> SelectionResult:
+def select_features(
+    x: np.ndarray,
+    names: Sequence[str],
+    groups: Mapping[str, Sequence[str]],
+    config: SelectionConfig | None = None,
+) -> SelectionResult:
     """Select the lc least correlated feature groups from learning-phase data, (5.22)-(5.26).
 
     Args:
@@ -226,9 +240,9 @@ def select_features(x: np.ndarray, names: Sequence[str], groups: Mapping[str, Se
     cfg = config or SelectionConfig()
     arr = np.asarray(x, dtype=np.float64)
     if arr.ndim != 2 or arr.shape[1] != len(names):
-        raise ValueError(f"expected data of shape (n, {len(names)}), got {arr.shape}")
+        raise FeatureError(f"expected data of shape (n, {len(names)}), got {arr.shape}")
     if not groups:
-        raise ValueError("no candidate feature groups")
+        raise FeatureError("no candidate feature groups")
     index = {n: i for i, n in enumerate(names)}
     rho = pairwise_correlation(arr, cfg.min_rows)
     finite = np.isfinite(arr)
@@ -275,8 +289,11 @@ def select_features(x: np.ndarray, names: Sequence[str], groups: Mapping[str, Se
     live = [i for i, g in enumerate(gnames) if g in gidx]
     undefined = [(gnames[i], gnames[j]) for i, j in itertools.combinations(live, 2) if np.isnan(corr[i, j])]
     if undefined:
-        logger.warning("feature selection: %d group pairs never observed together (counted as 0): %s",
-                       len(undefined), undefined[:5])
+        logger.warning(
+            "feature selection: %d group pairs never observed together (counted as 0): %s",
+            len(undefined),
+            undefined[:5],
+        )
     sub = corr[np.ix_(live, live)]
     chosen = _choose(sub, cfg.lc, cfg.max_combinations) if live else []
     selected = tuple(gnames[live[i]] for i in sorted(chosen))

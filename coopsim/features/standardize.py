@@ -13,6 +13,8 @@ from typing import Any
 
 import numpy as np
 
+from coopsim.features.base import FeatureError
+
 logger = logging.getLogger(__name__)
 
 __all__ = ["Standardizer"]
@@ -52,9 +54,9 @@ class Standardizer:
         """Fit on (n, D) learning-phase data. ``inf`` values raise ``ValueError``; NaN is missing."""
         arr = np.asarray(x, dtype=np.float64)
         if arr.ndim != 2 or arr.shape[1] != len(names):
-            raise ValueError(f"expected data of shape (n, {len(names)}), got {arr.shape}")
+            raise FeatureError(f"expected data of shape (n, {len(names)}), got {arr.shape}")
         if np.isinf(arr).any():
-            raise ValueError("feature data contains inf (use NaN for missing values)")
+            raise FeatureError("feature data contains inf (use NaN for missing values)")
         finite = np.isfinite(arr)
         n_obs = finite.sum(axis=0)
         unobserved = n_obs == 0
@@ -67,8 +69,11 @@ class Standardizer:
         mean = np.where(unobserved, 0.0, mean)
         scale = np.where(zero, 1.0, scale)
         if zero.any():
-            logger.info("standardizer: %d zero-spread/unobserved dims: %s", int(zero.sum()),
-                        [n for n, z in zip(names, zero, strict=True) if z][:10])
+            logger.info(
+                "standardizer: %d zero-spread/unobserved dims: %s",
+                int(zero.sum()),
+                [n for n, z in zip(names, zero, strict=True) if z][:10],
+            )
         return cls(tuple(names), mean, scale, zero, unobserved, n_obs.astype(np.int64), min_scale)
 
     @property
@@ -78,7 +83,7 @@ class Standardizer:
     def _check(self, x: np.ndarray) -> np.ndarray:
         arr = np.asarray(x, dtype=np.float64)
         if arr.shape[-1] != self.dim:
-            raise ValueError(f"expected feature vectors of length {self.dim}, got shape {arr.shape}")
+            raise FeatureError(f"expected feature vectors of length {self.dim}, got shape {arr.shape}")
         return arr
 
     def transform(self, x: np.ndarray) -> np.ndarray:
@@ -93,7 +98,7 @@ class Standardizer:
         """A covariance in standardised units back to feature units: S cov S, S = diag(scale)."""
         c = np.asarray(cov, dtype=np.float64)
         if c.shape != (self.dim, self.dim):
-            raise ValueError(f"expected a ({self.dim}, {self.dim}) covariance, got {c.shape}")
+            raise FeatureError(f"expected a ({self.dim}, {self.dim}) covariance, got {c.shape}")
         return c * np.outer(self.scale, self.scale)
 
     def subset(self, names: Sequence[str]) -> Standardizer:
@@ -103,23 +108,40 @@ class Standardizer:
         if missing:
             raise KeyError(f"standardizer has no dimensions {missing}")
         ii = np.array([idx[n] for n in names], dtype=np.intp)
-        return Standardizer(tuple(names), self.mean[ii], self.scale[ii], self.zero_spread[ii],
-                            self.unobserved[ii], self.n_obs[ii], self.min_scale, dict(self.meta))
+        return Standardizer(
+            tuple(names),
+            self.mean[ii],
+            self.scale[ii],
+            self.zero_spread[ii],
+            self.unobserved[ii],
+            self.n_obs[ii],
+            self.min_scale,
+            dict(self.meta),
+        )
 
     # -- serialisation -------------------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
         """JSON-able dict (floats are written with repr precision, so a round trip is exact)."""
-        return {"version": _VERSION, "names": list(self.names), "mean": self.mean.tolist(),
-                "scale": self.scale.tolist(), "zero_spread": self.zero_spread.tolist(),
-                "unobserved": self.unobserved.tolist(), "n_obs": self.n_obs.tolist(),
-                "min_scale": self.min_scale, "meta": dict(self.meta)}
+        return {
+            "version": _VERSION,
+            "names": list(self.names),
+            "mean": self.mean.tolist(),
+            "scale": self.scale.tolist(),
+            "zero_spread": self.zero_spread.tolist(),
+            "unobserved": self.unobserved.tolist(),
+            "n_obs": self.n_obs.tolist(),
+            "min_scale": self.min_scale,
+            "meta": dict(self.meta),
+        }
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> Standardizer:
         """Inverse of :meth:`to_dict`; a foreign or inconsistent dict raises ``ValueError``."""
         if not isinstance(d, Mapping) or d.get("version") != _VERSION:
-            raise ValueError(f"not a standardizer dict of version {_VERSION}: "
-                             f"version={d.get('version') if isinstance(d, Mapping) else None!r}")
+            raise FeatureError(
+                f"not a standardizer dict of version {_VERSION}: "
+                f"version={d.get('version') if isinstance(d, Mapping) else None!r}"
+            )
         try:
             names = tuple(str(n) for n in d["names"])
             mean = np.asarray(d["mean"], dtype=np.float64)
@@ -128,13 +150,20 @@ class Standardizer:
             unobs = np.asarray(d["unobserved"], dtype=bool)
             n_obs = np.asarray(d["n_obs"], dtype=np.int64)
         except KeyError as exc:
-            raise ValueError(f"standardizer dict lacks field {exc}") from None
-        for field_name, arr in (("mean", mean), ("scale", scale), ("zero_spread", zero),
-                                ("unobserved", unobs), ("n_obs", n_obs)):
+            raise FeatureError(f"standardizer dict lacks field {exc}") from None
+        for field_name, arr in (
+            ("mean", mean),
+            ("scale", scale),
+            ("zero_spread", zero),
+            ("unobserved", unobs),
+            ("n_obs", n_obs),
+        ):
             if arr.shape != (len(names),):
-                raise ValueError(f"standardizer field {field_name!r} has shape {arr.shape}, "
-                                 f"expected ({len(names)},)")
+                raise FeatureError(
+                    f"standardizer field {field_name!r} has shape {arr.shape}, expected ({len(names)},)"
+                )
         if not np.all(np.isfinite(mean)) or not np.all(np.isfinite(scale)) or np.any(scale <= 0):
-            raise ValueError("standardizer field 'mean'/'scale' has non-finite or non-positive values")
-        return cls(names, mean, scale, zero, unobs, n_obs, float(d.get("min_scale", 1e-9)),
-                   dict(d.get("meta", {})))
+            raise FeatureError("standardizer field 'mean'/'scale' has non-finite or non-positive values")
+        return cls(
+            names, mean, scale, zero, unobs, n_obs, float(d.get("min_scale", 1e-9)), dict(d.get("meta", {}))
+        )

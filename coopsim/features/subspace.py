@@ -21,7 +21,7 @@ import numpy as np
 from sklearn.decomposition import PCA, FastICA
 from sklearn.exceptions import ConvergenceWarning
 
-from coopsim.features.base import FeatureExtractor, as_image
+from coopsim.features.base import FeatureError, FeatureExtractor, as_image
 from coopsim.features.vision import to_hsv
 
 logger = logging.getLogger(__name__)
@@ -54,11 +54,11 @@ class SubImageConfig:
         rows, cols = self.grid
         w, h = self.size
         if rows < 1 or cols < 1 or w % cols or h % rows:
-            raise ValueError(f"size {self.size} must be divisible by grid (rows, cols) {self.grid}")
+            raise FeatureError(f"size {self.size} must be divisible by grid (rows, cols) {self.grid}")
         if self.k_comp < 1:
-            raise ValueError("k_comp must be >= 1")
+            raise FeatureError("k_comp must be >= 1")
         if self.channels not in ("gray", "rgb", "hs"):
-            raise ValueError(f"unknown channels {self.channels!r}")
+            raise FeatureError(f"unknown channels {self.channels!r}")
 
 
 class SubImageProjection(FeatureExtractor):
@@ -72,10 +72,15 @@ class SubImageProjection(FeatureExtractor):
 
     default_prefix = "cam"
 
-    def __init__(self, method: Literal["pca", "ica"], config: SubImageConfig | None = None,
-                 prefix: str | None = None, source: str | None = None) -> None:
+    def __init__(
+        self,
+        method: Literal["pca", "ica"],
+        config: SubImageConfig | None = None,
+        prefix: str | None = None,
+        source: str | None = None,
+    ) -> None:
         if method not in ("pca", "ica"):
-            raise ValueError(f"method must be 'pca' or 'ica', got {method!r}")
+            raise FeatureError(f"method must be 'pca' or 'ica', got {method!r}")
         super().__init__(config or SubImageConfig(), prefix, source)
         self.method = method
         self.kind = method
@@ -99,7 +104,7 @@ class SubImageProjection(FeatureExtractor):
         cfg: SubImageConfig = self.config
         img = as_image(image, self.name)
         if img is None:
-            raise ValueError(f"{self.name}: no image")
+            raise FeatureError(f"{self.name}: no image")
         small = cv2.resize(img, cfg.size, interpolation=cv2.INTER_AREA)
         if cfg.channels == "gray":
             chan = cv2.cvtColor(small, cv2.COLOR_RGB2GRAY)[..., None]
@@ -119,17 +124,22 @@ class SubImageProjection(FeatureExtractor):
         cfg: SubImageConfig = self.config
         data = [self.sub_images(im) for im in images if im is not None]
         if not data:
-            raise ValueError(f"{self.name}: fit needs at least one training image")
+            raise FeatureError(f"{self.name}: fit needs at least one training image")
         x = np.concatenate(data, axis=0)
         if x.shape[0] < cfg.k_comp:
-            raise ValueError(f"{self.name}: {x.shape[0]} training sub-images < k_comp={cfg.k_comp}")
+            raise FeatureError(f"{self.name}: {x.shape[0]} training sub-images < k_comp={cfg.k_comp}")
         if self.method == "pca":
             model = PCA(n_components=cfg.k_comp, random_state=cfg.random_state)
             model.fit(x)
             self.mean_, self.components_ = model.mean_.copy(), model.components_.copy()
         else:
-            model = FastICA(n_components=cfg.k_comp, whiten="unit-variance", random_state=cfg.random_state,
-                            max_iter=cfg.max_iter, tol=cfg.tol)
+            model = FastICA(
+                n_components=cfg.k_comp,
+                whiten="unit-variance",
+                random_state=cfg.random_state,
+                max_iter=cfg.max_iter,
+                tol=cfg.tol,
+            )
             with warnings.catch_warnings(record=True) as caught:
                 warnings.simplefilter("always", ConvergenceWarning)
                 model.fit(x)
@@ -157,31 +167,44 @@ class SubImageProjection(FeatureExtractor):
             raise RuntimeError(f"{self.name}: nothing to serialise before fit")
         cfg = asdict(self.config)
         cfg["grid"], cfg["size"] = list(cfg["grid"]), list(cfg["size"])
-        return {"version": 1, "method": self.method, "prefix": self.prefix, "source": self.source,
-                "config": cfg, "mean": self.mean_.tolist(), "components": self.components_.tolist()}
+        return {
+            "version": 1,
+            "method": self.method,
+            "prefix": self.prefix,
+            "source": self.source,
+            "config": cfg,
+            "mean": self.mean_.tolist(),
+            "components": self.components_.tolist(),
+        }
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> SubImageProjection:
         if d.get("version") != 1:
-            raise ValueError(f"unsupported sub-image basis version {d.get('version')!r}")
+            raise FeatureError(f"unsupported sub-image basis version {d.get('version')!r}")
         c = dict(d["config"])
         c["grid"], c["size"] = tuple(c["grid"]), tuple(c["size"])
         ext = cls(d["method"], SubImageConfig(**c), prefix=d["prefix"], source=d["source"])
         mean = np.asarray(d["mean"], dtype=np.float64)
         comp = np.asarray(d["components"], dtype=np.float64)
         if comp.ndim != 2 or comp.shape != (ext.config.k_comp, mean.size):
-            raise ValueError(f"basis shape {comp.shape} does not match k_comp/mean {mean.shape}")
+            raise FeatureError(f"basis shape {comp.shape} does not match k_comp/mean {mean.shape}")
         ext.mean_, ext.components_ = mean, comp
         return ext
 
 
-def PCAProjection(config: SubImageConfig | None = None, prefix: str | None = None,  # noqa: N802
-                  source: str | None = None) -> SubImageProjection:
+def PCAProjection(
+    config: SubImageConfig | None = None,
+    prefix: str | None = None,  # noqa: N802
+    source: str | None = None,
+) -> SubImageProjection:
     """PCA sub-image projection extractor (group ``<prefix>.pca``)."""
     return SubImageProjection("pca", config, prefix, source)
 
 
-def ICAProjection(config: SubImageConfig | None = None, prefix: str | None = None,  # noqa: N802
-                  source: str | None = None) -> SubImageProjection:
+def ICAProjection(
+    config: SubImageConfig | None = None,
+    prefix: str | None = None,  # noqa: N802
+    source: str | None = None,
+) -> SubImageProjection:
     """ICA sub-image projection extractor (group ``<prefix>.ica``)."""
     return SubImageProjection("ica", config, prefix, source)

@@ -50,19 +50,37 @@ class PlaceLayout:
 def random_place(rng: np.random.Generator) -> PlaceLayout:
     """A random place layout."""
     sky = tuple(np.clip([0.45, 0.65, 0.95] + rng.normal(0, 0.08, 3), 0, 1))
-    ground = tuple(np.clip(rng.choice([[0.3, 0.55, 0.2], [0.5, 0.5, 0.5], [0.6, 0.5, 0.35]])
-                           + rng.normal(0, 0.05, 3), 0, 1))
+    ground = tuple(
+        np.clip(
+            rng.choice([[0.3, 0.55, 0.2], [0.5, 0.5, 0.5], [0.6, 0.5, 0.35]]) + rng.normal(0, 0.05, 3), 0, 1
+        )
+    )
     nb = int(rng.integers(0, 4))
-    buildings = tuple((float(rng.uniform(0, 1.8)), float(rng.uniform(0.1, 0.4)), float(rng.uniform(0.3, 0.6)),
-                       tuple(float(v) for v in rng.uniform(0.2, 0.95, 3))) for _ in range(nb))
+    buildings = tuple(
+        (
+            float(rng.uniform(0, 1.8)),
+            float(rng.uniform(0.1, 0.4)),
+            float(rng.uniform(0.3, 0.6)),
+            tuple(float(v) for v in rng.uniform(0.2, 0.95, 3)),
+        )
+        for _ in range(nb)
+    )
     nt = int(rng.integers(0, 4))
-    trees = tuple((float(rng.uniform(0, 1.9)), float(rng.uniform(0.05, 0.12)), float(rng.uniform(0.25, 0.5)))
-                  for _ in range(nt))
+    trees = tuple(
+        (float(rng.uniform(0, 1.9)), float(rng.uniform(0.05, 0.12)), float(rng.uniform(0.25, 0.5)))
+        for _ in range(nt)
+    )
     return PlaceLayout(sky, ground, float(rng.uniform(0.45, 0.65)), buildings, trees)
 
 
-def render_place(place: PlaceLayout, shift: float, gain: float, cfg: SceneConfig,
-                 rng: np.random.Generator, person: bool = False) -> np.ndarray:
+def render_place(
+    place: PlaceLayout,
+    shift: float,
+    gain: float,
+    cfg: SceneConfig,
+    rng: np.random.Generator,
+    person: bool = False,
+) -> np.ndarray:
     """Render one RGB uint8 view (H, W, 3) of a place seen from horizontal offset ``shift``."""
     w, h = cfg.width, cfg.height
     img = np.empty((h, w, 3), np.float32)
@@ -90,8 +108,9 @@ def render_place(place: PlaceLayout, shift: float, gain: float, cfg: SceneConfig
     return (np.clip(img, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
 
 
-def route_images(rng: np.random.Generator, n_images: int, n_places: int = 6,
-                 cfg: SceneConfig | None = None) -> tuple[list[np.ndarray], np.ndarray]:
+def route_images(
+    rng: np.random.Generator, n_images: int, n_places: int = 6, cfg: SceneConfig | None = None
+) -> tuple[list[np.ndarray], np.ndarray]:
     """Images along a route through ``n_places`` places visited in order (equal dwell).
 
     Returns (images, place label per image).

@@ -14,7 +14,7 @@ from typing import Any, Literal
 import cv2
 import numpy as np
 
-from coopsim.features.base import FeatureExtractor, as_image, nan_vector
+from coopsim.features.base import FeatureError, FeatureExtractor, as_image, nan_vector
 from coopsim.features.histogram import (
     fit_circular_histogram_gmm,
     fit_histogram_gmm,
@@ -25,9 +25,14 @@ from coopsim.features.histogram import (
 logger = logging.getLogger(__name__)
 
 __all__ = [
-    "VerticalEdgesConfig", "VerticalEdges",
-    "HistogramConfig", "HueHistogram", "SaturationHistogram",
-    "HS2DConfig", "HSRegions", "to_hsv",
+    "VerticalEdgesConfig",
+    "VerticalEdges",
+    "HistogramConfig",
+    "HueHistogram",
+    "SaturationHistogram",
+    "HS2DConfig",
+    "HSRegions",
+    "to_hsv",
 ]
 
 
@@ -75,11 +80,11 @@ class VerticalEdgesConfig:
 
     def __post_init__(self) -> None:
         if self.k_edges < 1:
-            raise ValueError("k_edges must be >= 1")
+            raise FeatureError("k_edges must be >= 1")
         if self.representation == "gaps" and self.k_edges < 2:
-            raise ValueError("representation='gaps' needs k_edges >= 2")
+            raise FeatureError("representation='gaps' needs k_edges >= 2")
         if not 0 < self.max_tilt_deg < 45:
-            raise ValueError("max_tilt_deg must be in (0, 45)")
+            raise FeatureError("max_tilt_deg must be in (0, 45)")
 
 
 def detect_vertical_lines(img01: np.ndarray, cfg: VerticalEdgesConfig) -> np.ndarray:
@@ -133,15 +138,19 @@ class VerticalEdges(FeatureExtractor):
     kind = "edges"
     default_prefix = "cam"
 
-    def __init__(self, config: VerticalEdgesConfig | None = None, prefix: str | None = None,
-                 source: str | None = None) -> None:
+    def __init__(
+        self, config: VerticalEdgesConfig | None = None, prefix: str | None = None, source: str | None = None
+    ) -> None:
         super().__init__(config or VerticalEdgesConfig(), prefix, source)
 
     def _local_dims(self) -> tuple[str, ...]:
         cfg: VerticalEdgesConfig = self.config
         k = cfg.k_edges
-        pos = [f"x{i}" for i in range(1, k + 1)] if cfg.representation == "positions" else \
-            [f"d{i}" for i in range(1, k)]
+        pos = (
+            [f"x{i}" for i in range(1, k + 1)]
+            if cfg.representation == "positions"
+            else [f"d{i}" for i in range(1, k)]
+        )
         return ("count", *pos, *(f"s{i}" for i in range(1, k + 1)), *(f"tilt{i}" for i in range(1, k + 1)))
 
     def _extract(self, raw: Any) -> np.ndarray:
@@ -212,7 +221,7 @@ class HistogramConfig:
 
     def __post_init__(self) -> None:
         if self.k_hist < 1 or self.n_bins < 2:
-            raise ValueError("k_hist must be >= 1 and n_bins >= 2")
+            raise FeatureError("k_hist must be >= 1 and n_bins >= 2")
 
 
 class HueHistogram(FeatureExtractor):
@@ -233,15 +242,18 @@ class HueHistogram(FeatureExtractor):
     kind = "hue"
     default_prefix = "cam"
 
-    def __init__(self, config: HistogramConfig | None = None, prefix: str | None = None,
-                 source: str | None = None) -> None:
+    def __init__(
+        self, config: HistogramConfig | None = None, prefix: str | None = None, source: str | None = None
+    ) -> None:
         super().__init__(config or HistogramConfig(), prefix, source)
 
     def _local_dims(self) -> tuple[str, ...]:
         k = self.config.k_hist
-        return (*(f"c{i}" for i in range(1, k + 1)),
-                *(f"mu{i}.{f}" for i in range(1, k + 1) for f in ("sin", "cos")),
-                *(f"var{i}" for i in range(1, k + 1)))
+        return (
+            *(f"c{i}" for i in range(1, k + 1)),
+            *(f"mu{i}.{f}" for i in range(1, k + 1) for f in ("sin", "cos")),
+            *(f"var{i}" for i in range(1, k + 1)),
+        )
 
     def _extract(self, raw: Any) -> np.ndarray:
         cfg: HistogramConfig = self.config
@@ -253,9 +265,15 @@ class HueHistogram(FeatureExtractor):
         counts, edges = np.histogram(hue, bins=cfg.n_bins, range=(0.0, 360.0))
         centers = 0.5 * (edges[:-1] + edges[1:])
         width = 360.0 / cfg.n_bins
-        c, mu, var = fit_circular_histogram_gmm(centers, counts, cfg.k_hist, width**2 / 12.0, cfg.max_iter,
-                                                samples_deg=_subsample(hue, cfg.max_refine_samples),
-                                                refine_iter=cfg.refine_iter)
+        c, mu, var = fit_circular_histogram_gmm(
+            centers,
+            counts,
+            cfg.k_hist,
+            width**2 / 12.0,
+            cfg.max_iter,
+            samples_deg=_subsample(hue, cfg.max_refine_samples),
+            refine_iter=cfg.refine_iter,
+        )
         c, mu, var = merge_close(c, mu, var, cfg.merge_tol_bins * width, period=360.0)
         mu, var = np.deg2rad(mu), var * (np.pi / 180.0) ** 2
         sc = np.column_stack([np.sin(mu), np.cos(mu)]).reshape(-1)
@@ -273,14 +291,18 @@ class SaturationHistogram(FeatureExtractor):
     kind = "sat"
     default_prefix = "cam"
 
-    def __init__(self, config: HistogramConfig | None = None, prefix: str | None = None,
-                 source: str | None = None) -> None:
+    def __init__(
+        self, config: HistogramConfig | None = None, prefix: str | None = None, source: str | None = None
+    ) -> None:
         super().__init__(config or HistogramConfig(n_bins=32), prefix, source)
 
     def _local_dims(self) -> tuple[str, ...]:
         k = self.config.k_hist
-        return (*(f"c{i}" for i in range(1, k + 1)), *(f"mu{i}" for i in range(1, k + 1)),
-                *(f"var{i}" for i in range(1, k + 1)))
+        return (
+            *(f"c{i}" for i in range(1, k + 1)),
+            *(f"mu{i}" for i in range(1, k + 1)),
+            *(f"var{i}" for i in range(1, k + 1)),
+        )
 
     def _extract(self, raw: Any) -> np.ndarray:
         cfg: HistogramConfig = self.config
@@ -293,8 +315,9 @@ class SaturationHistogram(FeatureExtractor):
         centers = 0.5 * (edges[:-1] + edges[1:])
         floor = (1.0 / cfg.n_bins) ** 2 / 12.0
         c, mu, var = fit_histogram_gmm(centers, counts, cfg.k_hist, floor, cfg.max_iter)
-        c, mu, var = refine_on_samples(_subsample(sat, cfg.max_refine_samples), c, mu, var, floor,
-                                       cfg.refine_iter)
+        c, mu, var = refine_on_samples(
+            _subsample(sat, cfg.max_refine_samples), c, mu, var, floor, cfg.refine_iter
+        )
         c, mu, var = merge_close(c, mu, var, cfg.merge_tol_bins / cfg.n_bins)
         if cfg.order == "weight":
             order = np.arange(c.size)  # merge_close sorts by weight, empty last
@@ -325,7 +348,7 @@ class HS2DConfig:
 
     def __post_init__(self) -> None:
         if self.k_2dhist < 1 or self.hue_bins < 1 or self.sat_bins < 1:
-            raise ValueError("k_2dhist, hue_bins and sat_bins must be >= 1")
+            raise FeatureError("k_2dhist, hue_bins and sat_bins must be >= 1")
 
 
 class HSRegions(FeatureExtractor):
@@ -346,8 +369,9 @@ class HSRegions(FeatureExtractor):
     default_prefix = "cam"
     _box_dims = ("width", "height", "pixels", "hue.sin", "hue.cos", "sat")
 
-    def __init__(self, config: HS2DConfig | None = None, prefix: str | None = None,
-                 source: str | None = None) -> None:
+    def __init__(
+        self, config: HS2DConfig | None = None, prefix: str | None = None, source: str | None = None
+    ) -> None:
         super().__init__(config or HS2DConfig(), prefix, source)
 
     def _local_dims(self) -> tuple[str, ...]:
@@ -373,5 +397,5 @@ class HSRegions(FeatureExtractor):
             _, _, bw, bh = cv2.boundingRect(mask)
             hue = np.deg2rad((b // cfg.sat_bins + 0.5) * 360.0 / cfg.hue_bins)
             sat = (b % cfg.sat_bins + 0.5) / cfg.sat_bins
-            out[j * nd:(j + 1) * nd] = [bw / w, bh / h, counts[b] / (h * w), np.sin(hue), np.cos(hue), sat]
+            out[j * nd : (j + 1) * nd] = [bw / w, bh / h, counts[b] / (h * w), np.sin(hue), np.cos(hue), sat]
         return out
