@@ -10,6 +10,7 @@ states (table 6.5).
 from __future__ import annotations
 
 import logging
+import re
 from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -17,9 +18,13 @@ from pathlib import Path
 import numpy as np
 
 from coopsim.errors import CoopsimError
+from coopsim.eval.metrics import FOUND_RADIUS_M, VictimScore, score_victims
 from coopsim.record import APPLICATION_ID
 
 log = logging.getLogger(__name__)
+
+#: the position in a ``victim_reported`` event text: "... reports a victim at (12.3, -4.5) ..."
+_AT_XY = re.compile(r"at \((-?\d+(?:\.\d*)?), (-?\d+(?:\.\d*)?)\)")
 
 
 class RecordingError(CoopsimError):
@@ -63,6 +68,19 @@ class RunRecording:
     def events_of(self, kind: str) -> list[tuple[float, str]]:
         tag = f"[{kind}]"
         return [(t, txt) for t, txt in self.events if txt.startswith(tag)]
+
+    def victim_reports(self) -> list[tuple[float, float, float]]:
+        """``(t, x, y)`` of every ``victim_reported`` event whose text gives a position ``at (x, y)``."""
+        out = []
+        for t, txt in self.events_of("victim_reported"):
+            m = _AT_XY.search(txt)
+            if m:
+                out.append((t, float(m.group(1)), float(m.group(2))))
+        return out
+
+    def victim_score(self, radius: float = FOUND_RADIUS_M) -> VictimScore:
+        """The reports scored against the true victims with the 5 m rule (:func:`score_victims`)."""
+        return score_victims(self.victim_reports(), self.victims_true[:, :2], radius)
 
 
 def _times(rb) -> tuple[np.ndarray, np.ndarray]:
@@ -211,8 +229,16 @@ def summary(run: RunRecording) -> str:
             " links above 0.02"
         )
     lines.append(f"victims in the scenario: {len(run.victims_true)}")
-    found = run.events_of("victim_found")
-    lines.append(f"victims found: {len(found)}" + (f" (first at {found[0][0]:.1f} s)" if found else ""))
+    score = run.victim_score()
+    text = f"victims found: {score.n_found} of {score.n_victims} (reported within {FOUND_RADIUS_M:g} m)"
+    if score.n_found:
+        text += f", first at {score.time_to_first:.1f} s"
+        if score.n_found == score.n_victims:
+            text += f", all at {score.time_to_all:.1f} s"
+    lines.append(text)
+    lines.append(
+        f"victim reports: {score.n_reports} ({score.n_duplicates} duplicates, {score.n_false} false)"
+    )
     lines.append(f"camera frames: {run.n_images}")
     counts: dict[str, int] = defaultdict(int)
     for _t, txt in run.events:
@@ -285,6 +311,9 @@ def write_plots(run: RunRecording, out_dir: str | Path) -> list[Path]:
             ax.scatter(
                 run.victims_true[:, 0], run.victims_true[:, 1], marker="*", s=120, c="orange", label="victims"
             )
+        reports = np.array([r[1:] for r in run.victim_reports()]).reshape(-1, 2)
+        if len(reports):
+            ax.scatter(reports[:, 0], reports[:, 1], marker="x", s=40, c="red", label="victim reports")
         ax.set(xlabel="x [m]", ylabel="y [m]", title="trajectories", aspect="equal")
         ax.legend(fontsize=7)
         save(fig, "trajectories.png")

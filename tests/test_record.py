@@ -42,7 +42,9 @@ def _make(path: Path, steps: int = 12) -> dict:
                 )
             elif k % 4 == 0:
                 rec.log_map(k, [4, 7, 9], np.zeros((3, 3)), {"atrv_jr": (np.eye(3), np.zeros((3, 3)))})
-        rec.log_event("victim_found", "v0 at (1.0, 2.0)")
+        rec.log_event("victim_reported", "t=1.0s atrvjr_0 reports a victim at (4.9, 2.0) from its camera")
+        rec.log_event("victim_reported", "t=1.2s atrvjr_0 reports a victim at (1.5, 2.5) from its camera")
+        rec.log_event("victim_reported", "t=1.4s blimp_0 reports a victim at (8.2, 4.0) from its down_camera")
     return dict(truth=truth, post=post, A=A, theta=theta, steps=steps)
 
 
@@ -62,10 +64,19 @@ def test_round_trip_values(tmp_path):
     np.testing.assert_allclose(theta, np.degrees(ref["theta"]))
     assert run.n_states is not None and len(run.n_states.v) == 4
     assert run.n_images == 3  # 12 frames, one in four
-    assert run.events_of("victim_found") == [(0.125 * (ref["steps"] - 1), "[victim_found] v0 at (1.0, 2.0)")]
+    t_end = 0.125 * (ref["steps"] - 1)
+    assert run.events_of("victim_reported")[0] == (
+        t_end,
+        "[victim_reported] t=1.0s atrvjr_0 reports a victim at (4.9, 2.0) from its camera",
+    )
+    assert run.victim_reports() == [(t_end, 4.9, 2.0), (t_end, 1.5, 2.5), (t_end, 8.2, 4.0)]
     assert run.victims_true.shape == (2, 3)
+    # 5 m rule against the true victims (1, 2) and (3, 4): the first report finds (3, 4) (1.9 m), the
+    # second (1, 2), the third is 5.2 m from (3, 4) — a false report
+    score = run.victim_score()
+    assert (score.n_found, score.n_false, score.n_duplicates) == (2, 1, 0)
     text = summary(run)
-    assert "victims found: 1" in text and "atrvjr_0" in text
+    assert "victims found: 2 of 2" in text and "1 false" in text and "atrvjr_0" in text
 
 
 def test_rerun_verify_accepts_the_file(tmp_path):
