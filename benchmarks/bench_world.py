@@ -87,6 +87,11 @@ class RawLoop:
         ]
         self.movers = [m.body_id for m in self.world.scenery.movers]
         self.victims = np.array([[v.position[0], v.position[1], 0.2] for v in sc.victims]).reshape(-1, 3)
+        cfg = env.config
+        self.detect = [
+            (r.body_id, cfg.detect_range_air if r.aero is not None else cfg.detect_range_ground)
+            for r in self.world.robots.values()
+        ]
         # mount offsets (position, rotation) in the base frame, per sensor, computed once
         self.offsets = {}
         for name, r, sensors in self.robots:
@@ -173,11 +178,14 @@ class RawLoop:
             p.getBaseVelocity(b, physicsClientId=cid)
             p.getBasePositionAndOrientation(b, physicsClientId=cid)
         poses = self.trajectory[self.k % len(self.trajectory)]
-        if len(self.victims):  # victims' line of sight from every robot
-            eyes = np.repeat([poses[b][0] for b in bodies], len(self.victims), axis=0)
-            p.rayTestBatch(
-                eyes.tolist(), np.tile(self.victims, (len(bodies), 1)).tolist(), physicsClientId=cid
-            )
+        a, b = [], []  # victims' line of sight from every robot within its detection range
+        for body, reach in self.detect:
+            eye = poses[body][0]
+            near = self.victims[np.linalg.norm(self.victims - eye, axis=1) <= reach]
+            a += [eye] * len(near)
+            b += list(near)
+        if a:
+            p.rayTestBatch(np.array(a).tolist(), np.array(b).tolist(), physicsClientId=cid)
         self.k += 1
         t3 = time.perf_counter()
         self.cost["physics (sub-steps + forces)"] += t2 - t1
