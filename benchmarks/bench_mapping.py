@@ -42,10 +42,10 @@ from coopsim.topo.dynamic_em import DynamicEM
 from coopsim.topo.em_core import PatternData, e_step, m_step
 
 
-def places(
-    rng: np.random.Generator, K: int, D: int, n: int, sep: float = 8.0
+def places_params(
+    rng: np.random.Generator, K: int, D: int, sep: float = 8.0
 ) -> tuple[np.ndarray, np.ndarray]:
-    """n observations of K Gaussian places in D dims, means at least ``sep`` apart, random covariances."""
+    """Means (at least ``sep`` apart, uniform in [-6, 6]^D) and random covariances of K places."""
     mus: list[np.ndarray] = []
     while len(mus) < K:
         m = rng.uniform(-6, 6, D)
@@ -55,12 +55,26 @@ def places(
     for _ in range(K):
         A = rng.normal(size=(D, D)) * 0.3
         covs.append(A @ A.T + 0.3 * np.eye(D))
-    y = rng.integers(K, size=n)
-    X = np.empty((n, D))
-    for k in range(K):
+    return np.array(mus), np.array(covs)
+
+
+def sample(
+    rng: np.random.Generator, mus: np.ndarray, covs: np.ndarray, n: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """n observations of the places (equal probabilities) and their labels."""
+    y = rng.integers(len(mus), size=n)
+    X = np.empty((n, mus.shape[1]))
+    for k in range(len(mus)):
         idx = np.flatnonzero(y == k)
         X[idx] = rng.multivariate_normal(mus[k], covs[k], idx.size)
     return X, y
+
+
+def places(
+    rng: np.random.Generator, K: int, D: int, n: int, sep: float = 8.0
+) -> tuple[np.ndarray, np.ndarray]:
+    """n observations of K random Gaussian places in D dims (see :func:`places_params`)."""
+    return sample(rng, *places_params(rng, K, D, sep), n)
 
 
 def hide_blocks(X: np.ndarray, a: slice, b: slice) -> np.ndarray:
@@ -148,60 +162,68 @@ def bench_full_fit(rng: np.random.Generator, n: int, D: int, K: int, kmax: int) 
         f"  GaussianMixture BIC k=2..{kmax} step 2 {t_bic:8.2f} s   k={best.n_components}, "
         f"ARI {adjusted_rand_score(y, best.predict(X)):.3f}   ratio dynamic/BIC sweep {t_em / t_bic:.2f}"
     )
-    print(f"  entropy-test verdicts: {verdicts([em])}")
+    print(f"  entropy test: {verdicts([em])}")
 
 
 def verdicts(models: list[DynamicEM]) -> str:
+    """Entropy-test (5.16) verdicts of fits: additions undone (and why), states pruned (and why)."""
     c: Counter[str] = Counter()
     for em in models:
         for t in em.tests_:
             if t["after_addition"] and (t["empty"] or t["ambiguous"] or t["no_gain"]):
-                c["addition undone"] += 1
-                c[
-                    "  of which empty"
-                    if t["empty"]
-                    else "  of which ambiguous"
-                    if t["ambiguous"]
-                    else "  of which no BIC gain"
-                ] += 1
+                c["undone"] += 1
+                c["undone_empty" if t["empty"] else "undone_amb" if t["ambiguous"] else "undone_bic"] += 1
             elif not t["after_addition"]:
-                c["pruned empty"] += len(t["empty"])
-                c["pruned ambiguous"] += int(bool(t["ambiguous"]) and not t["empty"])
-    return ", ".join(f"{k.strip()} {v}" for k, v in sorted(c.items())) or "none"
+                c["pruned_empty"] += len(t["empty"])
+                c["pruned_amb"] += int(bool(t["ambiguous"]) and not t["empty"])
+    return (
+        f"additions undone {c['undone']} (new state empty {c['undone_empty']}, ambiguous {c['undone_amb']}, "
+        f"no BIC gain {c['undone_bic']}); states pruned: empty {c['pruned_empty']}, "
+        f"ambiguous {c['pruned_amb']}"
+    )
 
 
-def bench_quality(seeds: int, K: int, n: int) -> None:
+def bench_quality(seeds: int, K: int, n: int, sep: float) -> None:
     D = 6
-    rows: dict[str, list[tuple[float, int]]] = {k: [] for k in ("dem", "bic", "bgm", "dem_nan")}
+    keys = ("oracle", "dem", "bic", "bgm", "oracle_nan", "dem_nan")
+    rows: dict[str, list[tuple[float, int]]] = {k: [] for k in keys}
     models = []
     for seed in range(seeds):
         rng = np.random.default_rng(100 + seed)
-        X, y = places(rng, K, D, n)
+        mus, covs = places_params(rng, K, D, sep)
+        X, y = sample(rng, mus, covs, n)
+        Xh = hide_blocks(X, slice(0, 2), slice(4, 6))
+        for key, data in (("oracle", X), ("oracle_nan", Xh)):  # Bayes rule with the true parameters
+            lab = e_step(PatternData(data), np.full(K, 1 / K), mus, covs, need_cond=False).resp.argmax(axis=1)
+            rows[key].append((adjusted_rand_score(y, lab), K))
         em = DynamicEM(random_state=seed).fit(X)
-        models.append(em)
+        emh = DynamicEM(random_state=seed).fit(Xh)
+        models += [em, emh]
         rows["dem"].append((adjusted_rand_score(y, em.predict(X)), em.n_states_))
+        rows["dem_nan"].append((adjusted_rand_score(y, emh.predict(Xh)), emh.n_states_))
         fits = [GaussianMixture(k, random_state=seed).fit(X) for k in range(1, 2 * K + 1)]
         best = min(fits, key=lambda g: g.bic(X))
         rows["bic"].append((adjusted_rand_score(y, best.predict(X)), best.n_components))
         bgm = BayesianGaussianMixture(n_components=2 * K, random_state=seed, max_iter=500).fit(X)
         lab = bgm.predict(X)
         rows["bgm"].append((adjusted_rand_score(y, lab), len(np.unique(lab))))
-        Xh = hide_blocks(X, slice(0, 2), slice(4, 6))
-        emh = DynamicEM(random_state=seed).fit(Xh)
-        models.append(emh)
-        rows["dem_nan"].append((adjusted_rand_score(y, emh.predict(Xh)), emh.n_states_))
     names = {
+        "oracle": "true parameters (Bayes rule)",
         "dem": "dynamic EM",
         "bic": "GaussianMixture, BIC k=1..2K",
         "bgm": "BayesianGaussianMixture (2K)",
-        "dem_nan": "dynamic EM, rows missing blocks",
+        "oracle_nan": "missing blocks: true parameters",
+        "dem_nan": "missing blocks: dynamic EM",
     }
-    print(f"\n[3] quality, {K} places in {D}-D, {n} observations, {seeds} seeds (ARI mean / min; states)")
+    print(
+        f"\n[3] quality, {K} places in {D}-D (means >= {sep} apart), {n} observations, {seeds} seeds "
+        f"(ARI mean / min; states per seed)"
+    )
     for k, v in rows.items():
         a = np.array([r[0] for r in v])
-        s = [r[1] for r in v]
-        print(f"  {names[k]:34s} ARI {a.mean():.3f} / {a.min():.3f}   states {s}")
-    print(f"  entropy-test verdicts over the {len(models)} dynamic EM fits: {verdicts(models)}")
+        print(f"  {names[k]:34s} ARI {a.mean():.3f} / {a.min():.3f}   states {[r[1] for r in v]}")
+    print("  missing blocks: even rows lack dims 0-1, odd rows dims 4-5 (sklearn cannot fit NaN rows)")
+    print(f"  entropy test over the {len(models)} dynamic EM fits: {verdicts(models)}")
 
 
 def bench_stream(batch: int, checkpoints: list[int], repeat: int) -> None:
@@ -263,7 +285,8 @@ def main() -> None:
         if "2" in a.only:
             bench_full_fit(rng, n, D, K, kmax=30)
         if "3" in a.only:
-            bench_quality(2 if a.quick else a.seeds, K=8, n=2000)
+            for sep in (8.0, 4.0):
+                bench_quality(2 if a.quick else a.seeds, K=8, n=2000, sep=sep)
         if "4" in a.only:
             cps = [1_000, 10_000, 100_000] if a.quick else [1_000, 10_000, 100_000, 1_000_000]
             bench_stream(250, cps, repeat=5 if a.quick else 9)
