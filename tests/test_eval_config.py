@@ -1,5 +1,6 @@
 """Evaluation configs: seeds, variants → mission options, and bad configs refused naming file and field."""
 
+import re
 from pathlib import Path
 
 import pytest
@@ -158,3 +159,35 @@ def test_options_checked_against_mission_options(tmp_path):
     ):
         with pytest.raises(ConfigError, match="variants.a"):
             load_config(_write(tmp_path, base + bad))
+
+
+def test_horizon_variants_configure_the_topological_policy(tmp_path):
+    from coopsim.agents.base import make_policy
+    from coopsim.eval.runs import configured_policy
+
+    text = (
+        'scenarios = ["earthquake"]\n[variants.fixed]\nhorizon = 4\n[variants.variable]\nhorizon_max = 12\n'
+        '[variants.slow_oracle]\npolicy = "oracle"\npolicy_config = { arrive_m = 3.5, dwell_s = 1 }\n'
+    )
+    opts = {s.variant: s.overrides for s in load_config(_write(tmp_path, text)).specs()}
+    assert opts["fixed"]["policy_config"] == {"navigator.Delta": 4, "navigator.L": None}
+    assert opts["variable"]["policy_config"] == {"navigator.L": 12}
+    name = configured_policy("oracle", opts["slow_oracle"]["policy_config"])
+    pol = make_policy(name, robot="atrvjr_0", kind="atrv_jr", scenario=None, endpoint=None)
+    assert (pol.config.arrive_m, pol.config.dwell_s) == (3.5, 1)
+    assert configured_policy("oracle", {"dwell_s": 1, "arrive_m": 3.5}) == name  # same changes, same name
+
+
+@pytest.mark.parametrize(
+    "body, where",
+    [
+        ("horizon = 4\nhorizon_max = 8\n", "exclude each other"),
+        ('policy = "oracle"\nhorizon = 4\n', "topological policy only"),
+        ('policy_config = { "navigator.Dlta" = 4 }\n', "navigator.Dlta: no field 'Dlta'"),
+        ('policy_config = { "navigator.Delta" = 0 }\n', "navigator.Delta"),
+        ("horizon = 0\n", "variants.a.horizon"),
+    ],
+)
+def test_bad_policy_config(tmp_path, body, where):
+    with pytest.raises(ConfigError, match=re.escape(where)):
+        load_config(_write(tmp_path, 'scenarios = ["earthquake"]\n[variants.a]\n' + body))

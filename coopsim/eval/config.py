@@ -17,7 +17,9 @@ A config is a TOML file::
     overrides = { "robots[0].sensors.laser.beams" = 361 }   # ... or any scenario field path
 
 Every variant becomes the keyword options of one :class:`coopsim.mission.MissionOptions` (``team``,
-``policy``, ``overrides`` = scenario field paths, ``time_limit_s`` and the extra ``options``). The
+``policy``, ``overrides`` = scenario field paths, ``time_limit_s`` and the extra ``options``), plus
+``policy_config`` (the policy's own config fields, e.g. the planning horizon Δ; see
+:mod:`coopsim.eval.runs`). The
 whole batch is checked when the config is read — each variant's overrides are applied to each scenario
 and re-validated — so a typo fails at once with the file and the field named, not as N failed runs.
 """
@@ -106,6 +108,12 @@ class Variant(BaseModel):
     """cold (learning phase) or warm start from ``map_file`` (sets ``mission.start``)"""
     map_file: Annotated[str, Strict()] | None = None
     """map for a warm start, relative to the config file (sets ``mission.map_file``)"""
+    horizon: Annotated[int, Strict(), Field(ge=1, le=64)] | None = None
+    """fixed planning horizon Δ of the topological agent (sets navigator.Delta, navigator.L = None)"""
+    horizon_max: Annotated[int, Strict(), Field(ge=1, le=64)] | None = None
+    """variable horizon Δ ≤ L (4.3) of the topological agent (sets navigator.L)"""
+    policy_config: dict[str, Any] = Field(default_factory=dict)
+    """fields of the policy's config dataclass by dotted path, e.g. ``"navigator.Delta" = 4``"""
     overrides: dict[str, Any] = Field(default_factory=dict)
     """any scenario field by path, e.g. ``"robots[0].sensors.laser.beams" = 361``"""
     options: dict[str, Any] = Field(default_factory=dict)
@@ -127,6 +135,22 @@ class Variant(BaseModel):
         if clash:
             raise ValueError(f"{', '.join(clash)} set both by a shorthand and in overrides")
         return {**out, **self.overrides}
+
+    def policy_changes(self) -> dict[str, Any]:
+        """The policy config paths this variant sets (horizon shorthands expanded)."""
+        out: dict[str, Any] = {}
+        if self.horizon is not None and self.horizon_max is not None:
+            raise ValueError("horizon (fixed Δ) and horizon_max (variable Δ ≤ L) exclude each other")
+        if self.horizon is not None:
+            out = {"navigator.Delta": self.horizon, "navigator.L": None}
+        elif self.horizon_max is not None:
+            out = {"navigator.L": self.horizon_max}
+        if out and self.policy != "topological":
+            raise ValueError("horizon / horizon_max apply to the topological policy only")
+        clash = sorted(set(out) & set(self.policy_config))
+        if clash:
+            raise ValueError(f"{', '.join(clash)} set both by a horizon key and in policy_config")
+        return {**out, **self.policy_config}
 
 
 class EvalConfig(BaseModel):
@@ -200,6 +224,12 @@ class Batch:
 def mission_options(cfg: EvalConfig, v: Variant, base: Path | None) -> dict[str, Any]:
     """The keyword options of :class:`coopsim.mission.MissionOptions` for one variant (minus the seed)."""
     opts: dict[str, Any] = {"policy": v.policy, "overrides": v.scenario_overrides(base)}
+    changes = v.policy_changes()
+    if changes:
+        from coopsim.eval.runs import policy_config
+
+        policy_config(v.policy, changes)  # fails here, at load time, on a bad path or value
+        opts["policy_config"] = changes
     if v.team is not None:
         opts["team"] = list(v.team)
     if cfg.time_limit_s is not None:

@@ -3,16 +3,77 @@
 :func:`run_spec` is what the workers import by name (``coopsim.eval.runs:run_spec``); everything the
 mission needs — the PyBullet client, the server and its transport — is created inside the call, in the
 worker, never inherited from the parent process.
+
+A variant may change the policy's own config (``policy_config``, dotted field paths of the policy's
+config dataclass, e.g. ``{"navigator.Delta": 4, "navigator.L": None}`` for a fixed horizon Δ = 4): the
+worker registers the configured policy under a derived name and runs the mission with it.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import importlib
+import json
 import math
 from collections.abc import Mapping
 from typing import Any
 
 from coopsim.eval.metrics import METRICS
 from coopsim.eval.runner import RunSpec
+
+#: the config dataclass of each policy (its module registers the policy on import)
+POLICY_CONFIGS: dict[str, str] = {
+    "topological": "coopsim.agents.topological:TopologicalConfig",
+    "random_walk": "coopsim.baselines:RandomWalkConfig",
+    "oracle": "coopsim.baselines:OracleConfig",
+}
+
+
+def _config_class(policy: str) -> type:
+    if policy not in POLICY_CONFIGS:
+        raise ValueError(f"policy {policy!r} has no configurable fields")
+    mod, _, name = POLICY_CONFIGS[policy].partition(":")
+    return getattr(importlib.import_module(mod), name)
+
+
+def _replace(obj: Any, parts: list[str], value: Any, path: str) -> Any:
+    if not dataclasses.is_dataclass(obj):
+        raise ValueError(f"{path}: {type(obj).__name__} has no fields")
+    names = {f.name for f in dataclasses.fields(obj)}
+    if parts[0] not in names:
+        raise ValueError(
+            f"{path}: no field {parts[0]!r} in {type(obj).__name__} ({', '.join(sorted(names))})"
+        )
+    cur = getattr(obj, parts[0])
+    if len(parts) > 1:
+        value = _replace(cur, parts[1:], value, path)
+    elif isinstance(cur, tuple) and isinstance(value, list):
+        value = tuple(value)
+    return dataclasses.replace(obj, **{parts[0]: value})
+
+
+def policy_config(policy: str, changes: Mapping[str, Any]) -> Any:
+    """The policy's default config with the dotted-path ``changes`` applied (``ValueError`` naming the
+    path on an unknown field or a value the config rejects)."""
+    cfg = _config_class(policy)()
+    for path, value in changes.items():
+        try:
+            cfg = _replace(cfg, path.split("."), value, path)
+        except Exception as exc:  # the configs' own checks raise various types
+            raise ValueError(str(exc) if str(exc).startswith(path) else f"{path}: {exc}") from None
+    return cfg
+
+
+def configured_policy(policy: str, changes: Mapping[str, Any]) -> str:
+    """Register ``policy`` with its config changed by ``changes`` under a derived name; returns it."""
+    from coopsim.agents.base import POLICIES, register
+
+    cfg = policy_config(policy, changes)
+    name = f"{policy}{json.dumps(dict(changes), sort_keys=True)}"
+    if name not in POLICIES:
+        base = POLICIES[policy]  # imported with the config class
+        register(name)(lambda **kw: base(**{**kw, "config": cfg}))
+    return name
 
 
 def metric_row(metrics: Mapping[str, Any]) -> dict[str, Any]:
@@ -32,6 +93,9 @@ def run_spec(spec: RunSpec) -> dict[str, Any]:
     """Run ``spec`` as a mission (no recording, no progress bar) and return its metric row."""
     from coopsim.mission import MissionOptions, run_mission
 
-    options = MissionOptions(seed=spec.seed, progress=False, **spec.overrides)
-    result = run_mission(spec.scenario, options)
+    opts = dict(spec.overrides)
+    changes = opts.pop("policy_config", None)
+    if changes:
+        opts["policy"] = configured_policy(opts.get("policy", "topological"), changes)
+    result = run_mission(spec.scenario, MissionOptions(seed=spec.seed, progress=False, **opts))
     return metric_row(result.metrics)
