@@ -78,3 +78,18 @@ def test_mean_ci95_matches_t_table():
     # t_{0.975, 3} = 3.182; sd = 1.291; half = 3.182 * 1.291 / 2
     assert (m, n) == (2.5, 4) and h == pytest.approx(3.1824 * 1.29099 / 2, rel=1e-3)
     assert np.isnan(mean_ci95([1.0])[1]) and mean_ci95([])[2] == 0
+
+
+def test_docs_define_every_metric_and_config_key():
+    from pathlib import Path
+
+    from coopsim.eval.config import EvalConfig, Variant
+    from coopsim.eval.metrics import METRICS
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "evaluation.md").read_text()
+    for name in METRICS:
+        assert f"| `{name}` |" in text, name
+    for key in Variant.model_fields:
+        assert f"| `{key}` |" in text, key
+    for key in EvalConfig.model_fields:
+        assert f"{key} =" in text or f"[{key}." in text, key
