@@ -1,0 +1,731 @@
+"""Thesis chapter 6 experiments in simulation: the indoor map of 6.1 and the inertial map of 6.2.
+
+    python -m coopsim.experiments.sim_thesis [--seed N] [--out DIR] [--only indoor|garden]
+
+Everything runs on the real stack: the PettingZoo env over PyBullet (``coopsim.env.parallel_env``),
+the feature learning phase (``learn_feature_model``: extractors, selection (5.22)-(5.26), fixed
+standardisation), the dynamic EM (``coopsim.topo.dynamic_em.DynamicEM``, 5.2), link learning
+(``learn_links``, 3.4) and the windowed localizer (``Localizer``, (3.39)-(3.53)).
+
+The robot is driven along a scripted via-point route (the role of the via-point guidance of 6.2 or
+of the operator): heading to the next via point from the true pose, turned into (V, Omega) by the
+behaviour law (4.28)-(4.34) on the laser returns, turn in place when the via point is behind.  The
+true pose and the scenario's ground-truth places serve the driver and the scoring only; the
+algorithms see nothing but the feature stream ``o_t = FE(r_t)`` of the robot's own sensors.
+
+Indoor (6.1, ``scenarios/indoor_lab.toml``): features are the free area of the laser and of the
+sonar ring (6.1) -- mean, variance and scan area of each.  The map is built from traversals in one
+direction only (lab -> entrance -> corridor, the robot facing east), like the thesis's map; then the
+robot drives lab -> entrance -> corridor -> entrance -> lab (figure 6.7) and localizes on the map.
+On the way back it faces west: the laser (180 deg in front) now looks into the lab from the entrance,
+and the localization accuracy drops (figure 6.8).  A control map built from both directions shows
+that the drop comes from the direction of travel.
+
+Garden (6.2, ``scenarios/garden_ramp.toml``): features are the IMU roll and pitch as (sin, cos).  The
+robot drives lawn -> long ramp up -> platform -> steep ramp down -> sand -> concrete; the map separates
+the ramps from the flat ground.  A second drive (another seed) is localized on the map.
+
+Scores (evaluation only): ARI / NMI of the states against the places (``map_quality``), and the
+localization accuracy with each state mapped to the place it covers most in the map-building data.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from coopsim.control.behaviors import BehaviorConfig, behavior_command
+from coopsim.control.geometry import bearing, ground_action, wrap_angle
+from coopsim.env import parallel_env
+from coopsim.eval.metrics import map_quality, place_labels
+from coopsim.features import (
+    FeatureModel,
+    FreeArea,
+    FreeAreaConfig,
+    SelectionConfig,
+    inertial_extractors,
+    learn_feature_model,
+)
+from coopsim.scenario import Scenario, load
+from coopsim.topo import LinkLearnerConfig, Localizer, LocalizerConfig, TopologicalMap, learn_links
+from coopsim.topo.dynamic_em import DynamicEM
+from coopsim.world.specs import atrv_sonar_ring
+
+log = logging.getLogger(__name__)
+
+__all__ = [
+    "DriveConfig",
+    "Drive",
+    "drive_route",
+    "IndoorConfig",
+    "GardenConfig",
+    "run_indoor",
+    "run_garden",
+    "state_to_place",
+    "mapped_accuracy",
+    "plot_indoor",
+    "plot_garden",
+    "draw_site",
+    "main",
+]
+
+ROBOT = "atrvjr_0"
+
+
+# ------------------------------------------------------------------------------------------ driving
+@dataclass(frozen=True)
+class DriveConfig:
+    """The scripted via-point driver.
+
+    V: translation speed (m/s). accept: a via point is reached within this distance (m).
+    turn_deg: via point more than this off the heading -> turn in place at ``turn_rate_deg`` (deg/s)
+        (the behaviour law alone cannot turn round in a 2 m corridor: the walls' repulsion cancels
+        the attraction). use_laser: feed the laser returns to the behaviour law (obstacle avoidance).
+    max_steps: safety stop (control ticks).
+    """
+
+    V: float = 0.5
+    accept: float = 0.6
+    turn_deg: float = 60.0
+    turn_rate_deg: float = 60.0
+    use_laser: bool = True
+    max_steps: int = 20_000
+
+
+@dataclass
+class Drive:
+    """One drive: per control tick the raw sensor data for the features and the truth for scoring.
+
+    raw: per tick a mapping source -> raw input of the extractors (``laser``/``sonar``: (ranges,
+    angles); ``imu``: [roll, pitch, yaw]). leg: index of the via point being driven to (the script's
+    own route, used to split the drive into its one-way parts). xy, z, yaw: true pose (scoring, plots).
+    """
+
+    raw: list[dict[str, Any]]
+    leg: np.ndarray
+    xy: np.ndarray
+    z: np.ndarray
+    yaw: np.ndarray
+
+
+def _sensor_overrides(kind_sensors: Sequence[str]) -> dict[str, dict[str, dict[str, bool]]]:
+    """Switch off every ATRV-Jr sensor not in ``kind_sensors`` (the cameras cost the most)."""
+    every = ("laser", "sonar", "camera", "gps", "compass", "imu", "odometry")
+    return {"atrv_jr": {k: {"enabled": k in kind_sensors} for k in every}}
+
+
+def drive_route(
+    scenario: Scenario,
+    waypoints: Sequence[tuple[float, float]],
+    seed: int,
+    sensors: Sequence[str],
+    config: DriveConfig | None = None,
+) -> Drive:
+    """Drive the scenario's ATRV-Jr through ``waypoints`` (x, y) with the given sensors switched on."""
+    cfg = config if config is not None else DriveConfig()
+    if not waypoints:
+        raise ValueError("drive_route: no via points")
+    env = parallel_env(scenario, seed=seed, time_limit_s=86400.0, sensors=_sensor_overrides(sensors))
+    beh = BehaviorConfig(V=cfg.V, omega_max=math.radians(90.0))
+    sonar_angles = np.array([m.yaw for m in atrv_sonar_ring()])
+    raw: list[dict[str, Any]] = []
+    legs, xy, z, yaw = [], [], [], []
+    try:
+        obs, infos = env.reset()
+        n_beams = env.observation_space(ROBOT)["laser"]["ranges"].shape[0] if "laser" in sensors else 0
+        laser_angles = np.linspace(-math.pi / 2, math.pi / 2, n_beams)
+        k = 0
+        for _ in range(cfg.max_steps):
+            pose = infos[ROBOT]["ground_truth"]["pose"]
+            while (
+                k < len(waypoints)
+                and math.hypot(waypoints[k][0] - pose[0], waypoints[k][1] - pose[1]) < cfg.accept
+            ):
+                k += 1
+            if k >= len(waypoints):
+                break
+            o = obs[ROBOT]
+            sample: dict[str, Any] = {}
+            if "laser" in o:
+                sample["laser"] = (o["laser"]["ranges"].astype(float), laser_angles)
+            if "sonar" in o:
+                sample["sonar"] = (o["sonar"]["ranges"].astype(float), sonar_angles)
+            if "imu" in o:
+                sample["imu"] = o["imu"]["rpy"].astype(float)
+            raw.append(sample)
+            legs.append(k)
+            xy.append(pose[:2].copy())
+            z.append(float(pose[2]))
+            yaw.append(float(pose[5]))
+            th_e = float(wrap_angle(bearing(pose[:2], waypoints[k]) - pose[5]))
+            if abs(th_e) > math.radians(cfg.turn_deg):
+                v, w = 0.0, math.copysign(math.radians(cfg.turn_rate_deg), th_e)
+            elif cfg.use_laser and "laser" in sample:
+                v, w = behavior_command(th_e, sample["laser"][0], laser_angles, beh)
+            else:
+                v, w = behavior_command(th_e, None, None, beh)
+            obs, _, term, trunc, infos = env.step({ROBOT: ground_action(v, w)})
+            if term.get(ROBOT) or trunc.get(ROBOT):
+                log.warning("drive ended early at tick %d (terminated=%s)", len(raw), term.get(ROBOT))
+                break
+        else:
+            log.warning("drive stopped after %d ticks at via point %d/%d", cfg.max_steps, k, len(waypoints))
+    finally:
+        env.close()
+    return Drive(raw, np.asarray(legs), np.asarray(xy).reshape(-1, 2), np.asarray(z), np.asarray(yaw))
+
+
+# ------------------------------------------------------------------------------------------ scoring
+def state_to_place(states: np.ndarray, places: np.ndarray) -> dict[int, int]:
+    """Each state id -> the place it co-occurs with most in ``places`` (labels >= 0), evaluation only."""
+    out = {}
+    for s in np.unique(states):
+        lab = places[(states == s) & (places >= 0)]
+        if lab.size:
+            out[int(s)] = int(np.bincount(lab).argmax())
+    return out
+
+
+def mapped_accuracy(states: np.ndarray, places: np.ndarray, mapping: dict[int, int]) -> float:
+    """Fraction of ticks (inside some place) whose state maps to the true place under ``mapping``."""
+    keep = places >= 0
+    if not keep.any():
+        return float("nan")
+    pred = np.array([mapping.get(int(s), -1) for s in states[keep]])
+    return float(np.mean(pred == places[keep]))
+
+
+@dataclass
+class MapFit:
+    """A map fitted from a feature stream and what the evaluation needs of it."""
+
+    model: FeatureModel
+    em: DynamicEM
+    topo_map: TopologicalMap
+    states: np.ndarray  # state id per map-building tick
+    ari: float
+    nmi: float
+    mapping: dict[int, int]  # state id -> place index (evaluation only)
+
+
+def _segments(mask: np.ndarray) -> list[slice]:
+    """Contiguous runs of True in a boolean mask."""
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], mask.astype(int), [0]])))
+    return [slice(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2], strict=True)]
+
+
+def build_map(
+    raw: Sequence[dict[str, Any]],
+    segments: Sequence[slice],
+    extractors: Sequence[Any],
+    places: np.ndarray,
+    em_params: dict[str, Any],
+    links: LinkLearnerConfig,
+    seed: int,
+    selection: SelectionConfig | None = None,
+) -> MapFit:
+    """Learning phase on the ticks of ``segments``: features (selection (5.22)-(5.26), standardisation),
+    dynamic EM (5.2), links (3.4) learned segment by segment (no transition across a gap)."""
+    idx = np.concatenate([np.arange(s.start, s.stop) for s in segments])
+    samples = [raw[i] for i in idx]
+    model, _ = learn_feature_model(samples, extractors, selection)
+    X = np.stack([model(s) for s in samples])
+    em = DynamicEM(random_state=seed, **em_params).fit(X)
+    topo_map = em.to_map(model.names)
+    states = em.predict_ids(X)
+    pl = places[idx]
+    ari, nmi = map_quality(states, pl)
+    start = 0
+    for s in segments:
+        n = s.stop - s.start
+        if n >= 2:
+            learn_links(topo_map, ROBOT, X[start : start + n], config=links)
+        start += n
+    return MapFit(model, em, topo_map, states, ari, nmi, state_to_place(states, pl))
+
+
+def localize(
+    fit: MapFit, raw: Sequence[dict[str, Any]], config: LocalizerConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """Online localization of a drive on the map: filtered state id and posterior (T, N) per tick."""
+    loc = Localizer(fit.topo_map, ROBOT, config=config)
+    ids, post = [], []
+    for r in raw:
+        est = loc.update(fit.model(r))
+        ids.append(est.state_id)
+        post.append([est.posterior[i] for i in loc.state_ids])
+    return np.asarray(ids), np.asarray(post)
+
+
+# ------------------------------------------------------------------------------------------ indoor
+@dataclass
+class IndoorConfig:
+    """The 6.1 experiment.
+
+    lab_points: one map-building lap per entry: from this lab point through the door (12.5, 10) and
+        the entrance into the corridor end and back; corridor_y: the lateral line of each lap in the
+        corridor. The map uses the eastbound parts (lab -> corridor) only.
+    test_route: the figure 6.7 route lab -> entrance -> corridor -> entrance -> lab; legs before
+        ``test_reverse_leg`` face east (as in the map), the rest west.
+    em: DynamicEM parameters. ``reg_covar`` is the map's resolution, the thesis's "low accuracy":
+        every state spreads over at least sqrt(reg_covar) of each feature's overall deviation.
+    """
+
+    seed: int = 0
+    lab_points: tuple[tuple[float, float], ...] = ((4.0, 8.5), (4.0, 11.5), (6.0, 9.0), (6.0, 11.0))
+    corridor_y: tuple[float, ...] = (9.8, 10.2, 10.0, 9.9)
+    door: tuple[float, float] = (12.5, 10.0)
+    hall: tuple[float, float] = (16.0, 10.0)
+    corridor_end_x: float = 27.5
+    test_route: tuple[tuple[float, float], ...] = (
+        (12.5, 10.0),
+        (16.0, 10.0),
+        (27.5, 10.0),
+        (16.0, 10.0),
+        (12.5, 10.0),
+        (5.0, 10.0),
+    )
+    test_reverse_leg: int = 3
+    drive: DriveConfig = field(default_factory=DriveConfig)
+    em: dict[str, Any] = field(default_factory=lambda: {"reg_covar": 0.3, "occupancy_min": 0.1})
+    links: LinkLearnerConfig = field(default_factory=LinkLearnerConfig)
+    localizer: LocalizerConfig = field(default_factory=LocalizerConfig)
+
+    def mapping_route(self) -> list[tuple[float, float]]:
+        route: list[tuple[float, float]] = []
+        for p, cy in zip(self.lab_points, self.corridor_y, strict=True):
+            route += [self.door, (self.hall[0], cy), (self.corridor_end_x, cy), self.hall, self.door, p]
+        return route
+
+
+_INDOOR_SENSORS = ("laser", "sonar")
+_EAST_LEGS = 3  # legs 0..2 of every mapping lap (door, hall, corridor end) face east
+
+
+def _indoor_extractors(scenario: Scenario) -> list[FreeArea]:
+    robot = scenario.robots[0].sensors
+    return [
+        FreeArea(FreeAreaConfig(max_range=float(robot.laser.max_range)), "laser"),
+        FreeArea(FreeAreaConfig(max_range=float(robot.sonar.max_range)), "sonar"),
+    ]
+
+
+def run_indoor(
+    cfg: IndoorConfig | None = None, scenario: str | Path | Scenario = "indoor_lab"
+) -> dict[str, Any]:
+    """Map from eastbound traversals, localize on the figure 6.7 round trip; numbers and plot data."""
+    cfg = cfg if cfg is not None else IndoorConfig()
+    sc = scenario if isinstance(scenario, Scenario) else load(scenario)
+    polys = [p.polygon for p in sc.places]
+    t0 = time.perf_counter()
+    mdrive = drive_route(sc, cfg.mapping_route(), cfg.seed, _INDOOR_SENSORS, cfg.drive)
+    tdrive = drive_route(sc, list(cfg.test_route), cfg.seed + 1, _INDOOR_SENSORS, cfg.drive)
+    t_sim = time.perf_counter() - t0
+    m_places = place_labels(mdrive.xy, polys)
+    t_places = place_labels(tdrive.xy, polys)
+    east = (mdrive.leg % 6) < _EAST_LEGS
+    ext = _indoor_extractors(sc)
+    fit = build_map(mdrive.raw, _segments(east), ext, m_places, cfg.em, cfg.links, cfg.seed)
+    both = build_map(mdrive.raw, [slice(0, len(mdrive.raw))], ext, m_places, cfg.em, cfg.links, cfg.seed)
+    fwd = tdrive.leg < cfg.test_reverse_leg
+    ids, post = localize(fit, tdrive.raw, cfg.localizer)
+    ids_b, _ = localize(both, tdrive.raw, cfg.localizer)
+    res = {
+        "n_states": fit.em.n_states_,
+        "ari": fit.ari,
+        "nmi": fit.nmi,
+        "n_map_ticks": int(east.sum()),
+        "state_place": {str(k): sc.places[v].name for k, v in fit.mapping.items()},
+        "acc_forward": mapped_accuracy(ids[fwd], t_places[fwd], fit.mapping),
+        "acc_reverse": mapped_accuracy(ids[~fwd], t_places[~fwd], fit.mapping),
+        "both_n_states": both.em.n_states_,
+        "both_ari": both.ari,
+        "both_acc_forward": mapped_accuracy(ids_b[fwd], t_places[fwd], both.mapping),
+        "both_acc_reverse": mapped_accuracy(ids_b[~fwd], t_places[~fwd], both.mapping),
+        "n_test_ticks": len(tdrive.raw),
+        "sim_seconds": t_sim,
+        "A": fit.topo_map.get_links(ROBOT).A.tolist(),
+        "state_ids": list(fit.topo_map.state_ids),
+        "feature_names": list(fit.model.names),
+        "state_means": fit.model.standardizer.inverse_transform(fit.topo_map.state_means()).tolist(),
+    }
+    plot = {
+        "scenario": sc,
+        "map_drive": mdrive,
+        "east": east,
+        "fit": fit,
+        "test_drive": tdrive,
+        "fwd": fwd,
+        "test_ids": ids,
+        "test_post": post,
+        "test_places": t_places,
+    }
+    return {"numbers": res, "plot": plot}
+
+
+# ------------------------------------------------------------------------------------------ garden
+@dataclass
+class GardenConfig:
+    """The 6.2 inertial experiment: lawn -> long ramp -> platform -> steep ramp -> sand -> concrete.
+
+    noise_spread: a feature dimension whose spread is below sin(noise_spread * IMU sigma) carries
+        nothing but sensor noise: feature selection drops a group made only of such dimensions (the
+        roll, on a site whose slopes all lie along the route).
+    slope_classes: evaluation classes of the places (the inertial map can only tell slopes apart).
+    """
+
+    seed: int = 0
+    route: tuple[tuple[float, float], ...] = ((125.0, 20.0), (125.0, 48.0))
+    drive: DriveConfig = field(default_factory=lambda: DriveConfig(V=1.0, accept=1.0, use_laser=False))
+    em: dict[str, Any] = field(default_factory=dict)
+    links: LinkLearnerConfig = field(default_factory=LinkLearnerConfig)
+    localizer: LocalizerConfig = field(default_factory=LocalizerConfig)
+    noise_spread: float = 2.0
+    slope_classes: dict[str, str] = field(
+        default_factory=lambda: {
+            "lawn": "flat",
+            "platform": "flat",
+            "sand": "flat",
+            "concrete": "flat",
+            "ramp_up": "ramp up",
+            "ramp_down": "ramp down",
+        }
+    )
+
+
+def run_garden(
+    cfg: GardenConfig | None = None, scenario: str | Path | Scenario = "garden_ramp"
+) -> dict[str, Any]:
+    """Inertial map (roll, pitch as sin/cos) of the garden; ARI vs places and vs slope classes."""
+    cfg = cfg if cfg is not None else GardenConfig()
+    sc = scenario if isinstance(scenario, Scenario) else load(scenario)
+    polys = [p.polygon for p in sc.places]
+    t0 = time.perf_counter()
+    mdrive = drive_route(sc, list(cfg.route), cfg.seed, ("imu",), cfg.drive)
+    tdrive = drive_route(sc, list(cfg.route), cfg.seed + 1, ("imu",), cfg.drive)
+    t_sim = time.perf_counter() - t0
+    classes = sorted(set(cfg.slope_classes.values()))
+    to_class = np.array([classes.index(cfg.slope_classes[p.name]) for p in sc.places] + [-1])
+    m_places = place_labels(mdrive.xy, polys)
+    t_places = place_labels(tdrive.xy, polys)
+    m_cls, t_cls = to_class[m_places], to_class[t_places]
+    roll, pitch, _ = inertial_extractors()
+    sigma = math.radians(float(sc.robots[0].sensors.imu.sigma_deg))
+    selection = SelectionConfig(min_spread=math.sin(cfg.noise_spread * sigma))
+    whole = [slice(0, len(mdrive.raw))]
+    fit = build_map(mdrive.raw, whole, [roll, pitch], m_cls, cfg.em, cfg.links, cfg.seed, selection)
+    ari_places, nmi_places = map_quality(fit.states, m_places)
+    # the same data with the roll forced in: cos of a near-zero noisy angle is one-sided (not Gaussian)
+    forced = build_map(mdrive.raw, whole, [roll, pitch], m_cls, cfg.em, cfg.links, cfg.seed)
+    ids, post = localize(fit, tdrive.raw, cfg.localizer)
+    res = {
+        "n_states": fit.em.n_states_,
+        "ari_slope": fit.ari,
+        "nmi_slope": fit.nmi,
+        "ari_places": ari_places,
+        "nmi_places": nmi_places,
+        "state_class": {str(k): classes[v] for k, v in fit.mapping.items()},
+        "acc_slope_map": mapped_accuracy(fit.states, m_cls, fit.mapping),
+        "acc_slope_localization": mapped_accuracy(ids, t_cls, fit.mapping),
+        "forced_roll_n_states": forced.em.n_states_,
+        "forced_roll_ari_slope": forced.ari,
+        "n_map_ticks": len(mdrive.raw),
+        "sim_seconds": t_sim,
+        "feature_names": list(fit.model.names),
+        "state_ids": list(fit.topo_map.state_ids),
+        "A": fit.topo_map.get_links(ROBOT).A.tolist(),
+    }
+    plot = {
+        "scenario": sc,
+        "map_drive": mdrive,
+        "fit": fit,
+        "test_drive": tdrive,
+        "test_ids": ids,
+        "test_post": post,
+        "test_classes": t_cls,
+        "classes": classes,
+    }
+    return {"numbers": res, "plot": plot}
+
+
+# ------------------------------------------------------------------------------------------ figures
+def _plt() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _state_style(fit: MapFit, names: Sequence[str]) -> tuple[dict[int, Any], dict[int, str]]:
+    """Colour and legend label ("s<id> ~ <place>") of every state of a map."""
+    import matplotlib
+
+    cmap = matplotlib.colormaps["tab10"]
+    ids = list(fit.topo_map.state_ids)
+    colours = {sid: cmap(k % 10) for k, sid in enumerate(ids)}
+    labels = {sid: f"s{sid} ~ {names[fit.mapping[sid]]}" if sid in fit.mapping else f"s{sid}" for sid in ids}
+    return colours, labels
+
+
+def draw_site(ax: Any, sc: Scenario, place_labels_on: bool = True) -> None:
+    """Floor plan of a scenario: terrain patches, places (dashed), walls, debris, movers' paths, trees."""
+    from matplotlib.patches import Circle, Polygon, Rectangle
+    from matplotlib.transforms import Affine2D
+
+    for t in sc.terrain:
+        ax.add_patch(Polygon(np.asarray(t.polygon), closed=True, fc=t.color, ec="none", alpha=0.35))
+    for pl in sc.places:
+        poly = np.asarray(pl.polygon)
+        ax.add_patch(Polygon(poly, closed=True, fill=False, ec="0.4", ls="--", lw=0.8))
+        if place_labels_on:
+            x0, y1 = poly[:, 0].min(), poly[:, 1].max()
+            ax.text(x0 + 0.2, y1 - 0.2, pl.name, ha="left", va="top", fontsize=8, color="0.3", zorder=4)
+    for w in sc.walls:
+        (x0, y0), (x1, y1) = w.start, w.end
+        ax.plot([x0, x1], [y0, y1], color="k", lw=2.0, solid_capstyle="butt")
+    for d in sc.debris:
+        (cx, cy), (sx, sy) = d.center, d.size
+        r = Rectangle((cx - sx / 2, cy - sy / 2), sx, sy, fc=d.color, ec="k", lw=0.5, alpha=0.8)
+        r.set_transform(Affine2D().rotate_deg_around(cx, cy, d.yaw_deg) + ax.transData)
+        ax.add_patch(r)
+    for mv in sc.movers:
+        path = np.asarray(list(mv.waypoints) + ([mv.waypoints[0]] if mv.loop else []))
+        ax.plot(path[:, 0], path[:, 1], color=mv.color or "0.5", ls=":", lw=1.0)
+    for tr in sc.trees:
+        ax.add_patch(Circle(tuple(tr.position), tr.crown_radius, fc="darkgreen", alpha=0.4))
+    ax.set_aspect("equal")
+
+
+def _scatter_states(
+    ax: Any,
+    xy: np.ndarray,
+    states: np.ndarray,
+    colours: dict[int, Any],
+    labels: dict[int, str],
+    size: float = 6.0,
+) -> None:
+    for sid, c in colours.items():
+        m = states == sid
+        if m.any():
+            ax.scatter(xy[m, 0], xy[m, 1], s=size, color=c, label=labels[sid], zorder=3)
+
+
+def plot_indoor(result: dict[str, Any], out: Path) -> list[Path]:
+    """sim_indoor_map.png, sim_indoor_posteriors.png, sim_indoor_features.png."""
+    plt = _plt()
+    P, n = result["plot"], result["numbers"]
+    sc, fit = P["scenario"], P["fit"]
+    names = [pl.name for pl in sc.places]
+    colours, labels = _state_style(fit, names)
+    md, td, east, fwd = P["map_drive"], P["test_drive"], P["east"], P["fwd"]
+    files = []
+
+    fig, axs = plt.subplots(3, 1, figsize=(9, 12))
+    panels = [
+        (
+            md.xy[east],
+            fit.states,
+            f"map building: eastbound traversals, dynamic EM states "
+            f"(N = {n['n_states']}, ARI {n['ari']:.2f})",
+        ),
+        (
+            td.xy[fwd],
+            P["test_ids"][fwd],
+            f"localization lab -> corridor (as mapped): accuracy {n['acc_forward']:.2f}",
+        ),
+        (
+            td.xy[~fwd],
+            P["test_ids"][~fwd],
+            f"localization corridor -> lab (reverse direction): accuracy {n['acc_reverse']:.2f}",
+        ),
+    ]
+    for ax, (xy, st, title) in zip(axs, panels, strict=True):
+        draw_site(ax, sc)
+        _scatter_states(ax, xy, st, colours, labels)
+        ax.set_xlim(1, 30)
+        ax.set_ylim(2, 18)
+        ax.set_title(title, fontsize=10)
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+    axs[0].legend(loc="upper right", fontsize=8, markerscale=2)
+    fig.tight_layout()
+    files.append(out / "sim_indoor_map.png")
+    fig.savefig(files[-1], dpi=90)
+    plt.close(fig)
+
+    dt = 1.0 / sc.mission.control_hz
+    t = np.arange(len(td.raw)) * dt
+    post = P["test_post"]
+    fig, axs = plt.subplots(2, 1, figsize=(10, 6), sharex=True, gridspec_kw={"height_ratios": [2, 1]})
+    for k, sid in enumerate(fit.topo_map.state_ids):
+        axs[0].plot(t, post[:, k], color=colours[sid], label=labels[sid], lw=1.2)
+    t_rev = t[np.flatnonzero(~fwd)[0]] if (~fwd).any() else None
+    est = np.array([fit.mapping.get(int(s), -1) for s in P["test_ids"]])
+    axs[1].step(t, P["test_places"], where="post", color="k", lw=2, label="true place")
+    axs[1].step(t, est, where="post", color="tab:red", lw=1, label="estimate (state -> place)")
+    axs[1].set_yticks(range(len(names)), names)
+    for ax in axs:
+        if t_rev is not None:
+            ax.axvline(t_rev, color="0.3", ls=":", lw=1.5)
+    axs[0].set_ylabel("P(q_t = s | o_1..t)")
+    axs[0].set_title(
+        f"figure 6.8 in simulation: lab -> entrance -> corridor -> entrance -> lab; "
+        f"reversal at the dotted line (forward {n['acc_forward']:.2f}, reverse {n['acc_reverse']:.2f})",
+        fontsize=9,
+    )
+    axs[0].legend(fontsize=8, loc="center left")
+    axs[1].legend(fontsize=8, loc="lower left")
+    axs[1].set_xlabel("time (s)")
+    fig.tight_layout()
+    files.append(out / "sim_indoor_posteriors.png")
+    fig.savefig(files[-1], dpi=90)
+    plt.close(fig)
+
+    space = fit.model.space
+    Xm = np.stack([space.extract(md.raw[i]) for i in np.flatnonzero(east)])
+    Xr = np.stack([space.extract(td.raw[i]) for i in np.flatnonzero(~fwd)])
+    pairs = [
+        ("laser.free_area.mean", "sonar.free_area.mean"),
+        ("laser.free_area.mean", "laser.free_area.var"),
+        ("sonar.free_area.mean", "laser.free_area.var"),
+    ]
+    fig, axs = plt.subplots(1, 3, figsize=(14, 4.5))
+    for ax, (a, b) in zip(axs, pairs, strict=True):
+        ia, ib = space.index(a), space.index(b)
+        ax.scatter(Xr[:, ia], Xr[:, ib], s=8, marker="x", color="0.6", label="reverse drive", zorder=1)
+        for sid, c in colours.items():
+            m = fit.states == sid
+            ax.scatter(Xm[m, ia], Xm[m, ib], s=5, color=c, label=labels[sid], zorder=2)
+        ax.set_xlabel(a)
+        ax.set_ylabel(b)
+    axs[0].legend(fontsize=8, markerscale=2)
+    fig.suptitle(
+        "free-area features (6.1) of the map-building ticks by state (cf. figure 6.4); "
+        "grey: the reverse-direction drive",
+        fontsize=10,
+    )
+    fig.tight_layout()
+    files.append(out / "sim_indoor_features.png")
+    fig.savefig(files[-1], dpi=90)
+    plt.close(fig)
+    return files
+
+
+def plot_garden(result: dict[str, Any], out: Path) -> list[Path]:
+    """sim_garden_map.png (plan and profile by state), sim_garden_posteriors.png (pitch, posteriors)."""
+    plt = _plt()
+    P, n = result["plot"], result["numbers"]
+    sc, fit, classes = P["scenario"], P["fit"], P["classes"]
+    colours, labels = _state_style(fit, classes)
+    md, td = P["map_drive"], P["test_drive"]
+    files = []
+
+    fig, axs = plt.subplots(2, 1, figsize=(11, 8), gridspec_kw={"height_ratios": [2, 1]})
+    draw_site(axs[0], sc)
+    _scatter_states(axs[0], md.xy, fit.states, colours, labels)
+    axs[0].set_xlim(0, sc.site.size[0])
+    axs[0].set_ylim(0, sc.site.size[1])
+    axs[0].set_title(
+        f"garden_ramp, inertial map ({', '.join(n['feature_names'])}): {n['n_states']} states, "
+        f"ARI {n['ari_slope']:.2f} vs slope classes",
+        fontsize=10,
+    )
+    axs[0].legend(loc="upper left", fontsize=8, markerscale=2)
+    along = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(md.xy, axis=0).T))])
+    for sid, c in colours.items():
+        m = fit.states == sid
+        axs[1].scatter(along[m], md.z[m], s=5, color=c)
+    axs[1].set_xlabel("distance driven (m)")
+    axs[1].set_ylabel("true height (m)")
+    axs[1].set_title("profile along the drive, coloured by state", fontsize=10)
+    fig.tight_layout()
+    files.append(out / "sim_garden_map.png")
+    fig.savefig(files[-1], dpi=90)
+    plt.close(fig)
+
+    dt = 1.0 / sc.mission.control_hz
+    t = np.arange(len(td.raw)) * dt
+    pitch = np.degrees([r["imu"][1] for r in td.raw])
+    fig, axs = plt.subplots(3, 1, figsize=(10, 7), sharex=True, gridspec_kw={"height_ratios": [1, 1.5, 0.8]})
+    axs[0].plot(t, pitch, color="k", lw=0.8)
+    axs[0].set_ylabel("IMU pitch (deg)")
+    for k, sid in enumerate(fit.topo_map.state_ids):
+        axs[1].plot(t, P["test_post"][:, k], color=colours[sid], label=labels[sid], lw=1.2)
+    axs[1].set_ylabel("P(q_t = s | o_1..t)")
+    axs[1].legend(fontsize=8, loc="center right")
+    est = np.array([fit.mapping.get(int(s), -1) for s in P["test_ids"]])
+    axs[2].step(t, P["test_classes"], where="post", color="k", lw=2, label="true slope class")
+    axs[2].step(t, est, where="post", color="tab:red", lw=1, label="estimate")
+    axs[2].set_yticks(range(len(classes)), classes)
+    axs[2].legend(fontsize=8, loc="lower right")
+    axs[2].set_xlabel("time (s)")
+    axs[0].set_title(
+        f"second drive localized on the inertial map: slope accuracy {n['acc_slope_localization']:.3f}",
+        fontsize=10,
+    )
+    fig.tight_layout()
+    files.append(out / "sim_garden_posteriors.png")
+    fig.savefig(files[-1], dpi=90)
+    plt.close(fig)
+    return files
+
+
+# ------------------------------------------------------------------------------------------ main
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", type=Path, default=Path("sim_thesis_out"))
+    ap.add_argument("--only", choices=("indoor", "garden"), default=None)
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING)
+    args.out.mkdir(parents=True, exist_ok=True)
+    results: dict[str, Any] = {}
+    if args.only in (None, "indoor"):
+        r = run_indoor(IndoorConfig(seed=args.seed))
+        results["indoor"] = r["numbers"]
+        n = r["numbers"]
+        print(
+            f"indoor_lab: {n['n_states']} states, ARI {n['ari']:.3f}, NMI {n['nmi']:.3f} vs places "
+            f"(map from {n['n_map_ticks']} eastbound ticks); states -> {n['state_place']}"
+        )
+        print(
+            f"  localization accuracy: forward (as mapped) {n['acc_forward']:.3f}, "
+            f"reverse direction {n['acc_reverse']:.3f}"
+        )
+        plot_indoor(r, args.out)
+        print(
+            f"  control map from both directions: {n['both_n_states']} states, ARI {n['both_ari']:.3f}, "
+            f"forward {n['both_acc_forward']:.3f}, reverse {n['both_acc_reverse']:.3f}"
+        )
+    if args.only in (None, "garden"):
+        r = run_garden(GardenConfig(seed=args.seed))
+        results["garden"] = r["numbers"]
+        n = r["numbers"]
+        print(
+            f"garden_ramp: {n['n_states']} states, ARI {n['ari_slope']:.3f} vs slope classes, "
+            f"{n['ari_places']:.3f} vs the 6 places; states -> {n['state_class']}"
+        )
+        print(
+            f"  features {n['feature_names']}; slope accuracy: map {n['acc_slope_map']:.3f}, "
+            f"localization {n['acc_slope_localization']:.3f}"
+        )
+        plot_garden(r, args.out)
+        print(f"  roll forced in: {n['forced_roll_n_states']} states, ARI {n['forced_roll_ari_slope']:.3f}")
+    (args.out / "sim_thesis.json").write_text(json.dumps(results, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
