@@ -1,6 +1,7 @@
 """MappingServer over the in-process transport: acks, dedup, restart, late joiner, loss, malformed input."""
 
 import json
+import time
 
 import numpy as np
 import pytest
@@ -356,3 +357,34 @@ def test_client_rejects_bad_ids_and_connect_rejects_bad_addresses():
         ServerConfig(map_every=0)
     with pytest.raises(StoreError):
         Store(":memory:", NAMES, synchronous="OFF")
+
+
+def test_background_mapping_acks_during_the_fit_and_publishes_the_same_map():
+    rng = np.random.default_rng(6)
+    X = _rows(rng, 200, GROUND)
+    hello = M.encode(M.Hello("atrvjr_0", "atrv_jr", GROUND))
+    first = M.encode(M.make_batch("atrvjr_0", "atrv_jr", GROUND, range(100), 0.125 * np.arange(100), X[:100]))
+    more = M.encode(
+        M.make_batch("atrvjr_0", "atrv_jr", GROUND, range(100, 200), 0.125 * np.arange(100, 200), X[100:])
+    )
+    sync, bg = _server(map_every=100), _server(map_every=100, background_mapping=True)
+    for srv in (sync, bg):
+        srv.handle(hello, "atrvjr_0")
+        srv.handle(first, "atrvjr_0")
+    ref = sync.maybe_update_map()
+    assert ref is not None and bg.maybe_update_map() is None  # fit started in the worker
+    assert bg._job is not None
+    # ingest and acks go on while the fit runs
+    ack = M.decode(bg.handle(more, "atrvjr_0")[0])
+    assert isinstance(ack, M.Ack) and len(ack.seqs) == 100
+    for _ in range(2000):
+        data = bg.maybe_update_map()
+        if data is not None:
+            break
+        time.sleep(0.005)
+    got = M.decode(data)
+    assert got.map_version == 0 and got.map == M.decode(ref).map
+    # the 100 observations that arrived during the fit still count towards the next update
+    assert bg.map_due()
+    bg.close()
+    sync.close()

@@ -150,6 +150,7 @@ def run(args: argparse.Namespace) -> int:
         buffer_size=args.buffer,
         synchronous=args.synchronous,
         random_state=args.seed,
+        background_mapping=True,
     )
     server = MappingServer(names, config, db_path=db, initial_map=initial_map)
     stop = threading.Event()

@@ -20,7 +20,9 @@ with victim sightings (the state of the robot's observation nearest in time to t
 visits per robot kind (traversability), stores the new map version and returns it for broadcast.
 
 Everything is deterministic given the sequence of messages (no wall clock, seeded builder), so the
-in-process transport gives reproducible runs.
+in-process transport gives reproducible runs. ``coopsim serve`` sets ``background_mapping``: the fit
+runs in a worker thread while the server keeps ingesting and acking, and its map is published by the
+first ``pump`` after it finishes.
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ import logging
 import time as _time
 from collections import Counter, deque
 from collections.abc import Callable, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -57,6 +60,8 @@ class ServerConfig:
         of the server process, not against power loss).
     random_state: seed of the map builder.
     keep_maps: how many map versions the store keeps (0 = all).
+    background_mapping: run the EM fit in a worker thread so ingest and acks continue meanwhile
+        (``coopsim serve``); off by default, because then runs depend on thread timing.
     """
 
     map_period_s: float = 5.0
@@ -67,6 +72,7 @@ class ServerConfig:
     synchronous: str = "FULL"
     random_state: int = 0
     keep_maps: int = 20
+    background_mapping: bool = False
 
     def __post_init__(self) -> None:
         if self.map_period_s <= 0 or self.map_every < 1 or self.buffer_size < 2 or self.min_observations < 1:
@@ -141,6 +147,8 @@ class MappingServer:
         self._latest_time = -np.inf
         self._new_since_map = 0
         self._n_stored = self.store.count_observations()
+        self._executor: ThreadPoolExecutor | None = None
+        self._job: tuple | None = None
         self._restore(initial_map)
 
     # ---- start-up ----------------------------------------------------------------------------------
@@ -372,30 +380,69 @@ class MappingServer:
         )
 
     def maybe_update_map(self) -> bytes | None:
-        """Run a map update if due; return the encoded MapUpdate to broadcast (or None)."""
+        """Run a map update if due; return the encoded MapUpdate to broadcast (or None).
+
+        With ``config.background_mapping`` the fit runs in a worker thread: this call starts it when
+        due and, on a later call once it has finished, learns the links and publishes its map (so
+        ingest and acks go on while the EM runs)."""
+        if self._job is not None:
+            if not self._job[0].done():
+                return None
+            return self._finish_map_job()
         if not self.map_due():
+            return None
+        if self.config.background_mapping:
+            self._start_map_job()
             return None
         return self.update_map()
 
     def update_map(self) -> bytes | None:
         """Refit the map now from the new observations and the bounded buffer; None if no map yet."""
-        t0 = _time.perf_counter()
+        if self._job is not None:  # a background fit is running: wait for it and publish its map
+            self._job[0].result()
+            return self._finish_map_job()
+        self._start_map_job(background=False)
+        return self._finish_map_job()
+
+    def _start_map_job(self, background: bool = True) -> None:
         recent = list(self._recent)
         if not recent:
-            return None
+            return
         X_recent = np.stack([r.row for r in recent])
         X_new = np.concatenate(self._new_rows) if self._new_rows else X_recent[:0]
-        try:
-            m = self.builder.update(X_new, X_recent)
-        except CoopsimError as exc:
-            log.warning("server: map update skipped: %s", exc)
-            return None
         self._new_rows = []
+        t0 = _time.perf_counter()
+        if background:
+            if self._executor is None:
+                self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="coopsim-mapping")
+            fut = self._executor.submit(self.builder.update, X_new, X_recent)
+        else:
+            fut = Future()
+            try:
+                fut.set_result(self.builder.update(X_new, X_recent))
+            except Exception as exc:  # noqa: BLE001 - re-raised by _finish_map_job
+                fut.set_exception(exc)
+        self._job = (fut, recent, X_new, self._new_since_map, t0)
+
+    def _finish_map_job(self) -> bytes | None:
+        if self._job is None:
+            return None
+        fut, recent, X_new, consumed, t0 = self._job
+        self._job = None
+        try:
+            m = fut.result()
+        except Exception as exc:  # noqa: BLE001 - a failed fit must not stop the server
+            if isinstance(exc, CoopsimError):
+                log.warning("server: map update skipped: %s", exc)
+            else:
+                log.error("server: map update failed", exc_info=exc)
+            self._new_rows.insert(0, X_new)  # not learnt yet: offer them to the next fit
+            return None
         if m is None:
             return None
         m = m.copy()
         annotations = self._links_and_annotations(m, recent)
-        data = self._publish_map(m, time=float(self._latest_time), annotations=annotations)
+        data = self._publish_map(m, time=float(self._latest_time), annotations=annotations, consumed=consumed)
         self.stats.last_map_seconds = _time.perf_counter() - t0
         log.info(
             "server: map v%d: %d states over %d dims from %d observations (%.3f s)",
@@ -407,7 +454,11 @@ class MappingServer:
         )
         return data
 
-    def _publish_map(self, m: TopologicalMap, time: float, annotations: dict | None = None) -> bytes:
+    def _publish_map(
+        self, m: TopologicalMap, time: float, annotations: dict | None = None, consumed: int | None = None
+    ) -> bytes:
+        """Store and install a new map version; ``consumed`` new observations are now in it (all if
+        None; observations that arrived during a background fit still count towards the next)."""
         self.map_version += 1
         upd = M.MapUpdate(
             map_version=self.map_version,
@@ -421,7 +472,7 @@ class MappingServer:
         if self.config.keep_maps:
             self.store.prune_maps(self.config.keep_maps)
         self.map, self.map_update, self._map_bytes = m, upd, data
-        self._new_since_map = 0
+        self._new_since_map = 0 if consumed is None else max(0, self._new_since_map - consumed)
         self._last_map_time = upd.time
         self.stats.map_updates += 1
         return data
@@ -532,4 +583,9 @@ class MappingServer:
                 t_last, n_last, b_last = now, st.observations_new, st.batches
 
     def close(self) -> None:
+        """Wait for a running background fit (its map is not published), then close the store."""
+        if self._executor is not None:
+            self._executor.shutdown(wait=True)
+            self._executor = None
+        self._job = None
         self.store.close()
