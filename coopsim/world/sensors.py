@@ -217,8 +217,9 @@ class LaserConfig(SensorConfig):
     max_range: float = 30.0
     min_range: float = 0.05
     sigma: float = 0.015
-    num_threads: int = 0
-    """``rayTestBatch`` numThreads (0: let Bullet decide)"""
+    num_threads: int = 1
+    """``rayTestBatch`` numThreads (0: let Bullet decide; 1, the calling thread, is ≈ 3× faster for one
+    scan on a busy 2-core machine: no worker wake-ups)"""
 
 
 @dataclass
@@ -235,7 +236,8 @@ class SonarConfig(SensorConfig):
     """rays per cone: one on the axis, the rest on a ring at the cone edge"""
     specular_angle_deg: float = 40.0
     """incidence angle (from the surface normal) beyond which an echo is reflected away"""
-    num_threads: int = 0
+    num_threads: int = 1
+    """``rayTestBatch`` numThreads (see :class:`LaserConfig`)"""
 
 
 @dataclass
