@@ -156,3 +156,12 @@ def test_ignored_action_component_changes_nothing() -> None:
     finally:
         a.close()
         b.close()
+
+
+def test_building_a_world_prints_nothing(capfd) -> None:
+    """PyBullet reports every merged fixed link on the C stdout; none of it may reach the process's output."""
+    print("before")
+    World(load("earthquake"), seed=0).close()
+    print("after")
+    out = capfd.readouterr().out
+    assert "merge" not in out and out.split() == ["before", "after"], out

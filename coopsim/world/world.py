@@ -67,14 +67,16 @@ def urdf_fixed_frames(path: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
 @contextmanager
 def _quiet_c_stdout() -> Iterator[None]:
     """PyBullet prints each merged link ("merge laser into base_link!") on the C stdout: keep it off the
-    process's output (a CLI's JSON, a pipe)."""
-    try:
-        fd = sys.stdout.fileno()
-    except (AttributeError, OSError, ValueError):  # no real stdout (captured / replaced)
-        fd = 1
+    process's output (a CLI's JSON, a pipe). PyBullet's printf writes to file descriptor 1, whatever
+    ``sys.stdout`` is; another thread's output during the load would be lost too."""
+    fd = 1
     sys.stdout.flush()
     libc = ctypes.CDLL(None)
-    saved = os.dup(fd)
+    try:
+        saved = os.dup(fd)
+    except OSError:  # no file descriptor 1 to silence
+        yield
+        return
     try:
         with open(os.devnull, "wb") as null:
             os.dup2(null.fileno(), fd)
