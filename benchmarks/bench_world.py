@@ -13,10 +13,12 @@ its scenario rate and size), on two worlds built from it:
   (``rayTestBatch`` with the same rays, ``getCameraImage`` with the same sizes and renderer,
   ``getJointStates``), the victims' line-of-sight ``rayTestBatch``. Its results are not used.
 
-The two loops are timed in alternating rounds (other processes share the machine). A separate, untimed
-pass counts the PyBullet calls per control tick of each loop (by wrapping the ``pybullet`` module's
-functions), so "the same calls" is checked, not assumed. Prints steps/s, real-time factor, the env/raw
-ratio, and a per-sensor cost breakdown (ms per step amortised over the sensor's rate, ms per measurement).
+The two loops are timed in alternating rounds (other processes share the machine), by wall clock and by
+this process's CPU time (less sensitive to a loaded machine; all PyBullet work runs on this thread).
+A separate, untimed pass counts the PyBullet calls per control tick of each loop (by wrapping the
+``pybullet`` module's functions), so "the same calls" is checked, not assumed. Prints steps/s,
+real-time factor, the env/raw ratio, and a per-sensor cost breakdown (ms per step amortised over the
+sensor's rate, ms per measurement).
 
     python benchmarks/bench_world.py [--scenario earthquake] [--steps 400] [--rounds 4] [--camera WxH]
 """
@@ -25,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import time
 from collections import Counter, defaultdict
 from collections.abc import Callable, Iterator
@@ -52,10 +55,10 @@ class EnvLoop:
     def reset(self) -> None:
         self.obs, _ = self.env.reset()
 
-    def run(self, steps: int, record: list | None = None) -> float:
+    def run(self, steps: int, record: list | None = None) -> tuple[float, float]:
         """Step ``steps`` ticks; ``record``: append each tick's robot base frames (untimed pass)."""
         env, acts = self.env, self.acts
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         for _ in range(steps):
             for a in env.agents:
                 if "barometer" in self.obs[a]:
@@ -68,7 +71,7 @@ class EnvLoop:
                 record.append(
                     {r.body_id: env.frames.link_frame(r.body_id, -1) for r in env.world.robots.values()}
                 )
-        return time.perf_counter() - t0
+        return time.perf_counter() - t0, time.process_time() - c0
 
 
 class RawLoop:
@@ -201,11 +204,12 @@ class RawLoop:
                     self.calls[f"{name}.{key}"] += 1
                 self.cost[f"{name}.{key}"] += time.perf_counter() - ts
 
-    def run(self, steps: int) -> float:
-        t0 = time.perf_counter()
+    def run(self, steps: int) -> tuple[float, float]:
+        """(wall s, CPU s of this process) for ``steps`` ticks."""
+        t0, c0 = time.perf_counter(), time.process_time()
         for _ in range(steps):
             self.step()
-        return time.perf_counter() - t0
+        return time.perf_counter() - t0, time.process_time() - c0
 
 
 @contextmanager
@@ -259,10 +263,12 @@ def main() -> None:
     raw.k = 0
     raw.cost.clear()
     raw.calls.clear()
-    t_env = t_raw = 0.0
+    t_env = t_raw = c_env_s = c_raw_s = 0.0
     for _ in range(args.rounds):
-        t_env += loop.run(per)
-        t_raw += raw.run(per)
+        w, c = loop.run(per)
+        t_env, c_env_s = t_env + w, c_env_s + c
+        w, c = raw.run(per)
+        t_raw, c_raw_s = t_raw + w, c_raw_s + c
     n = per * args.rounds
     sim = n * dt
     print(
@@ -275,13 +281,19 @@ def main() -> None:
             for k, v in s.sensors.items()
         )
         print(f"  {a}: {rates}")
-    for label, t in (("env", t_env), ("raw", t_raw)):
+    load = os.getloadavg()[0]
+    print(
+        f"machine: {os.cpu_count()} cores, load average {load:.1f} "
+        "(other processes slow the wall-clock figures)"
+    )
+    for label, t, c in (("env", t_env, c_env_s), ("raw", t_raw, c_raw_s)):
         print(
             f"{label} : {n / t:8.1f} steps/s   real-time factor {sim / t:6.1f}x   {1e3 * t / n:6.2f} ms/step"
+            f"   | CPU time: {1e3 * c / n:6.2f} ms/step, real-time factor {sim / c:6.1f}x"
         )
     print(
-        f"env overhead: {t_env / t_raw:.2f}x the raw-PyBullet floor (target <= 1.3x); "
-        f"env real time {sim / t_env:.1f}x (target >= 10x)"
+        f"env overhead: {t_env / t_raw:.2f}x the raw-PyBullet floor wall, {c_env_s / c_raw_s:.2f}x CPU "
+        f"(target <= 1.3x); env real time {sim / t_env:.1f}x wall, {sim / c_env_s:.1f}x CPU (target >= 10x)"
     )
     print("\npybullet calls per control tick (mean over 8 ticks)   env | raw")
     for name in sorted(set(c_env) | set(c_raw), key=lambda k: -c_env.get(k, 0)):
