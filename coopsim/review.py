@@ -223,6 +223,12 @@ def summary(run: RunRecording) -> str:
             f"map: {int(ns[-1])} states at the end (min {int(ns.min())}, max {int(ns.max())}, "
             f"{len(ns)} versions)"
         )
+        changes = [0] + [i for i in range(1, len(ns)) if ns[i] != ns[i - 1]]
+        shown = changes if len(changes) <= 12 else changes[:6] + changes[-6:]
+        steps = [f"{run.n_states.t[i]:.0f} s: {int(ns[i])}" for i in shown]
+        if len(shown) < len(changes):
+            steps.insert(6, "...")
+        lines.append("map states over time: " + ", ".join(steps))
     for kind, (ids, A, _theta) in sorted(run.links.items()):
         lines.append(
             f"links ({kind}): {len(ids)} states, {int(np.sum((A > 0.02) & ~np.eye(len(ids), dtype=bool)))}"

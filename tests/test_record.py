@@ -76,6 +76,7 @@ def test_round_trip_values(tmp_path):
     score = run.victim_score()
     assert (score.n_found, score.n_false, score.n_duplicates) == (2, 1, 0)
     text = summary(run)
+    assert "map states over time: 0 s: 3" in text
     assert "victims found: 2 of 2" in text and "1 false" in text and "atrvjr_0" in text
 
 

@@ -21,6 +21,7 @@ def test_review_of_a_real_run(tmp_path, capsys):
     m = re.search(r"victims found: (\d+) of 7", out)
     assert m and int(m.group(1)) >= 1
     assert re.search(r"map: \d+ states at the end", out)
+    assert re.search(r"map states over time: 4\d s: \d", out)
     assert "links (atrv_jr)" in out and "links (blimp)" in out
     assert re.search(r"events: .*map_updated \d+", out)
     names = {p.name for p in (tmp_path / "review").iterdir()}
