@@ -73,6 +73,7 @@ __all__ = [
     "run_garden",
     "state_to_place",
     "mapped_accuracy",
+    "resolution_sweep",
     "plot_indoor",
     "plot_garden",
     "draw_site",
@@ -371,6 +372,40 @@ def run_indoor(
         "test_places": t_places,
     }
     return {"numbers": res, "plot": plot}
+
+
+#: map resolutions compared by ``--sweep`` (DynamicEM parameters); the first is the estimator's default
+RESOLUTIONS: tuple[dict[str, Any], ...] = (
+    {},
+    {"occupancy_min": 0.1},
+    {"reg_covar": 0.1},
+    {"reg_covar": 0.3},
+    {"reg_covar": 0.3, "occupancy_min": 0.1},
+)
+
+
+def resolution_sweep(result: dict[str, Any], settings: Sequence[dict[str, Any]] = RESOLUTIONS) -> list[dict]:
+    """The indoor map-building data fitted at other resolutions: number of states and ARI per setting."""
+    P = result["plot"]
+    fit, east = P["fit"], P["east"]
+    md = P["map_drive"]
+    places = place_labels(md.xy, [p.polygon for p in P["scenario"].places])[east]
+    X = np.stack([fit.model(md.raw[i]) for i in np.flatnonzero(east)])
+    rows = []
+    for params in settings:
+        t0 = time.perf_counter()
+        em = DynamicEM(random_state=0, **params).fit(X)
+        ari, nmi = map_quality(em.predict_ids(X), places)
+        rows.append(
+            {
+                "params": dict(params),
+                "n_states": em.n_states_,
+                "ari": ari,
+                "nmi": nmi,
+                "seconds": time.perf_counter() - t0,
+            }
+        )
+    return rows
 
 
 # ------------------------------------------------------------------------------------------ garden
@@ -688,6 +723,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, default=Path("sim_thesis_out"))
     ap.add_argument("--only", choices=("indoor", "garden"), default=None)
+    ap.add_argument("--sweep", action="store_true", help="also fit the indoor data at other map resolutions")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -705,6 +741,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             f"reverse direction {n['acc_reverse']:.3f}"
         )
         plot_indoor(r, args.out)
+        if args.sweep:
+            results["indoor_resolution"] = resolution_sweep(r)
+            for row in results["indoor_resolution"]:
+                print(
+                    f"  resolution {row['params'] or 'default'}: {row['n_states']} states, "
+                    f"ARI {row['ari']:.3f}, {row['seconds']:.1f} s"
+                )
         print(
             f"  control map from both directions: {n['both_n_states']} states, ARI {n['both_ari']:.3f}, "
             f"forward {n['both_acc_forward']:.3f}, reverse {n['both_acc_reverse']:.3f}"
