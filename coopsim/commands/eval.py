@@ -22,7 +22,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--scenarios", nargs="+", metavar="SCENARIO", help="replace the config's scenarios")
     p.add_argument(
-        "--seeds", metavar="SEEDS", help="replace the config's seeds: '0-19', '0,3,5-7' or a count"
+        "--seeds", metavar="SEEDS", help="replace the config's seeds: a range '0-19' or a list '0,3,5-7'"
     )
     p.add_argument(
         "--variant",
