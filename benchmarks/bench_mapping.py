@@ -43,13 +43,17 @@ from coopsim.topo.em_core import PatternData, e_step, m_step
 
 
 def places_params(
-    rng: np.random.Generator, K: int, D: int, sep: float = 8.0
+    rng: np.random.Generator, K: int, D: int, sep: float = 8.0, shared_sep: float = 0.0
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Means (at least ``sep`` apart, uniform in [-6, 6]^D) and random covariances of K places."""
+    """Means (at least ``sep`` apart, uniform in [-6, 6]^D) and random covariances of K places.
+
+    ``shared_sep``: the means are also at least that far apart on dims 2-3 (the block both robot kinds
+    of :func:`hide_blocks` observe).
+    """
     mus: list[np.ndarray] = []
     while len(mus) < K:
         m = rng.uniform(-6, 6, D)
-        if all(np.linalg.norm(m - q) >= sep for q in mus):
+        if all(np.linalg.norm(m - q) >= sep and np.linalg.norm(m[2:4] - q[2:4]) >= shared_sep for q in mus):
             mus.append(m)
     covs = []
     for _ in range(K):
@@ -183,14 +187,14 @@ def verdicts(models: list[DynamicEM]) -> str:
     )
 
 
-def bench_quality(seeds: int, K: int, n: int, sep: float) -> None:
+def bench_quality(seeds: int, K: int, n: int, sep: float, shared_sep: float) -> None:
     D = 6
     keys = ("oracle", "dem", "bic", "bgm", "oracle_nan", "dem_nan")
     rows: dict[str, list[tuple[float, int]]] = {k: [] for k in keys}
     models = []
     for seed in range(seeds):
         rng = np.random.default_rng(100 + seed)
-        mus, covs = places_params(rng, K, D, sep)
+        mus, covs = places_params(rng, K, D, sep, shared_sep)
         X, y = sample(rng, mus, covs, n)
         Xh = hide_blocks(X, slice(0, 2), slice(4, 6))
         for key, data in (("oracle", X), ("oracle_nan", Xh)):  # Bayes rule with the true parameters
@@ -216,17 +220,25 @@ def bench_quality(seeds: int, K: int, n: int, sep: float) -> None:
         "dem_nan": "missing blocks: dynamic EM",
     }
     print(
-        f"\n[3] quality, {K} places in {D}-D (means >= {sep} apart), {n} observations, {seeds} seeds "
+        f"\n[3] quality, {K} places in {D}-D (means >= {sep} apart, >= {shared_sep} on dims 2-3), "
+        f"{n} observations, {seeds} seeds "
         f"(ARI mean / min; states per seed)"
     )
     for k, v in rows.items():
         a = np.array([r[0] for r in v])
         print(f"  {names[k]:34s} ARI {a.mean():.3f} / {a.min():.3f}   states {[r[1] for r in v]}")
-    print("  missing blocks: even rows lack dims 0-1, odd rows dims 4-5 (sklearn cannot fit NaN rows)")
+    print(
+        "  missing blocks: even rows lack dims 0-1, odd rows dims 4-5 (sklearn cannot fit NaN rows); only "
+        "dims 2-3 link the two kinds' rows of a place"
+    )
     print(f"  entropy test over the {len(models)} dynamic EM fits: {verdicts(models)}")
 
 
 def bench_stream(batch: int, checkpoints: list[int], repeat: int) -> None:
+    """partial_fit cost per update at growing stream lengths: CPU time of this process (immune to the
+    other jobs on a shared machine; BLAS is single-threaded) and wall time, means of ``repeat`` updates
+    (the number of EM iterations of an update varies with its addition attempt, so the per-iteration
+    cost is printed too)."""
     rng = np.random.default_rng(7)
     K, D = 8, 6
     pool, _ = places(rng, K, D, 200_000)
@@ -237,34 +249,36 @@ def bench_stream(batch: int, checkpoints: list[int], repeat: int) -> None:
         nonlocal seen
         while count > 0:
             m = min(count, 50_000)
-            idx = rng.integers(len(pool), size=m)
-            em.partial_fit(pool[idx])
+            em.partial_fit(pool[rng.integers(len(pool), size=m)])
             seen += m
             count -= m
 
     print(f"\n[4] partial_fit cost per update (batch {batch}, buffer {em.buffer_size}, {K} places in {D}-D)")
-    cost = {}
+    cpu, per_iter = {}, {}
     for cp in checkpoints:
         feed(cp - seen)
-        ts, iters = [], []
+        ts, ws, iters = [], [], []
         for _ in range(repeat):
             b = pool[rng.integers(len(pool), size=batch)]
-            t = time.perf_counter()
+            t, w = time.process_time(), time.perf_counter()
             em.partial_fit(b)
-            ts.append(time.perf_counter() - t)
-            iters.append(em.n_iter_)
+            ts.append(time.process_time() - t)
+            ws.append(time.perf_counter() - w)
+            iters.append(max(em.n_iter_, 1))
             seen += batch
-        cost[cp] = float(np.median(ts))
+        cpu[cp] = float(np.mean(ts))
+        per_iter[cp] = float(np.median(np.array(ts) / np.array(iters)))
         print(
-            f"  at {cp:>9d} observations: {cost[cp] * 1e3:7.1f} ms/update (median of {repeat}; "
-            f"EM iterations {int(np.median(iters))}), "
-            f"{em.n_states_} states, buffer {em._buffer().nbytes / 1e6:.2f} MB, "
-            f"history {len(em.n_states_history_)} entries"
+            f"  at {cp:>9d} observations: CPU {cpu[cp] * 1e3:6.1f} ms/update "
+            f"(median {np.median(ts) * 1e3:.1f}, "
+            f"wall {np.mean(ws) * 1e3:.1f}), {np.mean(iters):.1f} EM iterations, "
+            f"{per_iter[cp] * 1e3:.2f} ms/iteration; {em.n_states_} states, "
+            f"buffer {em._buffer().nbytes / 1e6:.2f} MB, history {len(em.n_states_history_)}"
         )
-    lo = next((c for c in checkpoints if c >= 10_000), checkpoints[0])
+    lo, hi = next((c for c in checkpoints if c >= 10_000), checkpoints[0]), checkpoints[-1]
     print(
-        f"  ratio cost({checkpoints[-1]:.0e}) / cost({lo:.0e}) = {cost[checkpoints[-1]] / cost[lo]:.2f}"
-        f"  (target <= 1.5)"
+        f"  ratio cost({hi:.0e}) / cost({lo:.0e}): per update {cpu[hi] / cpu[lo]:.2f}, "
+        f"per EM iteration {per_iter[hi] / per_iter[lo]:.2f}  (target <= 1.5)"
     )
 
 
@@ -285,11 +299,11 @@ def main() -> None:
         if "2" in a.only:
             bench_full_fit(rng, n, D, K, kmax=30)
         if "3" in a.only:
-            for sep in (8.0, 4.0):
-                bench_quality(2 if a.quick else a.seeds, K=8, n=2000, sep=sep)
+            for sep, shared_sep in ((8.0, 0.0), (4.0, 0.0), (6.0, 3.0)):
+                bench_quality(2 if a.quick else a.seeds, K=8, n=2000, sep=sep, shared_sep=shared_sep)
         if "4" in a.only:
             cps = [1_000, 10_000, 100_000] if a.quick else [1_000, 10_000, 100_000, 1_000_000]
-            bench_stream(250, cps, repeat=5 if a.quick else 9)
+            bench_stream(250, cps, repeat=5 if a.quick else 40)
 
 
 if __name__ == "__main__":
