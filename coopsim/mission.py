@@ -528,7 +528,7 @@ class _Mission:
                 self.robots[a].alive = False
                 self._event("mission", f"{a} terminated")
         for a in self.env.agents:
-            self.robots[a].tracker.update(self.obs[a], self.robots[a].last_action)
+            self.robots[a].tracker.update(self.obs[a])
         self._collect()
 
     def _pump_server(self) -> None:

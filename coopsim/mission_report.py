@@ -133,6 +133,10 @@ def collect_metrics(run: Any) -> dict[str, Any]:
         else:
             ground += L
     m["path_length_ground_m"], m["path_length_air_m"] = ground, air
+    for a in run.names:
+        tr, es = np.asarray(run.truth_xy[a]), np.asarray(run.est_xy[a])
+        n = min(len(tr), len(es))
+        m[f"pose_error_{a}_m"] = float(np.mean(np.hypot(*(tr[:n] - es[:n]).T))) if n else float("nan")
     # victims found per robot (first finder)
     for a in run.names:
         own = [r[:3] for r in run.reports if r[3] == a]

@@ -6,9 +6,13 @@ Inputs per control tick (the env's observation dict of the robot):
 
 * ATRV-Jr: prediction with the odometry velocities (V, Ω) (B.1)-(B.2); compass update (delayed by
   ``compass.delay_s``) when the compass reading is fresh; GPS update when a fresh, valid fix arrives.
-* blimp: there is no odometry; the prediction uses the yaw-rate gyro for Ω and, for V, the steady
-  airspeed of the previous forward action (``airspeed_per_action`` m/s per unit of action; the EKF's
-  blimp preset has a large position process noise for the unmodelled wind drift, and GPS corrects it).
+* blimp: there is no odometry, and the wind makes the ground speed differ from the airspeed by up to
+  the wind speed in any direction (measured on the earthquake site: 1.0 m/s flying into the wind,
+  2.4 m/s with it, at the same thrust), so a unicycle prediction from the thrust is biased for tens of
+  seconds. The heading comes from the EKF (yaw-rate gyro for Ω, compass updates; V = 0, its position
+  part is unused); the position from a constant-velocity Kalman filter per axis on the GPS fixes
+  (:class:`ConstantVelocityFilter`, white-acceleration process noise ``accel_sigma``), which
+  estimates the drift velocity instead of assuming it.
   Altitude: :class:`~coopsim.control.AltitudeFilter` on the barometer.
 
 The start pose is the robot's configured start (``[[robots]].start``), with an initial uncertainty of
@@ -31,12 +35,48 @@ __all__ = ["PoseTracker", "PoseTrackerConfig"]
 
 @dataclass(frozen=True)
 class PoseTrackerConfig:
-    """start_sigma_m / start_sigma_yaw: initial uncertainty (m, rad); airspeed_per_action: blimp steady
-    forward speed per unit forward action (m/s), measured on the earthquake site (≈ 2 m/s at 0.6)."""
+    """start_sigma_m / start_sigma_yaw: initial uncertainty (m, rad); accel_sigma: white-acceleration
+    density of the blimp's constant-velocity position filter (m/s^2 per sqrt(Hz))."""
 
     start_sigma_m: float = 1.0
     start_sigma_yaw: float = math.radians(5.0)
-    airspeed_per_action: float = 3.2
+    accel_sigma: float = 0.3
+
+
+class ConstantVelocityFilter:
+    """Kalman filter on [x, y, vx, vy] with white-acceleration process noise, updated by GPS fixes."""
+
+    def __init__(self, xy: np.ndarray, sigma_xy: float, sigma_gps: float, accel_sigma: float) -> None:
+        self.x = np.array([xy[0], xy[1], 0.0, 0.0], dtype=float)
+        self.P = np.diag([sigma_xy**2, sigma_xy**2, 1.0, 1.0])
+        self.r = float(sigma_gps) ** 2
+        self.q = float(accel_sigma) ** 2
+
+    def predict(self, dt: float) -> None:
+        F = np.eye(4)
+        F[0, 2] = F[1, 3] = dt
+        q1 = self.q * np.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]])
+        Q = np.zeros((4, 4))
+        Q[np.ix_([0, 2], [0, 2])] = q1
+        Q[np.ix_([1, 3], [1, 3])] = q1
+        self.x = F @ self.x
+        self.P = F @ self.P @ F.T + Q
+
+    def update(self, z: np.ndarray, gate: float = 13.8) -> bool:
+        H = np.zeros((2, 4))
+        H[0, 0] = H[1, 1] = 1.0
+        nu = np.asarray(z, dtype=float)[:2] - self.x[:2]
+        S = self.P[:2, :2] + self.r * np.eye(2)
+        if float(nu @ np.linalg.solve(S, nu)) > gate:
+            self._rejects = getattr(self, "_rejects", 0) + 1
+            if self._rejects <= 3:
+                return False
+        self._rejects = 0
+        K = self.P @ H.T @ np.linalg.inv(S)
+        self.x = self.x + K @ nu
+        IKH = np.eye(4) - K @ H
+        self.P = IKH @ self.P @ IKH.T + K @ (self.r * np.eye(2)) @ K.T
+        return True
 
 
 def _fresh(obs: Mapping[str, Any], key: str) -> dict | None:
@@ -66,8 +106,12 @@ class PoseTracker:
         P0 = np.diag([c.start_sigma_m**2, c.start_sigma_m**2, c.start_sigma_yaw**2])
         self.ekf = PoseEKF(PoseEKFConfig.from_sensors(sensors, kind=kind), x0=[x, y, yaw], P0=P0)
         self.altitude: AltitudeFilter | None = None
+        self.position: ConstantVelocityFilter | None = None
         if kind == "blimp":
             self.altitude = AltitudeFilter(AltitudeFilterConfig.from_sensors(sensors), z0=z)
+            self.position = ConstantVelocityFilter(
+                np.array([x, y]), c.start_sigma_m, self.ekf.config.sigma_gps, c.accel_sigma
+            )
         self.rpy = np.zeros(3)
         self.yaw_rate = 0.0
         self.n_gps = 0
@@ -76,7 +120,10 @@ class PoseTracker:
     @property
     def pose(self) -> np.ndarray:
         """Estimated (x, y, yaw)."""
-        return self.ekf.state
+        p = self.ekf.state
+        if self.position is not None:
+            p[:2] = self.position.x[:2]
+        return p
 
     @property
     def z(self) -> float:
@@ -87,16 +134,16 @@ class PoseTracker:
     def vz(self) -> float:
         return self.altitude.vz if self.altitude is not None else 0.0
 
-    def update(self, obs: Mapping[str, Any], last_action: np.ndarray | None = None) -> np.ndarray:
+    def update(self, obs: Mapping[str, Any]) -> np.ndarray:
         """Process one tick's observation (the tick's prediction, then the fresh measurements)."""
         imu = obs.get("imu")
         if imu:
             self.rpy = np.asarray(imu["rpy"], dtype=float).reshape(3)
             self.yaw_rate = float(np.asarray(imu["rates"], dtype=float).reshape(3)[2])
         if not self._first:
-            if self.kind == "blimp":
-                fwd = 0.0 if last_action is None else float(np.asarray(last_action).reshape(-1)[0])
-                self.ekf.predict(self.config.airspeed_per_action * fwd, self.yaw_rate, self.dt)
+            if self.position is not None:
+                self.ekf.predict(0.0, self.yaw_rate, self.dt)
+                self.position.predict(self.dt)
             else:
                 odo = obs.get("odometry")
                 v, w = (0.0, 0.0) if not odo else (float(a) for a in np.asarray(odo["velocity"]).reshape(2))
@@ -109,7 +156,10 @@ class PoseTracker:
             self.ekf.update_compass(float(np.asarray(comp["yaw"]).reshape(-1)[0]))
         gps = _fresh(obs, "gps")
         if gps is not None and int(np.asarray(gps["valid"])) == 1:
-            if self.ekf.update_gps(np.asarray(gps["position"], dtype=float)[:2]):
+            fix = np.asarray(gps["position"], dtype=float)[:2]
+            if self.position is not None:
+                self.n_gps += int(self.position.update(fix))
+            elif self.ekf.update_gps(fix):
                 self.n_gps += 1
         baro = _fresh(obs, "barometer")
         if baro is not None and self.altitude is not None:

@@ -52,8 +52,8 @@ class DetectorConfig:
     hue_bands: inclusive hue intervals of victim colours (red wraps: 0..18 and 168..180).
     min_sat, min_val: pixel thresholds of the mask. min_peak_value: the ``value_quantile`` of a blob's V
     must reach this (rejects dark-red objects). min_area_px: smallest blob.
-    max_range_m: sightings farther than this from the camera (ground projection) are dropped, where
-    ranging by the ground plane becomes poor.
+    max_range_m: forward-camera sightings farther than this (ground projection) are dropped: ranging by
+    the ground plane from a camera 0.6 m high degrades with the square of the distance.
     """
 
     hue_bands: tuple[tuple[int, int], ...] = ((0, 18), (168, 180))
@@ -62,7 +62,7 @@ class DetectorConfig:
     min_peak_value: int = 185
     value_quantile: float = 0.97
     min_area_px: int = 4
-    max_range_m: float = 18.0
+    max_range_m: float = 12.0
 
     def __post_init__(self) -> None:
         for lo, hi in self.hue_bands:
@@ -227,16 +227,16 @@ def locate_blobs(
     pitch: float = 0.0,
     max_range_m: float = math.inf,
 ) -> list[np.ndarray]:
-    """World (x, y) of each blob within ``max_range_m``: for the down camera the blob's centroid on the
-    plane of a lying victim's top (``target_z`` 0.15 m), for a forward camera its lowest pixel, where
-    the victim touches the ground (z = 0)."""
+    """World (x, y) of each blob: for the down camera the blob's centroid on the plane of a lying
+    victim's top (``target_z`` 0.15 m); for a forward camera its lowest pixel, where the victim touches
+    the ground (z = 0), if within ``max_range_m``."""
     out = []
     for b in blobs:
         if cam.kind == "down":
             hit = ground_point(cam, b.u, b.v, pose, body_z, roll, pitch, target_z=0.15)
         else:
             hit = ground_point(cam, b.u_bottom, b.v_bottom + 0.5, pose, body_z, roll, pitch, target_z=0.0)
-        if hit is not None and hit[1] <= max_range_m:
+        if hit is not None and (cam.kind == "down" or hit[1] <= max_range_m):
             out.append(hit[0])
     return out
 

@@ -64,6 +64,7 @@ from coopsim.features import (
     FreeArea,
     FreeAreaConfig,
     GPSPosition,
+    HistogramConfig,
     HueHistogram,
     SaturationHistogram,
     SelectionConfig,
@@ -92,6 +93,9 @@ log = logging.getLogger(__name__)
 
 GPS_DIMS = ("gps.x", "gps.y")
 LASER_FOV = math.pi  # SICK LMS-200: 180° in front
+#: histogram parameterisation (5.19) fitted on the histogram only, at most 30 EM iterations: the per-pixel
+#: refinement costs several ms per image and changes the means by a fraction of a bin
+_HIST = HistogramConfig(refine_iter=0, max_iter=30)
 
 
 def laser_scan(obs: Mapping[str, Any]) -> tuple[np.ndarray | None, np.ndarray | None]:
@@ -110,11 +114,11 @@ def candidate_extractors(kind: str) -> list[FeatureExtractor]:
     if kind == "atrv_jr":
         out += [
             FreeArea(FreeAreaConfig(max_range=30.0), "laser"),
-            HueHistogram(None, "cam"),
-            SaturationHistogram(None, "cam"),
+            HueHistogram(_HIST, "cam"),
+            SaturationHistogram(_HIST, "cam"),
         ]
     elif kind == "blimp":
-        out += [HueHistogram(None, "down_cam"), SaturationHistogram(None, "down_cam")]
+        out += [HueHistogram(_HIST, "down_cam"), SaturationHistogram(_HIST, "down_cam")]
     return out
 
 
@@ -290,7 +294,9 @@ class TopologicalAgent:
         std = Standardizer(tuple(names), mean, sc, zero, unobs, nobs)
         self.model = FeatureModel(FeatureSpace([gps, *chosen]), std)
         if self.endpoint is not None:
-            self.client = RobotClient(self.endpoint, self.name, self.kind, self.model.names, clock=lambda: t)
+            self.client = RobotClient(
+                self.endpoint, self.name, self.kind, self.model.names, resend_after_s=2.0, clock=lambda: t
+            )
             for raw, (ts, heading) in zip(self.samples, self._sample_meta, strict=True):
                 self.client.add_observation(ts, self.model(raw), heading=heading)
                 self.n_observations += 1
@@ -311,7 +317,8 @@ class TopologicalAgent:
         self._map_cols = np.array([pos.get(n, -1) for n in m.feature_names], dtype=np.intp)
         if not (self._map_cols >= 0).any():
             return
-        if self.localizer is None:
+        if self.localizer is None or tuple(self.localizer.map.feature_names) != tuple(m.feature_names):
+            # first map, or the map's feature dims changed (a robot of another kind joined): start afresh
             self.localizer = Localizer(m, self.name, self.kind, self.config.localizer)
             self.navigator = Navigator(m, self.name, self.kind, self.config.navigator)
         else:
