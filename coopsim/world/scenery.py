@@ -53,6 +53,9 @@ OBSTACLE_FRICTION = 0.7
 
 _MAX_MESH_VERTS = 60000
 
+_BACKGROUND_RANK = {"terrain": 1, "ground": 2}
+"""Visual meshes are created (and drawn) in increasing rank: obstacles, terrain, ground."""
+
 
 # --------------------------------------------------------------------------------------------- records
 
@@ -405,16 +408,19 @@ class Scenery:
         # ground: infinite collision plane + site-sized visual quad
         plane = p.createCollisionShape(p.GEOM_PLANE, physicsClientId=cid)
         self.ground_body = self._collision_body(plane, site.ground_friction)
+        # the visual is the top face only: two triangles (TinyRenderer's cost follows the pixels filled)
         self._add(
             Shape(
-                "box",
-                (sx / 2, sy / 2, -0.005),
+                "mesh",
+                (sx / 2, sy / 2, 0.0),
                 (0, 0, 0, 1),
-                (sx, sy, 0.01),
+                (sx, sy, 0.0),
                 _rgba(site.ground_color),
                 "ground",
                 "ground",
                 collides=False,
+                vertices=np.array([[0.0, 0.0, 0.0], [sx, 0.0, 0.0], [sx, sy, 0.0], [0.0, sy, 0.0]]),
+                indices=np.array([0, 1, 2, 0, 2, 3], dtype=np.int64),
             )
         )
         self._build_terrain()
@@ -613,14 +619,20 @@ class Scenery:
 
     def _build_visuals(self) -> None:
         by_color: dict[tuple[float, ...], list[tuple[np.ndarray, np.ndarray, np.ndarray]]] = defaultdict(list)
+        rank: dict[tuple[float, ...], int] = defaultdict(int)
         for s in self.static_geometry:
+            rank[s.color] = max(rank[s.color], _BACKGROUND_RANK.get(s.role, 0))
             if s.shape == "mesh":
                 v, idx = s.vertices, s.indices
                 n = _face_normals(v, idx)
                 by_color[s.color].append((v, n, idx))
                 continue
             by_color[s.color].append(_primitive_mesh(s))
-        for color, parts in by_color.items():
+        # TinyRenderer draws bodies in creation order and skips shading a pixel that fails the depth test:
+        # the big background meshes (terrain, then the ground) go last, so the obstacles standing on them
+        # are drawn first and the background fills only what stays visible (-25 % per image from above)
+        for color in sorted(by_color, key=lambda c: rank[c]):
+            parts = by_color[color]
             # chunk big groups (PyBullet caps the vertices of one shape)
             chunk: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
             count = 0
