@@ -514,7 +514,7 @@ def _state_style(fit: MapFit, names: Sequence[str]) -> tuple[dict[int, Any], dic
     return colours, labels
 
 
-def draw_site(ax: Any, sc: Scenario, place_labels_on: bool = True) -> None:
+def draw_site(ax: Any, sc: Scenario) -> None:
     """Floor plan of a scenario: terrain patches, places (dashed), walls, debris, movers' paths, trees."""
     from matplotlib.patches import Circle, Polygon, Rectangle
     from matplotlib.transforms import Affine2D
@@ -524,9 +524,8 @@ def draw_site(ax: Any, sc: Scenario, place_labels_on: bool = True) -> None:
     for pl in sc.places:
         poly = np.asarray(pl.polygon)
         ax.add_patch(Polygon(poly, closed=True, fill=False, ec="0.4", ls="--", lw=0.8))
-        if place_labels_on:
-            x0, y1 = poly[:, 0].min(), poly[:, 1].max()
-            ax.text(x0 + 0.2, y1 - 0.2, pl.name, ha="left", va="top", fontsize=8, color="0.3", zorder=4)
+        x0, y1 = poly[:, 0].min(), poly[:, 1].max()
+        ax.text(x0 + 0.2, y1 - 0.2, pl.name, ha="left", va="top", fontsize=8, color="0.3", zorder=4)
     for w in sc.walls:
         (x0, y0), (x1, y1) = w.start, w.end
         ax.plot([x0, x1], [y0, y1], color="k", lw=2.0, solid_capstyle="butt")
