@@ -73,7 +73,8 @@ class MissionOptions:
     record: write a Rerun recording there. out_dir: write report.json, report.md and plots there.
     server: ``"inproc"`` (in-process server, deterministic) or a Zenoh address of ``coopsim serve``.
     time_limit_s: stop earlier than the scenario's time limit. radio: route messages through the world's
-    comms model (False: perfect links). record_every: log poses every n ticks.
+    comms model (False: perfect links). record_every: log poses every n ticks. policy_kwargs: extra
+    keyword arguments of the policy factory (e.g. ``config=TopologicalConfig(learn_s=20)``).
     """
 
     seed: int = 0
@@ -89,6 +90,7 @@ class MissionOptions:
     record_every: int = 2
     server_config: Any = None
     detector: DetectorConfig = field(default_factory=DetectorConfig)
+    policy_kwargs: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass
@@ -351,7 +353,9 @@ class _Mission:
                 if s is not None and s.enabled:
                     cams[key] = _camera_geometry(key, s)
             endpoint = self.radio.endpoint(a, self._client_endpoint(a))
-            policy = make_policy(opts.policy, robot=a, kind=rcfg.kind, scenario=sc, endpoint=endpoint)
+            policy = make_policy(
+                opts.policy, robot=a, kind=rcfg.kind, scenario=sc, endpoint=endpoint, **opts.policy_kwargs
+            )
             self.robots[a] = _Robot(a, rcfg.kind, tracker, cams, SightingTracker(), policy)
             self.robots[a].rng = rng  # type: ignore[attr-defined]
         self.recorder = None

@@ -1,0 +1,145 @@
+"""`coopsim run` / run_mission: a short earthquake mission end to end (report, metrics, recording read
+back), bad options, and the slow acceptance run of issue 6."""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from coopsim.agents.base import UnknownPolicyError
+from coopsim.agents.topological import TopologicalConfig
+from coopsim.eval.metrics import METRICS
+from coopsim.mission import MissionError, MissionOptions, run_mission
+
+ROOT = Path(__file__).resolve().parents[1]
+EARTHQUAKE = ROOT / "scenarios" / "earthquake.toml"
+
+
+@pytest.fixture(scope="module")
+def short_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("mission")
+    opts = MissionOptions(
+        seed=0,
+        time_limit_s=30.0,
+        record=out / "run.rrd",
+        out_dir=out / "report",
+        policy_kwargs={"config": TopologicalConfig(learn_s=8.0)},
+    )
+    return run_mission(EARTHQUAKE, opts), out
+
+
+def test_short_mission_metrics(short_run) -> None:
+    res, _ = short_run
+    m = res.metrics
+    missing = [k for k in METRICS if k not in m]
+    assert not missing, f"metrics missing: {missing}"
+    for k, v in m.items():
+        assert isinstance(v, (int, float, str)), (k, type(v))
+    assert m["victims_total"] == 7
+    assert m["sim_time_s"] == pytest.approx(30.0)
+    assert 0 <= m["victims_found"] <= 7 and m["victims_found_frac"] == m["victims_found"] / 7
+    # the blimp starts over v_west_street: it is found from the air within seconds
+    assert m["victims_found"] >= 1 and m["time_to_first_s"] < 20.0
+    assert math.isnan(m["time_to_all_s"]) or m["victims_found"] == 7
+    assert m["n_states"] >= 2 and m["map_updates"] >= 1
+    assert m["observations_stored"] > 60 and m["comms_delivered"] > 0
+    assert m["path_length_ground_m"] > 5.0 and m["path_length_air_m"] > 20.0
+    assert m["pose_error_atrvjr_0_m"] < 2.0 and m["pose_error_blimp_0_m"] < 4.0
+    assert 0.0 <= m["localization_accuracy"] <= 1.0
+    assert m["real_time_factor"] > 0.5
+    # every report is a robot's own sighting, in the site
+    for t, x, y, robot in res.reports:
+        assert 0 <= t <= 30.0 and robot in ("atrvjr_0", "blimp_0")
+        assert -5 <= x <= 105 and -5 <= y <= 85
+
+
+def test_short_mission_report_files(short_run) -> None:
+    res, out = short_run
+    rep = json.loads(res.report_path.read_text())
+    assert rep["scenario"] == "earthquake" and rep["robots"] == {"atrvjr_0": "atrv_jr", "blimp_0": "blimp"}
+    assert len(rep["victims"]) == 7
+    assert sum(v["found"] for v in rep["victims"]) == res.metrics["victims_found"]
+    assert {e["kind"] for e in rep["events"]} >= {"mission", "phase", "map_updated", "victim_reported"}
+    for png in rep["plots"]:
+        assert (res.report_path.parent / png).stat().st_size > 1000
+    md = (res.report_path.parent / "report.md").read_text()
+    assert "Victims found" in md and "trajectories.png" in md
+
+
+def test_short_mission_recording_reads_back(short_run) -> None:
+    from coopsim.review import read_recording
+
+    res, _ = short_run
+    rec = read_recording(res.record_path)
+    assert set(rec.poses) == {"atrvjr_0", "blimp_0"}
+    for robot in rec.poses:
+        assert {"x", "y", "yaw", "x_est", "y_est", "yaw_est"} <= set(rec.poses[robot])
+        assert len(rec.poses[robot]["x"].t) > 60
+    # the map graph per robot kind, with its transition matrix
+    assert set(rec.links) == {"atrv_jr", "blimp"}
+    ids, A, theta = rec.links["atrv_jr"]
+    assert A.shape == (len(ids), len(ids)) and np.allclose(A.sum(axis=1), 1.0)
+    assert rec.n_states is not None and rec.n_states.v.max() >= 2
+    # localization posteriors of both robots, summing to one
+    assert set(rec.posteriors) == {"atrvjr_0", "blimp_0"}
+    post = rec.posteriors["atrvjr_0"]
+    t_last = min(s.t[-1] for s in post.values())
+    total = sum(float(s.v[np.searchsorted(s.t, t_last)]) for s in post.values() if t_last in s.t)
+    assert total == pytest.approx(1.0, abs=1e-6)
+    assert rec.events_of("victim_reported") and rec.n_images > 0
+
+
+def test_bad_options_are_refused() -> None:
+    with pytest.raises(MissionError, match="unknown robot"):
+        run_mission(EARTHQUAKE, MissionOptions(team=("no_such_robot",), time_limit_s=1.0))
+    with pytest.raises(UnknownPolicyError, match="unknown policy"):
+        run_mission(EARTHQUAKE, MissionOptions(policy="nope", time_limit_s=1.0))
+    with pytest.raises(MissionError, match="time limit"):
+        run_mission(EARTHQUAKE, MissionOptions(time_limit_s=-3.0))
+
+
+def test_cli_errors_exit_2(tmp_path: Path, capsys) -> None:
+    from coopsim.cli import main
+
+    for args in (
+        ["run", str(tmp_path / "missing.toml")],
+        ["run", str(EARTHQUAKE), "--set", "mission.nope=1"],
+    ):
+        assert main(args) == 2
+        err = capsys.readouterr().err
+        assert "Traceback" not in err and "error" in err
+
+
+@pytest.mark.slow
+def test_earthquake_acceptance_run(tmp_path: Path) -> None:
+    """Issue 6: `coopsim run scenarios/earthquake.toml --seed 0 --record run.rrd` finds >= 4 victims and
+    the recording passes `rerun rrd verify`."""
+    cmd = [
+        sys.executable,
+        "-m",
+        "coopsim",
+        "-q",
+        "run",
+        str(EARTHQUAKE),
+        "--seed",
+        "0",
+        "--record",
+        "run.rrd",
+        "--no-progress",
+    ]
+    p = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, check=False, timeout=900)
+    assert p.returncode == 0, p.stderr[-2000:]
+    rep = json.loads((tmp_path / "run_report" / "report.json").read_text())
+    assert rep["metrics"]["victims_found"] >= 4
+    rerun = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
+    v = subprocess.run(
+        [rerun, "rrd", "verify", str(tmp_path / "run.rrd")], capture_output=True, text=True, check=False
+    )
+    assert v.returncode == 0, v.stderr[-2000:]
