@@ -250,6 +250,7 @@ def run_batch(
             for row in rows:
                 writer.write(row)
                 bar.update(1)
+                bar.set_postfix_str(f"last {row['run_id']} {row['status']} in {row['wall_s']:.0f} s")
                 if row["status"] != "ok":
                     log.warning("run %s failed: %s", row["run_id"], row.get("error"))
     finally:
