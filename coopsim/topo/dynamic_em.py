@@ -72,9 +72,10 @@ class DynamicEM:
        explains badly dominate), ``"combination"`` (5.17: the average of the means and
        covariances of N_sel randomly chosen states, N_sel uniform in 2..max(2, N-1)) and
        ``"uniform"`` (mean uniform in the observed range of each feature).  We add ``"split"``: a
-       seed on the main axis of the state whose members are the least Gaussian (Mardia kurtosis
-       below the Gaussian value, the signature of a state spanning two places), which the three
-       thesis methods rarely find in more than 2-3 dimensions.  For residual, split and uniform the
+       seed in the tighter half (weighted 2-means) of the state whose members are the least
+       Gaussian along its main axis (kurtosis below the Gaussian 3, the signature of a state
+       spanning two places), which the three thesis methods rarely find in more than 2-3
+       dimensions.  For residual, split and uniform the
        covariance is that of the observations nearest to the seed (the scale of a local cluster).
 
     Missing data: NaN marks an unobserved dimension.  inf is refused, as are all-NaN rows, never
@@ -560,9 +561,9 @@ class DynamicEM:
         principal axis v_1; their kurtosis there, k_j = E[z^4] / E[z^2]^2, is 3 for a Gaussian and
         falls towards 1 for a state spanning two places along v_1.  The state is drawn with
         probability ~ n_j * max(0, 1 - k_j / 3) (~ n_j if no state is platykurtic) and the seed is
-        mu_j +- sqrt(lambda_1) v_1, where one of the two places sits.  (Mardia's multivariate
-        kurtosis would dilute the signal of one axis over all d dimensions.)  With missing
-        dimensions a row is projected on the observed part of v_1.
+        found by :meth:`_two_means_seed` from mu_j +- sqrt(lambda_1) v_1, where for two places one
+        of them sits.  (Mardia's multivariate kurtosis would dilute the signal of one axis over all
+        d dimensions.)  With missing dimensions a row is projected on the observed part of v_1.
         """
         N = self.means_.shape[0]
         lam, V = np.linalg.eigh(self.covariances_)
