@@ -9,19 +9,20 @@ All figures come from one process, on the same data, as ratios:
 2. **Full fit**: ``DynamicEM().fit`` (number of states found by itself, started from 2) vs
    ``GaussianMixture(20).fit`` (told the answer) and vs a BIC sweep over k (what one needs without
    knowing it).
-3. **Quality** on synthetic places (K places in 6-D, several seeds): ARI and number of states of the
-   dynamic EM vs ``GaussianMixture`` chosen by BIC and ``BayesianGaussianMixture``; and on the same
-   rows with missing blocks (two robot kinds, one shared block; only the dynamic EM can use them, the
-   sklearn models get the complete rows).  The entropy-test verdicts (5.16) of all these fits are
-   counted: states pruned as empty (occupancy), pruned as ambiguous (normalised entropy), additions
-   undone.
+3. **Quality** on synthetic places (K places in 6-D, several seeds, three separations): ARI and number
+   of states of the dynamic EM vs ``GaussianMixture`` chosen by BIC and ``BayesianGaussianMixture``,
+   and the Bayes rule with the true parameters (the best achievable ARI); and on the same rows with
+   missing blocks (two robot kinds sharing dims 2-3; only the dynamic EM can fit NaN rows, so it is
+   compared with the true-parameter rule).  The entropy-test verdicts (5.16) of all these fits are
+   counted: additions undone (new state empty, ambiguous, no BIC gain), states pruned.
 4. **Stream**: ``partial_fit`` cost per update (batches of 250) when 10^3, 10^4, 10^5 and 10^6
-   observations have gone through it (the stream between checkpoints is fed in large batches).
+   observations have gone through it (the stream between checkpoints is fed in large batches); CPU
+   time of this process, mean of 40 updates, and per EM iteration.
 
 Targets (issue 5): EM iteration <= 1.5x GaussianMixture's; partial_fit cost flat (<= 1.5x from 10^4
 to 10^6).  BLAS runs single-threaded by default (``--threads``): the 2-core machine is shared.
 
-    python benchmarks/bench_mapping.py [--quick] [--threads 1] [--seeds 5]
+    python benchmarks/bench_mapping.py [--quick] [--threads 1] [--seeds 5] [--only 1234]
 """
 
 from __future__ import annotations
