@@ -6,6 +6,7 @@ import numpy as np
 
 from coopsim.experiments.localization import (
     VIA_1,
+    VIA_4,
     ExperimentConfig,
     boundary_peak_ratio,
     build_map,
@@ -71,3 +72,13 @@ def test_script_writes_figures(tmp_path, capsys) -> None:
     ):
         assert fig in names
     assert "acc filter" in capsys.readouterr().out
+
+
+def test_experiment4_path_between_states_is_more_ambiguous() -> None:
+    cfg = ExperimentConfig()
+    m = build_map(cfg)
+    amb = {
+        name: np.mean([run_case(m, via, 1, 14, True, cfg, s)["ambiguous"] for s in range(3)])
+        for name, via in (("exp1", VIA_1), ("exp4", VIA_4))
+    }
+    assert amb["exp4"] > 1.3 * amb["exp1"]

@@ -228,6 +228,10 @@ BAD_CASES = {
 }
 
 
+def test_at_least_ten_kinds_of_bad_file() -> None:
+    assert len(BAD_CASES) >= 10  # + the missing file below
+
+
 @pytest.mark.parametrize("case", sorted(BAD_CASES))
 def test_bad_files_refused(tmp_path, case) -> None:
     m = make_map()

@@ -19,7 +19,8 @@ Experiment 4: a path through the middle of states (ambiguous places), T = 14, no
 Printed: localization accuracy (fraction of iterations whose estimate is the nearest state) of the
 window-smoothed estimate (argmax alpha*beta within each window, what the thesis computes) and of the
 filtered estimate (argmax alpha, the online estimate; the figures plot its log P), and the
-window-start peak statistic (see ``boundary_peak_ratio``).
+window-start peak statistic (see ``boundary_peak_ratio``) and the fraction of "ambiguous" iterations
+(filtered max posterior < 0.9), which experiment 4's path between states raises.
 """
 
 from __future__ import annotations
@@ -229,6 +230,7 @@ def run_case(
         "acc_filtered": accuracy(r["filtered"], truth),
         "peak_ratio": boundary_peak_ratio(r["filtered"], r["window_starts"], cfg.log_floor),
         "peak_ratio_smoothed": boundary_peak_ratio(r["smoothed"], r["window_starts"], cfg.log_floor),
+        "ambiguous": float(np.mean(r["filtered"].max(axis=1) < 0.9)),
         "posteriors": r["filtered"],
         "smoothed": r["smoothed"],
         "truth": truth,
@@ -244,7 +246,7 @@ def summarise(
     """Mean (and std) over seeds; returns (summary, the run of the first seed for plotting)."""
     runs = [run_case(m, via, noise_k, T, normalise, cfg, seed) for seed in range(cfg.seeds)]
     out = {"noise": f"{noise_k:g}sigma", "T": T, "normalised": normalise}
-    for key in ("acc_smoothed", "acc_filtered", "peak_ratio", "peak_ratio_smoothed"):
+    for key in ("acc_smoothed", "acc_filtered", "peak_ratio", "peak_ratio_smoothed", "ambiguous"):
         vals = np.array([r[key] for r in runs])
         out[key] = float(np.nanmean(vals))
         out[key + "_std"] = float(np.nanstd(vals))
@@ -266,18 +268,17 @@ def _plot_posteriors(run: dict, title: str, path: Path, cfg: ExperimentConfig) -
     with np.errstate(divide="ignore"):
         L = np.maximum(np.log(post), floor)
     fig, axes = plt.subplots(post.shape[1], 1, figsize=(9, 8), sharex=True)
+    marks = np.asarray(run["marks"])
     for i, ax in enumerate(axes):
-        for t in run["window_starts"][1:]:
-            ax.axvline(t, color="C3", lw=0.3, alpha=0.4)
+        ax.vlines(run["window_starts"][1:], floor - 1, 1, color="C3", lw=0.3, alpha=0.4)
         ax.plot(L[:, i], lw=0.8)
         truth_i = run["truth"] == i
         ax.fill_between(np.arange(len(L)), floor, 0, where=truth_i, color="0.85", step="mid")
-        for k, t in enumerate(run["marks"]):
-            ax.plot(t, L[t, i], "o", ms=4, mfc="none", color="k")
-            if i == 0:
-                ax.annotate(str(k + 1), (t, 0), fontsize=6, ha="center", va="bottom")
+        ax.plot(marks, L[marks, i], "o", ms=4, mfc="none", color="k")
         ax.set_ylim(floor - 1, 1)
         ax.set_ylabel(f"s{i + 1}", rotation=0, labelpad=12)
+    for k, t in enumerate(marks):
+        axes[0].annotate(str(k + 1), (t, 0), fontsize=6, ha="center", va="bottom")
     axes[-1].set_xlabel("iteration (0.125 s)")
     sub = "log P(q_t = s_i | o_1..o_t), online; grey: true nearest state; red: window starts"
     axes[0].set_title(f"{title}\n{sub}", fontsize=9)
@@ -400,6 +401,7 @@ def run_all(cfg: ExperimentConfig, out: Path | None) -> list[dict]:
 def format_table(rows: list[dict]) -> str:
     head = (
         f"{'exp':<12}{'noise':>7}{'T':>4}{'(3.53)':>8}{'acc smooth':>14}{'acc filter':>14}{'peak ratio':>14}"
+        f"{'ambiguous':>11}"
     )
     lines = [head, "-" * len(head)]
     for r in rows:
@@ -408,6 +410,7 @@ def format_table(rows: list[dict]) -> str:
             f"{r['acc_smoothed']:>9.3f}±{r['acc_smoothed_std']:.3f}"
             f"{r['acc_filtered']:>9.3f}±{r['acc_filtered_std']:.3f}"
             f"{r['peak_ratio']:>9.2f}±{r['peak_ratio_std']:.2f}"
+            f"{r['ambiguous']:>11.3f}"
         )
     return "\n".join(lines)
 

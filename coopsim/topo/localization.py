@@ -1,8 +1,9 @@
 """Topological localization (thesis ch. 3): forward-backward, Viterbi and the windowed online Localizer.
 
 All recursions run in log form.  The forward and backward steps use a scaled matrix product
-(exp of log-values shifted by their maximum) and fall back to an exact log-sum-exp for the columns
-(rows) whose scaled sum underflows, so that blocked transitions (a_ij = 0) and extreme emissions
+(exp of log-values shifted by their maximum); the columns (rows) whose scaled sum underflows are
+recomputed with a product scaled e^690 higher, and those that still underflow with an exact
+log-sum-exp, so that blocked transitions (a_ij = 0) and extreme emissions
 (|log b| ~ 1000) stay exact while the common case costs one BLAS matrix-vector product per step.
 """
 
@@ -10,7 +11,6 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -22,7 +22,8 @@ from coopsim.errors import CoopsimError
 
 log = logging.getLogger(__name__)
 
-_TINY = 1e-250  # scaled sums below this are recomputed exactly in log space
+_TINY = 1e-250  # scaled sums below this are recomputed at a second scale, then exactly in log space
+_SHIFT = 690.0  # second scale: exp(log alpha - max + 690) <= e^690 cannot overflow a sum of < 1e8 terms
 
 
 class LocalizationError(CoopsimError):
@@ -64,16 +65,46 @@ def _log(x: np.ndarray) -> np.ndarray:
 # one-step recursions (log form)
 
 
-def _predict(la: np.ndarray, A: np.ndarray, logA: np.ndarray) -> np.ndarray:
-    """log sum_i exp(la_i) a_ij for every j (the bracket of (3.18))."""
+def _lse0(Z: np.ndarray) -> np.ndarray:
+    """log sum exp over axis 0 of a 2-D array; -inf for all -inf columns (no scipy call overhead)."""
+    M = Z.max(axis=0)
+    M = np.where(M > -np.inf, M, 0.0)
+    with np.errstate(divide="ignore"):
+        return M + np.log(np.exp(Z - M).sum(axis=0))
+
+
+def _scaled_exp(x: np.ndarray) -> np.ndarray:
+    """exp(x) for x <= 690 with the values below e^-700 flushed to 0.
+
+    Subnormal numbers (below ~e^-708) make BLAS products up to ~20x slower; terms that small cannot
+    change a sum the callers keep (>= _TINY) by more than N * 1e-54 relative.
+    """
+    e = np.exp(x)
+    e[x < -700.0] = 0.0
+    return e
+
+
+def _predict(la: np.ndarray, A: np.ndarray, logA: np.ndarray, e: np.ndarray | None = None) -> np.ndarray:
+    """log sum_i exp(la_i) a_ij for every j (the bracket of (3.18)).
+
+    Scaled matrix product, exact log-sum-exp for the columns whose scaled sum underflows.
+    e: exp(la - max la) when the caller already has it.
+    """
     m = la.max()
     if m == -np.inf:
         return np.full(A.shape[1], -np.inf)
-    s = np.exp(la - m) @ A
-    out = _log(s) + m
+    s = (_scaled_exp(la - m) if e is None else e) @ A
     bad = s < _TINY
-    if bad.any():
-        out[bad] = logsumexp(la[:, None] + logA[:, bad], axis=0)
+    if not bad.any():
+        return np.log(s) + m
+    out = _log(s) + m
+    # second level: the same product scaled by exp(_SHIFT) more, then exact log-sum-exp if needed
+    s2 = _scaled_exp(la - (m - _SHIFT)) @ A[:, bad]
+    r = _log(s2) + (m - _SHIFT)
+    still = s2 < _TINY
+    if still.any():
+        r[still] = _lse0(la[:, None] + logA[:, bad][:, still])
+    out[bad] = r
     return out
 
 
@@ -82,11 +113,17 @@ def _back(v: np.ndarray, A: np.ndarray, logA: np.ndarray) -> np.ndarray:
     m = v.max()
     if m == -np.inf:
         return np.full(A.shape[0], -np.inf)
-    s = A @ np.exp(v - m)
-    out = _log(s) + m
+    s = A @ _scaled_exp(v - m)
     bad = s < _TINY
-    if bad.any():
-        out[bad] = logsumexp(logA[bad, :] + v[None, :], axis=1)
+    if not bad.any():
+        return np.log(s) + m
+    out = _log(s) + m
+    s2 = A[bad, :] @ _scaled_exp(v - (m - _SHIFT))
+    r = _log(s2) + (m - _SHIFT)
+    still = s2 < _TINY
+    if still.any():
+        r[still] = _lse0(logA[bad, :][still].T + v[:, None])
+    out[bad] = r
     return out
 
 
@@ -97,24 +134,15 @@ def _forward_log(log_b: np.ndarray, A: np.ndarray, log_pi: np.ndarray) -> tuple[
     la = np.empty((T, N))
     logc = np.empty(T)
     cur = log_pi + log_b[0]  # (3.20)
-    p = None  # normalised alpha in linear form
+    e = None  # exp(la[t-1] - max): alpha in scaled linear form
     for t in range(T):
         if t > 0:
-            s = p @ A  # the bracket of (3.18), scaled
-            if s.min() < _TINY:
-                pred = _log(s)
-                bad = s < _TINY
-                pred[bad] = logsumexp(la[t - 1][:, None] + logA[:, bad], axis=0)
-                cur = pred + log_b[t]
-            else:
-                cur = np.log(s) + log_b[t]  # (3.18)
+            cur = _predict(la[t - 1], A, logA, e) + log_b[t]  # (3.18)
         m = cur.max()
         if m == -np.inf:
             raise LocalizationError(f"observation sequence impossible under the model at t={t}")
-        e = np.exp(cur - m)
-        tot = e.sum()
-        p = e / tot
-        z = m + math.log(tot)
+        e = _scaled_exp(cur - m)
+        z = m + math.log(e.sum())
         la[t] = cur - z
         logc[t] = z
     return la, logc
@@ -126,21 +154,18 @@ def _backward_log(log_b: np.ndarray, A: np.ndarray) -> np.ndarray:
     logA = _log(A)
     lbeta = np.zeros((T, N))
     for t in range(T - 2, -1, -1):
-        v = log_b[t + 1] + lbeta[t + 1]
-        m = v.max()
-        if m == -np.inf:
-            lbeta[t] = -np.inf
-            continue
-        s = A @ np.exp(v - m)
-        if s.min() < _TINY:
-            cur = _log(s) + m
-            bad = s < _TINY
-            cur[bad] = logsumexp(logA[bad, :] + v[None, :], axis=1)
-        else:
-            cur = np.log(s) + m
+        cur = _back(log_b[t + 1] + lbeta[t + 1], A, logA)
         mm = cur.max()
         lbeta[t] = cur - mm if mm > -np.inf else cur
     return lbeta
+
+
+def _lse(x: np.ndarray) -> float:
+    """log sum exp of a 1-D array (scipy's logsumexp costs ~20 us a call, this ~3)."""
+    m = x.max()
+    if m == -np.inf:
+        return -math.inf
+    return float(m + math.log(np.exp(x - m).sum()))
 
 
 def _normalise_rows(x: np.ndarray) -> np.ndarray:
@@ -320,8 +345,9 @@ class Localizer:
         self._map_version = -1
         self._X: list[np.ndarray] = []  # raw observations of the current window
         self._start: dict[int, float] | None = None  # log initial distribution of the window, by id
-        self._la: np.ndarray | None = None  # (k, N) normalised log alpha of the current window
-        self._last_alpha: dict[int, float] = {}  # filtered posterior at the latest step, by id
+        self._la: list[np.ndarray] = []  # normalised log alpha rows (N,) of the current window
+        self._lb: list[np.ndarray] = []  # log b rows (N,) of the current window
+        self._chi2: dict[int, float] = {}
         self._window_start_t = 0
         self.T = 1
         self.tau = float("nan")
@@ -375,8 +401,6 @@ class Localizer:
         else:
             self._start = self._remap(self._start)
             self._pi0 = self._remap(self._pi0)
-            if self._last_alpha:
-                self._last_alpha = self._remap(self._last_alpha)
         self._recompute_window()
 
     def on_map_update(self, topo_map: Any | None = None) -> None:
@@ -387,32 +411,33 @@ class Localizer:
 
     # ---- the window ---------------------------------------------------------------------------------
 
-    def _window_log_b(self) -> np.ndarray:
-        if not self._X:
-            return np.zeros((0, len(self._ids)))
-        return self.map.log_emission(np.stack(self._X))
-
     def _start_vector(self) -> np.ndarray:
         return np.array([self._start.get(i, -np.inf) for i in self._ids])
 
+    def _filter_step(self, lb_row: np.ndarray) -> np.ndarray:
+        """One forward step (3.18)/(3.20) from the window's last row (or its start): normalised log alpha.
+
+        An observation impossible under the links (every state ruled out) restarts from uniform.
+        """
+        if self._la:
+            cur = _predict(self._la[-1], self._A, self._logA) + lb_row
+        else:
+            cur = self._start_vector() + lb_row
+        z = _lse(cur)
+        if z == -np.inf:
+            log.debug("%s: observation impossible under the links at t=%d, restarting", self.robot, self.t)
+            cur = lb_row - math.log(len(self._ids))
+            z = _lse(cur)
+        return cur - z
+
     def _recompute_window(self) -> None:
         """Forward pass over the stored window with the current map (after a map update)."""
+        self._la, self._lb = [], []
         if not self._X or not self._ids:
-            self._la = None
             return
-        lb = self._window_log_b()
-        self._lb = lb
-        la = np.empty_like(lb)
-        cur = self._start_vector() + lb[0]
-        for k in range(lb.shape[0]):
-            if k > 0:
-                cur = _predict(la[k - 1], self._A, self._logA) + lb[k]
-            z = logsumexp(cur)
-            if z == -np.inf:
-                cur = np.full(len(self._ids), -math.log(len(self._ids))) + lb[k]
-                z = logsumexp(cur)
-            la[k] = cur - z
-        self._la = la
+        for lb_row in self.map.log_emission(np.stack(self._X)):
+            self._la.append(self._filter_step(lb_row))
+            self._lb.append(lb_row)
 
     def update(self, x: Any) -> LocalizationEstimate:
         """Take one observation (D,) over the map's features (NaN = missing) and filter."""
@@ -421,37 +446,24 @@ class Localizer:
         if not self._ids:
             raise LocalizationError("cannot localize on an empty map")
         self.t += 1
-        new_window = self._la is None or self._la.shape[0] >= self.T
-        if new_window and self._la is not None:
-            # close the window: carry (3.53) or restart (3.44)
+        if len(self._la) >= self.T:
+            # close the window: carry the normalised alpha (3.53) or restart from pi (3.44)
             if self.config.normalise:
                 self._start = dict(zip(self._ids, _predict(self._la[-1], self._A, self._logA), strict=True))
             else:
                 self._start = dict(self._pi0)
-            self._X = []
-            self._la = None
+            self._X, self._la, self._lb = [], [], []
             self._window_start_t = self.t
         lb_row, maha2, d_obs = self._emission_and_distance(x)
-        if self._la is None:
-            cur = self._start_vector() + lb_row
-            self._lb = lb_row[None, :]
-        else:
-            cur = _predict(self._la[-1], self._A, self._logA) + lb_row
-            self._lb = np.vstack([self._lb, lb_row[None, :]])
-        z = logsumexp(cur)
-        if z == -np.inf:  # impossible under the links: restart from uniform at this step
-            log.debug("%s: observation impossible under the links at t=%d, restarting", self.robot, self.t)
-            cur = np.full(len(self._ids), -math.log(len(self._ids))) + lb_row
-            z = logsumexp(cur)
-        row = cur - z
-        self._la = row[None, :] if self._la is None else np.vstack([self._la, row[None, :]])
+        row = self._filter_step(lb_row)
+        self._la.append(row)
+        self._lb.append(lb_row)
         self._X.append(x)
         post = np.exp(row)
-        self._last_alpha = dict(zip(self._ids, row, strict=True))
         H = entropy(post)
         n = len(self._ids)
         ambiguous = n > 1 and H > self.config.H_lost * math.log(n)
-        outside = bool(d_obs > 0 and maha2 > chi2.ppf(self.config.outside_quantile, d_obs))
+        outside = bool(d_obs > 0 and maha2 > self._outside_threshold(d_obs))
         return LocalizationEstimate(
             t=self.t,
             state_id=self._ids[int(np.argmax(post))],
@@ -460,6 +472,13 @@ class Localizer:
             ambiguous=bool(ambiguous),
             outside=outside,
         )
+
+    def _outside_threshold(self, d_obs: int) -> float:
+        """chi2 quantile for d_obs observed dimensions (cached: chi2.ppf costs ~50 us)."""
+        thr = self._chi2.get(d_obs)
+        if thr is None:
+            thr = self._chi2[d_obs] = float(chi2.ppf(self.config.outside_quantile, d_obs))
+        return thr
 
     def _emission_and_distance(self, x: np.ndarray) -> tuple[np.ndarray, float, int]:
         if hasattr(self.map, "log_emission_and_distance"):
@@ -481,17 +500,17 @@ class Localizer:
     def filtered(self) -> np.ndarray:
         """Filtered posterior at the latest step, (N,) in state_ids order (argmax alpha)."""
         self._sync_map()
-        if self._la is None:
+        if not self._la:
             return np.exp(self._start_vector())
         return np.exp(self._la[-1])
 
     def window_posteriors(self) -> np.ndarray:
         """Smoothed posteriors (k, N) for the k steps of the current window, alpha*beta (3.41)."""
         self._sync_map()
-        if self._la is None:
+        if not self._la:
             return np.zeros((0, len(self._ids)))
-        lbeta = _backward_log(self._lb, self._A)
-        return _normalise_rows(self._la + lbeta)
+        lbeta = _backward_log(np.stack(self._lb), self._A)
+        return _normalise_rows(np.stack(self._la) + lbeta)
 
     def smoothed(self, lag: int) -> tuple[int, np.ndarray]:
         """Fixed-lag estimate: (time index t-lag', posterior) with lag' = min(lag, steps in window - 1)."""
@@ -506,14 +525,9 @@ class Localizer:
     def viterbi(self) -> tuple[list[int], float]:
         """Most probable state-id sequence over the current window (3.24) and its log joint."""
         self._sync_map()
-        if self._la is None:
+        if not self._la:
             return [], float("-inf")
         start = np.exp(self._start_vector())
         start = start / start.sum()
-        path, lp = viterbi(self._lb, self._A, start)
+        path, lp = viterbi(np.stack(self._lb), self._A, start)
         return [self._ids[k] for k in path], lp
-
-
-def log_emission_rows(topo_map: Any, X: Sequence[Any]) -> np.ndarray:
-    """Convenience: ``topo_map.log_emission`` of a list of observation vectors."""
-    return topo_map.log_emission(np.stack([np.asarray(x, dtype=float) for x in X]))

@@ -500,15 +500,18 @@ class TopologicalMap:
             return out, maha, n_obs
         if np.any(np.isinf(X)):
             raise MapError("observations must be finite or NaN (missing)")
-        patterns, inverse = np.unique(observed, axis=0, return_inverse=True)
-        inverse = inverse.reshape(-1)
-        Gmax = max(s.n_components for s in self._states.values())
+        if T == 1:  # the online case: one row, one pattern
+            patterns, inverse = observed, np.zeros(1, dtype=np.intp)
+        else:
+            patterns, inverse = np.unique(observed, axis=0, return_inverse=True)
+            inverse = inverse.reshape(-1)
         step = 4096
         for p, pat in enumerate(patterns):
             if not pat.any():
                 continue
             rows = np.flatnonzero(inverse == p)
             mu, Linv, const, owner, slot, o = self._pattern_factors(pat)
+            Gmax = int(slot.max()) + 1
             Xo = X[np.ix_(rows, o)]
             for start in range(0, len(rows), step):
                 chunk = Xo[start : start + step]
