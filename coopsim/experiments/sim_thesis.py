@@ -317,7 +317,8 @@ def _indoor_extractors(scenario: Scenario) -> list[FreeArea]:
     robot = scenario.robots[0].sensors
     return [
         FreeArea(FreeAreaConfig(max_range=float(robot.laser.max_range)), "laser"),
-        FreeArea(FreeAreaConfig(max_range=float(robot.sonar.max_range)), "sonar"),
+        # the ring closes on itself; its side sonars share angles, so say so rather than detect it
+        FreeArea(FreeAreaConfig(max_range=float(robot.sonar.max_range), wrap=True), "sonar"),
     ]
 
 
