@@ -47,6 +47,7 @@ class Pattern:
     obs: np.ndarray
     mis: np.ndarray
     X_obs: np.ndarray
+    products: np.ndarray | None = None  # [x_a x_b]_(a<=b) per row, cached by _weighted_moments
 
     @property
     def n(self) -> int:
@@ -164,6 +165,8 @@ def _batched_chol(S: np.ndarray) -> np.ndarray:
 
 #: rows x states x dims handled per block of the E-step (bounds the temporary memory to ~32 MB)
 _BLOCK_ELEMENTS = 1 << 22
+#: largest per-pattern table of second-moment products kept between EM iterations (~32 MB)
+_CACHE_ELEMENTS = 1 << 22
 
 
 def log_gaussian(
@@ -236,17 +239,23 @@ def _weighted_moments(pat: Pattern, W: np.ndarray) -> tuple[np.ndarray, np.ndarr
     """Per-state moments of a pattern's observed values: sum_i w_ij, sum_i w_ij x_i, sum_i w_ij x_i x_i^T.
 
     The second moments come from one matrix product W^T [x_i,a x_i,b]_(a<=b) per block of rows (the
-    upper triangle of every x_i x_i^T as a row), instead of one weighted outer product per state.
+    upper triangle of every x_i x_i^T as a row), instead of one weighted outer product per state.  The
+    products do not change between EM iterations: they are kept on the pattern when they hold at most
+    ``_CACHE_ELEMENTS`` values, else recomputed block by block.
     """
     N, d = W.shape[1], pat.X_obs.shape[1]
     iu0, iu1 = np.triu_indices(d)
     M0 = W.sum(axis=0)
     M1 = W.T @ pat.X_obs
     M2u = np.zeros((N, iu0.size))
+    cache = pat.n * iu0.size <= _CACHE_ELEMENTS
+    if cache and pat.products is None:
+        pat.products = pat.X_obs[:, iu0] * pat.X_obs[:, iu1]
     step = max(1, _BLOCK_ELEMENTS // iu0.size)
     for a in range(0, pat.n, step):
         Xb = pat.X_obs[a : a + step]
-        M2u += W[a : a + step].T @ (Xb[:, iu0] * Xb[:, iu1])
+        prod = pat.products[a : a + step] if cache else Xb[:, iu0] * Xb[:, iu1]
+        M2u += W[a : a + step].T @ prod
     M2 = np.empty((N, d, d))
     M2[:, iu0, iu1] = M2u
     M2[:, iu1, iu0] = M2u
