@@ -285,3 +285,25 @@ def test_unknown_start_is_uniform_and_T_from_tau() -> None:
     assert loc.config.T_min <= loc.T <= loc.config.T_max
     T, _ = window_from_tau(m.get_links("atrvjr_0").A, m.recognisability())
     assert loc.T == T
+
+
+def test_localizer_adopts_new_map_object_and_survives_losing_its_state() -> None:
+    rng = np.random.default_rng(6)
+    m = line_map()
+    X, _ = walk(m, rng, noise=0.5)
+    loc = Localizer(m, "atrvjr_0", config=LocalizerConfig(T=6))
+    for x in X[:12]:  # robot in the second state (id 1)
+        est = loc.update(x)
+    assert est.state_id == 1
+    # the server sends a new map object: one state more, same ids otherwise
+    m2 = m.copy()
+    new_id = m2.add_state([2.0, 3.0], np.eye(2) * 0.5)
+    loc.on_map_update(m2)
+    assert loc.state_ids == m2.state_ids and new_id in loc.state_ids
+    assert np.isclose(loc.filtered().sum(), 1.0)
+    assert loc.filtered()[loc.state_ids.index(1)] > 0.5  # the belief carried over by id
+    # then the state the robot is in disappears: the belief moves to the states that explain x
+    m2.remove_state(1)
+    est = loc.update(X[12])
+    assert 1 not in est.posterior and abs(sum(est.posterior.values()) - 1) < 1e-12
+    assert est.state_id in (0, 2, new_id) and loc.t == 12
