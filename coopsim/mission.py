@@ -394,7 +394,9 @@ class _Mission:
             from coopsim.server import InProcessHub, MappingServer, ServerConfig
 
             self.hub = InProcessHub()
-            cfg = self.opts.server_config or ServerConfig(synchronous="NORMAL", random_state=self.opts.seed)
+            cfg = self.opts.server_config or ServerConfig(
+                map_period_s=10.0, synchronous="NORMAL", random_state=self.opts.seed
+            )
             self.server = MappingServer(global_feature_names(self.sc), cfg, db_path=":memory:")
             self.server_endpoint = self.hub.server_endpoint()
             self.server_endpoint.set_query_handler(self.server.answer_query)

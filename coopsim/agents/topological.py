@@ -9,11 +9,16 @@ A^(r)). Every tick it chooses an action:
 
 * **Learning phase** (cold start, ``learn_s`` seconds, 5.5): the ATRV-Jr explores at random
   (:class:`~coopsim.control.RandomExplorer`), the blimp starts its lawn-mower coverage; the raw samples
-  are kept. At the end the feature model is learned (:func:`~coopsim.features.learn_feature_model`:
-  bases, selection of the ``lc`` least correlated appearance groups (5.22)-(5.26), standardisation);
-  the GPS position group is always kept and standardised with a fixed, site-wide scale (the same for
-  every robot, so that ground and air observations of one place fall in the same states). Then the
-  robot says hello to the server and sends every learning-phase observation, followed by the live ones.
+  are kept. At the end the feature model is fixed: the GPS position group, standardised with a fixed,
+  site-wide scale (the same for every robot, so that ground and air observations of one place fall in
+  the same states), plus the appearance groups — those the scenario's ``mission.features`` names, or
+  else the ``lc`` least correlated candidates (:func:`~coopsim.features.learn_feature_model`: bases,
+  selection (5.22)-(5.26), standardisation). ``lc`` defaults to 0 (a GPS-only map): every appearance
+  group adds dimensions whose covariances the EM must estimate per state (the hue histogram alone has
+  12), and the entropy/BIC test then keeps far fewer states — on 300 s of earthquake seed-0 data the
+  batch dynamic EM found 19 states (ARI 0.53 against the true places) on GPS alone, 7 (ARI 0.47) with
+  GPS + laser free area + down-camera hue. Then the robot says hello to the server and sends every
+  learning-phase observation, followed by the live ones.
 * **Blimp** (appendix A): flies the coverage pattern over the site at ``coverage_altitude`` (its down
   camera marks victims for the team), then follows the ground robot in formation as a radio relay
   (:func:`~coopsim.control.formation_target`, pulled toward the base station by ``relay_weight``).
@@ -93,9 +98,10 @@ log = logging.getLogger(__name__)
 
 GPS_DIMS = ("gps.x", "gps.y")
 LASER_FOV = math.pi  # SICK LMS-200: 180° in front
-#: histogram parameterisation (5.19) fitted on the histogram only, at most 30 EM iterations: the per-pixel
-#: refinement costs several ms per image and changes the means by a fraction of a bin
-_HIST = HistogramConfig(refine_iter=0, max_iter=30)
+#: histogram parameterisation (5.19) on 36 bins (10° of hue), fitted on the histogram only with at most
+#: 15 EM iterations: ~2.5 ms per image instead of ~7 ms (the per-pixel refinement moves the means by a
+#: fraction of a bin)
+_HIST = HistogramConfig(n_bins=36, refine_iter=0, max_iter=15)
 
 
 def laser_scan(obs: Mapping[str, Any]) -> tuple[np.ndarray | None, np.ndarray | None]:
@@ -168,7 +174,7 @@ class TopologicalConfig:
 
     learn_s: float = 40.0
     obs_every: int = 4
-    lc: int = 1
+    lc: int = 0
     localizer: LocalizerConfig = field(default_factory=LocalizerConfig)
     navigator: NavigatorConfig = field(default_factory=lambda: NavigatorConfig(L=16))
     behavior: BehaviorConfig = field(default_factory=lambda: BehaviorConfig(V=0.8, omega_max=1.2))
@@ -235,6 +241,10 @@ class TopologicalAgent:
         self._sent_detections = 0
         self._map_cols: np.ndarray | None = None
         self._last_x: np.ndarray | None = None
+        self._now = 0.0
+
+    def _clock(self) -> float:
+        return self._now
 
     # ----------------------------------------------------------------------------------- set-up
     def reset(self, view: RobotView, rng: np.random.Generator) -> None:
@@ -274,28 +284,44 @@ class TopologicalAgent:
         """End of the learning phase: feature model, client, backlog of observations."""
         c = self.config
         cands = candidate_extractors(self.kind)
-        gps, others = cands[0], cands[1:]
+        selectors = self.scenario.mission.features
+        if selectors:  # the scenario names the groups: keep those this robot has (that show spread)
+            wanted = [e for e in cands if any(e.name == s or e.name.startswith(s + ".") for s in selectors)]
+            use_gps = any(e.name == "gps" for e in wanted)
+            others = [e for e in wanted if e.name != "gps"]
+            lc = len(others)
+        else:
+            use_gps, others, lc = True, cands[1:], c.lc
         chosen: list[FeatureExtractor] = []
         st_other: Standardizer | None = None
-        if others and c.lc > 0:
+        if others and lc > 0:
             try:
-                m, res = learn_feature_model(self.samples, others, SelectionConfig(lc=min(c.lc, len(others))))
+                m, res = learn_feature_model(self.samples, others, SelectionConfig(lc=lc))
                 chosen, st_other = list(m.space.extractors), m.standardizer
                 log.info("%s: learning phase selected %s", self.name, res.selected)
-            except ValueError as exc:  # e.g. too few samples or no spread: map on GPS only
-                log.warning("%s: feature selection failed (%s); GPS only", self.name, exc)
-        centre, scale = gps_standardization(self.scenario)
-        names = list(gps.dim_names) + (list(st_other.names) if st_other else [])
-        mean = np.r_[centre, st_other.mean if st_other else []]
-        sc = np.r_[scale, st_other.scale if st_other else []]
-        zero = np.r_[[False, False], st_other.zero_spread if st_other else []].astype(bool)
-        unobs = np.r_[[False, False], st_other.unobserved if st_other else []].astype(bool)
-        nobs = np.r_[[len(self.samples)] * 2, st_other.n_obs if st_other else []]
-        std = Standardizer(tuple(names), mean, sc, zero, unobs, nobs)
-        self.model = FeatureModel(FeatureSpace([gps, *chosen]), std)
+            except ValueError as exc:  # too few samples, or no group with spread
+                log.warning("%s: feature selection failed (%s)", self.name, exc)
+        if not chosen:
+            use_gps = True  # a robot always maps with something: its position
+        parts = [st_other] if st_other is not None else []
+        if use_gps:
+            centre, scale = gps_standardization(self.scenario)
+            n = len(self.samples)
+            parts.insert(
+                0, Standardizer(GPS_DIMS, centre, scale, np.zeros(2, bool), np.zeros(2, bool), np.full(2, n))
+            )
+        std = Standardizer(
+            tuple(nm for p in parts for nm in p.names),
+            np.concatenate([p.mean for p in parts]),
+            np.concatenate([p.scale for p in parts]),
+            np.concatenate([p.zero_spread for p in parts]),
+            np.concatenate([p.unobserved for p in parts]),
+            np.concatenate([p.n_obs for p in parts]),
+        )
+        self.model = FeatureModel(FeatureSpace(([cands[0]] if use_gps else []) + chosen), std)
         if self.endpoint is not None:
             self.client = RobotClient(
-                self.endpoint, self.name, self.kind, self.model.names, resend_after_s=2.0, clock=lambda: t
+                self.endpoint, self.name, self.kind, self.model.names, resend_after_s=2.0, clock=self._clock
             )
             for raw, (ts, heading) in zip(self.samples, self._sample_meta, strict=True):
                 self.client.add_observation(ts, self.model(raw), heading=heading)
@@ -339,7 +365,7 @@ class TopologicalAgent:
     # -------------------------------------------------------------------------------- the tick
     def act(self, obs: Mapping[str, Any], view: RobotView) -> np.ndarray:
         self._tick += 1
-        t = view.t
+        t = self._now = view.t
         c = self.config
         if self._tick % c.obs_every == 0:
             raw = raw_inputs(obs, view.pose)
