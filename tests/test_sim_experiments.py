@@ -115,6 +115,7 @@ def test_figures_written(indoor, garden, tmp_path) -> None:
         "sim_indoor_map.png",
         "sim_indoor_posteriors.png",
         "sim_indoor_features.png",
+        "sim_indoor_images.png",
         "sim_garden_map.png",
         "sim_garden_posteriors.png",
     ]

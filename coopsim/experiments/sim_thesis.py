@@ -108,8 +108,9 @@ class Drive:
     """One drive: per control tick the raw sensor data for the features and the truth for scoring.
 
     raw: per tick a mapping source -> raw input of the extractors (``laser``/``sonar``: (ranges,
-    angles); ``imu``: [roll, pitch, yaw]). leg: index of the via point being driven to (the script's
-    own route, used to split the drive into its one-way parts). xy, z, yaw: true pose (scoring, plots).
+    angles); ``imu``: [roll, pitch, yaw]; ``camera``: the image, on the ticks with a new frame).
+    leg: index of the via point being driven to (the script's own route, used to split the drive into
+    its one-way parts). xy, z, yaw: true pose (scoring, plots).
     """
 
     raw: list[dict[str, Any]]
@@ -163,6 +164,8 @@ def drive_route(
                 sample["sonar"] = (o["sonar"]["ranges"].astype(float), sonar_angles)
             if "imu" in o:
                 sample["imu"] = o["imu"]["rpy"].astype(float)
+            if "camera" in o and o["camera"]["fresh"]:
+                sample["camera"] = o["camera"]["image"].copy()  # kept for figures, no feature reads it
             raw.append(sample)
             legs.append(k)
             xy.append(pose[:2].copy())
@@ -310,6 +313,7 @@ class IndoorConfig:
 
 
 _INDOOR_SENSORS = ("laser", "sonar")
+_INDOOR_MAP_SENSORS = ("laser", "sonar", "camera")  # the camera only for figure 6.5
 _EAST_LEGS = 3  # legs 0..2 of every mapping lap (door, hall, corridor end) face east
 
 
@@ -330,7 +334,7 @@ def run_indoor(
     sc = scenario if isinstance(scenario, Scenario) else load(scenario)
     polys = [p.polygon for p in sc.places]
     t0 = time.perf_counter()
-    mdrive = drive_route(sc, cfg.mapping_route(), cfg.seed, _INDOOR_SENSORS, cfg.drive)
+    mdrive = drive_route(sc, cfg.mapping_route(), cfg.seed, _INDOOR_MAP_SENSORS, cfg.drive)
     tdrive = drive_route(sc, list(cfg.test_route), cfg.seed + 1, _INDOOR_SENSORS, cfg.drive)
     t_sim = time.perf_counter() - t0
     m_places = place_labels(mdrive.xy, polys)
@@ -558,7 +562,7 @@ def _scatter_states(
 
 
 def plot_indoor(result: dict[str, Any], out: Path) -> list[Path]:
-    """sim_indoor_map.png, sim_indoor_posteriors.png, sim_indoor_features.png."""
+    """sim_indoor_map.png, sim_indoor_posteriors.png, sim_indoor_features.png, sim_indoor_images.png."""
     plt = _plt()
     P, n = result["plot"], result["numbers"]
     sc, fit = P["scenario"], P["fit"]
@@ -655,6 +659,32 @@ def plot_indoor(result: dict[str, Any], out: Path) -> list[Path]:
     files.append(out / "sim_indoor_features.png")
     fig.savefig(files[-1], dpi=90)
     plt.close(fig)
+
+    frames = [(i, md.raw[i]["camera"]) for i in np.flatnonzero(east) if "camera" in md.raw[i]]
+    if frames:
+        tick_state = dict(zip(np.flatnonzero(east).tolist(), fit.states.tolist(), strict=True))
+        ids = list(fit.topo_map.state_ids)
+        per = 6
+        fig, axs = plt.subplots(len(ids), per, figsize=(2.0 * per, 1.7 * len(ids)), squeeze=False)
+        for r, sid in enumerate(ids):
+            mine = [f for i, f in frames if tick_state[i] == sid]
+            pick = np.linspace(0, len(mine) - 1, per).round().astype(int) if mine else []
+            for c in range(per):
+                ax = axs[r, c]
+                ax.set_xticks([])
+                ax.set_yticks([])
+                if c < len(pick):
+                    ax.imshow(mine[pick[c]])
+            axs[r, 0].set_ylabel(labels[sid], fontsize=8)
+        fig.suptitle(
+            "camera images of the map-building drive by state, the states from range data only "
+            "(cf. figure 6.5)",
+            fontsize=10,
+        )
+        fig.tight_layout()
+        files.append(out / "sim_indoor_images.png")
+        fig.savefig(files[-1], dpi=90)
+        plt.close(fig)
     return files
 
 
