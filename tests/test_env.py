@@ -10,7 +10,7 @@ import numpy as np
 import pybullet as p
 import pytest
 from gymnasium.utils.env_checker import data_equivalence
-from pettingzoo.test import api_test, parallel_api_test, render_test
+from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test, render_test, seed_test
 
 from coopsim.env import CoopsimEnv, env, parallel_env
 from coopsim.resources import shipped_scenarios
@@ -63,6 +63,14 @@ def test_action_spaces_identical_for_every_agent():
         e.step({"atrvjr_0": np.array([0.5, 0.0], dtype=np.float32)})
     assert np.linalg.norm(e.world.ground_truth("atrvjr_0")["position"] - g0) > 0.3
     e.close()
+
+
+def test_pettingzoo_seed_tests():
+    """PettingZoo's own seed tests (kept short: the 500-step determinism test is below)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        parallel_seed_test(functools.partial(parallel_env, "earthquake", **SMALL), num_cycles=40)
+        seed_test(functools.partial(env, "earthquake", **SMALL), num_cycles=5)
 
 
 def test_render_test_headless():
