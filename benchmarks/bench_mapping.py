@@ -20,7 +20,9 @@ All figures come from one process, on the same data, as ratios:
    time of this process, mean of 40 updates, and per EM iteration.
 
 Targets (issue 5): EM iteration <= 1.5x GaussianMixture's; partial_fit cost flat (<= 1.5x from 10^4
-to 10^6).  BLAS runs single-threaded by default (``--threads``): the 2-core machine is shared.
+to 10^6).  BLAS runs single-threaded by default (``--threads``) and times are CPU times of this
+process (``time.process_time``): the 2-core machine is shared, and wall times there vary with the other
+jobs.  With ``--threads`` > 1 CPU time adds up the threads' work.
 
     python benchmarks/bench_mapping.py [--quick] [--threads 1] [--seeds 5] [--only 1234]
 """
@@ -91,15 +93,15 @@ def hide_blocks(X: np.ndarray, a: slice, b: slice) -> np.ndarray:
 
 
 def best_time(fns: dict[str, Callable[[], object]], repeat: int) -> dict[str, float]:
-    """Minimum wall time of each function over ``repeat`` interleaved rounds (after one warm-up)."""
+    """Minimum CPU time of each function over ``repeat`` interleaved rounds (after one warm-up)."""
     for f in fns.values():
         f()
     best = dict.fromkeys(fns, np.inf)
     for _ in range(repeat):
         for k, f in fns.items():
-            t = time.perf_counter()
+            t = time.process_time()
             f()
-            best[k] = min(best[k], time.perf_counter() - t)
+            best[k] = min(best[k], time.process_time() - t)
     return best
 
 
@@ -142,15 +144,15 @@ def bench_iteration(rng: np.random.Generator, n: int, D: int, K: int, repeat: in
 
 def bench_full_fit(rng: np.random.Generator, n: int, D: int, K: int, kmax: int) -> None:
     X, y = places(rng, K, D, n, sep=6.0)
-    t = time.perf_counter()
+    t = time.process_time()
     em = DynamicEM(random_state=0, max_states=2 * K).fit(X)
-    t_em = time.perf_counter() - t
-    t = time.perf_counter()
+    t_em = time.process_time() - t
+    t = time.process_time()
     gm = GaussianMixture(K, random_state=0).fit(X)
-    t_gm = time.perf_counter() - t
-    t = time.perf_counter()
+    t_gm = time.process_time() - t
+    t = time.process_time()
     sweep = [GaussianMixture(k, random_state=0).fit(X) for k in range(2, kmax + 1, 2)]
-    t_bic = time.perf_counter() - t
+    t_bic = time.process_time() - t
     best = min(sweep, key=lambda g: g.bic(X))
     print(f"\n[2] full fit, {n} x {D}, {K} places")
     print(
