@@ -63,6 +63,8 @@ def test_batch_with_two_workers_writes_table_summary_and_plots(process_batch):
     for r in rows:
         assert float(r["sim_time_s"]) == pytest.approx(6.0, abs=0.2)
         assert float(r["path_length_ground_m"]) > 0.5  # every ground robot moved
+        if int(r["victims_found"]):
+            assert float(r["time_to_last_s"]) >= float(r["time_to_first_s"])
     text = (out / "summary.md").read_text()
     assert "## earthquake" in text and "## indoor_lab" in text
     assert "| topological | 3 |" in text and "| random_walk | 3 |" in text

@@ -93,3 +93,12 @@ def test_docs_define_every_metric_and_config_key():
         assert f"| `{key}` |" in text, key
     for key in EvalConfig.model_fields:
         assert f"{key} =" in text or f"[{key}." in text, key
+
+
+def test_time_to_kth_victim():
+    s = score_victims([(5.0, 0.5, 0.0), (2.0, 20.0, 1.0), (9.0, 20.0, 3.5), (11.0, 50.0, 0.0)], VICTIMS)
+    assert s.found == (1, 0, 2) and s.found_times == (2.0, 5.0, 9.0)
+    assert s.time_to(1) == 2.0 and s.time_to(2) == 5.0 and s.time_to_all == 9.0
+    assert np.isnan(score_victims([(1.0, 0.0, 0.0)], VICTIMS).time_to(2))
+    with pytest.raises(ValueError):
+        s.time_to(0)

@@ -28,6 +28,8 @@ METRICS: dict[str, str] = {
     "duplicate_reports": "reports near only victims already found",
     "time_to_first_s": "sim time of the first found victim (s; NaN if none)",
     "time_to_all_s": "sim time when the last victim was found (s; NaN unless all were found)",
+    "time_to_half_s": "sim time when half the victims (rounded up) had been found (s; NaN if fewer were)",
+    "time_to_last_s": "sim time of the last victim found, i.e. when the run reached its final count (s)",
     "success": "1 if the mission goal was met (find_victims: every victim found), else 0",
     "collisions": "control ticks a robot spent in contact with anything but the ground, summed over robots",
     "path_length_ground_m": "length of the ground robots' true trajectories (m, summed)",
@@ -75,6 +77,12 @@ class VictimScore:
     @property
     def time_to_all(self) -> float:
         return self.found_times[-1] if self.n_found == self.n_victims and self.n_victims else float("nan")
+
+    def time_to(self, k: int) -> float:
+        """Sim time when the k-th victim was found (NaN if fewer than k were; k ≥ 1)."""
+        if k < 1:
+            raise ValueError("k must be >= 1")
+        return self.found_times[k - 1] if self.n_found >= k else float("nan")
 
 
 def score_victims(
