@@ -441,3 +441,17 @@ def test_stream_memory_is_bounded():
     assert em._buffer().shape == (300, 3)
     assert len(em.n_states_history_) == 50
     assert em.n_seen_ == 3000
+
+
+def test_map_emissions_of_heterogeneous_rows_match_the_estimator():
+    X, _ = places(3, K=3, n=100)
+    Xh = X.copy()
+    Xh[::2, 4:] = np.nan
+    Xh[1::2, :2] = np.nan
+    em = DynamicEM(random_state=0).fit(Xh)
+    m = em.to_map([f"f.{i}" for i in range(6)])
+    ours = em.predict_proba(Xh)
+    log_b = m.log_emission(Xh) + np.log(em.weights_)
+    post = np.exp(log_b - log_b.max(axis=1, keepdims=True))
+    np.testing.assert_allclose(post / post.sum(axis=1, keepdims=True), ours, atol=1e-9)
+    np.testing.assert_allclose(np.log(np.exp(log_b).sum(axis=1)), em.score_samples(Xh), rtol=1e-9)
