@@ -7,10 +7,12 @@ import numpy as np
 import pytest
 
 from coopsim.experiments.sim_thesis import (
+    ExperimentError,
     GardenConfig,
     IndoorConfig,
     _segments,
     drive_route,
+    main,
     mapped_accuracy,
     plot_garden,
     plot_indoor,
@@ -18,7 +20,7 @@ from coopsim.experiments.sim_thesis import (
     run_indoor,
     state_to_place,
 )
-from coopsim.scenario import load
+from coopsim.scenario import load, override
 
 # ---------------------------------------------------------------------------------------- helpers
 
@@ -51,6 +53,19 @@ def test_drive_route_reaches_via_points_and_rejects_empty_route() -> None:
     assert "imu" not in d.raw[0]  # only the sensors asked for
     with pytest.raises(ValueError, match="no via points"):
         drive_route(sc, [], seed=0, sensors=("laser",))
+
+
+def test_unfit_scenarios_and_bad_output_are_refused(tmp_path, capsys) -> None:
+    indoor = load("indoor_lab")
+    no_laser = override(indoor, {"robots[0].sensors.laser.enabled": False})
+    with pytest.raises(ExperimentError, match=r"robots\[0\]\.sensors\.laser must be enabled"):
+        run_indoor(scenario=no_laser)
+    with pytest.raises(ExperimentError, match="no slope class"):
+        run_garden(scenario=override(load("garden_ramp"), {"places[0].name": "pond"}))
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    assert main(["--out", str(blocker / "sub")]) == 2
+    assert "sim_thesis:" in capsys.readouterr().err
 
 
 # ---------------------------------------------------------------------------------------- experiments

@@ -47,6 +47,7 @@ import numpy as np
 from coopsim.control.behaviors import BehaviorConfig, behavior_command
 from coopsim.control.geometry import bearing, ground_action, wrap_angle
 from coopsim.env import parallel_env
+from coopsim.errors import CoopsimError
 from coopsim.eval.metrics import map_quality, place_labels
 from coopsim.features import (
     FeatureModel,
@@ -64,6 +65,7 @@ from coopsim.world.specs import atrv_sonar_ring
 log = logging.getLogger(__name__)
 
 __all__ = [
+    "ExperimentError",
     "DriveConfig",
     "Drive",
     "drive_route",
@@ -81,6 +83,25 @@ __all__ = [
 ]
 
 ROBOT = "atrvjr_0"
+
+
+class ExperimentError(CoopsimError):
+    """A scenario that cannot host an experiment (no ATRV-Jr first, a needed sensor off, no places)."""
+
+
+def _scenario_for(scenario: str | Path | Scenario, sensors: Sequence[str]) -> Scenario:
+    """Load the scenario and check what the experiment needs: robots[0] an ATRV-Jr with ``sensors``
+    on, and ground-truth places to score against."""
+    sc = scenario if isinstance(scenario, Scenario) else load(scenario)
+    if not sc.robots or sc.robots[0].kind != "atrv_jr":
+        raise ExperimentError(f"scenario {sc.name}: robots[0] must be an atrv_jr")
+    for key in sensors:
+        st = getattr(sc.robots[0].sensors, key, None)
+        if st is None or not st.enabled:
+            raise ExperimentError(f"scenario {sc.name}: robots[0].sensors.{key} must be enabled")
+    if not sc.places:
+        raise ExperimentError(f"scenario {sc.name}: no [[places]] to score the map against")
+    return sc
 
 
 # ------------------------------------------------------------------------------------------ driving
@@ -331,7 +352,7 @@ def run_indoor(
 ) -> dict[str, Any]:
     """Map from eastbound traversals, localize on the figure 6.7 round trip; numbers and plot data."""
     cfg = cfg if cfg is not None else IndoorConfig()
-    sc = scenario if isinstance(scenario, Scenario) else load(scenario)
+    sc = _scenario_for(scenario, _INDOOR_SENSORS)
     polys = [p.polygon for p in sc.places]
     t0 = time.perf_counter()
     mdrive = drive_route(sc, cfg.mapping_route(), cfg.seed, _INDOOR_MAP_SENSORS, cfg.drive)
@@ -448,7 +469,10 @@ def run_garden(
 ) -> dict[str, Any]:
     """Inertial map (roll, pitch as sin/cos) of the garden; ARI vs places and vs slope classes."""
     cfg = cfg if cfg is not None else GardenConfig()
-    sc = scenario if isinstance(scenario, Scenario) else load(scenario)
+    sc = _scenario_for(scenario, ("imu",))
+    missing = sorted({p.name for p in sc.places} - set(cfg.slope_classes))
+    if missing:
+        raise ExperimentError(f"scenario {sc.name}: places {missing} have no slope class in GardenConfig")
     polys = [p.polygon for p in sc.places]
     t0 = time.perf_counter()
     mdrive = drive_route(sc, list(cfg.route), cfg.seed, ("imu",), cfg.drive)
@@ -756,7 +780,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--sweep", action="store_true", help="also fit the indoor data at other map resolutions")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
-    args.out.mkdir(parents=True, exist_ok=True)
+    try:
+        args.out.mkdir(parents=True, exist_ok=True)
+        results = _run_all(args)
+    except (CoopsimError, OSError) as exc:
+        print(f"sim_thesis: {exc}", file=sys.stderr)
+        return 2
+    (args.out / "sim_thesis.json").write_text(json.dumps(results, indent=2))
+    return 0
+
+
+def _run_all(args: argparse.Namespace) -> dict[str, Any]:
     results: dict[str, Any] = {}
     if args.only in (None, "indoor"):
         r = run_indoor(IndoorConfig(seed=args.seed))
@@ -796,8 +830,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
         plot_garden(r, args.out)
         print(f"  roll forced in: {n['forced_roll_n_states']} states, ARI {n['forced_roll_ari_slope']:.3f}")
-    (args.out / "sim_thesis.json").write_text(json.dumps(results, indent=2))
-    return 0
+    return results
 
 
 if __name__ == "__main__":
