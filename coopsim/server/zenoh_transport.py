@@ -129,11 +129,46 @@ def _check_prefix(prefix: str) -> str:
 
 
 class _OwnedSession:
-    """A Zenoh session with the id of the process that opened it (sessions do not survive fork())."""
+    """A Zenoh session with the id of the process that opened it (sessions do not survive fork()) and
+    the entities declared on it, which :meth:`close` undeclares first.
+
+    Callbacks are declared ``indirect=False``: they run on Zenoh's own thread (they only append to a
+    queue). With the default (indirect) callbacks zenoh-python starts a non-daemon Python thread per
+    subscriber that lives until the subscriber is undeclared, so an endpoint left open would hang the
+    interpreter at exit."""
 
     def __init__(self, listen: Sequence[str], connect: Sequence[str]) -> None:
         self.pid = os.getpid()
         self.session = _open(listen, connect)
+        self.entities: list = []
+
+    def _keep(self, entity):
+        self.entities.append(entity)
+        return entity
+
+    def subscriber(self, key: str, callback):
+        import zenoh
+
+        return self._keep(
+            self.session.declare_subscriber(key, zenoh.handlers.Callback(callback, indirect=False))
+        )
+
+    def queryable(self, key: str, callback):
+        import zenoh
+
+        return self._keep(
+            self.session.declare_queryable(key, zenoh.handlers.Callback(callback, indirect=False))
+        )
+
+    def publisher(self, key: str):
+        """Publisher for what must arrive: RELIABLE, and BLOCK instead of Zenoh's default DROP."""
+        import zenoh
+
+        return self._keep(
+            self.session.declare_publisher(
+                key, congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE
+            )
+        )
 
     def check(self, what: str) -> None:
         if os.getpid() != self.pid:
@@ -145,6 +180,12 @@ class _OwnedSession:
     def close(self) -> None:
         if os.getpid() != self.pid:
             return  # the parent's session: not ours to close
+        for entity in reversed(self.entities):
+            try:
+                entity.undeclare()
+            except Exception:  # noqa: BLE001
+                log.debug("zenoh: error on undeclare", exc_info=True)
+        self.entities.clear()
         try:
             self.session.close()
         except Exception:  # noqa: BLE001
@@ -174,14 +215,6 @@ class _Inbox:
         return out
 
 
-def _reliable_publisher(session, key: str):
-    import zenoh
-
-    return session.declare_publisher(
-        key, congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE
-    )
-
-
 class ZenohServerEndpoint(ServerEndpoint):
     """Server side: listens on ``listen`` (and optionally connects to other peers)."""
 
@@ -198,9 +231,9 @@ class ZenohServerEndpoint(ServerEndpoint):
         self._pubs: dict[str, object] = {}
         self._lock = threading.Lock()
         self._closed = False
-        self._sub = self.session.declare_subscriber(f"{prefix}/up/*", self._on_sample)
-        self._map_pub = _reliable_publisher(self.session, f"{prefix}/map")
-        self._queryable = self.session.declare_queryable(f"{prefix}/query/map", self._on_query)
+        self._owner.subscriber(f"{prefix}/up/*", self._on_sample)
+        self._map_pub = self._owner.publisher(f"{prefix}/map")
+        self._owner.queryable(f"{prefix}/query/map", self._on_query)
         log.info("zenoh server endpoint on %s (prefix %s)", ", ".join(list(listen) + list(connect)), prefix)
 
     def _on_sample(self, sample) -> None:  # zenoh thread
@@ -234,7 +267,7 @@ class ZenohServerEndpoint(ServerEndpoint):
         with self._lock:
             pub = self._pubs.get(robot_id)
             if pub is None:
-                pub = _reliable_publisher(self.session, f"{self.prefix}/down/{robot_id}")
+                pub = self._owner.publisher(f"{self.prefix}/down/{robot_id}")
                 self._pubs[robot_id] = pub
             return pub
 
@@ -279,11 +312,9 @@ class ZenohClientEndpoint(ClientEndpoint):
         self.session = self._owner.session
         self._inbox = _Inbox()
         self._closed = False
-        self._pub = _reliable_publisher(self.session, f"{prefix}/up/{robot_id}")
-        self._subs = [
-            self.session.declare_subscriber(f"{prefix}/down/{robot_id}", self._on_sample),
-            self.session.declare_subscriber(f"{prefix}/map", self._on_sample),
-        ]
+        self._pub = self._owner.publisher(f"{prefix}/up/{robot_id}")
+        self._owner.subscriber(f"{prefix}/down/{robot_id}", self._on_sample)
+        self._owner.subscriber(f"{prefix}/map", self._on_sample)
         if wait_for_server_s > 0:
             self.wait_for_server(wait_for_server_s)
 
