@@ -122,9 +122,3 @@ class AtrvDrive:
         """Set ``grounded`` from this tick's contact points of the robot (any wheel touching anything)."""
         wheels = set(self.joints)
         self.grounded = any(c[3] in wheels for c in contacts)
-
-    def wheel_velocities(self) -> tuple[float, float]:
-        """Measured mean (Ω_R, Ω_L) of the wheel joints (rad/s): what wheel encoders would read."""
-        states = p.getJointStates(self.body_id, self.joints, physicsClientId=self.client)
-        w = [s[1] for s in states]
-        return 0.5 * (w[0] + w[1]), 0.5 * (w[2] + w[3])
