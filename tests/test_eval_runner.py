@@ -6,6 +6,11 @@ tests/test_eval_e2e.py.
 
 import csv
 import json
+import os
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -22,6 +27,7 @@ def toy_run(spec: RunSpec) -> dict:
         f.write(json.dumps(spec.run_id) + "\n")
     if spec.overrides.get("fail"):
         raise RuntimeError("asked to fail")
+    time.sleep(spec.overrides.get("sleep", 0))
     return {
         "victims_found": spec.seed % 3 + (1 if spec.variant == "team" else 0),
         "time_to_all": 10.0 * spec.seed,
@@ -115,3 +121,34 @@ def test_summary_and_plots(tmp_path, monkeypatch):
     assert {f.name for f in files} >= {"summary.md", "plot_victims_found.png", "plot_time_to_all.png"}
     with (tmp_path / "out" / "results.csv").open() as f:
         assert len(list(csv.DictReader(f))) == 12
+
+
+def test_ctrl_c_stops_at_once_and_starts_nothing_more(tmp_path):
+    """SIGINT to the batch and its workers: it exits within seconds, no queued run starts, and the
+    table keeps what had finished."""
+    code = (
+        "import sys; sys.path.insert(0, sys.argv[1]);"
+        "from coopsim.eval.runner import plan_runs, run_batch;"
+        "specs = plan_runs(['a.toml'], range(6), {'v': {'sleep': 30}});"
+        "run_batch(specs, __import__('pathlib').Path('out'), target='test_eval_runner:toy_run',"
+        " metric_columns=('victims_found', 'time_to_all'), workers=2, progress=False)"
+    )
+    here = str(Path(__file__).parent)
+    proc = subprocess.Popen([sys.executable, "-c", code, here], cwd=tmp_path, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            if (tmp_path / CALLS).is_file() and len((tmp_path / CALLS).read_text().splitlines()) >= 2:
+                break
+            time.sleep(0.1)
+        os.killpg(proc.pid, signal.SIGINT)
+        t0 = time.monotonic()
+        proc.wait(timeout=20)
+        assert time.monotonic() - t0 < 8
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode != 0
+    assert len((tmp_path / CALLS).read_text().splitlines()) == 2  # the two running; nothing queued ran
+    assert read_results(tmp_path / "out" / "results.csv") == []

@@ -182,12 +182,24 @@ def _run_processes(specs: list[RunSpec], target: str, workers: int) -> Iterator[
         for s in specs:
             yield execute(s, target)
         return
-    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
-        pending: set[Future] = {pool.submit(execute, s, target) for s in specs}
-        while pending:
+    # at most `workers` runs are submitted at a time, so that on Ctrl-C or an error nothing is queued
+    # behind the running ones (the pool would start a queued run before stopping); a re-run does the rest
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"))
+    todo = iter(specs)
+    pending: set[Future] = set()
+    try:
+        while True:
+            for s in todo:
+                pending.add(pool.submit(execute, s, target))
+                if len(pending) >= workers:
+                    break
+            if not pending:
+                break
             done, pending = wait(pending, return_when=FIRST_COMPLETED)
             for fut in done:
                 yield fut.result()
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _run_ray(
@@ -198,6 +210,7 @@ def _run_ray(
     except ImportError:
         raise EvalError("--backend ray needs the optional extra: pip install 'coopsim[ray]'") from None
     started = False
+    pending: list = []
     if not ray.is_initialized():
         ray.init(
             address=address,
@@ -214,6 +227,8 @@ def _run_ray(
             for ref in done:
                 yield ray.get(ref)
     finally:
+        for ref in pending:  # interrupted: drop what has not finished (a re-run does it)
+            ray.cancel(ref, force=True)
         if started:
             ray.shutdown()
 
