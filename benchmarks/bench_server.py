@@ -1,0 +1,348 @@
+"""Mapping-server speed: ingest throughput over Zenoh vs in-process, ack round trip, map-update latency.
+
+DESIGN.md §10: "server ingest throughput over the network transport; map-update latency". All runs use
+the same synthetic observations (``--robots`` robots, half ground with ``--dims-ground`` dims, half
+aerial with ``--dims-air``, 3 places) and a file store (``synchronous=FULL``: each acked batch is
+fsync'ed; ``NORMAL``: WAL without an fsync per commit), so the only difference between the variants
+is the transport:
+
+* **floor**: ``MappingServer.handle`` on pre-encoded batches in a loop (decode + dedup + SQLite commit),
+  no transport and no robot client at all;
+* **in-process**: ``RobotClient`` -> :class:`InProcessHub` -> ``MappingServer.pump`` in one thread;
+* **zenoh**: ``coopsim serve`` as its own process on a loopback port, robots in this process connected
+  with :func:`coopsim.server.connect` (peer mode, BLOCK + RELIABLE, application-level acks).
+
+Throughput = observations acked per wall second (mapping off), median of ``--rounds`` alternating
+rounds (the fsync time of this virtual disk drifts by 10x with the other load on the machine).
+Ack round trip = one 1-observation batch sent -> its Ack received. Map-update latency = the robot
+sends the batch that makes a map update due -> the robot holds the new map version (mapping on:
+dynamic EM on the server's buffer); the EM fit time itself is reported separately, so the
+transport's share is visible. Prints ratios vs the floor and
+zenoh/in-process.
+
+    python benchmarks/bench_server.py [--n 4000] [--batch 64] [--robots 2] [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import signal
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from coopsim.server import InProcessHub, MappingServer, RobotClient, ServerConfig, connect
+from coopsim.server import messages as M
+
+
+def _names(dims_ground: int, dims_air: int) -> tuple[tuple[str, ...], tuple[str, ...], tuple[str, ...]]:
+    ground = tuple(f"laser.f{k}" for k in range(dims_ground - 2)) + ("gps.x", "gps.y")
+    air = ("gps.x", "gps.y") + tuple(f"down_cam.f{k}" for k in range(dims_air - 2))
+    allnames = ground + tuple(n for n in air if n not in ground)
+    return allnames, ground, air
+
+
+class Workload:
+    """Observations of several robots walking through 3 places (blocks of 40 steps)."""
+
+    def __init__(self, n_per_robot: int, robots: int, dims_ground: int, dims_air: int, seed: int = 0) -> None:
+        self.names, ground, air = _names(dims_ground, dims_air)
+        rng = np.random.default_rng(seed)
+        centres = rng.normal(scale=4.0, size=(3, len(self.names)))
+        self.robots = []
+        for r in range(robots):
+            kind, names = ("atrv_jr", ground) if r % 2 == 0 else ("blimp", air)
+            rid = f"{'atrvjr' if kind == 'atrv_jr' else 'blimp'}_{r // 2}"
+            cols = [self.names.index(n) for n in names]
+            place = (np.arange(n_per_robot) // 40) % 3
+            X = centres[place][:, cols] + rng.normal(scale=0.3, size=(n_per_robot, len(cols)))
+            self.robots.append((rid, kind, names, X))
+        self.n_per_robot = n_per_robot
+
+    @property
+    def total(self) -> int:
+        return self.n_per_robot * len(self.robots)
+
+    def clients(self, endpoint_of, batch: int, resend_after_s: float = 30.0) -> list[RobotClient]:
+        return [
+            RobotClient(endpoint_of(rid), rid, kind, names, resend_after_s=resend_after_s, max_batch=batch)
+            for rid, kind, names, _ in self.robots
+        ]
+
+    def fill(self, clients: list[RobotClient], start: int = 0, stop: int | None = None) -> None:
+        stop = self.n_per_robot if stop is None else stop
+        for c, (_, _, _, X) in zip(clients, self.robots, strict=True):
+            for i in range(start, stop):
+                c.add_observation(0.125 * i, X[i], heading=0.0)
+
+
+def _config(mapping: bool, map_every: int = 400, sync: str = "FULL") -> ServerConfig:
+    if mapping:
+        return ServerConfig(min_observations=60, map_every=map_every, map_period_s=1e9, synchronous=sync)
+    return ServerConfig(min_observations=10**9, map_every=10**9, map_period_s=1e9, synchronous=sync)
+
+
+# ----------------------------------------------------------------------------------------------- floor
+
+
+def bench_floor(w: Workload, batch: int, db: Path, sync: str) -> float:
+    srv = MappingServer(w.names, _config(False, sync=sync), db_path=db)
+    msgs = []
+    for rid, kind, names, X in w.robots:
+        srv.handle(M.encode(M.Hello(rid, kind, names)), rid)
+        for k in range(0, w.n_per_robot, batch):
+            idx = np.arange(k, min(k + batch, w.n_per_robot))
+            msgs.append((rid, M.encode(M.make_batch(rid, kind, names, idx, 0.125 * idx, X[idx]))))
+    order = sorted(range(len(msgs)), key=lambda j: (j % (len(msgs) // len(w.robots) or 1), j))
+    t0 = time.perf_counter()
+    for j in order:
+        rid, data = msgs[j]
+        srv.handle(data, rid)
+    dt = time.perf_counter() - t0
+    assert srv.store.count_observations() == w.total
+    srv.close()
+    return w.total / dt
+
+
+# ------------------------------------------------------------------------------------------ in-process
+
+
+def bench_inproc(w: Workload, batch: int, db: Path, sync: str) -> float:
+    hub = InProcessHub()
+    srv = MappingServer(w.names, _config(False, sync=sync), db_path=db)
+    ep = hub.server_endpoint()
+    clients = w.clients(hub.client_endpoint, batch)
+    t0 = time.perf_counter()
+    w.fill(clients)
+    while any(c.unacked for c in clients):
+        for c in clients:
+            c.step()
+        srv.pump(ep)
+    dt = time.perf_counter() - t0
+    assert srv.store.count_observations() == w.total
+    srv.close()
+    return w.total / dt
+
+
+def inproc_round_trip(w: Workload, db: Path, n: int = 200) -> float:
+    hub = InProcessHub()
+    srv = MappingServer(w.names, _config(False), db_path=db)
+    ep = hub.server_endpoint()
+    (c,) = w.clients(hub.client_endpoint, 1)[:1]
+    c.step()
+    srv.pump(ep)
+    c.step()
+    X = w.robots[0][3]
+    times = []
+    for i in range(n):
+        c.add_observation(0.125 * i, X[i % len(X)])
+        t0 = time.perf_counter()
+        c.flush()
+        srv.pump(ep)
+        c.poll()
+        assert c.unacked == 0
+        times.append(time.perf_counter() - t0)
+    srv.close()
+    return statistics.median(times)
+
+
+def inproc_map_latency(w: Workload, db: Path, map_every: int) -> tuple[float, float]:
+    """(latency, fit seconds): send the batch that makes an update due -> the robot holds the new map."""
+    hub = InProcessHub()
+    srv = MappingServer(w.names, _config(True, map_every), db_path=db)
+    ep = hub.server_endpoint()
+    clients = w.clients(hub.client_endpoint, 10_000)
+    half = w.n_per_robot // 2
+    w.fill(clients, 0, half)
+    while any(c.unacked for c in clients) or clients[0].map_version < 0:
+        for c in clients:
+            c.step()
+        srv.pump(ep)
+    v = clients[0].map_version
+    w.fill(clients, half, half + map_every)
+    t0 = time.perf_counter()
+    while clients[0].map_version <= v:
+        for c in clients:
+            c.step()
+        srv.pump(ep)
+    dt = time.perf_counter() - t0
+    fit = srv.stats.last_map_seconds
+    srv.close()
+    return dt, fit
+
+
+# ----------------------------------------------------------------------------------------------- zenoh
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class ServeProcess:
+    """``coopsim serve`` on a free loopback port with a fresh db."""
+
+    def __init__(
+        self, names: tuple[str, ...], db: Path, mapping: bool, map_every: int = 400, sync: str = "FULL"
+    ) -> None:
+        self.address = f"tcp/127.0.0.1:{_free_port()}"
+        self.log = db.with_suffix(".log")
+        args = ["--min-observations", "60", "--map-every", str(map_every), "--map-period", "1e9"]
+        if not mapping:
+            args = ["--min-observations", str(10**9), "--map-every", str(10**9), "--map-period", "1e9"]
+        cmd = [sys.executable, "-m", "coopsim.cli", "serve", "--listen", self.address, "--db", str(db)]
+        cmd += ["--feature-names", ",".join(names), "--stats-every", "0", "--synchronous", sync, *args]
+        with open(self.log, "wb") as f:
+            self.proc = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT)
+
+    def fit_seconds(self) -> list[float]:
+        return [float(x) for x in re.findall(r"map v\d+: .* \(([0-9.]+) s\)", self.log.read_text())]
+
+    def stop(self) -> None:
+        self.proc.send_signal(signal.SIGTERM)
+        self.proc.wait(30)
+
+
+def _zenoh_clients(w: Workload, srv: ServeProcess, batch: int) -> list[RobotClient]:
+    clients = w.clients(lambda rid: connect(srv.address, rid), batch)
+    for c in clients:
+        if not c.endpoint.wait_for_server(30):
+            raise RuntimeError(f"server at {srv.address} did not come up (see {srv.log})")
+    # hello/welcome before timing
+    end = time.monotonic() + 30
+    while not all(c.welcomed for c in clients) and time.monotonic() < end:
+        for c in clients:
+            c.step(timeout=0.01)
+    return clients
+
+
+def bench_zenoh(w: Workload, batch: int, db: Path, sync: str) -> float:
+    srv = ServeProcess(w.names, db, mapping=False, sync=sync)
+    clients = _zenoh_clients(w, srv, batch)
+    t0 = time.perf_counter()
+    w.fill(clients)
+    for c in clients:
+        c.flush()
+    while any(c.unacked for c in clients):
+        for c in clients:
+            c.poll(timeout=0.001)
+    dt = time.perf_counter() - t0
+    resent = sum(c.stats.resent for c in clients)
+    for c in clients:
+        c.close()
+    srv.stop()
+    assert resent == 0
+    return w.total / dt
+
+
+def zenoh_round_trip(w: Workload, db: Path, n: int = 200) -> float:
+    srv = ServeProcess(w.names, db, mapping=False)
+    clients = _zenoh_clients(w, srv, 1)
+    c = clients[0]
+    X = w.robots[0][3]
+    times = []
+    for i in range(n):
+        c.add_observation(0.125 * i, X[i % len(X)])
+        t0 = time.perf_counter()
+        c.flush()
+        while c.unacked:
+            c.poll(timeout=0.0005)
+        times.append(time.perf_counter() - t0)
+    for c in clients:
+        c.close()
+    srv.stop()
+    return statistics.median(times)
+
+
+def zenoh_map_latency(w: Workload, db: Path, map_every: int) -> tuple[float, float]:
+    srv = ServeProcess(w.names, db, mapping=True, map_every=map_every)
+    clients = _zenoh_clients(w, srv, 10_000)
+    half = w.n_per_robot // 2
+    w.fill(clients, 0, half)
+    end = time.monotonic() + 120
+    while (any(c.unacked for c in clients) or clients[0].map_version < 0) and time.monotonic() < end:
+        for c in clients:
+            c.step(timeout=0.01)
+    v = clients[0].map_version
+    w.fill(clients, half, half + map_every)
+    t0 = time.perf_counter()
+    while clients[0].map_version <= v and time.monotonic() < end:
+        clients[0].step(timeout=0.005)  # blocks on the inbox: no busy loop competing with the EM
+        for c in clients[1:]:
+            c.step()
+    dt = time.perf_counter() - t0
+    for c in clients:
+        c.close()
+    srv.stop()
+    fits = srv.fit_seconds()
+    return dt, (fits[-1] if fits else float("nan"))
+
+
+# ------------------------------------------------------------------------------------------------ main
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--n", type=int, default=4000, help="observations per robot (throughput)")
+    ap.add_argument("--batch", type=int, nargs="+", default=[1, 16, 64], help="observations per batch")
+    ap.add_argument("--robots", type=int, default=2)
+    ap.add_argument("--rounds", type=int, default=3, help="alternating rounds per cell (median reported)")
+    ap.add_argument("--dims-ground", type=int, default=24)
+    ap.add_argument("--dims-air", type=int, default=16)
+    ap.add_argument("--map-every", type=int, default=400)
+    ap.add_argument(
+        "--synchronous", nargs="+", default=["FULL", "NORMAL"], help="SQLite modes for the throughput table"
+    )
+    ap.add_argument("--quick", action="store_true", help="small sizes (smoke run)")
+    args = ap.parse_args()
+    if args.quick:
+        args.n, args.batch, args.rounds = 600, [16], 1
+    w = Workload(args.n, args.robots, args.dims_ground, args.dims_air)
+    wl = Workload(max(args.n, 2 * args.map_every + 200), args.robots, args.dims_ground, args.dims_air)
+    print(
+        f"{w.total} observations from {args.robots} robots ({len(w.names)} global dims), mapping off; "
+        "FULL = fsync per acked batch, NORMAL = WAL without fsync per commit (safe against a server crash)"
+    )
+    with tempfile.TemporaryDirectory() as tmp:
+        tmpd = Path(tmp)
+        k = iter(range(1000))
+        print(
+            f"{'sync':>6} {'batch':>6} {'floor obs/s':>12} {'inproc obs/s':>13} {'zenoh obs/s':>12} "
+            f"{'inproc/floor':>13} {'zenoh/floor':>12} {'zenoh/inproc':>13}"
+        )
+        for sync in args.synchronous:
+            for b in args.batch:
+                runs: dict[str, list[float]] = {"floor": [], "inproc": [], "zenoh": []}
+                for _ in range(args.rounds):  # alternate: the disk's fsync time drifts with other load
+                    runs["floor"].append(bench_floor(w, b, tmpd / f"{next(k)}.db", sync))
+                    runs["inproc"].append(bench_inproc(w, b, tmpd / f"{next(k)}.db", sync))
+                    runs["zenoh"].append(bench_zenoh(w, b, tmpd / f"{next(k)}.db", sync))
+                fl, ip, zn = (statistics.median(runs[v]) for v in ("floor", "inproc", "zenoh"))
+                ratios = f"{ip / fl:>13.2f} {zn / fl:>12.2f} {zn / ip:>13.2f}"
+                print(f"{sync:>6} {b:>6} {fl:>12.0f} {ip:>13.0f} {zn:>12.0f} {ratios}", flush=True)
+        rt_i = inproc_round_trip(w, tmpd / f"{next(k)}.db")
+        rt_z = zenoh_round_trip(w, tmpd / f"{next(k)}.db")
+        print(
+            f"ack round trip (1 observation, median): in-process {1e3 * rt_i:.2f} ms, "
+            f"zenoh {1e3 * rt_z:.2f} ms (x{rt_z / rt_i:.1f})"
+        )
+        li, fi = inproc_map_latency(wl, tmpd / f"{next(k)}.db", args.map_every)
+        lz, fz = zenoh_map_latency(wl, tmpd / f"{next(k)}.db", args.map_every)
+        print(
+            f"map-update latency ({args.map_every} new observations/robot -> robot holds the new map): "
+            f"in-process {li:.3f} s (EM fit {fi:.3f} s), zenoh {lz:.3f} s (EM fit {fz:.3f} s); "
+            f"zenoh/in-process x{lz / li:.2f}, non-fit overhead in-process {li - fi:.3f} s, "
+            f"zenoh {lz - fz:.3f} s"
+        )
+
+
+if __name__ == "__main__":
+    main()
