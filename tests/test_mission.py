@@ -143,3 +143,51 @@ def test_earthquake_acceptance_run(tmp_path: Path) -> None:
         [rerun, "rrd", "verify", str(tmp_path / "run.rrd")], capture_output=True, text=True, check=False
     )
     assert v.returncode == 0, v.stderr[-2000:]
+
+
+@pytest.mark.slow
+def test_mission_against_a_server_process(tmp_path: Path) -> None:
+    """`--server ADDRESS`: the robots are clients of `coopsim serve` in its own process (Zenoh)."""
+    import socket
+    import sqlite3
+
+    from coopsim.agents.topological import global_feature_names
+    from coopsim.scenario import load
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    addr = f"tcp/127.0.0.1:{port}"
+    names = ",".join(global_feature_names(load(EARTHQUAKE)))
+    db = tmp_path / "server.db"
+    srv = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "coopsim",
+            "-q",
+            "serve",
+            "--listen",
+            addr,
+            "--db",
+            str(db),
+            "--feature-names",
+            names,
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        opts = MissionOptions(
+            seed=0, time_limit_s=30.0, server=addr, policy_kwargs={"config": TopologicalConfig(learn_s=8.0)}
+        )
+        res = run_mission(EARTHQUAKE, opts)
+    finally:
+        srv.terminate()
+        srv.communicate(timeout=30)
+    assert res.metrics["comms_delivered"] > 0
+    assert res.metrics["n_states"] >= 1  # the robots got maps from the server process
+    with sqlite3.connect(db) as con:
+        (n,) = con.execute("select count(*) from observations").fetchone()
+    assert n > 50

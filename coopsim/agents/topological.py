@@ -30,7 +30,10 @@ A^(r)). Every tick it chooses an action:
   learned (``theta_min_count`` samples), else toward the next state's GPS mean; inside the goal state,
   or within ``direct_radius_m`` of the sighting, it heads for the sighting's position. A goal is done
   when the robot's own camera reports a victim within ``confirm_radius_m`` of it; it is given up after
-  looking around on arrival (``look_s``) or after ``goal_timeout_s``. Without goals it explores.
+  looking around on arrival (``look_s``) or after ``goal_timeout_s``. When the distance to the goal has
+  not shrunk by ``progress_m`` for ``stall_s`` (a plan through a state whose GPS mean lies in a pocket
+  between obstacles), it heads straight for the sighting with the stall escape; after another
+  ``stall_s`` without progress it gives the goal up. Without goals it explores.
 
 Victim reports come from the mission's perception of the robot's own cameras (``RobotView.detections``,
 :mod:`coopsim.agents.perception`), never from ground truth.
@@ -184,6 +187,8 @@ class TopologicalConfig:
     arrive_m: float = 3.0
     look_s: float = 10.0
     goal_timeout_s: float = 150.0
+    progress_m: float = 2.0
+    stall_s: float = 30.0
     min_plan_prob: float = 1e-30
     confirm_radius_m: float = 5.0
     coverage_altitude: float = 20.0
@@ -203,6 +208,9 @@ class Goal:
     state_id: int | None
     t_start: float
     t_arrived: float | None = None
+    best_d: float = math.inf  # closest approach so far (m) and when
+    t_best: float = 0.0
+    direct: bool = False  # the plan made no progress: head straight for the sighting
 
 
 class TopologicalAgent:
@@ -445,7 +453,7 @@ class TopologicalAgent:
             if best_key is None or key < best_key:
                 best, best_key = (xy, sid), key
         if best is not None:
-            self.goal = Goal(best[0], best[1], view.t)
+            self.goal = Goal(best[0], best[1], view.t, t_best=view.t)
             if best[1] is not None and self.navigator is not None:
                 self.navigator.set_goal(best[1])
             self.events.append(
@@ -465,6 +473,7 @@ class TopologicalAgent:
         est = self.estimate
         if (
             d <= self.config.direct_radius_m
+            or self.goal.direct
             or self.goal.state_id is None
             or self.navigator is None
             or est is None
@@ -508,6 +517,18 @@ class TopologicalAgent:
             v, w = self.explorer.step(view.pose, ranges, angles, self.dt)
             return ground_action(v, w)
         d = float(np.linalg.norm(self.goal.xy - view.pose[:2]))
+        g = self.goal
+        if d < g.best_d - c.progress_m:
+            g.best_d, g.t_best = d, view.t
+        elif view.t - g.t_best > c.stall_s and g.t_arrived is None:
+            if g.direct:
+                self.failed.append(g.xy)
+                self.events.append((view.t, "mission", f"{self.name}: gave up goal, no progress"))
+                self.goal = None
+                v, w = self.explorer.step(view.pose, ranges, angles, self.dt)
+                return ground_action(v, w)
+            g.direct, g.t_best = True, view.t
+            self.events.append((view.t, "replan", f"{self.name}: no progress on the plan, heading straight"))
         if d <= c.arrive_m or self.goal.t_arrived is not None:
             if self.goal.t_arrived is None:
                 self.goal.t_arrived = view.t
