@@ -36,10 +36,20 @@ def _segment_hits_rect(p: np.ndarray, q: np.ndarray, center: Any, size: Any, yaw
     return bool(np.any((np.abs(lx) <= size[0] / 2) & (np.abs(ly) <= size[1] / 2)))
 
 
-def debris_links(topo_map: Any, scenario: Any, max_dist_m: float = 30.0) -> dict[str, Any]:
-    """Links a_ij (i ≠ j) between states whose positions lie on opposite sides of ground-blocking debris
-    (the segment between the two state positions crosses a debris footprint, and they are at most
-    ``max_dist_m`` apart), per robot kind: their number, mean and max a_ij, and the pairs."""
+def _dist_to_rect(p: np.ndarray, center: Any, size: Any, yaw: float) -> float:
+    c, s = math.cos(yaw), math.sin(yaw)
+    d = np.asarray(p, dtype=float) - np.asarray(center, dtype=float)
+    lx, ly = c * d[0] + s * d[1], -s * d[0] + c * d[1]
+    return float(math.hypot(max(abs(lx) - size[0] / 2, 0.0), max(abs(ly) - size[1] / 2, 0.0)))
+
+
+def debris_links(
+    topo_map: Any, scenario: Any, max_dist_m: float = 30.0, near_m: float = 15.0
+) -> dict[str, Any]:
+    """Links a_ij (i ≠ j) between states on opposite sides of ground-blocking debris — the segment between
+    the two state positions crosses a debris footprint, both positions are within ``near_m`` of it and
+    at most ``max_dist_m`` apart — per robot kind: their number, mean and max a_ij, the summed expected
+    transition counts, and the pairs (state ids)."""
     from coopsim.agents.topological import state_positions
 
     pos = state_positions(topo_map, scenario)
@@ -52,9 +62,13 @@ def debris_links(topo_map: Any, scenario: Any, max_dist_m: float = 30.0) -> dict
             if np.linalg.norm(pos[i] - pos[j]) > max_dist_m:
                 continue
             for d in scenario.debris:
-                if d.blocks_ground and _segment_hits_rect(
-                    pos[i], pos[j], d.center, d.size, math.radians(d.yaw_deg)
-                ):
+                if not d.blocks_ground:
+                    continue
+                yaw = math.radians(d.yaw_deg)
+                near = max(
+                    _dist_to_rect(pos[i], d.center, d.size, yaw), _dist_to_rect(pos[j], d.center, d.size, yaw)
+                )
+                if near <= near_m and _segment_hits_rect(pos[i], pos[j], d.center, d.size, yaw):
                     pairs.append((i, j))
                     break
     out: dict[str, Any] = {"n_pairs": len(pairs), "pairs": [(ids[i], ids[j]) for i, j in pairs]}
