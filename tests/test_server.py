@@ -388,3 +388,65 @@ def test_background_mapping_acks_during_the_fit_and_publishes_the_same_map():
     assert bg.map_due()
     bg.close()
     sync.close()
+
+
+def test_warm_start_map_is_served_at_once_and_continued(tmp_path):
+    """A map file given at start (5.5 warm start) is version 0 before any observation; ids continue."""
+    src = _server()
+    hub = InProcessHub()
+    ep = hub.server_endpoint()
+    c = RobotClient(hub.client_endpoint("atrvjr_0"), "atrvjr_0", "atrv_jr", GROUND)
+    rng = np.random.default_rng(7)
+    for i, x in enumerate(_rows(rng, 240, GROUND)):
+        c.add_observation(0.125 * i, x)
+    _run(src, ep, [c], lambda: c.unacked == 0)
+    src.update_map()
+    path = tmp_path / "warm.json"
+    src.map.save(path)
+    from coopsim.topo.map import TopologicalMap
+
+    warm = TopologicalMap.load(path)
+    cfg = ServerConfig(min_observations=60, map_every=100)
+    srv = MappingServer(NAMES, cfg, db_path=tmp_path / "w.db", initial_map=warm)
+    assert srv.map_version == 0 and srv.map.state_ids == warm.state_ids
+    replies = [M.decode(r) for r in srv.handle(M.encode(M.Hello("blimp_0", "blimp", AIR)), "blimp_0")]
+    assert isinstance(replies[1], M.MapUpdate) and replies[1].map_version == 0
+    # new observations refine it; ids of kept states stay, new ids are never reused ones
+    b = RobotClient(hub.client_endpoint("blimp_0"), "blimp_0", "blimp", AIR)
+    for i, x in enumerate(_rows(rng, 120, AIR)):
+        b.add_observation(0.125 * i, x)
+    _run(srv, ep, [b], lambda: b.unacked == 0 and srv.map_version >= 1)
+    assert min(srv.map.state_ids) >= 0 and srv.map.next_id >= warm.next_id
+    # the db holds the maps: a restart without an initial map resumes the stored one
+    srv.close()
+    again = MappingServer(NAMES, ServerConfig(), db_path=tmp_path / "w.db")
+    assert again.map_version >= 1 and again.map.state_ids == srv.map.state_ids
+    again.close()
+
+
+def test_serve_feature_names_from_file_flag_or_db(tmp_path):
+    import argparse
+
+    from coopsim.commands.serve import _feature_names
+
+    def ns(**kw):
+        base = {"features": None, "feature_names": None, "db": str(tmp_path / "f.db")}
+        return argparse.Namespace(**{**base, **kw})
+
+    (tmp_path / "f.json").write_text(json.dumps(list(NAMES)))
+    (tmp_path / "f.txt").write_text("# global dims\n" + "\n".join(NAMES) + "\n")
+    assert _feature_names(ns(features=str(tmp_path / "f.json")), None) == NAMES
+    assert _feature_names(ns(features=str(tmp_path / "f.txt")), None) == NAMES
+    assert _feature_names(ns(feature_names=",".join(NAMES)), None) == NAMES
+    MappingServer(NAMES, ServerConfig(), db_path=tmp_path / "f.db").close()
+    assert _feature_names(ns(), None) == NAMES  # from the existing db
+    (tmp_path / "bad.json").write_text('["a", 3]')
+    for kw, msg in [
+        ({"features": str(tmp_path / "bad.json")}, "list of strings"),
+        ({"features": str(tmp_path / "missing.txt")}, "cannot read"),
+        ({"feature_names": "a,a"}, "unique"),
+        ({"features": str(tmp_path / "f.txt"), "feature_names": "a"}, "not both"),
+        ({"db": str(tmp_path / "new.db")}, "no feature names"),
+    ]:
+        with pytest.raises(CoopsimError, match=msg):
+            _feature_names(ns(**kw), None)
