@@ -85,7 +85,8 @@ def _rollout(policy_name: str, seconds: float):
     from coopsim.env import parallel_env
 
     sc = load("earthquake")
-    env = parallel_env(sc, seed=1, time_limit_s=seconds)
+    no_cameras = {"atrv_jr": {"camera": {"enabled": False}}, "blimp": {"down_camera": {"enabled": False}}}
+    env = parallel_env(sc, seed=1, time_limit_s=seconds, sensors=no_cameras)  # the policies use no images
     obs, infos = env.reset()
     pols, tracks = {}, {a: [] for a in env.agents}
 
