@@ -30,6 +30,7 @@ jobs.  With ``--threads`` > 1 CPU time adds up the threads' work.
 from __future__ import annotations
 
 import argparse
+import copy
 import time
 import warnings
 from collections import Counter
@@ -247,6 +248,18 @@ def bench_stream(batch: int, checkpoints: list[int], repeat: int) -> None:
     pool, _ = places(rng, K, D, 200_000)
     em = DynamicEM(random_state=0, buffer_size=5000)
     seen = 0
+    # control for the load of the shared machine: the same update of a frozen model at every checkpoint
+    ref = DynamicEM(random_state=1, buffer_size=5000).fit(pool[:5000])
+    ref_batch = pool[5000 : 5000 + batch]
+
+    def ref_wall() -> float:
+        out = []
+        for _ in range(5):
+            r = copy.deepcopy(ref)
+            w = time.perf_counter()
+            r.partial_fit(ref_batch)
+            out.append(time.perf_counter() - w)
+        return float(np.mean(out))
 
     def feed(count: int) -> None:
         nonlocal seen
@@ -270,18 +283,21 @@ def bench_stream(batch: int, checkpoints: list[int], repeat: int) -> None:
             iters.append(max(em.n_iter_, 1))
             seen += batch
         cpu[cp] = float(np.mean(ts))
+        wall, refw = float(np.mean(ws)), ref_wall()
         per_iter[cp] = float(np.median(np.array(ts) / np.array(iters)))
         print(
             f"  at {cp:>9d} observations: CPU {cpu[cp] * 1e3:6.1f} ms/update "
             f"(median {np.median(ts) * 1e3:.1f}, "
-            f"wall {np.mean(ws) * 1e3:.1f}), {np.mean(iters):.1f} EM iterations, "
+            f"wall {wall * 1e3:.1f}, fixed reference update wall {refw * 1e3:.1f}), "
+            f"{np.mean(iters):.1f} EM iterations, "
             f"{per_iter[cp] * 1e3:.2f} ms/iteration; {em.n_states_} states, "
             f"buffer {em._buffer().nbytes / 1e6:.2f} MB, history {len(em.n_states_history_)}"
         )
     lo, hi = next((c for c in checkpoints if c >= 10_000), checkpoints[0]), checkpoints[-1]
     print(
         f"  ratio cost({hi:.0e}) / cost({lo:.0e}): per update {cpu[hi] / cpu[lo]:.2f}, "
-        f"per EM iteration {per_iter[hi] / per_iter[lo]:.2f}  (target <= 1.5)"
+        f"per EM iteration {per_iter[hi] / per_iter[lo]:.2f}  (target <= 1.5; wall times follow the "
+        f"machine's load, see the fixed reference)"
     )
 
 
