@@ -450,3 +450,26 @@ def test_serve_feature_names_from_file_flag_or_db(tmp_path):
     ]:
         with pytest.raises(CoopsimError, match=msg):
             _feature_names(ns(**kw), None)
+
+
+def test_backlog_goes_out_in_a_window_oldest_first():
+    hub = InProcessHub()
+    srv = _server()
+    ep = hub.server_endpoint()
+    c = RobotClient(
+        hub.client_endpoint("atrvjr_0"), "atrvjr_0", "atrv_jr", GROUND, max_batch=50, max_in_flight=100
+    )
+    rng = np.random.default_rng(8)
+    for i, x in enumerate(_rows(rng, 1000, GROUND)):
+        c.add_observation(0.125 * i, x)
+    c.flush(now=0.0)
+    srv.pump(ep)
+    c.poll()
+    assert c.welcomed
+    assert c.flush(now=0.1) == 2 and hub.pending_to_server == 2  # 100 observations, not 1000
+    assert c.flush(now=0.2) == 0  # window full until acks come back
+    srv.pump(ep)
+    c.poll()
+    assert srv.store.seqs_of("atrvjr_0") == list(range(100)) and c.unacked == 900
+    _run(srv, ep, [c], lambda: c.unacked == 0)
+    assert srv.store.seqs_of("atrvjr_0") == list(range(1000)) and srv.stats.observations_duplicate == 0

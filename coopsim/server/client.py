@@ -1,12 +1,13 @@
 """Robot side of the mapping-server protocol: buffer, send, resend until acked, apply map updates.
 
 :class:`RobotClient` numbers each observation (``seq``), keeps it until the server acks it and resends
-whatever was not acked within ``resend_after_s``; so on a lossy link nothing is lost as long as the
-link comes back (the server deduplicates by (robot, seq)). It says hello first (resent until
-welcomed), says hello again when the server has forgotten it (``unknown_robot``), drops observations
-the server permanently rejects (``Error.seqs``), and keeps the newest map (``map_update``; ``map`` is
-the decoded :class:`~coopsim.topo.map.TopologicalMap`). A late joiner gets the current map at once
-from the Welcome exchange, or with :meth:`RobotClient.fetch_map` (transport query).
+whatever was not acked within ``resend_after_s`` (at most ``max_in_flight`` observations sent and not
+yet acked at a time, oldest first); so on a lossy link nothing is lost as long as the link comes back
+(the server deduplicates by (robot, seq)). It says hello first (resent until welcomed), says hello
+again when the server has forgotten it (``unknown_robot``), drops observations the server
+permanently rejects (``Error.seqs``), and keeps the newest map (``map_update``; ``map`` is the decoded
+:class:`~coopsim.topo.map.TopologicalMap`). A late joiner gets the current map at once from the
+Welcome exchange, or with :meth:`RobotClient.fetch_map` (transport query).
 
 Time: every method that needs "now" takes it as an argument (sim time in deterministic in-process
 runs); when omitted, ``clock()`` is used (``time.monotonic`` by default).
@@ -62,6 +63,7 @@ class RobotClient:
         resend_after_s: float = 1.0,
         max_batch: int = 256,
         max_pending: int = 1_000_000,
+        max_in_flight: int = 4096,
         clock: Callable[[], float] = _time.monotonic,
         start_seq: int = 0,
         on_map: Callable[[M.MapUpdate], None] | None = None,
@@ -77,6 +79,7 @@ class RobotClient:
         self.resend_after_s = float(resend_after_s)
         self.max_batch = int(max_batch)
         self.max_pending = int(max_pending)
+        self.max_in_flight = int(max_in_flight)
         self.clock = clock
         self.on_map = on_map
         self.next_seq = int(start_seq)
@@ -135,11 +138,15 @@ class RobotClient:
             if self._hello_sent is None or t - self._hello_sent >= self.resend_after_s:
                 self.hello(t)
             return 0
-        due = [
-            s
-            for s, p in self.pending.items()
-            if p.last_sent is None or t - p.last_sent >= self.resend_after_s
-        ]
+        due, in_flight = [], 0
+        for s, p in self.pending.items():
+            if p.last_sent is None or t - p.last_sent >= self.resend_after_s:
+                due.append(s)
+            else:
+                in_flight += 1
+        # window: a backlog (server down for a while) goes out at most max_in_flight at a time, oldest
+        # first, so resends cannot pile duplicates up in the server's inbox faster than it acks
+        due = due[: max(0, self.max_in_flight - in_flight)]
         n = 0
         for k in range(0, len(due), self.max_batch):
             chunk = due[k : k + self.max_batch]
