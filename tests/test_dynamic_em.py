@@ -455,3 +455,13 @@ def test_map_emissions_of_heterogeneous_rows_match_the_estimator():
     post = np.exp(log_b - log_b.max(axis=1, keepdims=True))
     np.testing.assert_allclose(post / post.sum(axis=1, keepdims=True), ours, atol=1e-9)
     np.testing.assert_allclose(np.log(np.exp(log_b).sum(axis=1)), em.score_samples(Xh), rtol=1e-9)
+
+
+def test_coincident_observations_without_regularisation_give_a_finite_map():
+    rng = np.random.default_rng(0)
+    X = np.vstack([rng.normal(size=(200, 2)), np.full((200, 2), 5.0)])  # one place is a single point
+    em = DynamicEM(random_state=0, reg_covar=0.0).fit(X)
+    assert em.n_states_ == 2
+    assert all(np.linalg.eigvalsh(R).min() > 0 for R in em.covariances_)
+    assert np.all(np.isfinite(em.score_samples(X)))
+    assert em.to_map(["f.a", "f.b"]).n_states == 2

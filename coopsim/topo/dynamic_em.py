@@ -36,6 +36,10 @@ __all__ = ["DynamicEM", "EMInputError", "NotFittedError"]
 
 _INIT_METHODS = ("residual", "split", "combination", "uniform")
 
+#: floor of reg_covar: keeps a state whose members coincide positive definite (the M-step's moment
+#: sums lose ~1e-16 * |mu|^2 of a variance to rounding)
+_MIN_REG = 1e-10
+
 
 class NotFittedError(EMInputError):
     """The estimator was used before ``fit``/``partial_fit``/``from_map``."""
@@ -92,8 +96,8 @@ class DynamicEM:
     ``scipy.optimize.linear_sum_assignment`` on the Bhattacharyya distance; pairs closer than
     ``match_threshold`` keep the old id, the others get fresh ids; an id is never reused.
 
-    Covariances are regularised by ``reg_covar`` times each feature's variance (fixed at the first
-    fit), so the estimator is robust to data that were not standardised.
+    Covariances are regularised by ``reg_covar`` (at least 1e-10) times each feature's variance (fixed
+    at the first fit), so the estimator is robust to data that were not standardised.
 
     Learned attributes: ``n_states_``, ``weights_`` (c_j), ``means_``, ``covariances_``,
     ``state_ids_``, ``n_iter_`` (EM iterations of the last call), ``converged_`` (last EM stage),
@@ -481,7 +485,7 @@ class DynamicEM:
 
     def _em(self, data: PatternData, max_iter: int, budget: list[int]) -> EStepResult:
         """EM (5.10)-(5.13) until the oscillation (5.14)-(5.15) per observation is below tol."""
-        reg = self.reg_covar * self._var
+        reg = max(self.reg_covar, _MIN_REG) * self._var
         past: deque[np.ndarray] = deque(maxlen=self.L)
         self.converged_ = False
         while True:
