@@ -161,9 +161,10 @@ def test_options_checked_against_mission_options(tmp_path):
             load_config(_write(tmp_path, base + bad))
 
 
-def test_horizon_variants_configure_the_topological_policy(tmp_path):
-    from coopsim.agents.base import make_policy
-    from coopsim.eval.runs import configured_policy
+def test_horizon_variants_configure_the_topological_policy(tmp_path, monkeypatch):
+    import coopsim.mission
+    from coopsim.eval import runs
+    from coopsim.eval.runner import RunSpec
 
     text = (
         'scenarios = ["earthquake"]\n[variants.fixed]\nhorizon = 4\n[variants.variable]\nhorizon_max = 12\n'
@@ -172,10 +173,21 @@ def test_horizon_variants_configure_the_topological_policy(tmp_path):
     opts = {s.variant: s.overrides for s in load_config(_write(tmp_path, text)).specs()}
     assert opts["fixed"]["policy_config"] == {"navigator.Delta": 4, "navigator.L": None}
     assert opts["variable"]["policy_config"] == {"navigator.L": 12}
-    name = configured_policy("oracle", opts["slow_oracle"]["policy_config"])
-    pol = make_policy(name, robot="atrvjr_0", kind="atrv_jr", scenario=None, endpoint=None)
-    assert (pol.config.arrive_m, pol.config.dwell_s) == (3.5, 1)
-    assert configured_policy("oracle", {"dwell_s": 1, "arrive_m": 3.5}) == name  # same changes, same name
+    # the worker hands the built config to the policy factories
+    seen = {}
+
+    def fake_run(scenario, options):
+        seen["options"] = options
+        return coopsim.mission.MissionResult(metrics={"victims_found": 2})
+
+    monkeypatch.setattr(coopsim.mission, "run_mission", fake_run)
+    row = runs.run_spec(RunSpec("earthquake", 3, "slow_oracle", opts["slow_oracle"]))
+    o = seen["options"]
+    assert row["victims_found"] == 2 and o.seed == 3 and o.policy == "oracle"
+    assert (o.policy_kwargs["config"].arrive_m, o.policy_kwargs["config"].dwell_s) == (3.5, 1)
+    runs.run_spec(RunSpec("earthquake", 0, "fixed", opts["fixed"]))
+    nav = seen["options"].policy_kwargs["config"].navigator
+    assert (nav.Delta, nav.L) == (4, None)
 
 
 @pytest.mark.parametrize(

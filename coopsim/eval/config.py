@@ -49,7 +49,7 @@ SHORTHANDS: dict[str, str] = {
 }
 
 #: MissionOptions fields the batch sets itself (a variant may not)
-BATCH_OWNED = frozenset({"seed", "record", "out_dir", "progress"})
+BATCH_OWNED = frozenset({"seed", "record", "out_dir", "progress", "policy_kwargs"})
 
 _NAME = r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$"
 VariantName = Annotated[str, Strict(), Field(pattern=_NAME, max_length=64)]

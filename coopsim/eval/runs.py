@@ -6,14 +6,13 @@ worker, never inherited from the parent process.
 
 A variant may change the policy's own config (``policy_config``, dotted field paths of the policy's
 config dataclass, e.g. ``{"navigator.Delta": 4, "navigator.L": None}`` for a fixed horizon Δ = 4): the
-worker registers the configured policy under a derived name and runs the mission with it.
+worker builds that config and hands it to the policy factories (``MissionOptions.policy_kwargs``).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import importlib
-import json
 import math
 from collections.abc import Mapping
 from typing import Any
@@ -66,18 +65,6 @@ def policy_config(policy: str, changes: Mapping[str, Any]) -> Any:
     return cfg
 
 
-def configured_policy(policy: str, changes: Mapping[str, Any]) -> str:
-    """Register ``policy`` with its config changed by ``changes`` under a derived name; returns it."""
-    from coopsim.agents.base import POLICIES, register
-
-    cfg = policy_config(policy, changes)
-    name = f"{policy}{json.dumps(dict(changes), sort_keys=True)}"
-    if name not in POLICIES:
-        base = POLICIES[policy]  # imported with the config class
-        register(name)(lambda **kw: base(**{**kw, "config": cfg}))
-    return name
-
-
 def metric_row(metrics: Mapping[str, Any]) -> dict[str, Any]:
     """The known metric columns of a mission's flat metrics dict (missing ones empty, bools as 0/1)."""
     row: dict[str, Any] = {}
@@ -98,7 +85,8 @@ def run_spec(spec: RunSpec) -> dict[str, Any]:
     opts = dict(spec.overrides)
     changes = opts.pop("policy_config", None)
     if changes:
-        opts["policy"] = configured_policy(opts.get("policy", "topological"), changes)
+        config = policy_config(opts.get("policy", "topological"), changes)
+        opts["policy_kwargs"] = {**opts.get("policy_kwargs", {}), "config": config}
     result = run_mission(spec.scenario, MissionOptions(seed=spec.seed, progress=False, **opts))
     return metric_row({**result.metrics, **victim_times(spec, result.reports)})
 
