@@ -118,6 +118,10 @@ def test_summary_and_plots(tmp_path, monkeypatch):
     files = write_summary(rows, tmp_path / "out", METRICS)
     text = (tmp_path / "out" / "summary.md").read_text()
     assert "| team | 3 |" in text and "## b" in text
+    assert text.index("| ground | 3 |") < text.index("| team | 3 |")
+    write_summary(rows, tmp_path / "out", METRICS, variant_order=["team", "ground"])
+    text = (tmp_path / "out" / "summary.md").read_text()
+    assert text.index("| team | 3 |") < text.index("| ground | 3 |")
     assert {f.name for f in files} >= {"summary.md", "plot_victims_found.png", "plot_time_to_all.png"}
     with (tmp_path / "out" / "results.csv").open() as f:
         assert len(list(csv.DictReader(f))) == 12

@@ -86,7 +86,9 @@ def run(args: argparse.Namespace) -> int:
         )
     wanted = {s.run_id for s in specs}
     rows = [r for r in final_rows(rows) if r["run_id"] in wanted]
-    files = write_summary(rows, out, list(cfg.metrics or METRICS), title=cfg.title)
+    files = write_summary(
+        rows, out, list(cfg.metrics or METRICS), title=cfg.title, variant_order=list(cfg.variants)
+    )
     for f in files:
         print(f"wrote {f}")
     failed = [r for r in rows if r.get("status") != "ok"]

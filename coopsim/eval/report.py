@@ -49,15 +49,23 @@ def write_summary(
     metrics: Sequence[str],
     plot_metrics: Sequence[str] | None = None,
     title: str = "coopsim evaluation",
+    variant_order: Sequence[str] = (),
 ) -> list[Path]:
-    """Write ``summary.md`` and one PNG per plotted metric; returns the files written."""
+    """Write ``summary.md`` and one PNG per plotted metric; returns the files written. Variants are
+    listed in ``variant_order`` (e.g. the config's), others after them by name."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     out_dir.mkdir(parents=True, exist_ok=True)
-    agg = aggregate(rows, metrics)
+    rank = {v: i for i, v in enumerate(variant_order)}
+    agg = dict(
+        sorted(
+            aggregate(rows, metrics).items(),
+            key=lambda kv: (kv[0][0], rank.get(kv[0][1], len(rank)), kv[0][1]),
+        )
+    )
     failed = [r for r in rows if r.get("status") != "ok"]
     scenarios = sorted({k[0] for k in agg})
     lines = [
