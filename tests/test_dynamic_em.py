@@ -465,3 +465,17 @@ def test_coincident_observations_without_regularisation_give_a_finite_map():
     assert all(np.linalg.eigvalsh(R).min() > 0 for R in em.covariances_)
     assert np.all(np.isfinite(em.score_samples(X)))
     assert em.to_map(["f.a", "f.b"]).n_states == 2
+
+
+def test_n_init_keeps_the_lowest_bic_run_and_is_deterministic():
+    X, y = places(4, K=5, n=120)
+    Xh = X.copy()
+    Xh[::2, 4:] = np.nan
+    Xh[1::2, :2] = np.nan
+    one = DynamicEM(random_state=3).fit(Xh)
+    assert one.lower_bound_ == pytest.approx(one.score(Xh), rel=1e-9)
+    three = DynamicEM(random_state=3, n_init=3).fit(Xh)
+    again = DynamicEM(random_state=3, n_init=3).fit(Xh)
+    np.testing.assert_array_equal(three.means_, again.means_)
+    assert three._bic(len(Xh)) <= one._bic(len(Xh)) + 1e-6  # the first run is one of the three
+    assert three.state_ids_.tolist() == list(range(three.n_states_))  # ids of the kept run, none wasted

@@ -112,6 +112,7 @@ class DynamicEM:
     def __init__(
         self,
         n_init_states: int = 2,
+        n_init: int = 1,
         max_states: int = 50,
         min_states: int = 1,
         H_min: float = -0.45,
@@ -133,6 +134,7 @@ class DynamicEM:
         random_state: int | np.random.Generator | None = None,
     ):
         self.n_init_states = n_init_states
+        self.n_init = n_init
         self.max_states = max_states
         self.min_states = min_states
         self.H_min = H_min
@@ -157,6 +159,7 @@ class DynamicEM:
 
     _PARAMS = (
         "n_init_states",
+        "n_init",
         "max_states",
         "min_states",
         "H_min",
@@ -197,8 +200,8 @@ class DynamicEM:
         )
 
     def _check_params(self) -> None:
-        if self.n_init_states < 1 or self.max_states < 1 or self.min_states < 1:
-            raise ValueError("n_init_states, max_states and min_states must be >= 1")
+        if self.n_init_states < 1 or self.max_states < 1 or self.min_states < 1 or self.n_init < 1:
+            raise ValueError("n_init_states, n_init, max_states and min_states must be >= 1")
         if self.min_states > self.max_states:
             raise ValueError("min_states must be <= max_states")
         if not self.H_min < 0:
@@ -235,8 +238,10 @@ class DynamicEM:
         """Cold-start dynamic EM on X (n, D), NaN = missing (thesis 5.2, figure 5.4).
 
         Starts from ``n_init_states`` random states (uniform means in the data range (5.2.1)) and
-        adjusts their number.  The buffer for later :meth:`partial_fit` calls is set to the last
-        ``buffer_size`` rows of X.  Ids continue from previous fits (never reused).
+        adjusts their number; with ``n_init`` > 1 the whole search is run that many times (from new
+        random draws) and the model with the lowest BIC, -2 L(S) + (free parameters) log t, is kept.
+        The buffer for later :meth:`partial_fit` calls is set to the last ``buffer_size`` rows of X.
+        Ids continue from previous fits (never reused).
         """
         self._check_params()
         X = validate_observations(X)
@@ -254,16 +259,49 @@ class DynamicEM:
         self._push(Z)
         data = PatternData(Z)
         N0 = min(self.n_init_states, self.max_states, n)
-        self.weights_ = np.full(N0, 1.0 / N0)
-        self.means_ = self._uniform_means(N0, rng)
-        self.covariances_ = np.repeat(np.diag(self._var * N0 ** (-2.0 / D))[None], N0, axis=0)
-        self.state_ids_ = np.full(N0, -1, dtype=int)
-        self.n_states_history_ = deque(maxlen=self.history_size)
+        first_id = self._next_id
+        best: dict[str, Any] | None = None
+        best_bic = np.inf
         try:
-            self._run(data, rng, self.max_iter, self.max_add_attempts, old=None)
+            for _ in range(self.n_init):
+                self._next_id = first_id
+                self.weights_ = np.full(N0, 1.0 / N0)
+                self.means_ = self._uniform_means(N0, rng)
+                self.covariances_ = np.repeat(np.diag(self._var * N0 ** (-2.0 / D))[None], N0, axis=0)
+                self.state_ids_ = np.full(N0, -1, dtype=int)
+                self.n_states_history_ = deque(maxlen=self.history_size)
+                self._run(data, rng, self.max_iter, self.max_add_attempts, old=None)
+                bic = self._bic(n)
+                if bic < best_bic:
+                    best_bic, best = bic, {k: getattr(self, k) for k in self._RUN_STATE}
+            if best is not None:
+                for k, v in best.items():
+                    setattr(self, k, v)
         finally:
             self._params_from_z()
         return self
+
+    #: what one cold-start run of :meth:`fit` produces (the best of ``n_init`` runs is kept)
+    _RUN_STATE = (
+        "weights_",
+        "means_",
+        "covariances_",
+        "state_ids_",
+        "_next_id",
+        "n_iter_",
+        "converged_",
+        "n_states_history_",
+        "events_",
+        "tests_",
+        "occupancy_",
+        "entropy_",
+        "lower_bound_",
+    )
+
+    def _bic(self, n: int) -> float:
+        """BIC of the current model on its last fit data: -2 L(S) + (free parameters) log t."""
+        N, D = self.means_.shape
+        return -2.0 * self.lower_bound_ * n + (N * (D + D * (D + 1) / 2 + 1) - 1) * np.log(n)
 
     def partial_fit(self, X: Any, y: Any = None) -> DynamicEM:
         """Add observations and refit warm-started on the bounded recency buffer (stable state ids).
@@ -756,7 +794,9 @@ class DynamicEM:
             es = self._em(data, max_iter, budget)
         occ, h, _, _ = self._assess(es, data.n)
         self.occupancy_, self.entropy_ = occ, h
-        self.lower_bound_ = float(es.log_norm.mean())
+        # mean log p(o_i|S) in the caller's units (minus the Jacobian of the internal standardisation)
+        jac = (~np.isnan(data.X)) @ np.log(self._scale)
+        self.lower_bound_ = float(es.log_norm.mean() - jac.mean())
         self._assign_ids(old)
 
     def _improved(self, es: EStepResult, before: EStepResult, data: PatternData) -> bool:
