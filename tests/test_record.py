@@ -147,3 +147,11 @@ def test_review_cli_prints_summary_and_plots(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "robots: atrvjr_0, blimp_0" in out
     assert (tmp_path / "o" / "posterior_atrvjr_0.png").is_file()
+
+
+def test_review_open_needs_a_display(tmp_path, capsys, monkeypatch):
+    _make(tmp_path / "run.rrd")
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    assert cli.main(["review", str(tmp_path / "run.rrd"), "--out", str(tmp_path / "o"), "--open"]) == 2
+    assert "needs a display" in capsys.readouterr().err
