@@ -33,7 +33,9 @@ A^(r)). Every tick it chooses an action:
   looking around on arrival (``look_s``) or after ``goal_timeout_s``. When the distance to the goal has
   not shrunk by ``progress_m`` for ``stall_s`` (a plan through a state whose GPS mean lies in a pocket
   between obstacles), it heads straight for the sighting with the stall escape; after another
-  ``stall_s`` without progress it gives the goal up. Without goals it explores.
+  ``stall_s`` without progress it gives the goal up. Without goals it explores. Whatever it does, when
+  it has not moved ``unstick_m`` in ``unstick_s`` (wedged in a slot too narrow to turn in) it backs out
+  for ``reverse_s`` with a random turn.
 
 Victim reports come from the mission's perception of the robot's own cameras (``RobotView.detections``,
 :mod:`coopsim.agents.perception`), never from ground truth.
@@ -189,6 +191,10 @@ class TopologicalConfig:
     goal_timeout_s: float = 150.0
     progress_m: float = 2.0
     stall_s: float = 30.0
+    unstick_m: float = 0.4
+    unstick_s: float = 6.0
+    reverse_s: float = 2.5
+    reverse_speed: float = 0.3
     min_plan_prob: float = 1e-30
     confirm_radius_m: float = 5.0
     coverage_altitude: float = 20.0
@@ -250,6 +256,9 @@ class TopologicalAgent:
         self._map_cols: np.ndarray | None = None
         self._last_x: np.ndarray | None = None
         self._now = 0.0
+        self._motion_ref: tuple[float, np.ndarray] | None = None
+        self._reverse_until = -1.0
+        self._reverse_turn = 0.0
 
     def _clock(self) -> float:
         return self._now
@@ -495,9 +504,32 @@ class TopologicalAgent:
         pos = state_positions(self.map, self.scenario)[j]
         return bearing(pose[:2], pos) if np.all(np.isfinite(pos)) else direct
 
+    def _unstick(self, view: RobotView) -> np.ndarray | None:
+        """Back out of a wedge: when the robot has not moved ``unstick_m`` in ``unstick_s`` (a slot too
+        narrow to turn in, where the behaviour law stops at d_stop and neither it nor the detour
+        reverses), reverse with a turn for ``reverse_s``. Returns the action while reversing."""
+        c, t, xy = self.config, view.t, np.asarray(view.pose[:2], dtype=float)
+        if t < self._reverse_until:
+            return ground_action(-c.reverse_speed, self._reverse_turn)
+        if self._motion_ref is None or np.linalg.norm(xy - self._motion_ref[1]) > c.unstick_m:
+            self._motion_ref = (t, xy)
+            return None
+        looking = self.goal is not None and self.goal.t_arrived is not None
+        if t - self._motion_ref[0] > c.unstick_s and not looking:
+            self._reverse_until = t + c.reverse_s
+            self._reverse_turn = float(self.rng.choice([-0.6, 0.6]))
+            self._motion_ref = (t + c.reverse_s, xy)
+            self.controller.reset()
+            self.events.append((t, "replan", f"{self.name}: wedged, backing out"))
+            return ground_action(-c.reverse_speed, self._reverse_turn)
+        return None
+
     def _act_ground(self, obs: Mapping[str, Any], view: RobotView) -> np.ndarray:
         c = self.config
         ranges, angles = laser_scan(obs)
+        back = self._unstick(view)
+        if back is not None:
+            return back
         if self.phase == "mission":
             if self.goal is not None:
                 own = [np.asarray(d.position, dtype=float) for d in view.detections]
