@@ -135,6 +135,8 @@ def collect_metrics(run: Any) -> dict[str, Any]:
         "duplicate_reports": score.n_duplicates,
         "time_to_first_s": score.time_to_first,
         "time_to_all_s": score.time_to_all,
+        "time_to_half_s": score.time_to((score.n_victims + 1) // 2) if score.n_victims else float("nan"),
+        "time_to_last_s": score.found_times[-1] if score.found_times else float("nan"),
         "success": int(score.n_victims > 0 and score.n_found == score.n_victims),
         "collisions": int(run.collisions),
     }
