@@ -20,7 +20,7 @@ dynamic EM on the server's buffer); the EM fit time itself is reported separatel
 transport's share is visible. Prints ratios vs the floor and
 zenoh/in-process.
 
-    python benchmarks/bench_server.py [--n 4000] [--batch 64] [--robots 2] [--quick]
+    python benchmarks/bench_server.py [--n 3000] [--batch 4 32 256] [--robots 2] [--rounds 3] [--quick]
 """
 
 from __future__ import annotations
@@ -70,7 +70,7 @@ class Workload:
     def total(self) -> int:
         return self.n_per_robot * len(self.robots)
 
-    def clients(self, endpoint_of, batch: int, resend_after_s: float = 30.0) -> list[RobotClient]:
+    def clients(self, endpoint_of, batch: int, resend_after_s: float = 1e9) -> list[RobotClient]:
         return [
             RobotClient(endpoint_of(rid), rid, kind, names, resend_after_s=resend_after_s, max_batch=batch)
             for rid, kind, names, _ in self.robots
@@ -291,8 +291,8 @@ def zenoh_map_latency(w: Workload, db: Path, map_every: int) -> tuple[float, flo
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--n", type=int, default=4000, help="observations per robot (throughput)")
-    ap.add_argument("--batch", type=int, nargs="+", default=[1, 16, 64], help="observations per batch")
+    ap.add_argument("--n", type=int, default=3000, help="observations per robot (throughput)")
+    ap.add_argument("--batch", type=int, nargs="+", default=[4, 32, 256], help="observations per batch")
     ap.add_argument("--robots", type=int, default=2)
     ap.add_argument("--rounds", type=int, default=3, help="alternating rounds per cell (median reported)")
     ap.add_argument("--dims-ground", type=int, default=24)

@@ -96,10 +96,20 @@ def _wait(cond, timeout, step=None):
     return cond()
 
 
-def test_sigkill_mid_stream_and_restart_lose_no_acked_observation(tmp_path):
+@pytest.fixture
+def procs():
+    """Server processes a test starts; whatever is left running is killed at the end."""
+    started: list[subprocess.Popen] = []
+    yield started
+    for p in started:
+        _stop(p, signal.SIGKILL)
+
+
+def test_sigkill_mid_stream_and_restart_lose_no_acked_observation(tmp_path, procs):
     address = f"tcp/127.0.0.1:{_free_port()}"
     db = tmp_path / "s.db"
     proc = _serve(address, db, tmp_path / "serve.log", "--min-observations", "1000000")
+    procs.append(proc)
     spec = {"atrvjr_0": ("atrv_jr", GROUND), "blimp_0": ("blimp", AIR)}
     ends = {rid: Recorder(connect(address, rid)) for rid in spec}
     clients = [
@@ -133,6 +143,11 @@ def test_sigkill_mid_stream_and_restart_lose_no_acked_observation(tmp_path):
     assert in_flight > 0
     proc.send_signal(signal.SIGKILL)
     assert proc.wait(10) == -signal.SIGKILL
+    # acks the server sent just before dying may still be on their way: let them arrive
+    end = time.monotonic() + 0.5
+    while time.monotonic() < end:
+        step()
+        time.sleep(0.01)
     acked_before = {rid: set(e.acked) for rid, e in ends.items()}
 
     # every acknowledged observation is in the db the killed server left behind
@@ -148,6 +163,7 @@ def test_sigkill_mid_stream_and_restart_lose_no_acked_observation(tmp_path):
         time.sleep(0.005)
     assert all(e.acked == acked_before[rid] for rid, e in ends.items())
     proc = _serve(address, db, tmp_path / "serve.log", "--min-observations", "1000000")
+    procs.append(proc)
     for _ in range(60):
         produce()
         step()
