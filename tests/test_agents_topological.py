@@ -1,0 +1,184 @@
+"""Topological agent pieces without the simulator: shared GPS standardisation, feature model from the
+scenario's selectors, state positions, the blimp's position filter, and the mission's radio."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from coopsim.agents.base import RobotView
+from coopsim.agents.estimation import ConstantVelocityFilter, PoseTracker
+from coopsim.agents.topological import (
+    GPS_DIMS,
+    TopologicalAgent,
+    global_feature_names,
+    gps_standardization,
+    state_positions,
+)
+from coopsim.mission import Radio
+from coopsim.scenario import load, override
+from coopsim.topo import TopologicalMap
+from coopsim.world.comms import CommsConfig, CommsModel
+
+
+def _samples(rng: np.random.Generator, n: int = 60) -> list[dict]:
+    out = []
+    ang = np.linspace(-math.pi / 2, math.pi / 2, 181)
+    for k in range(n):
+        img = np.clip(rng.normal(120 + 60 * math.sin(k / 5), 20, (30, 40, 3)), 0, 255).astype(np.uint8)
+        img[..., 0] = np.clip(img[..., 0] + 40 * (k % 7), 0, 255)
+        r = np.full(181, 5.0 + 10 * (k % 11) / 10) + rng.normal(0, 0.05, 181)
+        out.append(
+            {"gps": np.array([10.0 + k, 40.0 + 0.1 * k]), "laser": (r, ang), "cam": img, "down_cam": img}
+        )
+    return out
+
+
+def _agent(sc, robot: str, kind: str, rng: np.random.Generator) -> TopologicalAgent:
+    ag = TopologicalAgent(robot, kind, sc, endpoint=None)
+    ag.samples = _samples(rng)
+    ag._sample_meta = [(0.5 * k, 0.0) for k in range(len(ag.samples))]
+    return ag
+
+
+def test_ground_and_air_share_the_gps_scale() -> None:
+    sc = load("earthquake")
+    rng = np.random.default_rng(0)
+    g, a = _agent(sc, "atrvjr_0", "atrv_jr", rng), _agent(sc, "blimp_0", "blimp", rng)
+    g._learn(20.0)
+    a._learn(20.0)
+    assert g.model.names == a.model.names == GPS_DIMS  # default lc = 0: a GPS-only map
+    raw = {"gps": np.array([30.0, 70.0])}
+    centre, scale = gps_standardization(sc)
+    np.testing.assert_allclose(scale, np.array([100.0, 80.0]) / math.sqrt(12.0))
+    np.testing.assert_allclose(g.model(raw), a.model(raw))
+    np.testing.assert_allclose(g.model(raw), (np.array([30.0, 70.0]) - centre) / scale)
+    assert g.phase == a.phase == "mission" and g.samples == []
+
+
+def test_scenario_feature_selectors_choose_the_groups() -> None:
+    sc = override(load("earthquake"), {"mission.features": ["gps", "laser.free_area"]})
+    g = _agent(sc, "atrvjr_0", "atrv_jr", np.random.default_rng(1))
+    g._learn(20.0)
+    assert g.model.names[:2] == GPS_DIMS
+    assert all(n.startswith("laser.free_area.") for n in g.model.names[2:]) and len(g.model.names) > 2
+    a = _agent(sc, "blimp_0", "blimp", np.random.default_rng(1))
+    a._learn(20.0)
+    assert a.model.names == GPS_DIMS  # the blimp has no laser
+    names = global_feature_names(sc)
+    assert set(g.model.names) <= set(names) and names[:2] == GPS_DIMS
+    assert any(n.startswith("down_cam.") for n in names) and any(n.startswith("cam.") for n in names)
+
+
+def test_state_positions_undo_the_standardisation() -> None:
+    sc = load("earthquake")
+    centre, scale = gps_standardization(sc)
+    m = TopologicalMap(list(GPS_DIMS) + ["laser.free_area.mean"])
+    pts = np.array([[10.0, 20.0], [80.0, 60.0]])
+    for p in pts:
+        m.add_state(np.r_[(p - centre) / scale, 0.0], np.eye(3) * 0.01)
+    np.testing.assert_allclose(state_positions(m, sc), pts)
+    assert np.isnan(state_positions(TopologicalMap(["cam.hue.c1"]), sc)).all()
+
+
+def test_blimp_position_filter_beats_raw_gps_on_a_drifting_track() -> None:
+    rng = np.random.default_rng(2)
+    f = ConstantVelocityFilter(np.zeros(2), 1.0, 2.0, 0.3)
+    err_f, err_gps = [], []
+    x, v = np.zeros(2), np.array([1.5, 0.4])
+    for k in range(600):  # 8 Hz, GPS at 1 Hz
+        v = v + rng.normal(0, 0.02, 2)
+        x = x + v / 8
+        f.predict(1 / 8)
+        if k % 8 == 0:
+            z = x + rng.normal(0, 2.0, 2)
+            f.update(z)
+            if k > 160:
+                err_gps.append(np.linalg.norm(z - x))
+        if k > 160:
+            err_f.append(np.linalg.norm(f.x[:2] - x))
+    assert np.mean(err_f) < 0.7 * np.mean(err_gps)
+    np.testing.assert_allclose(f.x[2:], v, atol=0.5)
+
+
+def test_ground_tracker_follows_odometry_and_gps() -> None:
+    sc = load("earthquake")
+    r = sc.robots[0]
+    tr = PoseTracker("atrv_jr", r.sensors, (6.0, 40.0, 0.0, 0.0), 0.125)
+    for k in range(80):  # 10 s at 0.5 m/s straight east, fixes at 1 Hz
+        obs = {
+            "odometry": {"velocity": np.array([0.5, 0.0]), "fresh": 1},
+            "compass": {"yaw": np.array([0.0]), "fresh": 1},
+            "gps": {
+                "position": np.array([6.0 + 0.5 * 0.125 * k, 40.0, 0.0]),
+                "valid": 1,
+                "fresh": int(k % 8 == 0),
+            },
+        }
+        tr.update(obs)
+    np.testing.assert_allclose(tr.pose, [6.0 + 0.5 * 0.125 * 79, 40.0, 0.0], atol=0.1)
+    assert tr.n_gps == 10 and tr.z == 0.0
+
+
+class _Inner:
+    def __init__(self) -> None:
+        self.sent: list[bytes] = []
+        self.to_robot: list[bytes] = []
+
+    def send(self, data: bytes) -> None:
+        self.sent.append(data)
+
+    def receive(self, timeout: float = 0.0) -> list[bytes]:
+        out, self.to_robot = self.to_robot, []
+        return out
+
+    def query(self, data: bytes, timeout: float = 1.0) -> bytes | None:
+        return b"map"
+
+    def close(self) -> None:
+        pass
+
+
+def test_radio_carries_messages_over_the_links() -> None:
+    cfg = CommsConfig(
+        base_station=(0.0, 0.0, 2.0), range_ground=50.0, range_air=200.0, loss=0.0, latency_s=0.1
+    )
+    radio = Radio(CommsModel(cfg, np.random.default_rng(0)))
+    inner = _Inner()
+    ep = radio.endpoint("atrvjr_0", inner)
+    radio.set_state(0.0, {"atrvjr_0": np.array([10.0, 0.0, 0.5])})
+    ep.send(b"obs1")
+    radio.pump()
+    assert inner.sent == []  # in flight: 0.1 s latency
+    inner.to_robot.append(b"ack")
+    radio.pump()  # the server's reply goes on the air
+    radio.set_state(0.125, {"atrvjr_0": np.array([10.0, 0.0, 0.5])})
+    radio.pump()
+    assert inner.sent == [b"obs1"] and ep.receive() == [b"ack"]
+    assert ep.query(b"q") == b"map" and radio.uplink_delivered == 1
+    # out of range: lost, and no query either
+    radio.set_state(0.25, {"atrvjr_0": np.array([80.0, 0.0, 0.5])})
+    ep.send(b"obs2")
+    radio.set_state(1.0, {"atrvjr_0": np.array([80.0, 0.0, 0.5])})
+    radio.pump()
+    assert inner.sent == [b"obs1"] and ep.query(b"q") is None
+    assert radio.comms.stats.lost_no_route == 1
+
+
+def test_perfect_radio_without_comms() -> None:
+    radio = Radio(None)
+    inner = _Inner()
+    ep = radio.endpoint("blimp_0", inner)
+    ep.send(b"x")
+    inner.to_robot.append(b"y")
+    radio.pump()
+    assert inner.sent == [b"x"] and ep.receive() == [b"y"]
+
+
+def test_view_defaults() -> None:
+    v = RobotView("atrvjr_0", "atrv_jr", 0.0, np.zeros(3), load("earthquake"))
+    assert v.truth is None and v.detections == [] and v.teammates == {} and v.z == 0.0
+    with pytest.raises(TypeError):
+        RobotView("atrvjr_0", "atrv_jr")  # type: ignore[call-arg]
