@@ -191,3 +191,18 @@ def test_mission_against_a_server_process(tmp_path: Path) -> None:
     with sqlite3.connect(db) as con:
         (n,) = con.execute("select count(*) from observations").fetchone()
     assert n > 50
+
+
+@pytest.mark.slow
+def test_same_seed_same_run() -> None:
+    opts = dict(seed=3, time_limit_s=20.0, policy_kwargs={"config": TopologicalConfig(learn_s=6.0)})
+    a, b = run_mission(EARTHQUAKE, MissionOptions(**opts)), run_mission(EARTHQUAKE, MissionOptions(**opts))
+    wall = {"wall_s", "real_time_factor", "server_latency_s"}
+    ma = {k: v for k, v in a.metrics.items() if k not in wall}
+    mb = {k: v for k, v in b.metrics.items() if k not in wall}
+    assert ma.keys() == mb.keys()
+    for k in ma:
+        assert ma[k] == mb[k] or (isinstance(ma[k], float) and math.isnan(ma[k]) and math.isnan(mb[k])), k
+    assert a.reports == b.reports
+    for robot in a.trajectories:
+        np.testing.assert_array_equal(a.trajectories[robot], b.trajectories[robot])
