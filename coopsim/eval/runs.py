@@ -17,9 +17,7 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
-import numpy as np
-
-from coopsim.eval.metrics import METRICS, score_victims
+from coopsim.eval.metrics import METRICS
 from coopsim.eval.runner import RunSpec
 
 #: the config dataclass of each policy (its module registers the policy on import)
@@ -88,22 +86,4 @@ def run_spec(spec: RunSpec) -> dict[str, Any]:
         config = policy_config(opts.get("policy", "topological"), changes)
         opts["policy_kwargs"] = {**opts.get("policy_kwargs", {}), "config": config}
     result = run_mission(spec.scenario, MissionOptions(seed=spec.seed, progress=False, **opts))
-    return metric_row({**result.metrics, **victim_times(spec, result.reports)})
-
-
-def victim_times(spec: RunSpec, reports: list[tuple[float, float, float, str]]) -> dict[str, float]:
-    """``time_to_half_s`` and ``time_to_last_s`` from the run's reports ``(t, x, y, robot)``, scored with
-    the 5 m rule against the scenario (with the variant's overrides) like the mission's own metrics."""
-    from coopsim.scenario import load, override
-
-    sc = load(spec.scenario)
-    changes = spec.overrides.get("overrides") or {}
-    if changes:
-        sc = override(sc, changes)
-    victims = np.array([v.position for v in sc.victims], dtype=float).reshape(-1, 2)
-    score = score_victims([r[:3] for r in reports], victims, sc.mission.found_radius_m)
-    half = max(1, math.ceil(score.n_victims / 2))
-    return {
-        "time_to_half_s": score.time_to(half) if score.n_victims else float("nan"),
-        "time_to_last_s": score.found_times[-1] if score.found_times else float("nan"),
-    }
+    return metric_row(result.metrics)
