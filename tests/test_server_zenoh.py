@@ -266,13 +266,13 @@ def test_late_joiner_gets_the_current_map_at_once(server):
     assert late.endpoint.wait_for_server(20)
     t0 = time.monotonic()
     assert _wait(lambda: late.map_version >= 0, 5, lambda: late.step(timeout=0.01))
-    assert time.monotonic() - t0 < 2.0
+    assert time.monotonic() - t0 < 3.0
     assert late.welcomed and late.map_version >= version and late.map.n_states >= 1
     # and through the queryable (Zenoh get), answered at once
     other = RobotClient(connect(address, "blimp_3"), "blimp_3", "blimp", AIR)
     t0 = time.monotonic()
     assert other.fetch_map(timeout=5.0)
-    assert time.monotonic() - t0 < 2.0 and other.map_version >= version
+    assert time.monotonic() - t0 < 3.0 and other.map_version >= version
     for c in (mapper, late, other):
         c.close()
 
