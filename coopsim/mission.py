@@ -87,7 +87,7 @@ class MissionOptions:
     progress: bool = False
     time_limit_s: float | None = None
     radio: bool = True
-    record_every: int = 2
+    record_every: int = 4
     server_config: Any = None
     detector: DetectorConfig = field(default_factory=DetectorConfig)
     policy_kwargs: dict[str, Any] = field(default_factory=dict)
@@ -385,6 +385,7 @@ class _Mission:
         self.wall_s = 0.0
         self._last_map_version = -1
         self._events: list[tuple[float, str, str]] = []
+        self._logged_estimate: dict[str, Any] = {}
 
     # -- server ---------------------------------------------------------------------------------
     def _setup_server(self) -> None:
@@ -604,20 +605,21 @@ class _Mission:
         self.recorder.log_map(self._last_map_version, m.state_ids, xyz, links)
 
     def _record(self) -> None:
+        """Poses every ``record_every`` ticks, scans every 8; fresh camera frames (the recorder keeps one
+        in ``image_every``), new localization estimates and plans as they come."""
         rec = self.recorder
         if rec is None:
             return
         every = max(1, int(self.opts.record_every))
-        if self.steps % every:
-            return
         rec.set_time(self.steps, self.t)
         for a in self.env.agents:
             g = self.infos[a]["ground_truth"]
             pos, rpy = g["position"], g["rpy"]
             r = self.robots[a]
-            p = r.tracker.pose
-            rec.log_pose(a, (pos[0], pos[1], pos[2], rpy[2]), (p[0], p[1], r.tracker.z or pos[2], p[2]))
             obs = self.obs[a]
+            if self.steps % every == 0:
+                p = r.tracker.pose
+                rec.log_pose(a, (pos[0], pos[1], pos[2], rpy[2]), (p[0], p[1], r.tracker.z or pos[2], p[2]))
             if self.steps % 8 == 0 and obs.get("laser"):
                 rr_ = np.asarray(obs["laser"]["ranges"], dtype=float)
                 ang = np.linspace(-math.pi / 2, math.pi / 2, len(rr_)) + rpy[2]
@@ -633,7 +635,8 @@ class _Mission:
                 if d and bool(np.asarray(d.get("fresh", 0))):
                     rec.log_image(a, key, np.asarray(d["image"]))
             est = getattr(r.policy, "estimate", None)
-            if est is not None:
+            if est is not None and self._logged_estimate.get(a) is not est:
+                self._logged_estimate[a] = est
                 ids = list(est.posterior)
                 rec.log_posterior(a, ids, np.array([est.posterior[i] for i in ids]), lost=bool(est.outside))
             nav = getattr(r.policy, "navigator", None)

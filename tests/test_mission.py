@@ -81,7 +81,7 @@ def test_short_mission_recording_reads_back(short_run) -> None:
     assert set(rec.poses) == {"atrvjr_0", "blimp_0"}
     for robot in rec.poses:
         assert {"x", "y", "yaw", "x_est", "y_est", "yaw_est"} <= set(rec.poses[robot])
-        assert len(rec.poses[robot]["x"].t) > 60
+        assert len(rec.poses[robot]["x"].t) == 60  # 30 s at 2 Hz (record_every = 4 ticks)
     # the map graph per robot kind, with its transition matrix
     assert set(rec.links) == {"atrv_jr", "blimp"}
     ids, A, theta = rec.links["atrv_jr"]
