@@ -193,7 +193,7 @@ def verdicts(models: list[DynamicEM]) -> str:
 
 def bench_quality(seeds: int, K: int, n: int, sep: float, shared_sep: float) -> None:
     D = 6
-    keys = ("oracle", "dem", "bic", "bgm", "oracle_nan", "dem_nan")
+    keys = ("oracle", "dem", "bic", "bgm", "oracle_nan", "dem_nan", "dem_nan5")
     rows: dict[str, list[tuple[float, int]]] = {k: [] for k in keys}
     models = []
     for seed in range(seeds):
@@ -209,6 +209,8 @@ def bench_quality(seeds: int, K: int, n: int, sep: float, shared_sep: float) -> 
         models += [em, emh]
         rows["dem"].append((adjusted_rand_score(y, em.predict(X)), em.n_states_))
         rows["dem_nan"].append((adjusted_rand_score(y, emh.predict(Xh)), emh.n_states_))
+        em5 = DynamicEM(random_state=seed, n_init=5).fit(Xh)
+        rows["dem_nan5"].append((adjusted_rand_score(y, em5.predict(Xh)), em5.n_states_))
         fits = [GaussianMixture(k, random_state=seed).fit(X) for k in range(1, 2 * K + 1)]
         best = min(fits, key=lambda g: g.bic(X))
         rows["bic"].append((adjusted_rand_score(y, best.predict(X)), best.n_components))
@@ -222,6 +224,7 @@ def bench_quality(seeds: int, K: int, n: int, sep: float, shared_sep: float) -> 
         "bgm": "BayesianGaussianMixture (2K)",
         "oracle_nan": "missing blocks: true parameters",
         "dem_nan": "missing blocks: dynamic EM",
+        "dem_nan5": "missing blocks: dynamic EM, n_init=5",
     }
     print(
         f"\n[3] quality, {K} places in {D}-D (means >= {sep} apart, >= {shared_sep} on dims 2-3), "
@@ -230,7 +233,7 @@ def bench_quality(seeds: int, K: int, n: int, sep: float, shared_sep: float) -> 
     )
     for k, v in rows.items():
         a = np.array([r[0] for r in v])
-        print(f"  {names[k]:34s} ARI {a.mean():.3f} / {a.min():.3f}   states {[r[1] for r in v]}")
+        print(f"  {names[k]:38s} ARI {a.mean():.3f} / {a.min():.3f}   states {[r[1] for r in v]}")
     print(
         "  missing blocks: even rows lack dims 0-1, odd rows dims 4-5 (sklearn cannot fit NaN rows); only "
         "dims 2-3 link the two kinds' rows of a place"
