@@ -291,6 +291,20 @@ def write_plots(run: RunRecording, out_dir: str | Path) -> list[Path]:
     ax.set(xlabel="sim time [s]", ylabel="number of states", title="map states over time (cf. figure 5.9)")
     save(fig, "n_states.png")
 
+    score = run.victim_score()
+    fig, ax = plt.subplots(figsize=(7, 3))
+    t_end = max(run.duration, *(score.found_times or (0.0,)))
+    ax.step([0.0, *score.found_times, t_end], [0, *range(1, score.n_found + 1), score.n_found], where="post")
+    ax.axhline(score.n_victims, color="grey", ls="--", lw=1, label=f"{score.n_victims} victims")
+    ax.set(
+        xlabel="sim time [s]",
+        ylabel="victims found",
+        title=f"victims found (reported within {FOUND_RADIUS_M:g} m)",
+        ylim=(0, max(score.n_victims, 1) + 0.5),
+    )
+    ax.legend(fontsize=7, loc="lower right")
+    save(fig, "victims.png")
+
     for kind, (ids, A, theta) in sorted(run.links.items()):
         labels = [f"s{i}" for i in ids]
         for name, M, cmap, title in (

@@ -94,6 +94,7 @@ def test_plots_written(tmp_path):
     assert {
         "posterior_atrvjr_0.png",
         "n_states.png",
+        "victims.png",
         "transitions_atrv_jr.png",
         "headings_blimp.png",
         "trajectories.png",

@@ -29,6 +29,7 @@ def test_review_of_a_real_run(tmp_path, capsys):
         "posterior_atrvjr_0.png",
         "posterior_blimp_0.png",
         "n_states.png",
+        "victims.png",
         "transitions_atrv_jr.png",
         "headings_atrv_jr.png",
         "transitions_blimp.png",
