@@ -44,12 +44,18 @@ def _dist_to_rect(p: np.ndarray, center: Any, size: Any, yaw: float) -> float:
 
 
 def debris_links(
-    topo_map: Any, scenario: Any, max_dist_m: float = 30.0, near_m: float = 15.0
+    topo_map: Any,
+    scenario: Any,
+    max_dist_m: float = 30.0,
+    near_m: float = 15.0,
+    open_link: float = 0.02,
+    near_zero: float = 0.01,
 ) -> dict[str, Any]:
     """Links a_ij (i ≠ j) between states on opposite sides of ground-blocking debris — the segment between
     the two state positions crosses a debris footprint, both positions are within ``near_m`` of it and
     at most ``max_dist_m`` apart — per robot kind: their number, mean and max a_ij, the summed expected
-    transition counts, and the pairs (state ids)."""
+    transition counts, and the pairs (state ids); and, over the pairs the blimp's links open
+    (a_ij ≥ ``open_link``), how many the ATRV-Jr's links leave near zero (< ``near_zero``)."""
     from coopsim.agents.topological import state_positions
 
     pos = state_positions(topo_map, scenario)
@@ -83,6 +89,14 @@ def debris_links(
             "max": float(vals.max()) if len(vals) else float("nan"),
             "counts": float(sum(topo_map.links[key].counts[i, j] for i, j in pairs)),
         }
+    if "atrv_jr" in out and "blimp" in out:
+        # the pairs the blimp's links open (a_ij >= open_link): is the ATRV-Jr's a_ij there near zero?
+        Ag, Aa = topo_map.links["kind:atrv_jr"].A, topo_map.links["kind:blimp"].A
+        air = [(i, j) for i, j in pairs if Aa[i, j] >= open_link]
+        out["air_open"] = len(air)
+        out["air_open_ground_near_zero"] = sum(Ag[i, j] < near_zero for i, j in air)
+        out["air_open_ground_mean"] = float(np.mean([Ag[i, j] for i, j in air])) if air else float("nan")
+        out["air_open_air_mean"] = float(np.mean([Aa[i, j] for i, j in air])) if air else float("nan")
     return out
 
 
@@ -178,7 +192,8 @@ def collect_metrics(run: Any) -> dict[str, Any]:
     m["n_states"] = int(final.n_states) if final is not None else 0
     m["map_updates"] = int(run.server.stats.map_updates) if run.server is not None else 0
     m["link_diff_mean"] = m["links_air_only"] = float("nan")
-    m["debris_link_pairs"] = 0
+    m["debris_link_pairs"] = m["debris_air_open"] = m["debris_air_open_ground_near_zero"] = 0
+    m["debris_air_open_ground_mean"] = m["debris_air_open_air_mean"] = float("nan")
     m["debris_links_ground_mean"] = m["debris_links_air_mean"] = float("nan")
     m["debris_links_ground_max"] = m["debris_links_air_max"] = float("nan")
     if final is not None and "kind:atrv_jr" in final.links and "kind:blimp" in final.links:
@@ -187,6 +202,10 @@ def collect_metrics(run: Any) -> dict[str, Any]:
         m["links_air_only"] = ld["open_b_blocked_a"]
         dl = debris_links(final, sc)
         m["debris_link_pairs"] = dl["n_pairs"]
+        m["debris_air_open"] = dl["air_open"]
+        m["debris_air_open_ground_near_zero"] = dl["air_open_ground_near_zero"]
+        m["debris_air_open_ground_mean"] = dl["air_open_ground_mean"]
+        m["debris_air_open_air_mean"] = dl["air_open_air_mean"]
         m["debris_links_ground_mean"], m["debris_links_ground_max"] = (
             dl["atrv_jr"]["mean"],
             dl["atrv_jr"]["max"],

@@ -80,3 +80,5 @@ def test_ground_links_across_debris_near_zero_where_blimp_has_them(links_map) ->
     assert g["max"] < 0.02
     assert a["max"] > 0.05 and a["max"] > 10 * g["max"]
     assert math.isfinite(g["mean"]) and a["mean"] > 5 * g["mean"]
+    # where the blimp's A opens a link across the block, the ATRV-Jr's is near zero
+    assert dl["air_open"] >= 2 and dl["air_open_ground_near_zero"] == dl["air_open"]
