@@ -27,6 +27,7 @@ from gymnasium import spaces
 from pettingzoo import AECEnv, ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec
 
+from coopsim.errors import CoopsimError
 from coopsim.scenario import Scenario, from_dict, load, to_dict
 from coopsim.world import sensors as S
 from coopsim.world.atrv import clip_action
@@ -34,7 +35,18 @@ from coopsim.world.specs import ACTION_SPECS, AGENT_DESCRIPTORS, ATRV_JR
 
 log = logging.getLogger(__name__)
 
-__all__ = ["CoopsimEnv", "EnvConfig", "env", "parallel_env", "raw_env"]
+__all__ = ["CoopsimEnv", "EnvConfig", "EnvError", "env", "parallel_env", "raw_env"]
+
+
+class EnvError(CoopsimError, ValueError):
+    """A bad argument to the env (the CLI reports it as exit 2 without a traceback)."""
+
+
+def _check_seed(seed: Any) -> int:
+    """``seed`` as an int in [0, 2**63), the range of scenario seeds; EnvError otherwise."""
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or not 0 <= int(seed) < 2**63:
+        raise EnvError(f"seed must be an integer in [0, 2**63), got {seed!r}")
+    return int(seed)
 
 
 @dataclass
@@ -155,7 +167,7 @@ class CoopsimEnv(ParallelEnv):
         self.render_mode = render_mode
         self.metadata = {**self.metadata, "render_fps": self.scenario.mission.control_hz}
         self._kinds = {a: r.kind for a, r in zip(self.possible_agents, self.scenario.robots, strict=True)}
-        self._seed = int(seed) if seed is not None else int(self.scenario.seed)
+        self._seed = _check_seed(seed) if seed is not None else int(self.scenario.seed)
         self._episode = 0
         self.world: Any = None
         self.suites: dict[str, S.SensorSuite] = {}
@@ -260,7 +272,7 @@ class CoopsimEnv(ParallelEnv):
         from coopsim.world.world import World
 
         if seed is not None:
-            self._seed = int(seed)
+            self._seed = _check_seed(seed)
             self._episode = 0
         ep_seed = self._episode_seed()
         self._episode += 1

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 import math
+import re
 import warnings
 
 import numpy as np
@@ -12,7 +13,7 @@ import pytest
 from gymnasium.utils.env_checker import data_equivalence
 from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test, render_test, seed_test
 
-from coopsim.env import CoopsimEnv, env, parallel_env
+from coopsim.env import CoopsimEnv, EnvError, env, parallel_env
 from coopsim.resources import shipped_scenarios
 from coopsim.scenario import from_dict, load, to_dict
 
@@ -238,6 +239,21 @@ def test_unknown_override_rejected():
         parallel_env("indoor_lab", cameras=3)
     with pytest.raises(ValueError, match="render_mode"):
         parallel_env("indoor_lab", render_mode="window")
+
+
+@pytest.mark.parametrize("bad", [-1, 2**63, 1.5, "3", True])
+def test_bad_seed_rejected(bad):
+    """A seed numpy cannot take (or would silently truncate) is a clear EnvError (CLI exit 2), at
+    construction and at reset, and a failed reset keeps the previous seed."""
+    with pytest.raises(EnvError, match="seed must be an integer"):
+        parallel_env("indoor_lab", seed=bad, **SMALL)
+    e = parallel_env("indoor_lab", seed=5, **SMALL)
+    with pytest.raises(EnvError, match=re.escape(repr(bad))):
+        e.reset(seed=bad)
+    assert e._seed == 5
+    e.reset(seed=np.int64(7))
+    assert e._seed == 7
+    e.close()
 
 
 def test_sensor_overrides_per_kind_and_agent():
