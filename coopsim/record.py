@@ -42,6 +42,8 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from coopsim.errors import CoopsimError
+
 log = logging.getLogger(__name__)
 
 APPLICATION_ID = "coopsim"
@@ -57,6 +59,10 @@ EVENT_KINDS = (
     "mission",
 )
 _LINK_MIN = 0.02  # links with a_ij below this are not drawn
+
+
+class RecordError(CoopsimError):
+    """The recording cannot be written (a bad ``--record`` path); the CLI reports it as exit 2."""
 
 
 def default_blueprint(robots: Sequence[str], kinds: Sequence[str]) -> rrb.Blueprint:
@@ -116,7 +122,13 @@ class Recorder:
         if image_every < 1:
             raise ValueError("image_every must be >= 1")
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        if self.path.is_dir():
+            raise RecordError(f"{self.path}: cannot write the recording: is a directory")
+        try:  # before any stream exists: a stream that cannot save warns at exit about dropped data
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self.path.open("wb").close()
+        except OSError as exc:
+            raise RecordError(f"{self.path}: cannot write the recording: {exc.strerror or exc}") from None
         self.rec = rr.RecordingStream(APPLICATION_ID, recording_id=run_id, send_properties=False)
         self.rec.set_log_time_enabled(False)
         self.rec.save(self.path, default_blueprint=default_blueprint(list(robots), list(kinds)))

@@ -1,5 +1,6 @@
 """Recorder → .rrd → review reader round trip, `rerun rrd verify`, and bad recordings refused."""
 
+import re
 import shutil
 import subprocess
 import sys
@@ -10,7 +11,7 @@ import pytest
 import rerun as rr
 
 from coopsim import cli
-from coopsim.record import Recorder
+from coopsim.record import Recorder, RecordError
 from coopsim.review import RecordingError, read_recording, summary, write_plots
 
 
@@ -107,6 +108,14 @@ def test_bad_inputs_rejected(tmp_path):
         Recorder(tmp_path / "x.rrd", robots=[], kinds=[]).log_posterior("r", [1, 2], np.ones(3))
     with pytest.raises(ValueError, match="event kind"):
         Recorder(tmp_path / "y.rrd", robots=[], kinds=[]).log_event("nonsense", "x")
+
+
+def test_unwritable_recording_path_is_a_clear_error(tmp_path):
+    """--record under a file, onto a folder or under /proc: RecordError (CLI exit 2) naming the path."""
+    (tmp_path / "file").write_text("x")
+    for bad in (tmp_path / "file" / "run.rrd", tmp_path, Path("/proc/coopsim-qa/run.rrd")):
+        with pytest.raises(RecordError, match=re.escape(str(bad)) + ": cannot write the recording"):
+            Recorder(bad, robots=["r"], kinds=["k"])
 
 
 @pytest.mark.filterwarnings("ignore:RRD file has no footer")
