@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import sys
 from collections.abc import Sequence
 
@@ -28,16 +29,37 @@ def build_parser() -> argparse.ArgumentParser:
         description="Cooperative ground+aerial robot team for search and rescue on a shared topological map.",
     )
     parser.add_argument("--version", action="version", version=f"coopsim {__version__}")
-    parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv for debug)")
-    parser.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors")
+    _add_log_options(parser, default=0)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMANDS:
         importlib.import_module(f"coopsim.commands.{name}").register(sub)
+    for command in _subcommands(parser):
+        # also after the command (`coopsim run X -v`); SUPPRESS keeps a flag given before it
+        _add_log_options(command, default=argparse.SUPPRESS)
     return parser
 
 
+def _add_log_options(parser: argparse.ArgumentParser, default: object) -> None:
+    parser.add_argument(
+        "-v", "--verbose", action="count", default=default, help="debug log output (default: info)"
+    )
+    parser.add_argument(
+        "-q", "--quiet", action="store_true", default=default or False, help="only warnings and errors"
+    )
+
+
+def _subcommands(parser: argparse.ArgumentParser) -> list[argparse.ArgumentParser]:
+    """Every (nested) subcommand parser of ``parser``."""
+    out = []
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for child in action.choices.values():
+                out += [child, *_subcommands(child)]
+    return out
+
+
 def _setup_logging(verbose: int, quiet: bool) -> None:
-    level = logging.WARNING if quiet else (logging.DEBUG if verbose >= 2 else logging.INFO)
+    level = logging.WARNING if quiet else (logging.DEBUG if verbose >= 1 else logging.INFO)
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
 
 
@@ -51,6 +73,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except CoopsimError as exc:
+        print(f"coopsim: error: {exc}", file=sys.stderr)
+        return 2
+    except BrokenPipeError:  # output piped into `head` & co.: stop quietly
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
+    except OSError as exc:  # a path the user gave that cannot be read or written (e.g. an unwritable --out)
+        log.debug("OS error", exc_info=True)
         print(f"coopsim: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -21,3 +21,36 @@ def test_module_entry_point_runs():
     out = subprocess.run([sys.executable, "-m", "coopsim", "--help"], capture_output=True, text=True)
     assert out.returncode == 0
     assert "usage: coopsim" in out.stdout
+
+
+def test_log_options_before_or_after_the_command(capsys, monkeypatch):
+    """-v/-q work on either side of the subcommand; one given before is not reset by the subcommand."""
+    seen = []
+    monkeypatch.setattr(cli, "_setup_logging", lambda verbose, quiet: seen.append((verbose, quiet)))
+    for argv in (
+        ["scenario", "check", "earthquake"],
+        ["-v", "scenario", "check", "earthquake"],
+        ["scenario", "check", "earthquake", "-v"],
+        ["-q", "scenario", "check", "earthquake"],
+        ["run", "--help"],
+    ):
+        try:
+            cli.main(argv)
+        except SystemExit:
+            pass
+    assert seen == [(0, False), (1, False), (1, False), (0, True)]
+    assert "-v, --verbose" in capsys.readouterr().out  # in `coopsim run --help`
+
+
+def test_os_error_is_exit_2_without_traceback(tmp_path, capsys, monkeypatch):
+    """An OSError on a path the user gave (here: a file in a folder that does not exist) is exit 2."""
+    missing = tmp_path / "missing" / "x"
+    parser = cli.build_parser()
+    args = parser.parse_args(["scenario", "list"])
+    args.func = lambda a: missing.read_text()
+    monkeypatch.setattr(parser, "parse_args", lambda argv: args)
+    monkeypatch.setattr(cli, "build_parser", lambda: parser)
+    assert cli.main(["scenario", "list"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("coopsim: error: ") and str(missing) in err
+    assert "Traceback" not in err
