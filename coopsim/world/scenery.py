@@ -35,6 +35,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import pybullet as p
 
+from coopsim.world.sensors import quat_matrix
+
 log = logging.getLogger(__name__)
 
 TERRAIN_LIFT = 0.01
@@ -129,17 +131,6 @@ class Mover:
 
 def _quat_yaw(yaw: float) -> tuple[float, float, float, float]:
     return (0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2))
-
-
-def _rot(q: Sequence[float]) -> np.ndarray:
-    x, y, z, w = q
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
 
 
 def _box_mesh(size: Sequence[float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -397,6 +388,18 @@ class Scenery:
         p.changeVisualShape(body, -1, rgbaColor=[1.0, 1.0, 1.0, 0.0], physicsClientId=self.client)
         return body
 
+    def _mesh_collision_body(self, parts: list[tuple[np.ndarray, np.ndarray]], friction: float) -> int:
+        """One static concave triangle-mesh collision body of the (vertices, indices) ``parts``."""
+        verts, idx = _concat(parts)
+        col = p.createCollisionShape(
+            p.GEOM_MESH,
+            vertices=verts.tolist(),
+            indices=idx.tolist(),
+            flags=p.GEOM_FORCE_CONCAVE_TRIMESH,
+            physicsClientId=self.client,
+        )
+        return self._collision_body(col, friction)
+
     def _add(self, shape: Shape) -> None:
         self.static_geometry.append(shape)
 
@@ -474,15 +477,7 @@ class Scenery:
                 )
             )
         for mu, parts in groups.items():
-            verts, idx = _concat(parts)
-            col = p.createCollisionShape(
-                p.GEOM_MESH,
-                vertices=verts.tolist(),
-                indices=idx.tolist(),
-                flags=p.GEOM_FORCE_CONCAVE_TRIMESH,
-                physicsClientId=self.client,
-            )
-            self.terrain_bodies.append(self._collision_body(col, mu))
+            self.terrain_bodies += [self._mesh_collision_body(chunk, mu) for chunk in _chunks(parts)]
 
     def _obstacle_shapes(self) -> list[Shape]:
         sc = self.scenario
@@ -598,24 +593,9 @@ class Scenery:
         solid = [_primitive_mesh(s)[::2] for s in shapes if s.collides]
         # one static concave triangle mesh (PyBullet compounds hold only 16 children; a mesh has no such
         # limit and ray-tests fast); chunked only if it exceeds the vertex cap of one shape
-        chunk: list[tuple[np.ndarray, np.ndarray]] = []
-        count = 0
-        for part in [*solid, None]:
-            if part is None or count + len(part[0]) > _MAX_MESH_VERTS:
-                if chunk:
-                    verts, idx = _concat(chunk)
-                    col = p.createCollisionShape(
-                        p.GEOM_MESH,
-                        vertices=verts.tolist(),
-                        indices=idx.tolist(),
-                        flags=p.GEOM_FORCE_CONCAVE_TRIMESH,
-                        physicsClientId=self.client,
-                    )
-                    self.obstacle_bodies.append(self._collision_body(col, OBSTACLE_FRICTION))
-                chunk, count = [], 0
-            if part is not None:
-                chunk.append(part)
-                count += len(part[0])
+        self.obstacle_bodies += [
+            self._mesh_collision_body(chunk, OBSTACLE_FRICTION) for chunk in _chunks(solid)
+        ]
 
     def _build_visuals(self) -> None:
         by_color: dict[tuple[float, ...], list[tuple[np.ndarray, np.ndarray, np.ndarray]]] = defaultdict(list)
@@ -632,18 +612,8 @@ class Scenery:
         # the big background meshes (terrain, then the ground) go last, so the obstacles standing on them
         # are drawn first and the background fills only what stays visible (-25 % per image from above)
         for color in sorted(by_color, key=lambda c: rank[c]):
-            parts = by_color[color]
-            # chunk big groups (PyBullet caps the vertices of one shape)
-            chunk: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
-            count = 0
-            for part in parts + [None]:  # type: ignore[list-item]
-                if part is None or count + len(part[0]) > _MAX_MESH_VERTS:
-                    if chunk:
-                        self._visual_body(chunk, color)
-                    chunk, count = [], 0
-                if part is not None:
-                    chunk.append(part)
-                    count += len(part[0])
+            for chunk in _chunks(by_color[color]):  # big groups: PyBullet caps the vertices of one shape
+                self._visual_body(chunk, color)
 
     def _visual_body(self, parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]], color: tuple) -> None:
         verts, norms, idx = [], [], []
@@ -736,8 +706,22 @@ def _primitive_mesh(s: Shape) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         v, n, idx = _cylinder_mesh(s.size[0], s.size[2])
     else:
         v, n, idx = _sphere_mesh(s.size[0])
-    r = _rot(s.orientation)
+    r = quat_matrix(s.orientation)
     return v @ r.T + np.asarray(s.position), n @ r.T, idx
+
+
+def _chunks(parts: Sequence[tuple[np.ndarray, ...]]) -> list[list[tuple[np.ndarray, ...]]]:
+    """``parts`` (meshes whose first array is the vertices) in consecutive groups of at most
+    ``_MAX_MESH_VERTS`` vertices each (a single bigger part is a group of its own)."""
+    out: list[list[tuple[np.ndarray, ...]]] = []
+    count = 0
+    for part in parts:
+        if not out or count + len(part[0]) > _MAX_MESH_VERTS:
+            out.append([])
+            count = 0
+        out[-1].append(part)
+        count += len(part[0])
+    return out
 
 
 def _concat(parts: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
