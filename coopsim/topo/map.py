@@ -551,8 +551,8 @@ class TopologicalMap:
     def copy(self) -> TopologicalMap:
         return TopologicalMap.from_dict(self.to_dict())
 
-    def to_dict(self) -> dict:
-        """JSON-serialisable dict (floats exact via repr; NaN written as null)."""
+    def _header_fields(self) -> dict[str, Any]:
+        """The fields :meth:`to_dict` and the file header share (all but states and links)."""
         return {
             "format": FORMAT_NAME,
             "format_version": FORMAT_VERSION,
@@ -560,6 +560,12 @@ class TopologicalMap:
             "version": self.version,
             "next_id": self._next_id,
             "init_links": {"c": self.init_links.c},
+        }
+
+    def to_dict(self) -> dict:
+        """JSON-serialisable dict (floats exact via repr; NaN written as null)."""
+        return {
+            **self._header_fields(),
             "states": [
                 {
                     "id": s.id,
@@ -705,12 +711,7 @@ class TopologicalMap:
         """Write the map to ``path`` (zip of .npy arrays + JSON header, see docs/map-format.md)."""
         path = Path(path)
         header: dict[str, Any] = {
-            "format": FORMAT_NAME,
-            "format_version": FORMAT_VERSION,
-            "feature_names": list(self.feature_names),
-            "version": self.version,
-            "next_id": self._next_id,
-            "init_links": {"c": self.init_links.c},
+            **self._header_fields(),
             "states": [
                 {"id": s.id, "prior": s.prior, "annotations": s.annotations} for s in self._states.values()
             ],
