@@ -95,13 +95,14 @@ class Site(_Model):
     ground_friction: Annotated[float, Strict(), Field(gt=0, le=5)] = 0.8
     """lateral friction coefficient of the bare ground (0 < f <= 5)"""
     ground_texture: Texture = "none"
-    """visual texture of the bare ground: none, sand, concrete, grass, gravel or asphalt"""
+    """surface label of the bare ground: none, sand, concrete, grass, gravel or asphalt; validated and
+    kept, but not rendered (cameras see ground_color)"""
     wind: Wind = Wind()
     """wind acting on the blimp ([site.wind])"""
 
 
 class Terrain(_Model):
-    """A ground patch. Flat (``slope_deg = 0, height = 0``): only colour/texture/friction change.
+    """A ground patch. Flat (``slope_deg = 0, height = 0``): only colour/friction (and the texture label) change.
     Platform (``slope_deg = 0, height > 0``): a raised block of that height.
     Ramp (``slope_deg > 0``): the surface rises from 0 at the polygon's lowest extent along
     ``slope_heading_deg`` at ``slope_deg`` until it reaches ``height``, then stays flat at ``height``."""
@@ -113,7 +114,8 @@ class Terrain(_Model):
     color: Color = (0.5, 0.5, 0.5)
     """surface colour [r, g, b] (0..1)"""
     texture: Texture = "none"
-    """visual texture: none, sand, concrete, grass, gravel or asphalt"""
+    """surface label: none, sand, concrete, grass, gravel or asphalt; validated and kept, but not rendered
+    (cameras see color; set friction for the physics)"""
     friction: Annotated[float, Strict(), Field(gt=0, le=5)] = 0.8
     """lateral friction coefficient of the surface (sand ≈ 0.45, concrete ≈ 0.9)"""
     slope_deg: Annotated[float, Strict(), Field(ge=0, lt=60)] = 0.0
@@ -469,7 +471,8 @@ class Scenario(_Model):
     description: Str = ""
     """one line shown by `coopsim scenario list`"""
     seed: Annotated[int, Strict(), Field(ge=0, lt=2**63)] = 0
-    """default random seed of a run (a run's --seed overrides it)"""
+    """seed of the env when none is given (``parallel_env(sc)``); ``coopsim run --seed`` (default 0)
+    and evaluation seeds always replace it"""
     site: Site
     """the site ([site]); required"""
     terrain: tuple[Terrain, ...] = ()
