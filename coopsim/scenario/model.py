@@ -102,7 +102,7 @@ class Site(_Model):
 
 
 class Terrain(_Model):
-    """A ground patch. Flat (``slope_deg = 0, height = 0``): only colour/friction (and the texture label) change.
+    """A ground patch. Flat (``slope_deg = 0, height = 0``): only colour and friction change.
     Platform (``slope_deg = 0, height > 0``): a raised block of that height.
     Ramp (``slope_deg > 0``): the surface rises from 0 at the polygon's lowest extent along
     ``slope_heading_deg`` at ``slope_deg`` until it reaches ``height``, then stays flat at ``height``."""
