@@ -58,8 +58,8 @@ def main(argv: list[str] | None = None) -> int:
                 n,
                 color=styles[label],
                 alpha=0.85,
-                label=f"{label}, seed {seed}" if seed == args.seeds[0] else None,
-                ls="-" if seed == args.seeds[0] else "--",
+                label=f"{label}, seed {seed}",
+                ls=("-", "--", ":", "-.")[args.seeds.index(seed) % 4],
             )
             print(label, seed, {k: m[k] for k in KEYS}, file=sys.stderr)
     ax.set(
