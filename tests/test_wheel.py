@@ -110,3 +110,18 @@ def test_installed_coopsim_runs_outside_the_checkout(installed):
     assert proc.returncode == 2
     assert "bad.toml" in proc.stderr and "robots: missing required field" in proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+def test_installed_coopsim_runs_a_mission_outside_the_checkout(installed):
+    """`coopsim run` from the wheel finds the shipped scenario and the robots' URDFs in the venv and
+    writes its report and recording (5 s of the earthquake mission)."""
+    venv, cwd = installed["venv"], installed["cwd"]
+    exe = str(venv / "bin" / "coopsim")
+    cmd = [exe, "-q", "run", "earthquake", "--time-limit", "5", "--no-progress", "--record", "r.rrd"]
+    proc = _run([*cmd, "--out", "report"], cwd, _env())
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert proc.stdout.startswith("earthquake seed 0: "), proc.stdout
+    report = (cwd / "report" / "report.json").read_text()
+    assert '"scenario": "earthquake"' in report
+    assert (cwd / "r.rrd").stat().st_size > 10_000
+    assert "Traceback" not in proc.stderr
