@@ -64,6 +64,21 @@ def test_misspelled_key_gets_a_suggestion_and_the_allowed_keys():
     assert "did you mean 'beams'?" in msg and "max_range" in msg
 
 
+def test_several_semantic_problems_are_listed_one_per_field(tmp_path):
+    """Cross-field checks (here two robots outside a tiny site) give one (path, message) problem each,
+    printed one per line like the type errors, not glued into one line."""
+    bad = tmp_path / "tiny.toml"
+    bad.write_text(
+        'name = "x"\n[site]\nsize = [2, 2]\n[[robots]]\nkind = "atrv_jr"\nstart = {x = 5, y = 5}\n'
+        '[[robots]]\nkind = "blimp"\nstart = {x = 50, y = 5}\n[mission]\ntime_limit_s = 10\n'
+    )
+    with pytest.raises(ScenarioError) as info:
+        load(bad)
+    assert [path for path, _ in info.value.problems] == ["robots[0].start", "robots[1].start"]
+    assert all("outside the site" in msg and ";" not in msg for _, msg in info.value.problems)
+    assert str(info.value).splitlines()[0].endswith("tiny.toml: 2 problems:")
+
+
 def test_check_command_reports_bad_files_and_keeps_going(capsys):
     good = str(resources.scenario_path("earthquake"))
     bad = [str(BAD_DIR / "06_laser_beams.toml"), str(BAD_DIR / "01_bad_toml.toml")]

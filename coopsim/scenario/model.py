@@ -509,7 +509,7 @@ class Scenario(_Model):
 
         problems = check_scenario(self)
         if problems:
-            raise ValueError("; ".join(problems))
+            raise ValueError("\n".join(problems))  # one problem per line (see io._describe)
         return self
 
     # the source path is bookkeeping, not content: equality and hashing ignore it
