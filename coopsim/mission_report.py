@@ -94,7 +94,7 @@ def debris_links(
         Ag, Aa = topo_map.links["kind:atrv_jr"].A, topo_map.links["kind:blimp"].A
         air = [(i, j) for i, j in pairs if Aa[i, j] >= open_link]
         out["air_open"] = len(air)
-        out["air_open_ground_near_zero"] = sum(Ag[i, j] < near_zero for i, j in air)
+        out["air_open_ground_near_zero"] = int(sum(Ag[i, j] < near_zero for i, j in air))
         out["air_open_ground_mean"] = float(np.mean([Ag[i, j] for i, j in air])) if air else float("nan")
         out["air_open_air_mean"] = float(np.mean([Aa[i, j] for i, j in air])) if air else float("nan")
     return out

@@ -36,11 +36,14 @@ __all__ = ["PoseTracker", "PoseTrackerConfig"]
 @dataclass(frozen=True)
 class PoseTrackerConfig:
     """start_sigma_m / start_sigma_yaw: initial uncertainty (m, rad); accel_sigma: white-acceleration
-    density of the blimp's constant-velocity position filter (m/s^2 per sqrt(Hz))."""
+    density of the blimp's constant-velocity position filter (m/s^2 per sqrt(Hz)); compass_every: use
+    one compass reading in this many (each delayed reading re-runs the EKF over the delay, and at 8 Hz
+    the readings' 3° noise is far below what the behaviours need)."""
 
     start_sigma_m: float = 1.0
     start_sigma_yaw: float = math.radians(5.0)
     accel_sigma: float = 0.3
+    compass_every: int = 4
 
 
 class ConstantVelocityFilter:
@@ -115,6 +118,7 @@ class PoseTracker:
         self.rpy = np.zeros(3)
         self.yaw_rate = 0.0
         self.n_gps = 0
+        self._n_compass = 0
         self._first = True
 
     @property
@@ -153,7 +157,9 @@ class PoseTracker:
         self._first = False
         comp = _fresh(obs, "compass")
         if comp is not None:
-            self.ekf.update_compass(float(np.asarray(comp["yaw"]).reshape(-1)[0]))
+            self._n_compass += 1
+            if self._n_compass % self.config.compass_every == 1 or self.config.compass_every <= 1:
+                self.ekf.update_compass(float(np.asarray(comp["yaw"]).reshape(-1)[0]))
         gps = _fresh(obs, "gps")
         if gps is not None and int(np.asarray(gps["valid"])) == 1:
             fix = np.asarray(gps["position"], dtype=float)[:2]
