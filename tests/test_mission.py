@@ -84,6 +84,7 @@ def test_short_mission_recording_reads_back(short_run) -> None:
         assert len(rec.poses[robot]["x"].t) == 60  # 30 s at 2 Hz (record_every = 4 ticks)
     # the map graph per robot kind, with its transition matrix
     assert set(rec.links) == {"atrv_jr", "blimp"}
+    assert rec.graph_versions.get("atrv_jr", 0) >= 1 and rec.graph_versions.get("blimp", 0) >= 1
     ids, A, theta = rec.links["atrv_jr"]
     assert A.shape == (len(ids), len(ids)) and np.allclose(A.sum(axis=1), 1.0)
     assert rec.n_states is not None and rec.n_states.v.max() >= 2
