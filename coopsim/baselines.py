@@ -2,8 +2,8 @@
 
 * ``random_walk`` (:class:`RandomWalkPolicy`, lower bound): no map, no goals. The ATRV-Jr holds random
   headings and avoids obstacles with the behaviour law (4.28)-(4.34) on its laser
-  (:class:`coopsim.control.RandomExplorer`); the blimp holds random headings at a safe altitude
-  (:class:`coopsim.control.BlimpGuidance`). Poses are the robots' own EKF estimates.
+  (:class:`coopsim.control.RandomExplorer`) and backs out when wedged; the blimp holds random headings
+  at a safe altitude (:class:`coopsim.control.BlimpGuidance`). Poses are the robots' own estimates.
 * ``oracle`` (:class:`OraclePolicy`, upper bound, ``uses_ground_truth = True``): knows the true map —
   the obstacles of the scenario, the victims' positions — and its true pose. The ATRV-Jr plans metric
   shortest paths on an occupancy grid of the obstacles (inflated by its radius; Dijkstra on the
@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -98,11 +99,19 @@ def _dt(view: RobotView) -> float:
 @dataclass(frozen=True)
 class RandomWalkConfig:
     """exploration: heading hold times and escapes (its bounds are set to the site);
-    blimp_lookahead: distance (m) of the point along θ_d the blimp flies toward."""
+    blimp_lookahead: distance (m) of the point along θ_d the blimp flies toward;
+    wedge_s / wedge_m: the ATRV-Jr counts as wedged (e.g. on rubble below the laser plane) when its pose
+    moved less than wedge_m in the last wedge_s; it then backs up for backup_s at backup_v (m/s)
+    turning at backup_omega (rad/s, random side) and draws a heading away from where it was stuck."""
 
     exploration: ExplorationConfig = field(default_factory=ExplorationConfig)
     blimp: BlimpGuidanceConfig = field(default_factory=BlimpGuidanceConfig)
     blimp_lookahead: float = 15.0
+    wedge_s: float = 6.0
+    wedge_m: float = 0.5
+    backup_s: float = 2.0
+    backup_v: float = -0.5
+    backup_omega: float = 1.0
 
 
 class RandomWalkPolicy:
@@ -114,8 +123,12 @@ class RandomWalkPolicy:
         self.config = config if config is not None else RandomWalkConfig()
         self.explorer: RandomExplorer | None = None
         self.guidance: BlimpGuidance | None = None
+        self.n_wedged = 0
         self._z_ref = 0.0
-        self._z_prev: float | None = None
+        self._rng: np.random.Generator | None = None
+        self._track: deque[tuple[float, float, float]] = deque()
+        self._backup_left = 0.0
+        self._backup_omega = 0.0
 
     def reset(self, view: RobotView, rng: np.random.Generator) -> None:
         c = self.config
@@ -125,33 +138,52 @@ class RandomWalkPolicy:
             **{**vars(c.exploration), "bounds": (0.0, 0.0, sx, sy), "bounds_margin": margin}
         )
         self.explorer = RandomExplorer(ex, rng, theta0=float(view.pose[2]))
+        self._rng = rng
+        self._track.clear()
+        self._backup_left, self.n_wedged = 0.0, 0
         if view.kind == "blimp":
             self.guidance = BlimpGuidance(c.blimp)
             self._z_ref = cruise_altitude(view)
-        self._z_prev = None
 
     def act(self, obs: Mapping[str, Any], view: RobotView) -> np.ndarray:
         if self.explorer is None:
             raise RuntimeError("RandomWalkPolicy.act before reset")
         dt = _dt(view)
         if view.kind == "atrv_jr":
-            ranges, angles = laser_scan(obs)
-            v, w = self.explorer.step(view.pose, ranges, angles, dt)
-            return ground_action(v, w)
+            return self._ground(obs, view, dt)
         self.explorer.step(view.pose, None, None, dt)  # only for θ_d (hold times, site bounds)
-        baro = obs.get("barometer")
-        z = float(np.asarray(baro["altitude"]).reshape(-1)[0]) if baro else self._z_ref
-        vz = 0.0 if self._z_prev is None else (z - self._z_prev) / dt
-        self._z_prev = z
         th = self.explorer.theta_d
         L = self.config.blimp_lookahead
         target = (float(view.pose[0]) + L * math.cos(th), float(view.pose[1]) + L * math.sin(th))
         imu = obs.get("imu")
         rate = float(np.asarray(imu["rates"]).reshape(-1)[2]) if imu else None
         assert self.guidance is not None
-        return self.guidance.go_to(view.pose, z, vz, target, self._z_ref, dt, yaw_rate=rate).astype(
-            np.float32
-        )
+        act = self.guidance.go_to(view.pose, view.z, view.vz, target, self._z_ref, dt, yaw_rate=rate)
+        return act.astype(np.float32)
+
+    def _ground(self, obs: Mapping[str, Any], view: RobotView, dt: float) -> np.ndarray:
+        c = self.config
+        assert self.explorer is not None and self._rng is not None
+        x, y, th = (float(v) for v in view.pose[:3])
+        if self._backup_left > 0.0:
+            self._backup_left -= dt
+            if self._backup_left <= 0.0:  # done backing up: a heading away from where it was stuck
+                self.explorer.theta_d = float(wrap_angle(th + math.pi * self._rng.uniform(0.5, 1.5)))
+            return ground_action(c.backup_v, self._backup_omega)
+        self._track.append((view.t, x, y))
+        while self._track and self._track[0][0] < view.t - c.wedge_s:
+            self._track.popleft()
+        t0, x0, y0 = self._track[0]
+        if view.t - t0 >= c.wedge_s - 1.5 * dt and math.hypot(x - x0, y - y0) < c.wedge_m:
+            self.n_wedged += 1
+            self._track.clear()
+            self._backup_left = c.backup_s
+            self._backup_omega = c.backup_omega * float(self._rng.choice([-1.0, 1.0]))
+            log.debug("%s random walk: wedged at (%.1f, %.1f), backing up", view.name, x, y)
+            return ground_action(c.backup_v, self._backup_omega)
+        ranges, angles = laser_scan(obs)
+        v, w = self.explorer.step(view.pose, ranges, angles, dt)
+        return ground_action(v, w)
 
 
 # ----------------------------------------------------------------------------------- occupancy grid

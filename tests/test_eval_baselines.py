@@ -91,9 +91,10 @@ def _rollout(policy_name: str, seconds: float):
     pols, tracks = {}, {a: [] for a in env.agents}
 
     def view(a):
-        g = infos[a]["ground_truth"]["pose"]
-        kind = env._kinds[a]
-        return RobotView(a, kind, infos[a]["time"], np.array([g[0], g[1], g[5]]), sc, truth=infos[a])
+        gt = infos[a]["ground_truth"]
+        g, vz = gt["pose"], float(gt["linear_velocity"][2])
+        pose = np.array([g[0], g[1], g[5]])
+        return RobotView(a, env._kinds[a], infos[a]["time"], pose, sc, truth=infos[a], z=float(g[2]), vz=vz)
 
     for k, a in enumerate(env.agents):
         pols[a] = make_policy(policy_name)
@@ -126,3 +127,19 @@ def test_random_walk_moves_and_stays_on_site():
     g = tracks["atrvjr_0"]
     assert path_length(g[:, :2]) > 20.0
     assert np.all((g[:, 0] > -1) & (g[:, 0] < 101) & (g[:, 1] > -1) & (g[:, 1] < 81))
+
+
+def test_random_walk_backs_out_of_a_wedge():
+    sc = load("earthquake")
+    pol = RandomWalkPolicy()
+    pose = np.array([30.0, 40.0, 0.0])
+    free = {"laser": {"ranges": np.full(181, 30.0, dtype=np.float32)}}
+    pol.reset(RobotView("atrvjr_0", "atrv_jr", 0.0, pose, sc), np.random.default_rng(0))
+    acts = [pol.act(free, RobotView("atrvjr_0", "atrv_jr", k / 8, pose, sc)) for k in range(8 * 7)]
+    v = np.array([a[0] for a in acts])
+    assert np.all(v[:40] > 0)  # open space ahead: drives forward (the pose does not move: wedged)
+    assert pol.n_wedged == 1 and np.all(v[48:56] < 0)  # after 6 s: backs up
+    theta_before = pol.explorer.theta_d
+    for k in range(56, 8 * 9):
+        pol.act(free, RobotView("atrvjr_0", "atrv_jr", k / 8, pose, sc))
+    assert abs(math.remainder(pol.explorer.theta_d - theta_before, 2 * math.pi)) > 0.1  # a new heading
