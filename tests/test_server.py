@@ -2,6 +2,7 @@
 
 import json
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -430,7 +431,7 @@ def test_serve_feature_names_from_file_flag_or_db(tmp_path):
     from coopsim.commands.serve import _feature_names
 
     def ns(**kw):
-        base = {"features": None, "feature_names": None, "db": str(tmp_path / "f.db")}
+        base = {"features": None, "feature_names": None, "scenario": None, "db": str(tmp_path / "f.db")}
         return argparse.Namespace(**{**base, **kw})
 
     (tmp_path / "f.json").write_text(json.dumps(list(NAMES)))
@@ -440,6 +441,12 @@ def test_serve_feature_names_from_file_flag_or_db(tmp_path):
     assert _feature_names(ns(feature_names=",".join(NAMES)), None) == NAMES
     MappingServer(NAMES, ServerConfig(), db_path=tmp_path / "f.db").close()
     assert _feature_names(ns(), None) == NAMES  # from the existing db
+    from coopsim.agents.topological import global_feature_names
+    from coopsim.scenario import load
+
+    quake = Path(__file__).parents[1] / "scenarios" / "earthquake.toml"
+    got = _feature_names(ns(scenario=str(quake), db=str(tmp_path / "q.db")), None)
+    assert got == global_feature_names(load(quake)) and "gps.x" in got
     (tmp_path / "bad.json").write_text('["a", 3]')
     for kw, msg in [
         ({"features": str(tmp_path / "bad.json")}, "list of strings"),
@@ -447,6 +454,8 @@ def test_serve_feature_names_from_file_flag_or_db(tmp_path):
         ({"feature_names": "a,a"}, "unique"),
         ({"features": str(tmp_path / "f.txt"), "feature_names": "a"}, "not both"),
         ({"db": str(tmp_path / "new.db")}, "no feature names"),
+        ({"scenario": str(tmp_path / "nope.toml")}, "nope.toml"),
+        ({"scenario": "scenarios/earthquake.toml", "feature_names": "a"}, "not both"),
     ]:
         with pytest.raises(CoopsimError, match=msg):
             _feature_names(ns(**kw), None)

@@ -25,8 +25,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description=(
             "Run the mapping server in this process: robots connect over Zenoh (peer mode, no router) "
             "to --listen; observations and maps are stored in --db, so a restart resumes where it "
-            "stopped. The feature space comes from --features / --feature-names, from --map, or from "
-            "an existing --db."
+            "stopped. The feature space comes from --features / --feature-names / --scenario, from "
+            "--map, or from an existing --db."
         ),
     )
     p.add_argument(
@@ -48,6 +48,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--features", metavar="FILE", help="global feature names: a JSON list or one name per line"
     )
     p.add_argument("--feature-names", metavar="A,B,...", help="global feature names, comma separated")
+    p.add_argument(
+        "--scenario",
+        metavar="FILE",
+        help="global feature names of this scenario's robot kinds (what `coopsim run` uses)",
+    )
     p.add_argument("--map", metavar="FILE", help="warm start from this map file (if the db has no map)")
     p.add_argument("--prefix", default="coopsim", help="Zenoh key prefix (default: coopsim)")
     p.add_argument(
@@ -94,10 +99,26 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def _feature_names(args: argparse.Namespace, initial_map: object | None) -> tuple[str, ...]:
     from coopsim.server.store import Store
 
-    if args.features and args.feature_names:
-        raise CoopsimError("give --features or --feature-names, not both")
+    given = [
+        o
+        for o, v in (
+            ("--features", args.features),
+            ("--feature-names", args.feature_names),
+            ("--scenario", getattr(args, "scenario", None)),
+        )
+        if v
+    ]
+    if len(given) > 1:
+        raise CoopsimError(
+            f"give one of --features, --feature-names, --scenario, not both {' and '.join(given)}"
+        )
     names: tuple[str, ...] | None = None
-    if args.features:
+    if getattr(args, "scenario", None):
+        from coopsim.agents.topological import global_feature_names
+        from coopsim.scenario import load
+
+        names = global_feature_names(load(args.scenario))
+    elif args.features:
         path = Path(args.features)
         try:
             text = path.read_text()
@@ -124,7 +145,8 @@ def _feature_names(args: argparse.Namespace, initial_map: object | None) -> tupl
         names = stored
     if not names:
         raise CoopsimError(
-            f"no feature names: give --features FILE or --feature-names (the db {args.db} does not exist yet)"
+            "no feature names: give --features FILE, --feature-names or --scenario "
+            f"(the db {args.db} does not exist yet)"
         )
     if len(set(names)) != len(names):
         raise CoopsimError("feature names must be unique")

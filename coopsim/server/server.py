@@ -562,7 +562,7 @@ class MappingServer:
         """Serve until ``should_stop()`` is true (checked at least every ``poll_s`` seconds); log the
         ingest statistics every ``report_every_s`` wall seconds (0 = never)."""
         endpoint.set_query_handler(self.answer_query)
-        t_last, n_last, b_last = _time.monotonic(), self.stats.observations_new, -1
+        t_last, n_last, b_last = _time.monotonic(), self.stats.observations_new, self.stats.batches
         while not should_stop():
             self.pump(endpoint, timeout=poll_s)
             now = _time.monotonic()
