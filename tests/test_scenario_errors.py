@@ -79,6 +79,29 @@ def test_several_semantic_problems_are_listed_one_per_field(tmp_path):
     assert str(info.value).splitlines()[0].endswith("tiny.toml: 2 problems:")
 
 
+def test_check_command_reads_a_warm_start_map_file(tmp_path, capsys):
+    """`scenario check` refuses a warm-start map file that is not a map (load only checks existence),
+    and accepts a real one."""
+    import numpy as np
+
+    from coopsim.topo.map import TopologicalMap
+
+    text = (
+        'name = "x"\n[site]\nsize = [20, 20]\n[[robots]]\nkind = "atrv_jr"\nstart = {x = 5, y = 5}\n'
+        '[mission]\ntime_limit_s = 10\nstart = "warm"\nmap_file = "m.topomap"\n'
+    )
+    (tmp_path / "warm.toml").write_text(text)
+    (tmp_path / "m.topomap").write_text("not a map")
+    assert cli.main(["scenario", "check", str(tmp_path / "warm.toml")]) == 2
+    err = capsys.readouterr().err
+    assert "warm.toml: mission.map_file: " in err and "not a coopsim map file" in err
+    m = TopologicalMap(["gps.x", "gps.y"])
+    m.add_state(means=np.zeros((1, 2)), covariances=np.eye(2)[None])
+    m.save(tmp_path / "m.topomap")
+    assert cli.main(["scenario", "check", str(tmp_path / "warm.toml")]) == 0
+    assert "warm start" in capsys.readouterr().out
+
+
 def test_check_command_reports_bad_files_and_keeps_going(capsys):
     good = str(resources.scenario_path("earthquake"))
     bad = [str(BAD_DIR / "06_laser_beams.toml"), str(BAD_DIR / "01_bad_toml.toml")]

@@ -57,12 +57,25 @@ def _check(args: argparse.Namespace) -> int:
     for name in files:
         try:
             sc = load(name)
-        except ScenarioError as exc:
+            _check_map_file(sc)
+        except CoopsimError as exc:
             print(f"coopsim: error: {exc}", file=sys.stderr)
             status = 2
             continue
         print(f"{name}: ok, {summary(sc)}")
     return status
+
+
+def _check_map_file(sc: Scenario) -> None:
+    """A warm start's map file must be a readable map (loading a scenario only checks that it exists)."""
+    if sc.mission.start != "warm" or sc.map_path is None:
+        return
+    from coopsim.topo.map import MapFileError, TopologicalMap
+
+    try:
+        TopologicalMap.load(sc.map_path)
+    except MapFileError as exc:
+        raise ScenarioError(sc.source, [("mission.map_file", str(exc))]) from None
 
 
 def _schema(args: argparse.Namespace) -> int:
