@@ -33,7 +33,9 @@ A^(r)). Every tick it chooses an action:
   looking around on arrival (``look_s``) or after ``goal_timeout_s``. When the distance to the goal has
   not shrunk by ``progress_m`` for ``stall_s`` (a plan through a state whose GPS mean lies in a pocket
   between obstacles), it heads straight for the sighting with the stall escape; after another
-  ``stall_s`` without progress it gives the goal up. Without goals it explores. Whatever it does, when
+  ``stall_s`` without progress it gives the goal up. Without victim goals it explores: it heads for one
+  of the ``explore_choices`` nearest ``explore_cell_m`` cells of the site it has not visited yet (a
+  cell it cannot reach is marked visited after the same progress test). Whatever it does, when
   it has not moved ``unstick_m`` in ``unstick_s`` (wedged in a slot too narrow to turn in) it backs out
   for ``reverse_s`` with a random turn.
 
@@ -195,6 +197,8 @@ class TopologicalConfig:
     unstick_s: float = 6.0
     reverse_s: float = 2.5
     reverse_speed: float = 0.3
+    explore_cell_m: float = 10.0
+    explore_choices: int = 3
     min_plan_prob: float = 1e-30
     confirm_radius_m: float = 5.0
     coverage_altitude: float = 20.0
@@ -217,6 +221,7 @@ class Goal:
     best_d: float = math.inf  # closest approach so far (m) and when
     t_best: float = 0.0
     direct: bool = False  # the plan made no progress: head straight for the sighting
+    explore: bool = False  # not a victim: a site cell not visited yet
 
 
 class TopologicalAgent:
@@ -259,6 +264,7 @@ class TopologicalAgent:
         self._motion_ref: tuple[float, np.ndarray] | None = None
         self._reverse_until = -1.0
         self._reverse_turn = 0.0
+        self._visited: set[tuple[int, int]] = set()
 
     def _clock(self) -> float:
         return self._now
@@ -524,27 +530,57 @@ class TopologicalAgent:
             return ground_action(-c.reverse_speed, self._reverse_turn)
         return None
 
+    def _cell(self, xy: Any) -> tuple[int, int]:
+        k = self.config.explore_cell_m
+        return int(float(xy[0]) // k), int(float(xy[1]) // k)
+
+    def _choose_exploration(self, view: RobotView) -> None:
+        """Head for one of the ``explore_choices`` nearest site cells the robot has not visited yet."""
+        c = self.config
+        sx, sy = (float(v) for v in self.scenario.site.size)
+        k = c.explore_cell_m
+        cells = [(i, j) for i in range(int(math.ceil(sx / k))) for j in range(int(math.ceil(sy / k)))]
+        free = [ij for ij in cells if ij not in self._visited]
+        if not free:
+            self._visited.clear()
+            return
+        centres = np.array([[(i + 0.5) * k, (j + 0.5) * k] for i, j in free])
+        d = np.linalg.norm(centres - view.pose[:2], axis=1)
+        pick = self.rng.choice(np.argsort(d)[: c.explore_choices])
+        self.goal = Goal(centres[pick], None, view.t, t_best=view.t, explore=True)
+
     def _act_ground(self, obs: Mapping[str, Any], view: RobotView) -> np.ndarray:
         c = self.config
         ranges, angles = laser_scan(obs)
+        self._visited.add(self._cell(view.pose[:2]))
         back = self._unstick(view)
         if back is not None:
             return back
         if self.phase == "mission":
-            if self.goal is not None:
+            g = self.goal
+            if g is not None and g.explore:
+                if self._cell(g.xy) in self._visited:
+                    self.goal = None  # reached (or passed through) that cell
+            elif g is not None:
                 own = [np.asarray(d.position, dtype=float) for d in view.detections]
-                if any(np.linalg.norm(self.goal.xy - p) <= c.confirm_radius_m for p in own):
-                    self.done.append(self.goal.xy)
+                if any(np.linalg.norm(g.xy - p) <= c.confirm_radius_m for p in own):
+                    self.done.append(g.xy)
                     self.events.append((view.t, "mission", f"{self.name}: confirmed victim at goal"))
                     self.goal = None
-                elif view.t - self.goal.t_start > c.goal_timeout_s or (
-                    self.goal.t_arrived is not None and view.t - self.goal.t_arrived > c.look_s
+                elif view.t - g.t_start > c.goal_timeout_s or (
+                    g.t_arrived is not None and view.t - g.t_arrived > c.look_s
                 ):
-                    self.failed.append(self.goal.xy)
+                    self.failed.append(g.xy)
                     self.events.append((view.t, "mission", f"{self.name}: gave up goal, no victim seen"))
                     self.goal = None
-            if self.goal is None and self._tick % 8 == 0:
+            if (self.goal is None or self.goal.explore) and self._tick % 8 == 0:
+                explore = self.goal
+                self.goal = None
                 self._choose_goal(view)
+                if self.goal is None:
+                    self.goal = explore
+            if self.goal is None:
+                self._choose_exploration(view)
         if self.goal is None:
             v, w = self.explorer.step(view.pose, ranges, angles, self.dt)
             return ground_action(v, w)
@@ -553,19 +589,22 @@ class TopologicalAgent:
         if d < g.best_d - c.progress_m:
             g.best_d, g.t_best = d, view.t
         elif view.t - g.t_best > c.stall_s and g.t_arrived is None:
-            if g.direct:
-                self.failed.append(g.xy)
-                self.events.append((view.t, "mission", f"{self.name}: gave up goal, no progress"))
+            if g.direct or g.explore:
+                if g.explore:
+                    self._visited.add(self._cell(g.xy))  # unreachable (a building?): do not try again
+                else:
+                    self.failed.append(g.xy)
+                    self.events.append((view.t, "mission", f"{self.name}: gave up goal, no progress"))
                 self.goal = None
                 v, w = self.explorer.step(view.pose, ranges, angles, self.dt)
                 return ground_action(v, w)
             g.direct, g.t_best = True, view.t
             self.events.append((view.t, "replan", f"{self.name}: no progress on the plan, heading straight"))
-        if d <= c.arrive_m or self.goal.t_arrived is not None:
-            if self.goal.t_arrived is None:
-                self.goal.t_arrived = view.t
+        if not g.explore and (d <= c.arrive_m or g.t_arrived is not None):
+            if g.t_arrived is None:
+                g.t_arrived = view.t
             return ground_action(0.0, 0.6)  # look around on the spot
-        theta_d = self._goal_heading(view)
+        theta_d = bearing(view.pose[:2], g.xy) if g.explore else self._goal_heading(view)
         v, w = self.controller.step(float(wrap_angle(theta_d - view.pose[2])), ranges, angles, self.dt)
         return ground_action(v, w)
 
