@@ -79,6 +79,13 @@ def test_several_semantic_problems_are_listed_one_per_field(tmp_path):
     assert str(info.value).splitlines()[0].endswith("tiny.toml: 2 problems:")
 
 
+def test_missing_file_and_directory_are_told_apart(tmp_path):
+    with pytest.raises(ScenarioError, match="no such file"):
+        load(tmp_path / "nope.toml")
+    with pytest.raises(ScenarioError, match="is a directory, not a scenario file"):
+        load(tmp_path)
+
+
 def test_check_command_reads_a_warm_start_map_file(tmp_path, capsys):
     """`scenario check` refuses a warm-start map file that is not a map (load only checks existence),
     and accepts a real one."""

@@ -158,7 +158,8 @@ def load(path: str | Path) -> Scenario:
     try:
         p = scenario_path(str(path))
     except FileNotFoundError:
-        raise ScenarioError(path, [("", "no such file (and no shipped scenario of that name)")]) from None
+        why = "is a directory, not a scenario file" if Path(path).is_dir() else "no such file"
+        raise ScenarioError(path, [("", f"{why} (and no shipped scenario of that name)")]) from None
     try:
         text = p.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:
