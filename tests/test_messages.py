@@ -20,8 +20,15 @@ def _batch(n=4, seq0=0, robot="atrvjr_0", **kw):
     present = np.ones((n, 3), dtype=bool)
     present[:, 1] = False
     return M.make_batch(
-        robot, "atrv_jr", NAMES, np.arange(seq0, seq0 + n), np.arange(n) * 0.125, feats, present,
-        headings=np.linspace(-1, 1, n), **kw,
+        robot,
+        "atrv_jr",
+        NAMES,
+        np.arange(seq0, seq0 + n),
+        np.arange(n) * 0.125,
+        feats,
+        present,
+        headings=np.linspace(-1, 1, n),
+        **kw,
     )
 
 
