@@ -313,6 +313,7 @@ def test_override_changes_fields_and_revalidates():
         ({"robots[7].start.x": 1.0}, "robots[7]"),
         ({"robots[0].start.x": 500.0}, "robots[0].start"),
         ({"name.first": "x"}, "name.first"),
+        ({"a b": 3}, "a b"),
     ):
         with pytest.raises(ScenarioError) as info:
             override(sc, bad)
@@ -325,8 +326,9 @@ def test_parse_assignment_reads_toml_literals():
     assert parse_assignment("comms.line_of_sight = false") == ("comms.line_of_sight", False)
     assert parse_assignment("site.size=[10, 20.5]") == ("site.size", [10, 20.5])
     assert parse_assignment("name=plain words") == ("name", "plain words")
-    with pytest.raises(ScenarioError):
+    with pytest.raises(ScenarioError) as info:
         parse_assignment("no equals sign")
+    assert str(info.value) == "expected FIELD=VALUE, got 'no equals sign'"  # the caller names the source
 
 
 # ------------------------------------------------------------------------------------------------ docs

@@ -28,10 +28,11 @@ class ScenarioError(CoopsimError):
         self.file = str(file) if file is not None else "<scenario>"
         self.problems = problems
         lines = [f"{path}: {msg}" if path else msg for path, msg in problems]
+        where = f"{file}: " if file is not None else ""  # no file: the caller names the source
         if len(lines) == 1:
-            text = f"{self.file}: {lines[0]}"
+            text = f"{where}{lines[0]}"
         else:
-            text = f"{self.file}: {len(lines)} problems:\n" + "\n".join(f"  {line}" for line in lines)
+            text = f"{where}{len(lines)} problems:\n" + "\n".join(f"  {line}" for line in lines)
         super().__init__(text)
 
 

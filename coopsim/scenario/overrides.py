@@ -55,7 +55,10 @@ def override(sc: Scenario, changes: Mapping[str, Any]) -> Scenario:
     label = f"{sc.source or '<scenario>'} (with overrides)"
     data: Any = to_dict(sc)
     for path, value in changes.items():
-        parts = parse_path(path)
+        try:
+            parts = parse_path(path)
+        except ScenarioError as exc:
+            raise ScenarioError(label, exc.problems) from None
         node = data
         for k, (part, nxt) in enumerate(zip(parts, parts[1:] + [None], strict=True)):
             where = format_loc(tuple(parts[: k + 1]))
