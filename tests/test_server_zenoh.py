@@ -330,3 +330,25 @@ def test_endpoint_refuses_use_after_fork(server):
     _, status = os.waitpid(pid, 0)
     assert os.WEXITSTATUS(status) == 0
     ep.close()
+
+
+def test_reply_publishers_are_bounded(monkeypatch):
+    """A flood of senders with new ids cannot grow the server's reply publishers without bound."""
+    from coopsim.server import listen
+    from coopsim.server import zenoh_transport as Z
+
+    monkeypatch.setattr(Z, "MAX_REPLY_PUBLISHERS", 4)
+    address = f"tcp/127.0.0.1:{_free_port()}"
+    srv = listen(address)
+    ends = [connect(address, f"r{k}") for k in range(6)]
+    assert all(e.wait_for_server(20) for e in ends)
+    for k in range(6):
+        srv.send(f"r{k}", b"hi")
+    srv.send("r5", b"again")
+    assert len(srv._pubs) == 4 and list(srv._pubs)[-1] == "r5"
+    got = []
+    assert _wait(lambda: got.extend(ends[5].receive(0.05)) or len(got) >= 2, 10)
+    assert got[:2] == [b"hi", b"again"]
+    for e in ends:
+        e.close()
+    srv.close()

@@ -47,6 +47,8 @@ log = logging.getLogger(__name__)
 
 ENDPOINT_RE = re.compile(r"^(tcp|udp|quic|tls|ws)/(\[[0-9a-fA-F:]+\]|[A-Za-z0-9.\-]+):(\d{1,5})$")
 DEFAULT_PREFIX = "coopsim"
+#: reply publishers the server keeps (one per robot id it answered), least recently used dropped first
+MAX_REPLY_PUBLISHERS = 1024
 PREFIX_RE = re.compile(r"^[A-Za-z0-9_\-]+(/[A-Za-z0-9_\-]+)*$")
 
 
@@ -170,6 +172,14 @@ class _OwnedSession:
             )
         )
 
+    def forget(self, entity) -> None:
+        """Undeclare one entity now."""
+        self.entities.remove(entity)
+        try:
+            entity.undeclare()
+        except Exception:  # noqa: BLE001
+            log.debug("zenoh: error on undeclare", exc_info=True)
+
     def check(self, what: str) -> None:
         if os.getpid() != self.pid:
             raise TransportError(
@@ -265,10 +275,12 @@ class ZenohServerEndpoint(ServerEndpoint):
 
     def _pub(self, robot_id: str):
         with self._lock:
-            pub = self._pubs.get(robot_id)
+            pub = self._pubs.pop(robot_id, None)
             if pub is None:
+                if len(self._pubs) >= MAX_REPLY_PUBLISHERS:  # senders with ever new ids: drop the oldest
+                    self._owner.forget(self._pubs.pop(next(iter(self._pubs))))
                 pub = self._owner.publisher(f"{self.prefix}/down/{robot_id}")
-                self._pubs[robot_id] = pub
+            self._pubs[robot_id] = pub  # most recently used last
             return pub
 
     def send(self, robot_id: str, data: bytes) -> None:
