@@ -208,6 +208,23 @@ def test_malformed_messages_over_the_network_get_errors_and_serving_continues(se
         assert isinstance(err, M.Error) and err.code == code, (name, err)
         kinds.add(code)
     assert len(kinds) >= 12
+    # fuzz: 100 randomly mutated batches, each answered (an Error, or an Ack if the mutation left it valid)
+    fz = connect(address, "fuzz_0")
+    assert fz.wait_for_server(20)
+    fz.send(M.encode(M.Hello("fuzz_0", "atrv_jr", GROUND)))
+    assert _wait(lambda: any(isinstance(M.decode(d), M.Welcome) for d in fz.receive(0.05)), 10)
+    frng = np.random.default_rng(9)
+    for k in range(100):
+        raw = bytearray(
+            M.encode(M.make_batch("fuzz_0", "atrv_jr", GROUND, [k], [float(k)], np.zeros((1, 4))))
+        )
+        for _ in range(int(frng.integers(1, 4))):
+            raw[int(frng.integers(len(raw)))] = int(frng.integers(256))
+        fz.send(bytes(raw))
+    replies = []
+    assert _wait(lambda: replies.extend(fz.receive(0.05)) or len(replies) >= 100, 30), len(replies)
+    assert all(isinstance(M.decode(r), M.Ack | M.Error) for r in replies)
+    fz.close()
     # still serving: new observations are acked and the process is alive
     for i, x in enumerate(_rows(rng, 5, GROUND)):
         good.add_observation(100.0 + i, x)
