@@ -16,6 +16,7 @@ from __future__ import annotations
 import functools
 import logging
 import math
+import operator
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -72,6 +73,12 @@ class EnvConfig:
     render_width: int = 256
     """overview image width (px); the height follows the site's aspect ratio"""
 
+    def __post_init__(self) -> None:
+        if isinstance(self.render_width, bool) or not isinstance(self.render_width, int | np.integer):
+            raise EnvError(f"render_width must be an integer, got {self.render_width!r}")
+        if self.render_width < 1:
+            raise EnvError(f"render_width must be >= 1 px, got {self.render_width}")
+
 
 def _agent_names(scenario: Scenario) -> list[str]:
     counts: dict[str, int] = {}
@@ -99,12 +106,26 @@ def _apply_overrides(sc: Scenario, names: list[str], overrides: dict[str, Any]) 
     cam_size = overrides.get("camera_size")
     if not mission and not sensors and cam_size is None:
         return sc
+    targets = set(names) | set(AGENT_DESCRIPTORS)  # a kind absent from the team is not an error
+    unknown = sorted(str(k) for k in set(sensors) - targets) if isinstance(sensors, Mapping) else None
+    if unknown is None or unknown:
+        raise EnvError(
+            f"sensors: keys must be robot kinds or agent names of {sc.name} {sorted(targets)}, "
+            f"got {unknown if unknown is not None else sensors!r}"
+        )
+    if cam_size is not None:
+        try:
+            w, h = (operator.index(v) for v in cam_size)
+        except (TypeError, ValueError):
+            raise EnvError(f"camera_size must be two integers (width, height), got {cam_size!r}") from None
     d = to_dict(sc)
-    d["mission"].update({k: float(v) for k, v in mission.items()})
+    # numbers as floats (the scenario's types are strict); anything else goes to validation as given
+    d["mission"].update(
+        {k: float(v) if isinstance(v, int | float | np.number) else v for k, v in mission.items()}
+    )
     for name, robot in zip(names, d["robots"], strict=True):
         rs = robot.setdefault("sensors", {})
         if cam_size is not None:
-            w, h = (int(v) for v in cam_size)
             for key in ("camera", "down_camera"):
                 if rs.get(key) is not None:
                     rs[key] = {**rs[key], "width": w, "height": h}
@@ -158,6 +179,8 @@ class CoopsimEnv(ParallelEnv):
                 f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}"
             )
         base_cfg = overrides.get("config") or EnvConfig()
+        if not isinstance(base_cfg, EnvConfig):
+            raise TypeError(f"config must be an EnvConfig, got {type(base_cfg).__name__}")
         self.config = EnvConfig(
             **{**vars(base_cfg), **{k: v for k, v in overrides.items() if k in cfg_names}}
         )

@@ -15,7 +15,7 @@ from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test, ren
 
 from coopsim.env import CoopsimEnv, EnvError, env, parallel_env
 from coopsim.resources import shipped_scenarios
-from coopsim.scenario import from_dict, load, to_dict
+from coopsim.scenario import ScenarioError, from_dict, load, to_dict
 
 SCENARIOS = [s.stem for s in shipped_scenarios()]
 SMALL = {"camera_size": (16, 12)}
@@ -239,6 +239,30 @@ def test_unknown_override_rejected():
         parallel_env("indoor_lab", cameras=3)
     with pytest.raises(ValueError, match="render_mode"):
         parallel_env("indoor_lab", render_mode="window")
+
+
+@pytest.mark.parametrize(
+    "kw, err, msg",
+    [
+        ({"sensors": {"atrvjr_9": {"laser": {"beams": 361}}}}, EnvError, "got \\['atrvjr_9'\\]"),
+        ({"sensors": ["laser"]}, EnvError, "sensors: keys must be"),
+        ({"camera_size": "big"}, EnvError, "camera_size must be two integers"),
+        ({"camera_size": (16, 12, 3)}, EnvError, "camera_size must be two integers"),
+        ({"render_width": 0}, EnvError, "render_width must be >= 1"),
+        ({"config": 3}, TypeError, "config must be an EnvConfig"),
+        ({"physics_hz": "x"}, ScenarioError, "mission.physics_hz: Input should be a valid number"),
+    ],
+)
+def test_bad_override_values_rejected(kw, err, msg):
+    """A typo in a sensors key used to be ignored silently; bad values name the override."""
+    with pytest.raises(err, match=msg):
+        parallel_env("indoor_lab", **kw)
+
+
+def test_sensor_override_for_a_kind_not_in_the_team_is_allowed():
+    e = parallel_env("indoor_lab", sensors={"blimp": {"down_camera": {"enabled": False}}}, **SMALL)
+    assert e.possible_agents == ["atrvjr_0"]
+    e.close()
 
 
 @pytest.mark.parametrize("bad", [-1, 2**63, 1.5, "3", True])
