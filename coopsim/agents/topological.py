@@ -86,7 +86,14 @@ from coopsim.features import (
 from coopsim.scenario import Scenario
 from coopsim.server import RobotClient, VictimSighting
 from coopsim.server.transport import ClientEndpoint
-from coopsim.topo import Localizer, LocalizerConfig, Navigator, NavigatorConfig, TopologicalMap
+from coopsim.topo import (
+    Localizer,
+    LocalizerConfig,
+    NavigationError,
+    Navigator,
+    NavigatorConfig,
+    TopologicalMap,
+)
 from coopsim.topo.navigation import best_sequence_variable
 
 __all__ = [
@@ -448,6 +455,8 @@ class TopologicalAgent:
         if not cands:
             return
         cur = self.estimate.state_id if self.estimate is not None else None
+        if cur is not None and (self.map is None or cur not in self.map):
+            cur = None  # the estimate predates the latest map update
         best, best_key = None, None
         for xy, sid in cands:
             d = float(np.linalg.norm(xy - view.pose[:2]))
@@ -497,12 +506,18 @@ class TopologicalAgent:
             or self.navigator.goal is None
         ):
             return direct
-        cmd = self.navigator.step(est.state_id)
+        ids = self.map.state_ids
+        if est.state_id not in ids or self.navigator.goal not in ids:
+            return direct  # the estimate or the goal predates the latest map update
+        try:
+            cmd = self.navigator.step(est.state_id)
+        except NavigationError as exc:  # no plan on the current map
+            log.debug("%s: %s; heading straight", self.name, exc)
+            return direct
         if cmd.replanned:
             self.events.append((view.t, "replan", f"{self.name}: plan {cmd.sequence}"))
         if cmd.reached or cmd.next_state is None:
             return direct
-        ids = self.map.state_ids
         links = self.map.get_links(self.name, self.kind)
         i, j = ids.index(est.state_id), ids.index(cmd.next_state)
         if math.isfinite(cmd.theta_d) and links.theta_count[i, j] >= self.config.theta_min_count:
