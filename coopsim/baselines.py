@@ -325,7 +325,8 @@ class OracleConfig:
     arrive_m: a victim is reached when the robot is this close (m); dwell_s: time spent facing it so
     the camera sees it; lookahead_m: pure-pursuit look-ahead along the path (m); replan_s: the ground
     path is re-planned from the current pose this often (s); blimp_z_m: blimp cruise altitude (None:
-    :func:`cruise_altitude`); blimp_arrive_m: horizontal arrival radius of the blimp (m)."""
+    :func:`cruise_altitude`); blimp_arrive_m: horizontal arrival radius of the blimp (m), where it
+    hovers for blimp_dwell_s (a few down-camera frames) before the next victim."""
 
     resolution: float = 0.5
     margin: float = 0.45
@@ -335,6 +336,7 @@ class OracleConfig:
     replan_s: float = 5.0
     blimp_z_m: float | None = None
     blimp_arrive_m: float = 3.0
+    blimp_dwell_s: float = 4.0
     blimp: BlimpGuidanceConfig = field(default_factory=BlimpGuidanceConfig)
 
 
@@ -448,8 +450,11 @@ class OraclePolicy:
         pose = self._pose(view)
         k = len(self.visited)
         if k < len(self.targets) and np.hypot(*(self.targets[k] - pose[:2])) <= c.blimp_arrive_m:
-            self.visited.append(k)
-            k += 1
+            self._dwell += _dt(view)  # hover over it for a few camera frames, then the next one
+            if self._dwell >= c.blimp_dwell_s:
+                self.visited.append(k)
+                self._dwell = 0.0
+                k += 1
         target = self.targets[min(k, len(self.targets) - 1)] if self.targets else pose[:2]
         assert self._guidance is not None
         act = self._guidance.go_to(
