@@ -27,6 +27,8 @@ def toy_run(spec: RunSpec) -> dict:
         f.write(json.dumps(spec.run_id) + "\n")
     if spec.overrides.get("fail"):
         raise RuntimeError("asked to fail")
+    if spec.overrides.get("die"):
+        os._exit(1)  # a worker killed under the batch (OOM killer, kill -9)
     time.sleep(spec.overrides.get("sleep", 0))
     return {
         "victims_found": spec.seed % 3 + (1 if spec.variant == "team" else 0),
@@ -156,3 +158,12 @@ def test_ctrl_c_stops_at_once_and_starts_nothing_more(tmp_path):
     assert proc.returncode != 0
     assert len((tmp_path / CALLS).read_text().splitlines()) == 2  # the two running; nothing queued ran
     assert read_results(tmp_path / "out" / "results.csv") == []
+
+
+def test_dead_worker_is_a_clear_error_and_keeps_finished_rows(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    specs = plan_runs(["a.toml"], [0, 1], {"ok": {}}) + plan_runs(["a.toml"], [0], {"dies": {"die": True}})
+    with pytest.raises(EvalError, match="worker process died"):
+        run_batch(specs, tmp_path / "out", target=TARGET, metric_columns=METRICS, workers=2, progress=False)
+    rows = read_results(tmp_path / "out" / "results.csv")
+    assert all(r["status"] == "ok" for r in rows) and {r["variant"] for r in rows} <= {"ok"}

@@ -18,6 +18,7 @@ import time
 import traceback
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
@@ -198,6 +199,11 @@ def _run_processes(specs: list[RunSpec], target: str, workers: int) -> Iterator[
             done, pending = wait(pending, return_when=FIRST_COMPLETED)
             for fut in done:
                 yield fut.result()
+    except BrokenProcessPool:
+        raise EvalError(
+            "a worker process died (killed, or out of memory); the finished runs are saved — run the same "
+            "command again to do the rest"
+        ) from None
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
 
