@@ -25,21 +25,28 @@ zenoh/in-process.
 
 from __future__ import annotations
 
-import argparse
-import re
-import signal
-import socket
-import statistics
-import subprocess
-import sys
-import tempfile
-import time
-from pathlib import Path
+import os
 
-import numpy as np
+# the same BLAS setting as `coopsim serve` (1 thread unless the environment says otherwise), set before
+# numpy loads, so the in-process and served map fits are comparable
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, os.environ.get("OPENBLAS_NUM_THREADS", "1"))
 
-from coopsim.server import InProcessHub, MappingServer, RobotClient, ServerConfig, connect
-from coopsim.server import messages as M
+import argparse  # noqa: E402
+import re  # noqa: E402
+import signal  # noqa: E402
+import socket  # noqa: E402
+import statistics  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from coopsim.server import InProcessHub, MappingServer, RobotClient, ServerConfig, connect  # noqa: E402
+from coopsim.server import messages as M  # noqa: E402
 
 
 def _names(dims_ground: int, dims_air: int) -> tuple[tuple[str, ...], tuple[str, ...], tuple[str, ...]]:
@@ -203,8 +210,10 @@ class ServeProcess:
         with open(self.log, "wb") as f:
             self.proc = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT)
 
-    def fit_seconds(self) -> list[float]:
-        return [float(x) for x in re.findall(r"map v\d+: .* \(([0-9.]+) s\)", self.log.read_text())]
+    def fit_seconds(self) -> dict[int, float]:
+        """Map version -> seconds the server spent building it (from its log)."""
+        found = re.findall(r"map v(\d+): .* \(([0-9.]+) s\)", self.log.read_text())
+        return {int(v): float(x) for v, x in found}
 
     def stop(self) -> None:
         self.proc.send_signal(signal.SIGTERM)
@@ -279,11 +288,11 @@ def zenoh_map_latency(w: Workload, db: Path, map_every: int) -> tuple[float, flo
         for c in clients[1:]:
             c.step()
     dt = time.perf_counter() - t0
+    got = clients[0].map_version
     for c in clients:
         c.close()
     srv.stop()
-    fits = srv.fit_seconds()
-    return dt, (fits[-1] if fits else float("nan"))
+    return dt, srv.fit_seconds().get(got, float("nan"))
 
 
 # ------------------------------------------------------------------------------------------------ main

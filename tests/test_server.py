@@ -1,6 +1,7 @@
 """MappingServer over the in-process transport: acks, dedup, restart, late joiner, loss, malformed input."""
 
 import json
+import os
 import time
 from pathlib import Path
 
@@ -482,3 +483,20 @@ def test_backlog_goes_out_in_a_window_oldest_first():
     assert srv.store.seqs_of("atrvjr_0") == list(range(100)) and c.unacked == 900
     _run(srv, ep, [c], lambda: c.unacked == 0)
     assert srv.store.seqs_of("atrvjr_0") == list(range(1000)) and srv.stats.observations_duplicate == 0
+
+
+def test_serve_limits_blas_threads_before_numpy_loads(monkeypatch):
+    from coopsim.commands.serve import _BLAS_ENV, _limit_blas_threads
+
+    for var in _BLAS_ENV:
+        monkeypatch.delenv(var, raising=False)
+    _limit_blas_threads(None)
+    assert all(os.environ[v] == "1" for v in _BLAS_ENV)
+    monkeypatch.setenv("OPENBLAS_NUM_THREADS", "3")
+    monkeypatch.delenv("OMP_NUM_THREADS")
+    _limit_blas_threads(None)  # an explicit environment wins over the default
+    assert os.environ["OPENBLAS_NUM_THREADS"] == "3" and os.environ["OMP_NUM_THREADS"] == "3"
+    _limit_blas_threads(2)  # and the flag over the environment
+    assert all(os.environ[v] == "2" for v in _BLAS_ENV)
+    with pytest.raises(CoopsimError, match="blas-threads"):
+        _limit_blas_threads(0)

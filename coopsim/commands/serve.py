@@ -9,7 +9,9 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import signal
+import sys
 import threading
 from pathlib import Path
 
@@ -87,6 +89,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--seed", type=int, default=0, help="seed of the map builder")
     p.add_argument(
+        "--blas-threads",
+        type=int,
+        metavar="N",
+        help="BLAS threads for the map fit (default: $OPENBLAS_NUM_THREADS, else 1; the EM's matrices "
+        "are small, and threaded BLAS next to the transport threads slowed the fit 5-10x here)",
+    )
+    p.add_argument(
         "--stats-every",
         type=float,
         default=10.0,
@@ -153,7 +162,24 @@ def _feature_names(args: argparse.Namespace, initial_map: object | None) -> tupl
     return names
 
 
+_BLAS_ENV = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def _limit_blas_threads(n: int | None) -> None:
+    """Set the BLAS thread count before numpy is loaded (it reads the environment once, at import)."""
+    if n is not None and n < 1:
+        raise CoopsimError(f"--blas-threads must be >= 1, got {n}")
+    for var in _BLAS_ENV:
+        if n is not None:
+            os.environ[var] = str(n)
+        else:
+            os.environ.setdefault(var, os.environ.get("OPENBLAS_NUM_THREADS", "1"))
+    if "numpy" in sys.modules:
+        log.debug("numpy already loaded: BLAS thread settings may not apply")
+
+
 def run(args: argparse.Namespace) -> int:
+    _limit_blas_threads(args.blas_threads)
     from coopsim.server.server import MappingServer, ServerConfig
     from coopsim.server.zenoh_transport import ZenohServerEndpoint, parse_address
     from coopsim.topo.map import TopologicalMap
