@@ -1,15 +1,16 @@
 import subprocess
 import sys
 
-from coopsim import cli
+import pytest
+
+from coopsim import __version__, cli
 
 
 def test_version_flag(capsys):
-    try:
+    with pytest.raises(SystemExit) as info:
         cli.main(["--version"])
-    except SystemExit as exc:
-        assert exc.code == 0
-    assert "coopsim" in capsys.readouterr().out
+    assert info.value.code == 0
+    assert capsys.readouterr().out.strip() == f"coopsim {__version__}"
 
 
 def test_no_command_prints_help_and_exits_2(capsys):
