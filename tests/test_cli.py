@@ -55,3 +55,20 @@ def test_os_error_is_exit_2_without_traceback(tmp_path, capsys, monkeypatch):
     err = capsys.readouterr().err
     assert err.startswith("coopsim: error: ") and str(missing) in err
     assert "Traceback" not in err
+
+
+def test_run_bad_inputs_exit_2_with_a_message(tmp_path, capsys):
+    """`coopsim run` argument errors found by QA: each is exit 2 with a message naming what is wrong."""
+    (tmp_path / "file").write_text("x")
+    cases = [
+        (["--seed", "-1"], "seed must be an integer in [0, 2**63), got -1"),
+        (["--record", str(tmp_path / "file" / "r.rrd")], f"{tmp_path / 'file' / 'r.rrd'}: cannot write"),
+        (["--set", "nosuch=1"], "nosuch: unknown key"),
+    ]
+    for extra, msg in cases:
+        argv = ["run", "indoor_lab", "--time-limit", "0.5", "--no-progress", "--out", str(tmp_path / "o")]
+        assert cli.main(argv + extra) == 2, extra
+        err = capsys.readouterr().err
+        assert msg in err, (extra, err)
+    assert cli.main(["run", str(tmp_path), "--no-progress"]) == 2
+    assert "is a directory, not a scenario file" in capsys.readouterr().err
