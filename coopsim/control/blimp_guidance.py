@@ -225,7 +225,12 @@ def camera_swath(altitude_agl: float, fov: float, overlap: float = 0.2) -> float
 
 
 def lawnmower(
-    xmin: float, ymin: float, xmax: float, ymax: float, swath: float, margin: float = 0.0,
+    xmin: float,
+    ymin: float,
+    xmax: float,
+    ymax: float,
+    swath: float,
+    margin: float = 0.0,
     along: str = "auto",
 ) -> NDArray[np.float64]:
     """Boustrophedon waypoints (N, 2) covering the rectangle shrunk by ``margin``.

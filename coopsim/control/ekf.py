@@ -308,8 +308,9 @@ class PoseEKF:
         n = len(self._hist)
         if t_meas <= self._hist[0].t:
             if t_meas < self._hist[0].t - 1e-9:
-                log.debug("PoseEKF: measurement at t=%.3f is older than the history; applied at its start",
-                          t_meas)
+                log.debug(
+                    "PoseEKF: measurement at t=%.3f is older than the history; applied at its start", t_meas
+                )
             return 0
         best, best_dt = n - 1, math.inf
         for i in range(n - 1, -1, -1):
@@ -333,8 +334,10 @@ class PoseEKF:
             return False
         if kind == "gps":
             if force:
-                log.info("PoseEKF: %d GPS fixes gated out in a row; re-initialising the position on the next",
-                         self._gps_rejects_in_row)
+                log.info(
+                    "PoseEKF: %d GPS fixes gated out in a row; re-initialising the position on the next",
+                    self._gps_rejects_in_row,
+                )
                 # inflate the position covariance by the squared innovation so the fix can pull it back
                 infl = np.square(z - step.x_post[:2])
                 step.meas.append(("inflate", infl))
@@ -451,7 +454,10 @@ class AltitudeFilter:
     """Kalman filter on [z, ż] fed by the barometer (and optionally the IMU vertical acceleration)."""
 
     def __init__(
-        self, config: AltitudeFilterConfig | None = None, z0: float = 0.0, vz0: float = 0.0,
+        self,
+        config: AltitudeFilterConfig | None = None,
+        z0: float = 0.0,
+        vz0: float = 0.0,
         P0: ArrayLike | None = None,
     ) -> None:
         self.config = config if config is not None else AltitudeFilterConfig()
