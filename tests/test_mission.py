@@ -106,6 +106,15 @@ def test_bad_options_are_refused() -> None:
         run_mission(EARTHQUAKE, MissionOptions(time_limit_s=-3.0))
 
 
+def test_cli_prints_the_feature_space(capsys) -> None:
+    from coopsim.agents.topological import global_feature_names
+    from coopsim.cli import main
+    from coopsim.scenario import load
+
+    assert main(["run", str(EARTHQUAKE), "--print-features"]) == 0
+    assert capsys.readouterr().out.strip().split(",") == list(global_feature_names(load(EARTHQUAKE)))
+
+
 def test_cli_errors_exit_2(tmp_path: Path, capsys) -> None:
     from coopsim.cli import main
 

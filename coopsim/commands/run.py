@@ -50,12 +50,24 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--no-radio", action="store_true", help="perfect links instead of the scenario's comms")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--print-features",
+        action="store_true",
+        help="print the scenario's global feature names (for `coopsim serve --feature-names`) and exit",
+    )
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from coopsim.mission import MissionOptions, run_mission
     from coopsim.scenario import parse_assignment
+
+    if args.print_features:
+        from coopsim.agents.topological import global_feature_names
+        from coopsim.scenario import load
+
+        print(",".join(global_feature_names(load(args.scenario))))
+        return 0
 
     overrides = {}
     for text in args.set:
