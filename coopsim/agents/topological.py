@@ -45,6 +45,7 @@ Victim reports come from the mission's perception of the robot's own cameras (``
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 from collections.abc import Mapping, Sequence
@@ -81,6 +82,7 @@ from coopsim.features import (
     SaturationHistogram,
     SelectionConfig,
     Standardizer,
+    inertial_extractors,
     learn_feature_model,
 )
 from coopsim.scenario import Scenario
@@ -128,18 +130,29 @@ def laser_scan(obs: Mapping[str, Any]) -> tuple[np.ndarray | None, np.ndarray | 
 
 
 def candidate_extractors(kind: str) -> list[FeatureExtractor]:
-    """The feature groups a robot kind can produce (before selection). ``gps`` = the EKF position
-    (GPS fused with odometry/compass, so it is defined at every tick)."""
+    """The feature groups a robot kind can produce (before selection). ``gps`` = the filtered position
+    (GPS fused with odometry/compass, so it is defined at every tick); ``imu.roll|pitch|yaw`` as (sin,
+    cos); the ATRV-Jr's laser and sonar free area (6.1) and camera hue/saturation histograms (5.19);
+    the blimp's down-camera histograms."""
     out: list[FeatureExtractor] = [GPSPosition()]
     if kind == "atrv_jr":
         out += [
             FreeArea(FreeAreaConfig(max_range=30.0), "laser"),
+            FreeArea(FreeAreaConfig(max_range=5.0), "sonar"),
             HueHistogram(_HIST, "cam"),
             SaturationHistogram(_HIST, "cam"),
         ]
     elif kind == "blimp":
         out += [HueHistogram(_HIST, "down_cam"), SaturationHistogram(_HIST, "down_cam")]
+    out += list(inertial_extractors("imu", "imu"))
     return out
+
+
+@functools.cache
+def _sonar_angles() -> np.ndarray:
+    from coopsim.world.specs import atrv_sonar_ring
+
+    return np.array([m.yaw for m in atrv_sonar_ring()])
 
 
 def global_feature_names(scenario: Scenario) -> tuple[str, ...]:
@@ -175,6 +188,12 @@ def raw_inputs(obs: Mapping[str, Any], pose: Sequence[float]) -> dict[str, Any]:
     r, a = laser_scan(obs)
     if r is not None:
         raw["laser"] = (r, a)
+    if obs.get("sonar"):
+        rs = np.asarray(obs["sonar"]["ranges"], dtype=float)
+        if len(rs) == len(_sonar_angles()):
+            raw["sonar"] = (rs, _sonar_angles())
+    if obs.get("imu"):
+        raw["imu"] = np.asarray(obs["imu"]["rpy"], dtype=float)
     if obs.get("camera"):
         raw["cam"] = obs["camera"]["image"]
     if obs.get("down_camera"):
