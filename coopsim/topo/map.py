@@ -213,6 +213,9 @@ class TopologicalMap:
         self.init_links = init_links if init_links is not None else InitialLinksConfig()
         self.version: int = 0
         self.links: dict[str, Links] = {}
+        #: free JSON about the map as a whole (optional in the file), e.g. ``{"feature_models": ...}``
+        #: written by ``coopsim run`` so that a warm start extracts features as the map was built
+        self.metadata: dict[str, Any] = {}
         self._states: dict[int, StateModel] = {}  # insertion order = state_ids order
         self._next_id: int = 0
         self._cache_version = -1
@@ -560,6 +563,7 @@ class TopologicalMap:
             "version": self.version,
             "next_id": self._next_id,
             "init_links": {"c": self.init_links.c},
+            **({"metadata": copy.deepcopy(self.metadata)} if self.metadata else {}),
         }
 
     def to_dict(self) -> dict:
@@ -630,10 +634,13 @@ class TopologicalMap:
         c = d.get("init_links", {}).get("c", 0.5) if isinstance(d.get("init_links", {}), dict) else None
         if not isinstance(c, (int, float)):
             raise bad("init_links.c must be a number")
+        if not isinstance(d.get("metadata", {}), dict):
+            raise bad("field 'metadata' must be an object")
         try:
             m = cls(d["feature_names"], InitialLinksConfig(c=float(c)))
         except MapError as exc:
             raise bad(str(exc)) from None
+        m.metadata = copy.deepcopy(d.get("metadata", {}))
         ids: list[int] = []
         for k, s in enumerate(d["states"]):
             if not isinstance(s, dict):
