@@ -70,6 +70,7 @@ from coopsim.control import (
     wrap_angle,
 )
 from coopsim.control.behaviors import BehaviorController
+from coopsim.errors import CoopsimError
 from coopsim.features import (
     FeatureExtractor,
     FeatureModel,
@@ -105,9 +106,11 @@ __all__ = [
     "candidate_extractors",
     "global_feature_names",
     "gps_standardization",
+    "gps_standardizer",
     "laser_scan",
     "raw_inputs",
     "state_positions",
+    "warm_feature_model",
 ]
 
 log = logging.getLogger(__name__)
@@ -170,6 +173,36 @@ def gps_standardization(scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
     of a uniform distribution over the site, size/√12 per axis."""
     sx, sy = (float(v) for v in scenario.site.size)
     return np.array([sx / 2, sy / 2]), np.array([sx, sy]) / math.sqrt(12.0)
+
+
+def gps_standardizer(scenario: Scenario, n_obs: int = 0) -> Standardizer:
+    """Standardizer of the GPS dims with the site-wide :func:`gps_standardization`."""
+    centre, scale = gps_standardization(scenario)
+    return Standardizer(GPS_DIMS, centre, scale, np.zeros(2, bool), np.zeros(2, bool), np.full(2, n_obs))
+
+
+def warm_feature_model(topo_map: TopologicalMap, robot: str, kind: str, scenario: Scenario) -> FeatureModel:
+    """The feature model a robot warm-starting on ``topo_map`` extracts with (5.5): its own entry of
+    the map's ``metadata["feature_models"]`` (written by ``coopsim run``, docs/map-format.md), else the
+    first entry of its kind, else — when the map has the GPS dims — the GPS group with the site-wide
+    scale (that is the whole model of a default, GPS-only map). Raises ValueError otherwise."""
+    models = topo_map.metadata.get("feature_models", {})
+    if not isinstance(models, dict):
+        raise ValueError("metadata.feature_models must be an object")
+    entry = models.get(robot)
+    if not (isinstance(entry, dict) and entry.get("kind") == kind):
+        entry = next((e for e in models.values() if isinstance(e, dict) and e.get("kind") == kind), None)
+    if entry is not None:
+        try:
+            return FeatureModel.from_dict(entry["model"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ValueError(f"metadata.feature_models: bad model for {kind}: {exc}") from None
+    if all(n in topo_map.feature_names for n in GPS_DIMS):
+        return FeatureModel(FeatureSpace([GPSPosition()]), gps_standardizer(scenario))
+    raise ValueError(
+        f"no feature model for robot kind {kind!r} in the map's metadata and no GPS dims to fall back on "
+        "(write warm-start maps with `coopsim run --out DIR`: DIR/map.topomap)"
+    )
 
 
 def state_positions(topo_map: TopologicalMap, scenario: Scenario) -> np.ndarray:
@@ -262,10 +295,17 @@ class TopologicalAgent:
         scenario: Scenario,
         endpoint: ClientEndpoint | None = None,
         config: TopologicalConfig | None = None,
+        initial_map: TopologicalMap | None = None,
     ) -> None:
         self.name, self.kind, self.scenario = robot, kind, scenario
         self.endpoint = endpoint
         self.config = config if config is not None else TopologicalConfig()
+        self._warm_model: FeatureModel | None = None
+        if initial_map is not None:  # warm start (5.5): extract features as the map was built
+            try:
+                self._warm_model = warm_feature_model(initial_map, robot, kind, scenario)
+            except (ValueError, CoopsimError) as exc:
+                raise CoopsimError(f"mission.map_file {scenario.map_path}: {exc}") from None
         self.dt = 1.0 / float(scenario.mission.control_hz)
         self.client: RobotClient | None = None
         self.model: FeatureModel | None = None
@@ -321,6 +361,12 @@ class TopologicalAgent:
                 pts = pts[::-1]
             self.coverage = CoveragePlanner(pts, accept_radius=4.0)
         self.phase = "learn"
+        if self._warm_model is not None:  # no learning phase: localize on the loaded map from the start
+            self.model = self._warm_model
+            self._connect()
+            self.phase = "mission"
+            names = list(self.model.names)
+            self.events.append((view.t, "phase", f"{self.name}: warm start, features {names}"))
 
     def _down_fov(self) -> float:
         for r in self.scenario.robots:
@@ -354,11 +400,7 @@ class TopologicalAgent:
             use_gps = True  # a robot always maps with something: its position
         parts = [st_other] if st_other is not None else []
         if use_gps:
-            centre, scale = gps_standardization(self.scenario)
-            n = len(self.samples)
-            parts.insert(
-                0, Standardizer(GPS_DIMS, centre, scale, np.zeros(2, bool), np.zeros(2, bool), np.full(2, n))
-            )
+            parts.insert(0, gps_standardizer(self.scenario, len(self.samples)))
         std = Standardizer(
             tuple(nm for p in parts for nm in p.names),
             np.concatenate([p.mean for p in parts]),
@@ -368,16 +410,22 @@ class TopologicalAgent:
             np.concatenate([p.n_obs for p in parts]),
         )
         self.model = FeatureModel(FeatureSpace(([cands[0]] if use_gps else []) + chosen), std)
-        if self.endpoint is not None:
-            self.client = RobotClient(
-                self.endpoint, self.name, self.kind, self.model.names, resend_after_s=2.0, clock=self._clock
-            )
+        self._connect()
+        if self.client is not None:
             for raw, (ts, heading) in zip(self.samples, self._sample_meta, strict=True):
                 self.client.add_observation(ts, self.model(raw), heading=heading)
                 self.n_observations += 1
         self.samples = []
         self.phase = "mission"
         self.events.append((t, "phase", f"{self.name}: learning done, features {list(self.model.names)}"))
+
+    def _connect(self) -> None:
+        """The robot's client to the mapping server (its hello carries the model's dims)."""
+        assert self.model is not None
+        if self.endpoint is not None:
+            self.client = RobotClient(
+                self.endpoint, self.name, self.kind, self.model.names, resend_after_s=2.0, clock=self._clock
+            )
 
     # ------------------------------------------------------------------------------------ map
     def _sync_map(self, t: float) -> None:
@@ -683,6 +731,7 @@ def _topological(
     scenario: Scenario,
     endpoint: ClientEndpoint | None = None,
     config: TopologicalConfig | None = None,
+    initial_map: TopologicalMap | None = None,
     **_: Any,
 ) -> TopologicalAgent:
-    return TopologicalAgent(robot, kind, scenario, endpoint, config)
+    return TopologicalAgent(robot, kind, scenario, endpoint, config, initial_map)
