@@ -100,6 +100,8 @@ class MissionResult:
     record_path: Path | None = None
     reports: list[tuple[float, float, float, str]] = field(default_factory=list)
     trajectories: dict[str, np.ndarray] = field(default_factory=dict)
+    map_path: Path | None = None
+    """the final shared map, ``<out_dir>/map.topomap`` (a warm start's ``mission.map_file``)"""
 
 
 # ------------------------------------------------------------------------------------------- radio
@@ -275,6 +277,43 @@ def _static_boxes(world: Any) -> list[dict]:
     return out
 
 
+def _warm_start_map(sc: Scenario, server: str) -> Any:
+    """The map of a warm start (``mission.start = "warm"``, thesis 5.5), or None for a cold start.
+
+    The in-process server starts from it; with a ``coopsim serve`` server (``server`` = an address) the
+    server's own map (its ``--map`` or database) is used and this file only gives the robots the
+    feature models the map was built with."""
+    from coopsim.agents.topological import global_feature_names
+    from coopsim.topo.map import MapFileError, TopologicalMap
+
+    if sc.mission.start != "warm":
+        return None
+    if sc.map_path is None:
+        raise MissionError('mission.map_file: a warm start (mission.start = "warm") needs a map file')
+    try:
+        m = TopologicalMap.load(sc.map_path)
+    except MapFileError as exc:
+        raise MissionError(f"mission.map_file: {exc}") from None
+    known = set(global_feature_names(sc))
+    foreign = [n for n in m.feature_names if n not in known]
+    if foreign:
+        raise MissionError(
+            f"mission.map_file {sc.map_path}: feature dims {foreign[:5]} are not produced by the "
+            "scenario's robots (a map of another team or scenario?)"
+        )
+    if server != "inproc":
+        log.info(
+            "warm start: the robots extract features as %s was built; the map itself is the one of the "
+            "coopsim serve at %s (start it with --map %s)",
+            sc.map_path,
+            server,
+            sc.map_path,
+        )
+    else:
+        log.info("warm start from %s: %d states", sc.map_path, m.n_states)
+    return m
+
+
 # -------------------------------------------------------------------------------------------- run
 
 
@@ -299,16 +338,40 @@ def run_mission(scenario: str | Path | Scenario, options: MissionOptions | None 
     finally:
         run.close()
     metrics = collect_metrics(run)
-    report_path = None
+    report_path = map_path = None
     if opts.out_dir is not None:
         report_path = write_report(run, metrics, Path(opts.out_dir))
+        map_path = _export_map(run, Path(opts.out_dir))
     return MissionResult(
         metrics,
         report_path,
         opts.record,
         reports=run.reports,
         trajectories={a: np.asarray(v) for a, v in run.truth_xy.items()},
+        map_path=map_path,
     )
+
+
+def _export_map(run: _Mission, out_dir: Path) -> Path | None:
+    """Write the final shared map to ``out_dir/map.topomap`` with every robot's feature model in its
+    ``metadata["feature_models"]`` (docs/map-format.md), so that a warm start extracts features the way
+    the map was built. None when there is no map yet."""
+    m = run._current_map()
+    if m is None or m.n_states == 0:
+        log.info("no map to export (the server has no states yet)")
+        return None
+    m = m.copy()
+    old = run.initial_map.metadata.get("feature_models", {}) if run.initial_map is not None else {}
+    models = dict(old) if isinstance(old, dict) else {}
+    for a, r in run.robots.items():
+        fm = getattr(r.policy, "model", None)
+        if fm is not None and hasattr(fm, "to_dict"):
+            models[a] = {"kind": r.kind, "model": fm.to_dict()}
+    if models:
+        m.metadata["feature_models"] = models
+    path = out_dir / "map.topomap"
+    m.save(path)
+    return path
 
 
 class _Mission:
@@ -338,6 +401,7 @@ class _Mission:
         self.radio = Radio(comms)
         self.server = None
         self.server_endpoint = None
+        self.initial_map = _warm_start_map(sc, opts.server)
         self._setup_server()
         prngs = [np.random.default_rng(s) for s in policy_seed.spawn(len(self.names))]
         self.robots: dict[str, _Robot] = {}
@@ -354,7 +418,13 @@ class _Mission:
                     cams[key] = _camera_geometry(key, s)
             endpoint = self.radio.endpoint(a, self._client_endpoint(a))
             policy = make_policy(
-                opts.policy, robot=a, kind=rcfg.kind, scenario=sc, endpoint=endpoint, **opts.policy_kwargs
+                opts.policy,
+                robot=a,
+                kind=rcfg.kind,
+                scenario=sc,
+                endpoint=endpoint,
+                initial_map=self.initial_map,
+                **opts.policy_kwargs,
             )
             self.robots[a] = _Robot(a, rcfg.kind, tracker, cams, SightingTracker(), policy)
             self.robots[a].rng = rng  # type: ignore[attr-defined]
@@ -398,7 +468,9 @@ class _Mission:
             cfg = self.opts.server_config or ServerConfig(
                 map_period_s=10.0, synchronous="NORMAL", random_state=self.opts.seed
             )
-            self.server = MappingServer(global_feature_names(self.sc), cfg, db_path=":memory:")
+            self.server = MappingServer(
+                global_feature_names(self.sc), cfg, db_path=":memory:", initial_map=self.initial_map
+            )
             self.server_endpoint = self.hub.server_endpoint()
             self.server_endpoint.set_query_handler(self.server.answer_query)
         else:

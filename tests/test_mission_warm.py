@@ -4,10 +4,14 @@ from it without a learning phase; bad map files are refused under mission.map_fi
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+from coopsim.agents.topological import TopologicalConfig, warm_feature_model
+from coopsim.mission import MissionError, MissionOptions, run_mission
+from coopsim.scenario import load
 from coopsim.topo.map import MapFileError, TopologicalMap
 
 
@@ -38,3 +42,85 @@ def test_metadata_not_an_object_refused() -> None:
     d["metadata"] = [1, 2]
     with pytest.raises(MapFileError, match="metadata"):
         TopologicalMap.from_dict(d, source="x.topomap")
+
+
+# ---- warm start end to end --------------------------------------------------------------------------
+
+EARTHQUAKE = Path(__file__).resolve().parents[1] / "scenarios" / "earthquake.toml"
+
+
+@pytest.fixture(scope="module")
+def cold_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("cold")
+    opts = MissionOptions(
+        seed=0,
+        time_limit_s=25.0,
+        out_dir=out,
+        radio=False,
+        policy_kwargs={"config": TopologicalConfig(learn_s=6.0)},
+    )
+    return run_mission(EARTHQUAKE, opts), out
+
+
+def test_cold_run_exports_its_map_with_feature_models(cold_run) -> None:
+    res, out = cold_run
+    assert res.map_path == out / "map.topomap" and res.map_path.is_file()
+    m = TopologicalMap.load(res.map_path)
+    assert m.n_states == res.metrics["n_states"] >= 2
+    fm = m.metadata["feature_models"]
+    assert {e["kind"] for e in fm.values()} == {"atrv_jr", "blimp"}
+    sc = load(EARTHQUAKE)
+    # the stored model extracts exactly like the robot's: the site-wide GPS scale
+    model = warm_feature_model(m, "atrvjr_0", "atrv_jr", sc)
+    z = model({"gps": np.array([50.0 + 100 / 12**0.5, 40.0])})
+    assert np.allclose(z, [1.0, 0.0])
+
+
+def test_warm_mission_starts_from_the_exported_map(cold_run, tmp_path) -> None:
+    res, _ = cold_run
+    n = TopologicalMap.load(res.map_path).n_states
+    warm = run_mission(
+        EARTHQUAKE,
+        MissionOptions(
+            seed=1,
+            time_limit_s=3.0,
+            out_dir=tmp_path,
+            radio=False,
+            overrides={"mission.start": "warm", "mission.map_file": str(res.map_path)},
+        ),
+    )
+    report = json.loads((tmp_path / "report.json").read_text())
+    texts = [e["text"] if isinstance(e, dict) else e[2] for e in report["events"]]
+    assert any("warm start" in t for t in texts), texts
+    assert not any("learning done" in t for t in texts)
+    # the first map the mission saw is the loaded one, at once (the cold run needed its learning phase)
+    first = next(t for t in texts if t.startswith("map v"))
+    assert f": {n} states" in first
+    assert warm.metrics["n_states"] == n
+    assert warm.metrics["observations_stored"] > 0  # robots sent observations from the first seconds
+
+
+def test_warm_start_bad_map_file_is_a_mission_error(tmp_path) -> None:
+    junk = tmp_path / "junk.topomap"
+    junk.write_text("not a map")
+    opts = MissionOptions(
+        time_limit_s=1.0, overrides={"mission.start": "warm", "mission.map_file": str(junk)}
+    )
+    with pytest.raises(MissionError, match=r"mission\.map_file.*not a coopsim map file"):
+        run_mission(EARTHQUAKE, opts)
+    foreign = TopologicalMap(["laser.free_mean", "x.unknown"])
+    foreign.add_state([0.0, 0.0], np.eye(2))
+    foreign.save(tmp_path / "foreign.topomap")
+    opts.overrides["mission.map_file"] = str(tmp_path / "foreign.topomap")
+    with pytest.raises(MissionError, match=r"mission\.map_file.*x\.unknown"):
+        run_mission(EARTHQUAKE, opts)
+
+
+def test_warm_feature_model_without_metadata() -> None:
+    sc = load(EARTHQUAKE)
+    gps_only = warm_feature_model(_small_map(), "blimp_0", "blimp", sc)
+    assert gps_only.names == ("gps.x", "gps.y")
+    m = TopologicalMap(["laser.free_mean"])
+    m.add_state([0.0], np.eye(1))
+    with pytest.raises(ValueError, match="no feature model"):
+        warm_feature_model(m, "atrvjr_0", "atrv_jr", sc)
