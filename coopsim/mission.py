@@ -29,7 +29,7 @@ import logging
 import math
 import time
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -67,6 +67,7 @@ class MissionError(CoopsimError):
 class MissionOptions:
     """How to run a mission.
 
+    seed: seed of the run; None = the scenario's ``seed``.
     team: robots to keep (scenario ``name``, agent name like ``atrvjr_0``, or kind); None = all.
     policy: registered policy name (:data:`coopsim.agents.POLICIES`).
     overrides: scenario field-path overrides ``{"mission.time_limit_s": 120.0}``.
@@ -77,7 +78,7 @@ class MissionOptions:
     keyword arguments of the policy factory (e.g. ``config=TopologicalConfig(learn_s=20)``).
     """
 
-    seed: int = 0
+    seed: int | None = None
     team: tuple[str, ...] | None = None
     policy: str = "topological"
     overrides: dict[str, Any] = field(default_factory=dict)
@@ -277,6 +278,27 @@ def _static_boxes(world: Any) -> list[dict]:
     return out
 
 
+def _check_outputs(opts: MissionOptions) -> None:
+    """``out_dir`` and ``record`` must be writable before the mission runs (not after it)."""
+
+    def probe(folder: Path, label: str) -> None:
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            p = folder / f".coopsim-probe-{id(opts)}"
+            p.write_bytes(b"")
+            p.unlink()
+        except OSError as exc:
+            raise MissionError(f"{label} {exc.strerror or exc}") from None
+
+    if opts.out_dir is not None:
+        probe(Path(opts.out_dir), f"--out {opts.out_dir}: cannot write the report there:")
+    if opts.record is not None:
+        rec = Path(opts.record)
+        if rec.is_dir():
+            raise MissionError(f"--record {rec}: cannot write the recording: is a directory")
+        probe(rec.parent, f"--record {rec}: cannot write the recording:")
+
+
 def _warm_start_map(sc: Scenario, server: str) -> Any:
     """The map of a warm start (``mission.start = "warm"``, thesis 5.5), or None for a cold start.
 
@@ -326,6 +348,9 @@ def run_mission(scenario: str | Path | Scenario, options: MissionOptions | None 
     if opts.overrides:
         sc = override(sc, opts.overrides)
     sc = _select_team(sc, opts.team)
+    if opts.seed is None:
+        opts = replace(opts, seed=sc.seed)
+    _check_outputs(opts)
     limit = float(sc.mission.time_limit_s)
     if opts.time_limit_s is not None:
         if not opts.time_limit_s > 0:

@@ -23,7 +23,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "(--record) and a report (report.json, report.md, PNG plots) into --out.",
     )
     p.add_argument("scenario", help="scenario file or shipped scenario name (see `coopsim scenario list`)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the run (default 0)")
+    p.add_argument("--seed", type=int, default=None, help="seed of the run (default: the scenario's seed)")
     p.add_argument("--record", type=Path, default=None, metavar="RUN.rrd", help="write a Rerun recording")
     p.add_argument(
         "--out",
@@ -38,7 +38,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="inproc|ADDRESS",
         help="in-process mapping server (default) or the Zenoh address of `coopsim serve`",
     )
-    p.add_argument("--team", nargs="+", default=None, metavar="ROBOT", help="robots to keep (name or kind)")
+    p.add_argument(
+        "--team",
+        action="append",
+        default=None,
+        metavar="ROBOT[,ROBOT...]",
+        help="robots to keep: scenario name, agent name or kind; a comma list and/or repeated "
+        "(--team ground,blimp or --team ground --team blimp)",
+    )
     p.add_argument("--policy", default="topological", help="registered policy (default: topological)")
     p.add_argument("--time-limit", type=float, default=None, metavar="S", help="stop after S sim seconds")
     p.add_argument(
@@ -81,7 +88,7 @@ def run(args: argparse.Namespace) -> int:
         out = args.record.with_name(args.record.stem + "_report") if args.record else Path("run_report")
     opts = MissionOptions(
         seed=args.seed,
-        team=tuple(args.team) if args.team else None,
+        team=tuple(t.strip() for a in args.team for t in a.split(",") if t.strip()) if args.team else None,
         policy=args.policy,
         overrides=overrides,
         record=args.record,
@@ -99,6 +106,8 @@ def run(args: argparse.Namespace) -> int:
         f"(x{m['real_time_factor']:.1f})"
     )
     print(f"report: {result.report_path}")
+    if result.map_path is not None:
+        print(f'map: {result.map_path} (warm start: mission.start = "warm", mission.map_file)')
     if result.record_path is not None:
         print(f"recording: {result.record_path}")
     return 0

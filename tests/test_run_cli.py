@@ -1,0 +1,48 @@
+"""`coopsim run` options found by QA: --team before the scenario, --seed defaults to the scenario's seed,
+unwritable --out/--record refused before the mission starts, the exported map is printed."""
+
+from __future__ import annotations
+
+import json
+
+from coopsim import cli
+from coopsim.mission import MissionOptions, _check_outputs
+
+BASE = ["--time-limit", "0.5", "--no-progress", "--no-radio"]
+
+
+def test_team_does_not_eat_the_scenario_and_seed_comes_from_the_scenario(tmp_path, capsys) -> None:
+    out = tmp_path / "o"
+    argv = ["run", "--team", "ground", "--team", "air", "earthquake", *BASE, "--out", str(out)]
+    assert cli.main([*argv, "--set", "seed=7"]) == 0
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["seed"] == 7 and sorted(rep["robots"]) == ["atrvjr_0", "blimp_0"]
+    assert cli.main(["run", "--team", "blimp,", "earthquake", *BASE, "--out", str(out), "--seed", "3"]) == 0
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["seed"] == 3 and list(rep["robots"]) == ["blimp_0"]
+    assert cli.main(["run", "--team", "atrvjr_0,nosuch", "earthquake", *BASE]) == 2
+    assert "nosuch" in capsys.readouterr().err
+
+
+def test_unwritable_out_and_record_refused_before_the_run(tmp_path, capsys) -> None:
+    (tmp_path / "file").write_text("x")
+    bad_out = tmp_path / "file" / "rep"
+    assert cli.main(["run", "indoor_lab", *BASE, "--out", str(bad_out)]) == 2
+    err = capsys.readouterr().err
+    assert f"--out {bad_out}: cannot write the report there" in err and "Traceback" not in err
+    # nothing ran: no recording was started for a run whose report could not be written
+    assert (
+        cli.main(["run", "indoor_lab", *BASE, "--out", str(bad_out), "--record", str(tmp_path / "r.rrd")])
+        == 2
+    )
+    assert not (tmp_path / "r.rrd").exists()
+    err = capsys.readouterr().err
+    assert "--out" in err
+    assert (
+        cli.main(["run", "indoor_lab", *BASE, "--out", str(tmp_path / "o"), "--record", str(tmp_path)]) == 2
+    )
+    assert "is a directory" in capsys.readouterr().err
+    # a missing folder is created; the probe leaves nothing behind
+    deep = tmp_path / "a" / "b"
+    _check_outputs(MissionOptions(out_dir=deep, record=tmp_path / "c" / "r.rrd"))
+    assert deep.is_dir() and not any(deep.iterdir()) and (tmp_path / "c").is_dir()
