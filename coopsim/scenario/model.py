@@ -471,8 +471,8 @@ class Scenario(_Model):
     description: Str = ""
     """one line shown by `coopsim scenario list`"""
     seed: Annotated[int, Strict(), Field(ge=0, lt=2**63)] = 0
-    """seed of the env when none is given (``parallel_env(sc)``); ``coopsim run --seed`` (default 0)
-    and evaluation seeds always replace it"""
+    """seed of the env when none is given (``parallel_env(sc)``) and of ``coopsim run`` without
+    ``--seed``; evaluation seeds always replace it"""
     site: Site
     """the site ([site]); required"""
     terrain: tuple[Terrain, ...] = ()
