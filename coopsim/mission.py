@@ -24,7 +24,6 @@ for every policy alike. Ground truth is read only by the scoring and the recorde
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 import time
@@ -243,8 +242,8 @@ class _Robot:
     cameras: dict[str, CameraGeometry]
     sightings: SightingTracker
     policy: Any
+    rng: np.random.Generator
     detections: list[Detection] = field(default_factory=list)
-    last_action: np.ndarray | None = None
     alive: bool = True
 
 
@@ -451,8 +450,7 @@ class _Mission:
                 initial_map=self.initial_map,
                 **opts.policy_kwargs,
             )
-            self.robots[a] = _Robot(a, rcfg.kind, tracker, cams, SightingTracker(), policy)
-            self.robots[a].rng = rng  # type: ignore[attr-defined]
+            self.robots[a] = _Robot(a, rcfg.kind, tracker, cams, SightingTracker(), policy, rng)
         self.recorder = None
         if opts.record is not None:
             from coopsim.record import Recorder
@@ -567,7 +565,7 @@ class _Mission:
         t0 = time.perf_counter()
         for a, r in self.robots.items():
             r.tracker.update(self.obs[a])
-            r.policy.reset(self._view(r), r.rng)  # type: ignore[attr-defined]
+            r.policy.reset(self._view(r), r.rng)
         self._event("mission", f"start: {len(self.names)} robots, policy {self.opts.policy}")
         while self.env.agents and self.steps < n_steps:
             self._tick()
@@ -616,7 +614,6 @@ class _Mission:
             self._perceive(r, self.obs[a])
             act = np.asarray(r.policy.act(self.obs[a], self._view(r)), dtype=np.float32)
             actions[a] = act
-            r.last_action = act
         self.radio.pump()
         if self.server is not None:
             self._pump_server()
@@ -754,6 +751,3 @@ class _Mission:
     # -- for the report -------------------------------------------------------------------------
     def events(self) -> list[tuple[float, str, str]]:
         return list(self._events)
-
-    def summary_json(self) -> str:
-        return json.dumps({"scenario": self.sc.name, "seed": self.opts.seed})

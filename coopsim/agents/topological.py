@@ -104,6 +104,7 @@ __all__ = [
     "TopologicalAgent",
     "TopologicalConfig",
     "candidate_extractors",
+    "check_feature_selectors",
     "global_feature_names",
     "gps_standardization",
     "gps_standardizer",
@@ -156,6 +157,24 @@ def _sonar_angles() -> np.ndarray:
     from coopsim.world.specs import atrv_sonar_ring
 
     return np.array([m.yaw for m in atrv_sonar_ring()])
+
+
+def _selected(ext: FeatureExtractor, selectors: Sequence[str]) -> bool:
+    return any(ext.name == s or ext.name.startswith(s + ".") for s in selectors)
+
+
+def check_feature_selectors(scenario: Scenario) -> None:
+    """Every entry of ``mission.features`` must name a candidate group (or a prefix of some) of at least
+    one of the scenario's robot kinds; CoopsimError naming ``mission.features`` otherwise."""
+    selectors = scenario.mission.features or ()
+    kinds = dict.fromkeys(r.kind for r in scenario.robots)
+    exts = [e for k in kinds for e in candidate_extractors(k)]
+    bad = [s for s in selectors if not any(_selected(e, [s]) for e in exts)]
+    if bad:
+        raise CoopsimError(
+            f"mission.features: {bad} select no feature group of this team ({', '.join(kinds)}); "
+            f"groups: {sorted({e.name for e in exts})}"
+        )
 
 
 def global_feature_names(scenario: Scenario) -> tuple[str, ...]:
@@ -300,6 +319,7 @@ class TopologicalAgent:
         self.name, self.kind, self.scenario = robot, kind, scenario
         self.endpoint = endpoint
         self.config = config if config is not None else TopologicalConfig()
+        check_feature_selectors(scenario)
         self._warm_model: FeatureModel | None = None
         if initial_map is not None:  # warm start (5.5): extract features as the map was built
             try:
@@ -325,7 +345,6 @@ class TopologicalAgent:
         self._tick = -1
         self._sent_detections = 0
         self._map_cols: np.ndarray | None = None
-        self._last_x: np.ndarray | None = None
         self._now = 0.0
         self._motion_ref: tuple[float, np.ndarray] | None = None
         self._reverse_until = -1.0
@@ -381,7 +400,9 @@ class TopologicalAgent:
         cands = candidate_extractors(self.kind)
         selectors = self.scenario.mission.features
         if selectors:  # the scenario names the groups: keep those this robot has (that show spread)
-            wanted = [e for e in cands if any(e.name == s or e.name.startswith(s + ".") for s in selectors)]
+            wanted = [e for e in cands if _selected(e, selectors)]
+            if not wanted:
+                log.warning("%s: no group in mission.features %s; maps on GPS", self.name, selectors)
             use_gps = any(e.name == "gps" for e in wanted)
             others = [e for e in wanted if e.name != "gps"]
             lc = len(others)
@@ -492,7 +513,6 @@ class TopologicalAgent:
         if self.client is not None:
             self.client.add_observation(t, x, heading=float(view.pose[2]), sightings=sightings)
             self.n_observations += 1
-        self._last_x = x
         if self.localizer is not None and self.map is not None:
             self.estimate = self.localizer.update(self.map_vector(x))
 
