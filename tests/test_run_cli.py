@@ -6,7 +6,8 @@ from __future__ import annotations
 import json
 
 from coopsim import cli
-from coopsim.mission import MissionOptions, _check_outputs
+from coopsim.agents.topological import TopologicalConfig
+from coopsim.mission import MissionOptions, _check_outputs, run_mission
 
 BASE = ["--time-limit", "0.5", "--no-progress", "--no-radio"]
 
@@ -46,3 +47,24 @@ def test_unwritable_out_and_record_refused_before_the_run(tmp_path, capsys) -> N
     deep = tmp_path / "a" / "b"
     _check_outputs(MissionOptions(out_dir=deep, record=tmp_path / "c" / "r.rrd"))
     assert deep.is_dir() and not any(deep.iterdir()) and (tmp_path / "c").is_dir()
+
+
+def test_mission_features_selecting_nothing_is_an_error(capsys) -> None:
+    assert cli.main(["run", "earthquake", *BASE, "--set", 'mission.features=["imu","lidar"]']) == 2
+    err = capsys.readouterr().err
+    assert "mission.features: ['lidar'] select no feature group" in err and "imu.roll" in err
+
+
+def test_garden_ramp_maps_on_inertial_features(tmp_path) -> None:
+    """garden_ramp asks for mission.features = ["imu"] (6.2): the ATRV-Jr maps on roll/pitch/yaw."""
+    opts = MissionOptions(
+        seed=0,
+        time_limit_s=16.0,
+        radio=False,
+        out_dir=tmp_path,
+        policy_kwargs={"config": TopologicalConfig(learn_s=8.0)},
+    )
+    run_mission("garden_ramp", opts)
+    events = json.loads((tmp_path / "report.json").read_text())["events"]
+    done = [e["text"] for e in events if "learning done" in e["text"]]
+    assert len(done) == 1 and "imu.pitch.sin" in done[0] and "gps.x" not in done[0], done
