@@ -82,3 +82,39 @@ def test_ground_links_across_debris_near_zero_where_blimp_has_them(links_map) ->
     assert math.isfinite(g["mean"]) and a["mean"] > 5 * g["mean"]
     # where the blimp's A opens a link across the block, the ATRV-Jr's is near zero
     assert dl["air_open"] >= 2 and dl["air_open_ground_near_zero"] == dl["air_open"]
+
+
+def test_lossy_radio_loses_no_observation() -> None:
+    """30 % loss per hop on the scenario's radio: every observation a robot produced is either stored by
+    the server or still in the robot's resend buffer; after the links get a few seconds without new
+    data, all are stored."""
+    from coopsim.agents.topological import TopologicalConfig
+    from coopsim.mission import MissionOptions, _Mission
+    from coopsim.scenario import override
+
+    sc = override(load("earthquake"), {"mission.time_limit_s": 25.0, "comms.loss": 0.3})
+    run = _Mission(sc, MissionOptions(seed=1, policy_kwargs={"config": TopologicalConfig(learn_s=5.0)}))
+    try:
+        run.loop()
+        clients = {a: r.policy.client for a, r in run.robots.items()}
+        produced = sum(c.stats.observations for c in clients.values())
+        pending = sum(c.unacked for c in clients.values())
+        assert run.radio.comms.stats.lost_random > 0 and sum(c.stats.resent for c in clients.values()) > 0
+        assert run.server.store.count_observations() + pending >= produced
+        # drain: keep the radio and the server going (robots parked) until every ack is back
+        t = run.t
+        parked = {a: np.asarray(run.infos[a]["ground_truth"]["position"]) + [0, 0, 0.8] for a in clients}
+        for _ in range(400):
+            t += 0.125
+            run.radio.set_state(t, parked)
+            for c in clients.values():
+                c.step(t)
+            run.radio.pump()
+            run._pump_server()
+            run.radio.pump()
+            if all(c.unacked == 0 for c in clients.values()):
+                break
+        assert all(c.unacked == 0 for c in clients.values())
+        assert run.server.store.count_observations() == produced
+    finally:
+        run.close()
