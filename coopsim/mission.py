@@ -56,6 +56,8 @@ CAMERA_OFFSETS = {"camera": (0.12, 0.0, 0.49), "down_camera": (0.1, 0.0, -0.085)
 ATRV_BASE_Z = 0.11
 #: antenna height above a robot's base for line-of-sight tests (m)
 ANTENNA_Z = {"atrv_jr": 0.8, "blimp": 0.0}
+#: wall seconds a ``coopsim serve`` at ``--server ADDRESS`` gets to answer before the run is refused
+SERVER_WAIT_S = 8.0
 
 
 class MissionError(CoopsimError):
@@ -451,6 +453,8 @@ class _Mission:
                 **opts.policy_kwargs,
             )
             self.robots[a] = _Robot(a, rcfg.kind, tracker, cams, SightingTracker(), policy, rng)
+        if self.hub is None and self.robots:
+            self._check_server()
         self.recorder = None
         if opts.record is not None:
             from coopsim.record import Recorder
@@ -504,6 +508,23 @@ class _Mission:
                     f"--server {self.opts.server}: no network transport available ({exc})"
                 ) from exc
             self.hub = None
+
+    def _check_server(self) -> None:
+        """``--server ADDRESS``: a ``coopsim serve`` must answer a map query within
+        :data:`SERVER_WAIT_S` of wall time (a typo in the port would otherwise give a run with no map)."""
+        from coopsim.server import messages
+
+        robot, ep = next(iter(self.radio.inner.items()))
+        wait = getattr(ep, "wait_for_server", None)
+        up = wait(SERVER_WAIT_S) if wait is not None else True
+        if not up or ep.query(messages.encode(messages.MapRequest(robot)), SERVER_WAIT_S) is None:
+            for other in self.radio.inner.values():
+                other.close()
+            self.env.close()
+            raise MissionError(
+                f"--server {self.opts.server}: no coopsim serve answering at {self.opts.server} "
+                f"(waited {SERVER_WAIT_S:.0f} s)"
+            )
 
     def _client_endpoint(self, robot: str) -> Any:
         if self.hub is not None:
@@ -652,6 +673,12 @@ class _Mission:
                 self.est_xy[a].append((float(p[0]), float(p[1])))
         for a, r in self.robots.items():
             pol = r.policy
+            err = getattr(getattr(pol, "client", None), "last_error", None)
+            if err is not None and err.code == "unknown_feature":
+                raise MissionError(
+                    f"--server {self.opts.server}: the server refused {a}'s feature dims ({err.detail}); "
+                    f"start it with `coopsim serve --scenario {self.sc.name}` (or the scenario file)"
+                )
             est = getattr(pol, "estimate", None)
             if est is not None and getattr(pol, "_tick", 0) % getattr(pol.config, "obs_every", 1) == 0:
                 g = self.infos[a]["ground_truth"]["position"]

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from coopsim import cli
 from coopsim.agents.topological import TopologicalConfig
 from coopsim.mission import MissionOptions, _check_outputs, run_mission
@@ -68,3 +70,42 @@ def test_garden_ramp_maps_on_inertial_features(tmp_path) -> None:
     events = json.loads((tmp_path / "report.json").read_text())["events"]
     done = [e["text"] for e in events if "learning done" in e["text"]]
     assert len(done) == 1 and "imu.pitch.sin" in done[0] and "gps.x" not in done[0], done
+
+
+def _free_address() -> str:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+
+
+def test_server_address_with_nothing_listening_is_an_error() -> None:
+    from coopsim.mission import MissionError
+
+    addr = _free_address()
+    with pytest.raises(MissionError, match=f"no coopsim serve answering at {addr}"):
+        run_mission("earthquake", MissionOptions(time_limit_s=1.0, server=addr))
+
+
+@pytest.mark.slow
+def test_server_with_another_feature_space_ends_the_run(tmp_path) -> None:
+    """A `coopsim serve` started for other feature names refuses the robots' hello (unknown_feature):
+    the first such error ends the run, telling the user how to start the server."""
+    import subprocess
+    import sys
+
+    from coopsim.mission import MissionError
+
+    addr = _free_address()
+    cmd = [sys.executable, "-m", "coopsim", "-q", "serve", "--listen", addr, "--db", str(tmp_path / "s.db")]
+    srv = subprocess.Popen([*cmd, "--feature-names", "a,b"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        opts = MissionOptions(
+            time_limit_s=30.0, server=addr, policy_kwargs={"config": TopologicalConfig(learn_s=2.0)}
+        )
+        with pytest.raises(MissionError, match=r"refused .* dims .*coopsim serve --scenario earthquake"):
+            run_mission("earthquake", opts)
+    finally:
+        srv.terminate()
+        srv.communicate(timeout=30)
