@@ -84,9 +84,13 @@ def debris_links(
             continue
         A = topo_map.links[key].A
         vals = np.array([A[i, j] for i, j in pairs]) if pairs else np.zeros(0)
+        # exit probabilities a_ij / (1 - a_ii): where the robot goes when it leaves state i, free of how
+        # long it dwells there (the blimp's rows are dominated by self-transitions)
+        ex = np.array([A[i, j] / max(1.0 - A[i, i], 1e-12) for i, j in pairs]) if pairs else np.zeros(0)
         out[kind] = {
             "mean": float(vals.mean()) if len(vals) else float("nan"),
             "max": float(vals.max()) if len(vals) else float("nan"),
+            "exit_mean": float(ex.mean()) if len(ex) else float("nan"),
             "counts": float(sum(topo_map.links[key].counts[i, j] for i, j in pairs)),
         }
     if "atrv_jr" in out and "blimp" in out:
@@ -132,6 +136,26 @@ def _map_assignments(run: Any) -> tuple[np.ndarray, np.ndarray] | None:
     return np.concatenate(states), np.concatenate(labels)
 
 
+#: a ``goal = "map"`` mission succeeds when its map has at least this many states (more than one place)
+MAP_SUCCESS_STATES = 2
+
+
+def mission_success(run: Any, score: Any, n_states: int) -> int:
+    """1 if the scenario's ``mission.goal`` was met: ``find_victims`` every victim found; ``map`` a
+    final map of at least :data:`MAP_SUCCESS_STATES` states; ``reach_place`` a ground robot inside the
+    ``goal_place`` polygon at the end (true position; the place is read here, for scoring only)."""
+    from coopsim.scenario.checks import point_in_polygon
+
+    mission = run.sc.mission
+    if mission.goal == "find_victims":
+        return int(score.n_victims > 0 and score.n_found == score.n_victims)
+    if mission.goal == "map":
+        return int(n_states >= MAP_SUCCESS_STATES)
+    poly = next((p.polygon for p in run.sc.places if p.name == mission.goal_place), None)
+    ends = [run.truth_xy[a][-1] for a in run.names if run.kinds[a] != "blimp" and run.truth_xy[a]]
+    return int(poly is not None and any(point_in_polygon(xy, poly) for xy in ends))
+
+
 def collect_metrics(run: Any) -> dict[str, Any]:
     """The flat metrics dict of a finished mission."""
     sc = run.sc
@@ -151,7 +175,7 @@ def collect_metrics(run: Any) -> dict[str, Any]:
         "time_to_all_s": score.time_to_all,
         "time_to_half_s": score.time_to((score.n_victims + 1) // 2) if score.n_victims else float("nan"),
         "time_to_last_s": score.found_times[-1] if score.found_times else float("nan"),
-        "success": int(score.n_victims > 0 and score.n_found == score.n_victims),
+        "success": 0,  # per goal, below (mission_success)
         "collisions": int(run.collisions),
     }
     ground = air = 0.0
@@ -190,10 +214,12 @@ def collect_metrics(run: Any) -> dict[str, Any]:
         if asg is not None:
             m["map_ari"], m["map_nmi"] = map_quality(*asg)
     m["n_states"] = int(final.n_states) if final is not None else 0
+    m["success"] = mission_success(run, score, m["n_states"])
     m["map_updates"] = int(run.server.stats.map_updates) if run.server is not None else 0
     m["link_diff_mean"] = m["links_air_only"] = float("nan")
     m["debris_link_pairs"] = m["debris_air_open"] = m["debris_air_open_ground_near_zero"] = 0
     m["debris_air_open_ground_mean"] = m["debris_air_open_air_mean"] = float("nan")
+    m["debris_exit_ground_mean"] = m["debris_exit_air_mean"] = float("nan")
     m["debris_links_ground_mean"] = m["debris_links_air_mean"] = float("nan")
     m["debris_links_ground_max"] = m["debris_links_air_max"] = float("nan")
     if final is not None and "kind:atrv_jr" in final.links and "kind:blimp" in final.links:
@@ -202,6 +228,8 @@ def collect_metrics(run: Any) -> dict[str, Any]:
         m["links_air_only"] = ld["open_b_blocked_a"]
         dl = debris_links(final, sc)
         m["debris_link_pairs"] = dl["n_pairs"]
+        m["debris_exit_ground_mean"] = dl["atrv_jr"]["exit_mean"]
+        m["debris_exit_air_mean"] = dl["blimp"]["exit_mean"]
         m["debris_air_open"] = dl["air_open"]
         m["debris_air_open_ground_near_zero"] = dl["air_open_ground_near_zero"]
         m["debris_air_open_ground_mean"] = dl["air_open_ground_mean"]

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 from coopsim import cli
@@ -109,3 +110,37 @@ def test_server_with_another_feature_space_ends_the_run(tmp_path) -> None:
     finally:
         srv.terminate()
         srv.communicate(timeout=30)
+
+
+def test_success_per_goal() -> None:
+    """success: find_victims = every victim found; map = at least 2 states; reach_place = a ground
+    robot inside the goal place at the end (the blimp does not count)."""
+    from types import SimpleNamespace
+
+    from coopsim.eval.metrics import score_victims
+    from coopsim.mission_report import mission_success
+    from coopsim.scenario import load, override
+
+    lab = load("indoor_lab")
+    none_found = score_victims([], np.zeros((0, 2)), 5.0)
+
+    def run(sc, ends):
+        return SimpleNamespace(
+            sc=sc,
+            names=list(ends),
+            kinds={a: ("blimp" if a.startswith("blimp") else "atrv_jr") for a in ends},
+            truth_xy={a: [(0.0, 0.0), xy] for a, xy in ends.items()},
+        )
+
+    assert mission_success(run(lab, {"atrvjr_0": (5.0, 5.0)}), none_found, 2) == 1
+    assert mission_success(run(lab, {"atrvjr_0": (5.0, 5.0)}), none_found, 1) == 0
+    goal = override(lab, {"mission.goal": "reach_place", "mission.goal_place": "corridor"})
+    assert mission_success(run(goal, {"atrvjr_0": (20.0, 10.0)}), none_found, 0) == 1
+    assert mission_success(run(goal, {"atrvjr_0": (5.0, 5.0)}), none_found, 9) == 0
+    assert mission_success(run(goal, {"atrvjr_0": (5.0, 5.0), "blimp_0": (20.0, 10.0)}), none_found, 9) == 0
+    eq = load("earthquake")
+    v = np.array([x.position for x in eq.victims], dtype=float)
+    all_found = score_victims([(1.0, *p) for p in v], v, 5.0)
+    assert mission_success(run(eq, {"atrvjr_0": (0.0, 0.0)}), all_found, 0) == 1
+    some = score_victims([(1.0, *v[0])], v, 5.0)
+    assert mission_success(run(eq, {"atrvjr_0": (0.0, 0.0)}), some, 30) == 0
