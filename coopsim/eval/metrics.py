@@ -30,7 +30,8 @@ METRICS: dict[str, str] = {
     "time_to_all_s": "sim time when the last victim was found (s; NaN unless all were found)",
     "time_to_half_s": "sim time when half the victims (rounded up) had been found (s; NaN if fewer were)",
     "time_to_last_s": "sim time of the last victim found, i.e. when the run reached its final count (s)",
-    "success": "1 if the mission goal was met (find_victims: every victim found), else 0",
+    "success": "1 if the mission goal was met (find_victims: every victim found; map: >= 2 states; "
+    "reach_place: a ground robot inside goal_place at the end), else 0",
     "collisions": "control ticks a robot spent in contact with anything but the ground, summed over robots",
     "path_length_ground_m": "length of the ground robots' true trajectories (m, summed)",
     "path_length_air_m": "length of the blimps' true horizontal trajectories (m, summed)",
