@@ -96,6 +96,21 @@ def _wait(cond, timeout, step=None):
     return cond()
 
 
+def _ready(endpoint, timeout=20.0):
+    """Wait until the server answers this endpoint (both directions matched): map requests are
+    resent every 0.3 s until one answer arrives (a reply to a subscriber the server has not seen yet
+    is lost, as the protocol expects)."""
+    assert endpoint.wait_for_server(timeout)
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        endpoint.send(M.encode(M.MapRequest(endpoint.robot_id)))
+        if endpoint.receive(0.3):
+            while endpoint.receive(0.05):  # drain duplicate answers
+                pass
+            return
+    raise AssertionError(f"{endpoint.robot_id}: no answer from the server")
+
+
 @pytest.fixture
 def procs():
     """Server processes a test starts; whatever is left running is killed at the end."""
@@ -188,7 +203,8 @@ def test_malformed_messages_over_the_network_get_errors_and_serving_continues(se
     address, proc, _ = server
     senders = {"atrvjr_0", "ghost_0", "blimp_0"}
     ends = {rid: connect(address, rid) for rid in senders}
-    assert all(e.wait_for_server(20) for e in ends.values())
+    for e in ends.values():
+        _ready(e)
     good = RobotClient(ends["atrvjr_0"], "atrvjr_0", "atrv_jr", GROUND, resend_after_s=0.3)
     rng = np.random.default_rng(1)
     for i, x in enumerate(_rows(rng, 10, GROUND)):
@@ -210,7 +226,7 @@ def test_malformed_messages_over_the_network_get_errors_and_serving_continues(se
     assert len(kinds) >= 12
     # fuzz: 100 randomly mutated batches, each answered (an Error, or an Ack if the mutation left it valid)
     fz = connect(address, "fuzz_0")
-    assert fz.wait_for_server(20)
+    _ready(fz)
     fz.send(M.encode(M.Hello("fuzz_0", "atrv_jr", GROUND)))
     assert _wait(lambda: any(isinstance(M.decode(d), M.Welcome) for d in fz.receive(0.05)), 10)
     frng = np.random.default_rng(9)
@@ -287,6 +303,7 @@ def test_late_joiner_gets_the_current_map_at_once(server):
     assert late.welcomed and late.map_version >= version and late.map.n_states >= 1
     # and through the queryable (Zenoh get), answered at once
     other = RobotClient(connect(address, "blimp_3"), "blimp_3", "blimp", AIR)
+    assert other.endpoint.wait_for_server(20)
     t0 = time.monotonic()
     assert other.fetch_map(timeout=5.0)
     assert time.monotonic() - t0 < 3.0 and other.map_version >= version
@@ -363,9 +380,12 @@ def test_reply_publishers_are_bounded(monkeypatch):
         srv.send(f"r{k}", b"hi")
     srv.send("r5", b"again")
     assert len(srv._pubs) == 4 and list(srv._pubs)[-1] == "r5"
+    assert "r0" not in srv._pubs and "r1" not in srv._pubs  # least recently used went first
+    # the kept publisher still delivers once the robot's subscription has reached the server
+    assert _wait(lambda: srv._pubs["r5"].matching_status.matching, 10)
+    srv.send("r5", b"third")
     got = []
-    assert _wait(lambda: got.extend(ends[5].receive(0.05)) or len(got) >= 2, 10)
-    assert got[:2] == [b"hi", b"again"]
+    assert _wait(lambda: got.extend(ends[5].receive(0.05)) or b"third" in got, 10), got
     for e in ends:
         e.close()
     srv.close()
