@@ -359,8 +359,14 @@ def run_mission(scenario: str | Path | Scenario, options: MissionOptions | None 
         limit = min(limit, float(opts.time_limit_s))
         sc = override(sc, {"mission.time_limit_s": limit})
     run = _Mission(sc, opts)
+    t0 = time.perf_counter()
     try:
         run.loop()
+    except KeyboardInterrupt:  # Ctrl-C: write the partial report (``"interrupted": true``), then re-raise
+        if opts.out_dir is None:
+            raise
+        run.interrupted, run.wall_s = True, time.perf_counter() - t0
+        log.warning("interrupted at t = %.1f s; writing the partial report to %s", run.t, opts.out_dir)
     finally:
         run.close()
     metrics = collect_metrics(run)
@@ -368,6 +374,8 @@ def run_mission(scenario: str | Path | Scenario, options: MissionOptions | None 
     if opts.out_dir is not None:
         report_path = write_report(run, metrics, Path(opts.out_dir))
         map_path = _export_map(run, Path(opts.out_dir))
+    if run.interrupted:
+        raise KeyboardInterrupt
     return MissionResult(
         metrics,
         report_path,
@@ -480,6 +488,7 @@ class _Mission:
         self.t = 0.0
         self.steps = 0
         self.wall_s = 0.0
+        self.interrupted = False
         self._last_map_version = -1
         self._events: list[tuple[float, str, str]] = []
         self._logged_estimate: dict[str, Any] = {}

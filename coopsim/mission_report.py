@@ -349,7 +349,8 @@ def write_report(run: Any, metrics: dict[str, Any], out_dir: Path) -> Path:
     if final is not None and final.n_states:
         sp = state_positions(final, sc)
         ax.plot(sp[:, 0], sp[:, 1], "s", color="gold", ms=5, mec="k", label="map states (GPS means)")
-    ax.legend(loc="upper right", fontsize=7)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(loc="upper right", fontsize=7)
     ax.set_title(
         f"{sc.name} seed {run.opts.seed}: {score.n_found}/{score.n_victims} victims found "
         f"(filled: found, red: missed, hollow: covered; x: reports)"
@@ -369,7 +370,8 @@ def write_report(run: Any, metrics: dict[str, Any], out_dir: Path) -> Path:
         if len(loc):
             ax[1].plot(loc[:, 0], loc[:, 1], ".", ms=2, label=a)
     ax[1].set(xlabel="sim time (s)", ylabel="most probable state id", title="localization (argmax α_t)")
-    ax[1].legend(fontsize=7)
+    if ax[1].get_legend_handles_labels()[0]:  # no localization yet: no legend (matplotlib warns)
+        ax[1].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(out_dir / "states.png", dpi=100)
     plt.close(fig)
@@ -418,6 +420,7 @@ def write_report(run: Any, metrics: dict[str, Any], out_dir: Path) -> Path:
         "events": [{"t": t, "kind": k, "text": s} for t, k, s in run.events()],
         "plots": pngs,
         "recording": str(run.opts.record) if run.opts.record is not None else None,
+        "interrupted": bool(getattr(run, "interrupted", False)),
     }
     path = out_dir / "report.json"
     path.write_text(json.dumps(report, indent=1, default=str))

@@ -144,3 +144,38 @@ def test_success_per_goal() -> None:
     assert mission_success(run(eq, {"atrvjr_0": (0.0, 0.0)}), all_found, 0) == 1
     some = score_victims([(1.0, *v[0])], v, 5.0)
     assert mission_success(run(eq, {"atrvjr_0": (0.0, 0.0)}), some, 30) == 0
+
+
+class _Interrupting:
+    """A policy that stands still and presses Ctrl-C at t = 2 s."""
+
+    uses_ground_truth = False
+
+    def __init__(self, kind: str) -> None:
+        self.dim = 3 if kind == "blimp" else 2
+
+    def reset(self, view, rng) -> None:
+        pass
+
+    def act(self, obs, view):
+        if view.t >= 2.0:
+            raise KeyboardInterrupt
+        return np.zeros(self.dim, dtype=np.float32)
+
+
+def test_ctrl_c_writes_a_partial_report_without_legend_warnings(tmp_path, recwarn) -> None:
+    from coopsim.agents.base import POLICIES, register
+
+    register("test_interrupting")(lambda kind, **_: _Interrupting(kind))
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            run_mission(
+                "earthquake",
+                MissionOptions(time_limit_s=10.0, policy="test_interrupting", out_dir=tmp_path, radio=False),
+            )
+    finally:
+        del POLICIES["test_interrupting"]
+    rep = json.loads((tmp_path / "report.json").read_text())
+    assert rep["interrupted"] is True
+    assert 1.5 <= rep["metrics"]["sim_time_s"] < 2.5 and rep["metrics"]["wall_s"] > 0
+    assert not [w for w in recwarn if "No artists with labels" in str(w.message)]
