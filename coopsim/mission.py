@@ -352,10 +352,23 @@ def run_mission(scenario: str | Path | Scenario, options: MissionOptions | None 
     if opts.seed is None:
         opts = replace(opts, seed=sc.seed)
     _check_outputs(opts)
+    if opts.server != "inproc":  # a malformed address is refused before the world is built
+        from coopsim.server.zenoh_transport import parse_address
+
+        try:
+            parse_address(opts.server)
+        except CoopsimError as exc:
+            raise MissionError(f"--server {opts.server}: {exc}") from None
     limit = float(sc.mission.time_limit_s)
     if opts.time_limit_s is not None:
         if not opts.time_limit_s > 0:
             raise MissionError(f"time limit must be > 0 s, got {opts.time_limit_s}")
+        if opts.time_limit_s > limit:
+            log.info(
+                "time limit %.0f s capped at the scenario's mission.time_limit_s = %.0f s",
+                opts.time_limit_s,
+                limit,
+            )
         limit = min(limit, float(opts.time_limit_s))
         sc = override(sc, {"mission.time_limit_s": limit})
     run = _Mission(sc, opts)

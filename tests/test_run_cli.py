@@ -84,6 +84,8 @@ def _free_address() -> str:
 def test_server_address_with_nothing_listening_is_an_error() -> None:
     from coopsim.mission import MissionError
 
+    with pytest.raises(MissionError, match="--server bogus: bad network address"):
+        run_mission("earthquake", MissionOptions(time_limit_s=1.0, server="bogus"))
     addr = _free_address()
     with pytest.raises(MissionError, match=f"no coopsim serve answering at {addr}"):
         run_mission("earthquake", MissionOptions(time_limit_s=1.0, server=addr))
