@@ -83,7 +83,7 @@ def test_warm_mission_starts_from_the_exported_map(cold_run, tmp_path) -> None:
         EARTHQUAKE,
         MissionOptions(
             seed=1,
-            time_limit_s=3.0,
+            time_limit_s=14.0,
             out_dir=tmp_path,
             radio=False,
             overrides={"mission.start": "warm", "mission.map_file": str(res.map_path)},
@@ -94,9 +94,11 @@ def test_warm_mission_starts_from_the_exported_map(cold_run, tmp_path) -> None:
     assert any("warm start" in t for t in texts), texts
     assert not any("learning done" in t for t in texts)
     # the first map the mission saw is the loaded one, at once (the cold run needed its learning phase)
-    first = next(t for t in texts if t.startswith("map v"))
-    assert f": {n} states" in first
-    assert warm.metrics["n_states"] == n
+    maps = [t for t in texts if t.startswith("map v")]
+    assert maps[0] == f"map v0: {n} states"
+    # refits on the new run's few observations keep the loaded states (the server's EM buffer is seeded
+    # from the map): without that the first refit dropped 10 states to 3
+    assert len(maps) >= 2 and all(int(t.split(": ")[1].split()[0]) >= n for t in maps), maps
     assert warm.metrics["observations_stored"] > 0  # robots sent observations from the first seconds
 
 

@@ -39,8 +39,9 @@ class MapBuilder(Protocol):
         global ones in global order), or None when there is not enough data yet."""
         ...
 
-    def warm_start(self, topo_map: TopologicalMap) -> None:
-        """Continue from a stored map (server restart, or a map file given at start)."""
+    def warm_start(self, topo_map: TopologicalMap, memory: int = 0) -> None:
+        """Continue from a stored map (server restart, or a map file given at start). ``memory`` > 0:
+        the map stands for that many past observations (a map file has no observations behind it)."""
         ...
 
 
@@ -70,7 +71,12 @@ class DynamicEMBuilder:
         em = DynamicEM(random_state=np.random.default_rng(self.random_state), **self.em_params)
         return em
 
-    def warm_start(self, topo_map: TopologicalMap) -> None:
+    def warm_start(self, topo_map: TopologicalMap, memory: int = 0) -> None:
+        """Continue from ``topo_map``. With ``memory`` > 0 (a map file given at start, 5.5) the EM's
+        buffer is seeded with ``memory`` rows drawn from the map's states (in proportion to their priors,
+        at least 20 each): otherwise the first refit, on the few observations of the places the robots
+        are at, would drop every state they have not revisited yet. New observations replace these rows
+        as they replace old ones in a long mission."""
         from coopsim.topo.dynamic_em import DynamicEM
 
         unknown = [n for n in topo_map.feature_names if n not in self.feature_names]
@@ -83,6 +89,14 @@ class DynamicEMBuilder:
         self.map = topo_map.copy()
         self._next_id = topo_map.next_id
         self._refill = True
+        if memory > 0 and topo_map.n_states:
+            rng = np.random.default_rng(self.random_state)
+            pri = topo_map.priors() / max(topo_map.priors().sum(), 1e-300)
+            rows = []
+            for st, p in zip(topo_map.states(), pri, strict=True):
+                comp = rng.choice(len(st.weights), size=max(20, round(p * memory)), p=st.weights)
+                rows += [rng.multivariate_normal(st.means[g], st.covariances[g]) for g in comp]
+            self.em.partial_fit(np.array(rows))
 
     def update(self, X_new: np.ndarray, X_recent: np.ndarray) -> TopologicalMap | None:
         active = tuple(int(i) for i in np.flatnonzero(~np.isnan(X_recent).all(axis=0)))

@@ -193,7 +193,7 @@ class MappingServer:
                 self.map.n_states,
             )
         elif initial_map is not None:
-            self.builder.warm_start(initial_map)
+            self.builder.warm_start(initial_map, memory=self.config.buffer_size // 2)
             self._publish_map(initial_map.copy(), time=0.0)
             self._new_since_map = self._n_stored
         else:
