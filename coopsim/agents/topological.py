@@ -19,6 +19,9 @@ A^(r)). Every tick it chooses an action:
   batch dynamic EM found 19 states (ARI 0.53 against the true places) on GPS alone, 7 (ARI 0.47) with
   GPS + laser free area + down-camera hue. Then the robot says hello to the server and sends every
   learning-phase observation, followed by the live ones.
+* **Warm start** (``mission.start = "warm"``, 5.5; the mission passes the loaded map as
+  ``initial_map``): no learning phase — the feature model is the one stored with the map
+  (:func:`warm_feature_model`), the robot says hello at once and localizes on the loaded map.
 * **Blimp** (appendix A): flies the coverage pattern over the site at ``coverage_altitude`` (its down
   camera marks victims for the team), then follows the ground robot in formation as a radio relay
   (:func:`~coopsim.control.formation_target`, pulled toward the base station by ``relay_weight``).
