@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from coopsim.agents.base import Detection, RobotView, make_policy
+from coopsim.agents.base import Detection, RobotView, check_policy, make_policy
 from coopsim.agents.estimation import PoseTracker
 from coopsim.agents.perception import (
     CameraGeometry,
@@ -351,6 +351,7 @@ def run_mission(scenario: str | Path | Scenario, options: MissionOptions | None 
     sc = _select_team(sc, opts.team)
     if opts.seed is None:
         opts = replace(opts, seed=sc.seed)
+    check_policy(opts.policy)  # before the world is built
     _check_outputs(opts)
     if opts.server != "inproc":  # a malformed address is refused before the world is built
         from coopsim.server.zenoh_transport import parse_address

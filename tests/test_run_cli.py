@@ -181,3 +181,10 @@ def test_ctrl_c_writes_a_partial_report_without_legend_warnings(tmp_path, recwar
     assert rep["interrupted"] is True
     assert 1.5 <= rep["metrics"]["sim_time_s"] < 2.5 and rep["metrics"]["wall_s"] > 0
     assert not [w for w in recwarn if "No artists with labels" in str(w.message)]
+
+
+def test_unknown_policy_refused_before_anything_is_built(tmp_path, capsys) -> None:
+    out = tmp_path / "never"
+    assert cli.main(["run", "earthquake", *BASE, "--policy", "nosuch", "--out", str(out)]) == 2
+    assert "unknown policy 'nosuch'" in capsys.readouterr().err
+    assert not out.exists()  # refused before the outputs (and the world) were set up

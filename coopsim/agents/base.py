@@ -34,6 +34,7 @@ __all__ = [
     "Policy",
     "RobotView",
     "UnknownPolicyError",
+    "check_policy",
     "make_policy",
     "register",
 ]
@@ -132,10 +133,15 @@ def _load_providers() -> None:
                 raise
 
 
-def make_policy(name: str, **kwargs: Any) -> Policy:
-    """Build the registered policy ``name`` (``kwargs`` go to its factory)."""
+def check_policy(name: str) -> None:
+    """UnknownPolicyError unless ``name`` is registered (the provider modules are imported first)."""
     if name not in POLICIES:
         _load_providers()
     if name not in POLICIES:
         raise UnknownPolicyError(f"unknown policy {name!r}; registered: {sorted(POLICIES)}")
+
+
+def make_policy(name: str, **kwargs: Any) -> Policy:
+    """Build the registered policy ``name`` (``kwargs`` go to its factory)."""
+    check_policy(name)
     return POLICIES[name](**kwargs)
