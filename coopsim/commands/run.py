@@ -30,7 +30,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         type=Path,
         default=None,
         metavar="DIR",
-        help="report folder (default: <recording stem>_report/ next to --record, else run_report/)",
+        help="report folder, also gets map.topomap, the final map for a warm start (default: <recording "
+        "stem>_report/ next to --record, else run_report/)",
     )
     p.add_argument(
         "--server",
