@@ -200,7 +200,17 @@ def run(args: argparse.Namespace) -> int:
         random_state=args.seed,
         background_mapping=True,
     )
-    server = MappingServer(names, config, db_path=db, initial_map=initial_map)
+    # open the network endpoint first: a bad or busy address must not leave a new empty db behind
+    endpoint = ZenohServerEndpoint(listen, connect, prefix=args.prefix)
+    created = not db.exists()
+    try:
+        server = MappingServer(names, config, db_path=db, initial_map=initial_map)
+    except BaseException:
+        endpoint.close()
+        if created:
+            for leftover in (db, db.with_name(db.name + "-wal"), db.with_name(db.name + "-shm")):
+                leftover.unlink(missing_ok=True)
+        raise
     stop = threading.Event()
 
     def _on_signal(signum: int, _frame: object) -> None:
@@ -208,9 +218,7 @@ def run(args: argparse.Namespace) -> int:
         stop.set()
 
     old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    endpoint = None
     try:
-        endpoint = ZenohServerEndpoint(listen, connect, prefix=args.prefix)
         log.info(
             "listening on %s (prefix %s), db %s, %d feature dims, %d observations stored, map v%d",
             ", ".join(listen),
@@ -224,8 +232,7 @@ def run(args: argparse.Namespace) -> int:
     finally:
         for s, h in old.items():
             signal.signal(s, h)
-        if endpoint is not None:
-            endpoint.close()
+        endpoint.close()
         server.close()
     st = server.stats
     log.info(

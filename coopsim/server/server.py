@@ -75,11 +75,18 @@ class ServerConfig:
     background_mapping: bool = False
 
     def __post_init__(self) -> None:
-        if self.map_period_s <= 0 or self.map_every < 1 or self.buffer_size < 2 or self.min_observations < 1:
-            raise CoopsimError(
-                "server config: map_period_s must be > 0, map_every >= 1, buffer_size >= 2, "
-                "min_observations >= 1"
+        bad = [
+            f"{name} = {value!r} (expected {rule})"
+            for name, value, ok, rule in (
+                ("map_period_s", self.map_period_s, self.map_period_s > 0, "> 0"),
+                ("map_every", self.map_every, self.map_every >= 1, ">= 1"),
+                ("buffer_size", self.buffer_size, self.buffer_size >= 2, ">= 2"),
+                ("min_observations", self.min_observations, self.min_observations >= 1, ">= 1"),
             )
+            if not ok
+        ]
+        if bad:
+            raise CoopsimError("server config: " + "; ".join(bad))
 
 
 @dataclass
