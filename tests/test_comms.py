@@ -23,8 +23,14 @@ def _wall_los(x_wall: float, z_top: float):
     return los
 
 
-CFG = CommsConfig(base_station=(0.0, 0.0, 2.0), range_ground=50.0, range_air=200.0, loss=0.0, latency_s=0.1,
-                  line_of_sight=True)
+CFG = CommsConfig(
+    base_station=(0.0, 0.0, 2.0),
+    range_ground=50.0,
+    range_air=200.0,
+    loss=0.0,
+    latency_s=0.1,
+    line_of_sight=True,
+)
 
 
 def test_out_of_range_is_lost() -> None:
@@ -63,8 +69,11 @@ def test_relay_via_blimp_when_direct_los_blocked() -> None:
     assert cm.route("atrvjr_0", BASE, pos_low) is None
     assert cm.send("atrvjr_0", BASE, "x", 2.0, pos_low) is False
     # without the LOS requirement the wall is ignored
-    cm2 = CommsModel(CommsConfig(**{**CFG.__dict__, "line_of_sight": False}), np.random.default_rng(0),
-                     los=_wall_los(20.0, 10.0))
+    cm2 = CommsModel(
+        CommsConfig(**{**CFG.__dict__, "line_of_sight": False}),
+        np.random.default_rng(0),
+        los=_wall_los(20.0, 10.0),
+    )
     assert cm2.route("atrvjr_0", BASE, pos) == ("atrvjr_0", BASE)
 
 
@@ -85,8 +94,11 @@ def test_loss_rate_matches_config(p: float) -> None:
     assert abs(rate - p) < 4.0 * math.sqrt(p * (1 - p) / n)
     assert cm.stats.lost_random == n - ok and len(cm.deliver(0.0)) == ok
     # relayed: two hops -> 1 - (1 - p)^2
-    cm = CommsModel(CommsConfig(**{**cfg.__dict__, "line_of_sight": True}), np.random.default_rng(7),
-                    los=_wall_los(5.0, 10.0))
+    cm = CommsModel(
+        CommsConfig(**{**cfg.__dict__, "line_of_sight": True}),
+        np.random.default_rng(7),
+        los=_wall_los(5.0, 10.0),
+    )
     pos = {"atrvjr_0": (10.0, 0.0, 0.5), "blimp_0": (5.0, 0.0, 30.0)}
     ok = sum(cm.send("atrvjr_0", BASE, i, 0.0, pos) for i in range(n))
     p2 = 1 - (1 - p) ** 2
@@ -129,8 +141,16 @@ def test_deterministic_per_seed() -> None:
 
 
 def test_config_from_scenario_mapping_and_errors() -> None:
-    cfg = CommsConfig.from_scenario({"base_station": [3, 47, 5], "range_ground": 60.0, "range_air": 250.0,
-                                     "loss": 0.02, "latency_s": 0.05, "line_of_sight": True})
+    cfg = CommsConfig.from_scenario(
+        {
+            "base_station": [3, 47, 5],
+            "range_ground": 60.0,
+            "range_air": 250.0,
+            "loss": 0.02,
+            "latency_s": 0.05,
+            "line_of_sight": True,
+        }
+    )
     assert cfg.base_station == (3.0, 47.0, 5.0) and cfg.range_ground == 60.0
     with pytest.raises(ValueError, match="loss"):
         CommsConfig(loss=1.5)

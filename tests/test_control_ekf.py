@@ -30,9 +30,18 @@ def test_wrap_angle_edges() -> None:
     np.testing.assert_allclose(wrap_angle(np.array([0.1, 2 * math.pi + 0.1])), [0.1, 0.1])
 
 
-def _run(seed: int, steps: int = 480, omega_true=lambda k: 0.2 * math.sin(0.02 * k), start_th: float = 0.3,
-         compass_delay_steps: int = 2, cfg: PoseEKFConfig | None = None, gps_every: int = 8,
-         gps_sigma: float = 2.0, slip: float = 0.05, w_bias: float = 0.03):
+def _run(
+    seed: int,
+    steps: int = 480,
+    omega_true=lambda k: 0.2 * math.sin(0.02 * k),
+    start_th: float = 0.3,
+    compass_delay_steps: int = 2,
+    cfg: PoseEKFConfig | None = None,
+    gps_every: int = 8,
+    gps_sigma: float = 2.0,
+    slip: float = 0.05,
+    w_bias: float = 0.03,
+):
     """Drive a unicycle; feed odometry (biased/noisy), a delayed compass and 1 Hz GPS. Returns arrays."""
     rng = np.random.default_rng(seed)
     cfg = cfg if cfg is not None else PoseEKFConfig(compass_delay_s=compass_delay_steps * DT)
@@ -106,8 +115,9 @@ def test_compass_delay_compensation_helps() -> None:
         e = []
         for seed in range(3):
             cfg = PoseEKFConfig(compass_delay_s=assumed, sigma_compass=math.radians(2))
-            _, est, _, tru, _ = _run(seed, steps=300, omega_true=lambda k: 0.4,
-                                     compass_delay_steps=delay_steps, cfg=cfg)
+            _, est, _, tru, _ = _run(
+                seed, steps=300, omega_true=lambda k: 0.4, compass_delay_steps=delay_steps, cfg=cfg
+            )
             e.append(np.abs(wrap_angle(est[50:, 2] - tru[50:, 2])).mean())
         errs[assumed] = np.mean(e)
     assert errs[delay_steps * DT] < 0.5 * errs[0.0]
@@ -138,8 +148,11 @@ def test_single_update_matches_closed_form() -> None:
     # x: prior var 4, meas var 4 -> halfway, posterior var 2; y unchanged; theta uncorrelated
     np.testing.assert_allclose(ekf.state, [2.0, 2.0, 0.5])
     np.testing.assert_allclose(np.diag(ekf.cov), [2.0, 0.8, 0.2])
-    ekf2 = PoseEKF(PoseEKFConfig(sigma_compass=0.1, compass_gate=None), x0=[0, 0, math.pi - 0.05],
-                   P0=np.diag([1, 1, 0.01]))
+    ekf2 = PoseEKF(
+        PoseEKFConfig(sigma_compass=0.1, compass_gate=None),
+        x0=[0, 0, math.pi - 0.05],
+        P0=np.diag([1, 1, 0.01]),
+    )
     ekf2.update_compass(-math.pi + 0.05, delay=0.0)  # +0.1 rad innovation across the wrap
     assert wrap_angle(ekf2.state[2] - math.pi) == pytest.approx(0.0, abs=1e-9)
 
@@ -150,8 +163,15 @@ def test_rts_smoother_equals_batch_posterior_with_delayed_compass() -> None:
     late and were re-applied at their own time. (With G⁻¹ in place of Gᵀ, as (B.16) prints, it does not.)"""
     rng = np.random.default_rng(0)
     delay = 2
-    cfg = PoseEKFConfig(compass_delay_s=delay * DT, gps_gate=None, history_s=100.0, q_xy=0.05,
-                        q_theta=0.01, sigma_v=0.0, sigma_omega=0.0)
+    cfg = PoseEKFConfig(
+        compass_delay_s=delay * DT,
+        gps_gate=None,
+        history_s=100.0,
+        q_xy=0.05,
+        q_theta=0.01,
+        sigma_v=0.0,
+        sigma_omega=0.0,
+    )
     ekf = PoseEKF(cfg, x0=[0, 0, 0], P0=np.diag([1.0, 2.0, 0.1]))
     compass_at: dict[int, float] = {}  # filter step index (1-based) -> reading
     gps_at: dict[int, np.ndarray] = {}
@@ -194,7 +214,7 @@ def test_rts_smoother_equals_batch_posterior_with_delayed_compass() -> None:
     C = np.linalg.inv(Lam)
     np.testing.assert_allclose(tr.x, (C @ eta).reshape(K, 3), atol=1e-9)
     for j in range(K):
-        np.testing.assert_allclose(tr.P[j], C[3 * j:3 * j + 3, 3 * j:3 * j + 3], atol=1e-9)
+        np.testing.assert_allclose(tr.P[j], C[3 * j : 3 * j + 3, 3 * j : 3 * j + 3], atol=1e-9)
 
 
 def test_rts_smoother_removes_gps_jumps_and_uncertainty() -> None:

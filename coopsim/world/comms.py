@@ -130,8 +130,13 @@ class CommsStats:
 
     def as_dict(self) -> dict[str, int]:
         return {
-            "sent": self.sent, "queued": self.queued, "delivered": self.delivered, "lost": self.lost,
-            "lost_no_route": self.lost_no_route, "lost_random": self.lost_random, "relayed": self.relayed,
+            "sent": self.sent,
+            "queued": self.queued,
+            "delivered": self.delivered,
+            "lost": self.lost,
+            "lost_no_route": self.lost_no_route,
+            "lost_random": self.lost_random,
+            "relayed": self.relayed,
         }
 
 
