@@ -167,3 +167,13 @@ def test_dead_worker_is_a_clear_error_and_keeps_finished_rows(tmp_path, monkeypa
         run_batch(specs, tmp_path / "out", target=TARGET, metric_columns=METRICS, workers=2, progress=False)
     rows = read_results(tmp_path / "out" / "results.csv")
     assert all(r["status"] == "ok" for r in rows) and {r["variant"] for r in rows} <= {"ok"}
+
+
+def test_unreachable_ray_address_fails_fast():
+    from coopsim.eval.runner import EvalError, check_ray_address
+
+    with pytest.raises(EvalError, match="no Ray cluster answering"):
+        check_ray_address("127.0.0.1:9", timeout_s=2.0)
+    with pytest.raises(EvalError, match="expected HOST:PORT"):
+        check_ray_address("bogus")
+    check_ray_address("auto")  # left to Ray

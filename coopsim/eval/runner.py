@@ -14,6 +14,7 @@ import io
 import json
 import logging
 import os
+import socket
 import time
 import traceback
 from collections.abc import Callable, Iterable, Iterator
@@ -208,6 +209,24 @@ def _run_processes(specs: list[RunSpec], target: str, workers: int) -> Iterator[
         pool.shutdown(wait=True, cancel_futures=True)
 
 
+def check_ray_address(address: str, timeout_s: float = 5.0) -> None:
+    """Fail fast on a Ray address nobody answers at (``ray.init`` retries for minutes).
+
+    ``host:port`` and ``ray://host:port`` are probed with a TCP connect; ``auto``/``local`` are left to Ray.
+    """
+    if address in ("auto", "local"):
+        return
+    hostport = address.removeprefix("ray://")
+    host, sep, port = hostport.rpartition(":")
+    if not sep or not host or not port.isdigit():
+        raise EvalError(f"--address {address!r}: expected HOST:PORT, ray://HOST:PORT, auto or local")
+    try:
+        with socket.create_connection((host, int(port)), timeout=timeout_s):
+            pass
+    except OSError as exc:
+        raise EvalError(f"--address {address!r}: no Ray cluster answering ({exc})") from None
+
+
 def _run_ray(
     specs: list[RunSpec], target: str, workers: int, address: str | None
 ) -> Iterator[dict[str, Any]]:
@@ -215,6 +234,8 @@ def _run_ray(
         import ray
     except ImportError:
         raise EvalError("--backend ray needs the optional extra: pip install 'coopsim[ray]'") from None
+    if address and not ray.is_initialized():
+        check_ray_address(address)
     started = False
     pending: list = []
     if not ray.is_initialized():
