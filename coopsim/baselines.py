@@ -29,7 +29,7 @@ from scipy import ndimage
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from coopsim.agents.base import RobotView, register
+from coopsim.agents.base import RobotView, laser_scan, register
 from coopsim.control import (
     BlimpGuidance,
     BlimpGuidanceConfig,
@@ -58,7 +58,6 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 #: laser field of view of the ATRV-Jr (SICK LMS-200, DESIGN.md §2)
-LASER_FOV = math.pi
 
 
 def robot_config(view: RobotView) -> Any:
@@ -69,15 +68,6 @@ def robot_config(view: RobotView) -> Any:
     if not 0 <= n < len(same):
         raise CoopsimError(f"agent {view.name!r} has no robot of kind {view.kind} in the scenario")
     return same[n]
-
-
-def laser_scan(obs: Mapping[str, Any]) -> tuple[np.ndarray | None, np.ndarray | None]:
-    """Laser ranges and their robot-frame bearings (right to left over 180°), or (None, None)."""
-    laser = obs.get("laser")
-    if not laser or "ranges" not in laser:
-        return None, None
-    r = np.asarray(laser["ranges"], dtype=float)
-    return r, np.linspace(-LASER_FOV / 2, LASER_FOV / 2, len(r))
 
 
 def cruise_altitude(view: RobotView, clearance: float = 4.0) -> float:

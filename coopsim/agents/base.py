@@ -29,12 +29,14 @@ from coopsim.errors import CoopsimError
 from coopsim.scenario import Scenario
 
 __all__ = [
+    "LASER_FOV",
     "POLICIES",
     "Detection",
     "Policy",
     "RobotView",
     "UnknownPolicyError",
     "check_policy",
+    "laser_scan",
     "make_policy",
     "register",
 ]
@@ -145,3 +147,16 @@ def make_policy(name: str, **kwargs: Any) -> Policy:
     """Build the registered policy ``name`` (``kwargs`` go to its factory)."""
     check_policy(name)
     return POLICIES[name](**kwargs)
+
+
+#: SICK LMS-200 field of view: 180° in front
+LASER_FOV = np.pi
+
+
+def laser_scan(obs: Mapping[str, Any]) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """Laser ranges and robot-frame bearings (right to left over 180°), or (None, None)."""
+    laser = obs.get("laser")
+    if not laser or "ranges" not in laser:
+        return None, None
+    r = np.asarray(laser["ranges"], dtype=float)
+    return r, np.linspace(-LASER_FOV / 2, LASER_FOV / 2, len(r))

@@ -57,7 +57,7 @@ from typing import Any
 
 import numpy as np
 
-from coopsim.agents.base import RobotView, register
+from coopsim.agents.base import RobotView, laser_scan, register
 from coopsim.control import (
     BehaviorConfig,
     BlimpGuidance,
@@ -111,7 +111,6 @@ __all__ = [
     "global_feature_names",
     "gps_standardization",
     "gps_standardizer",
-    "laser_scan",
     "raw_inputs",
     "state_positions",
     "warm_feature_model",
@@ -120,20 +119,10 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 GPS_DIMS = ("gps.x", "gps.y")
-LASER_FOV = math.pi  # SICK LMS-200: 180° in front
 #: histogram parameterisation (5.19) on 36 bins (10° of hue), fitted on the histogram only with at most
 #: 15 EM iterations: ~2.5 ms per image instead of ~7 ms (the per-pixel refinement moves the means by a
 #: fraction of a bin)
 _HIST = HistogramConfig(n_bins=36, refine_iter=0, max_iter=15)
-
-
-def laser_scan(obs: Mapping[str, Any]) -> tuple[np.ndarray | None, np.ndarray | None]:
-    """Laser ranges and robot-frame bearings (right to left over 180°), or (None, None)."""
-    laser = obs.get("laser")
-    if not laser or "ranges" not in laser:
-        return None, None
-    r = np.asarray(laser["ranges"], dtype=float)
-    return r, np.linspace(-LASER_FOV / 2, LASER_FOV / 2, len(r))
 
 
 def candidate_extractors(kind: str) -> list[FeatureExtractor]:
