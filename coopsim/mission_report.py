@@ -270,34 +270,25 @@ def _jsonable(v: Any) -> Any:
     return v
 
 
+def _footprint(ax: Any, box: Any, **style: Any) -> None:
+    """Draw a scenario box (``center``, ``size``, ``yaw_deg``) as a filled rectangle."""
+    import matplotlib.patches as mp
+
+    (cx, cy), (w, h) = box.center, box.size
+    ax.add_patch(
+        mp.Rectangle((cx - w / 2, cy - h / 2), w, h, angle=box.yaw_deg, rotation_point="center", **style)
+    )
+
+
 def _plot_site(ax: Any, sc: Any) -> None:
     import matplotlib.patches as mp
 
     sx, sy = sc.site.size
     ax.add_patch(mp.Rectangle((0, 0), sx, sy, fill=False, color="0.5"))
     for b in sc.buildings:
-        ax.add_patch(
-            mp.Rectangle(
-                (b.center[0] - b.size[0] / 2, b.center[1] - b.size[1] / 2),
-                b.size[0],
-                b.size[1],
-                angle=b.yaw_deg,
-                rotation_point="center",
-                color="0.55" if b.state == "intact" else "0.75",
-            )
-        )
+        _footprint(ax, b, color="0.55" if b.state == "intact" else "0.75")
     for d in sc.debris:
-        ax.add_patch(
-            mp.Rectangle(
-                (d.center[0] - d.size[0] / 2, d.center[1] - d.size[1] / 2),
-                d.size[0],
-                d.size[1],
-                angle=d.yaw_deg,
-                rotation_point="center",
-                color="saddlebrown" if d.blocks_ground else "burlywood",
-                alpha=0.8,
-            )
-        )
+        _footprint(ax, d, color="saddlebrown" if d.blocks_ground else "burlywood", alpha=0.8)
     ax.set_xlim(-2, sx + 2)
     ax.set_ylim(-2, sy + 2)
     ax.set_aspect("equal")
