@@ -41,7 +41,9 @@ import subprocess  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
+from collections.abc import Callable  # noqa: E402
 from pathlib import Path  # noqa: E402
+from typing import Any  # noqa: E402
 
 import numpy as np  # noqa: E402
 
@@ -138,6 +140,18 @@ def bench_inproc(w: Workload, batch: int, db: Path, sync: str) -> float:
     return w.total / dt
 
 
+def _median_round_trip(c: Any, X: np.ndarray, n: int, until_acked: Callable[[], None]) -> float:
+    """Median time (s) from sending one observation to its ack; ``until_acked`` waits for it."""
+    times = []
+    for i in range(n):
+        c.add_observation(0.125 * i, X[i % len(X)])
+        t0 = time.perf_counter()
+        c.flush()
+        until_acked()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
 def inproc_round_trip(w: Workload, db: Path, n: int = 200) -> float:
     hub = InProcessHub()
     srv = MappingServer(w.names, _config(False), db_path=db)
@@ -146,18 +160,15 @@ def inproc_round_trip(w: Workload, db: Path, n: int = 200) -> float:
     c.step()
     srv.pump(ep)
     c.step()
-    X = w.robots[0][3]
-    times = []
-    for i in range(n):
-        c.add_observation(0.125 * i, X[i % len(X)])
-        t0 = time.perf_counter()
-        c.flush()
+
+    def until_acked() -> None:
         srv.pump(ep)
         c.poll()
         assert c.unacked == 0
-        times.append(time.perf_counter() - t0)
+
+    median = _median_round_trip(c, w.robots[0][3], n, until_acked)
     srv.close()
-    return statistics.median(times)
+    return median
 
 
 def inproc_map_latency(w: Workload, db: Path, map_every: int) -> tuple[float, float]:
@@ -256,19 +267,16 @@ def zenoh_round_trip(w: Workload, db: Path, n: int = 200) -> float:
     srv = ServeProcess(w.names, db, mapping=False)
     clients = _zenoh_clients(w, srv, 1)
     c = clients[0]
-    X = w.robots[0][3]
-    times = []
-    for i in range(n):
-        c.add_observation(0.125 * i, X[i % len(X)])
-        t0 = time.perf_counter()
-        c.flush()
+
+    def until_acked() -> None:
         while c.unacked:
             c.poll(timeout=0.0005)
-        times.append(time.perf_counter() - t0)
+
+    median = _median_round_trip(c, w.robots[0][3], n, until_acked)
     for c in clients:
         c.close()
     srv.stop()
-    return statistics.median(times)
+    return median
 
 
 def zenoh_map_latency(w: Workload, db: Path, map_every: int) -> tuple[float, float]:

@@ -623,10 +623,7 @@ def plot_indoor(result: dict[str, Any], out: Path) -> list[Path]:
         ax.set_xlabel("x (m)")
         ax.set_ylabel("y (m)")
     axs[0].legend(loc="upper right", fontsize=8, markerscale=2)
-    fig.tight_layout()
-    files.append(out / "sim_indoor_map.png")
-    fig.savefig(files[-1], dpi=90)
-    plt.close(fig)
+    files.append(_save(fig, out / "sim_indoor_map.png"))
 
     dt = 1.0 / sc.mission.control_hz
     t = np.arange(len(td.raw)) * dt
@@ -651,10 +648,7 @@ def plot_indoor(result: dict[str, Any], out: Path) -> list[Path]:
     axs[0].legend(fontsize=8, loc="center left")
     axs[1].legend(fontsize=8, loc="lower left")
     axs[1].set_xlabel("time (s)")
-    fig.tight_layout()
-    files.append(out / "sim_indoor_posteriors.png")
-    fig.savefig(files[-1], dpi=90)
-    plt.close(fig)
+    files.append(_save(fig, out / "sim_indoor_posteriors.png"))
 
     space = fit.model.space
     Xm = np.stack([space.extract(md.raw[i]) for i in np.flatnonzero(east)])
@@ -679,10 +673,7 @@ def plot_indoor(result: dict[str, Any], out: Path) -> list[Path]:
         "grey: the reverse-direction drive",
         fontsize=10,
     )
-    fig.tight_layout()
-    files.append(out / "sim_indoor_features.png")
-    fig.savefig(files[-1], dpi=90)
-    plt.close(fig)
+    files.append(_save(fig, out / "sim_indoor_features.png"))
 
     frames = [(i, md.raw[i]["camera"]) for i in np.flatnonzero(east) if "camera" in md.raw[i]]
     if frames:
@@ -705,11 +696,18 @@ def plot_indoor(result: dict[str, Any], out: Path) -> list[Path]:
             "(cf. figure 6.5)",
             fontsize=10,
         )
-        fig.tight_layout()
-        files.append(out / "sim_indoor_images.png")
-        fig.savefig(files[-1], dpi=90)
-        plt.close(fig)
+        files.append(_save(fig, out / "sim_indoor_images.png"))
     return files
+
+
+def _save(fig: Any, path: Path) -> Path:
+    """Lay out, write (90 dpi) and close a figure; return its path."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
 
 
 def plot_garden(result: dict[str, Any], out: Path) -> list[Path]:
@@ -739,10 +737,7 @@ def plot_garden(result: dict[str, Any], out: Path) -> list[Path]:
     axs[1].set_xlabel("distance driven (m)")
     axs[1].set_ylabel("true height (m)")
     axs[1].set_title("profile along the drive, coloured by state", fontsize=10)
-    fig.tight_layout()
-    files.append(out / "sim_garden_map.png")
-    fig.savefig(files[-1], dpi=90)
-    plt.close(fig)
+    files.append(_save(fig, out / "sim_garden_map.png"))
 
     dt = 1.0 / sc.mission.control_hz
     t = np.arange(len(td.raw)) * dt
@@ -764,10 +759,7 @@ def plot_garden(result: dict[str, Any], out: Path) -> list[Path]:
         f"second drive localized on the inertial map: slope accuracy {n['acc_slope_localization']:.3f}",
         fontsize=10,
     )
-    fig.tight_layout()
-    files.append(out / "sim_garden_posteriors.png")
-    fig.savefig(files[-1], dpi=90)
-    plt.close(fig)
+    files.append(_save(fig, out / "sim_garden_posteriors.png"))
     return files
 
 
