@@ -115,8 +115,11 @@ def grid_map():
     ground = A.copy()
     ground[4, 5] = ground[5, 4] = 0.0
     ground /= ground.sum(1, keepdims=True)
-    m.set_links("blimp_0", Links(air, theta, np.ones((N, N)), np.zeros((N, N))))
-    m.set_links("kind:atrv_jr", Links(ground, theta, np.ones((N, N)), np.zeros((N, N))))
+    # expected counts: the transitions each robot made (the navigator plans over these only)
+    air_counts = np.where(A > 0, 5.0, 0.0)
+    ground_counts = np.where(ground > 0, 5.0, 0.0)
+    m.set_links("blimp_0", Links(air, theta, np.ones((N, N)), air_counts))
+    m.set_links("kind:atrv_jr", Links(ground, theta, np.ones((N, N)), ground_counts))
     return m
 
 
@@ -147,9 +150,15 @@ def test_navigator_variable_delta_prefers_short() -> None:
     nav.set_goal(2)
     cmd = nav.step(0)
     assert cmd.sequence == [0, 1, 2]
+    assert cmd.n_states == 3 and cmd.unexperienced == 0
+    # a fixed Delta = 6 fills the 2-hop plan with waits (a_ii) or a detour; the robot follows the
+    # collapsed sequence, every state once
     fixed = Navigator(m, "blimp_0", config=NavigatorConfig(Delta=6))
     fixed.set_goal(2)
-    assert len(fixed.step(0).sequence) == 7
+    raw, _ = best_sequence(fixed.planning_A(), m.recognisability(), 0, 2, 6)
+    assert len(raw) == 7
+    seq = fixed.step(0).sequence
+    assert seq[0] == 0 and seq[-1] == 2 and len(seq) == len(set(seq)) <= 7
     with pytest.raises(NavigationError):
         nav.set_goal(99)
 

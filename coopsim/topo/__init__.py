@@ -32,6 +32,7 @@ from coopsim.topo.map import (
     initial_transition_matrix,
 )
 from coopsim.topo.navigation import (
+    Frontier,
     NavigationCommand,
     NavigationError,
     Navigator,
@@ -40,6 +41,10 @@ from coopsim.topo.navigation import (
     best_sequence_bruteforce,
     best_sequence_log,
     best_sequence_variable,
+    collapse,
+    experienced_mask,
+    kind_counts,
+    planning_matrix,
 )
 
 __all__ = [
@@ -52,6 +57,7 @@ __all__ = [
     "circular_mean",
     "expected_transitions",
     "learn_links",
+    "Frontier",
     "NavigationCommand",
     "NavigationError",
     "Navigator",
@@ -60,6 +66,10 @@ __all__ = [
     "best_sequence_bruteforce",
     "best_sequence_log",
     "best_sequence_variable",
+    "collapse",
+    "experienced_mask",
+    "kind_counts",
+    "planning_matrix",
     "LocalizationError",
     "LocalizationEstimate",
     "Localizer",

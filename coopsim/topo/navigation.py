@@ -9,6 +9,14 @@ state weights along a state sequence l(0)=start, ..., l(Delta)=goal:
 with w[l] the recognisability P(q = s_l | o = mu_l).  Its maximum over sequences is a max-product
 dynamic programme in O(Delta N^2) (the Viterbi form of the recursion (4.24)-(4.25)), whereas the
 literal enumeration costs O((2N)^Delta) (4.1.2); both are here, the enumeration as the test oracle.
+
+The :class:`Navigator` plans over **experienced** transitions only (DESIGN.md 5 "Navigation"): the
+(3.4) prior keeps every a_ij > 0, and one ~1e-3 prior "teleport" between far states beats any chain
+of real links (~0.05 per hop), so a plan on the raw A degenerates to [current, goal].  The planning
+matrix keeps a_ij where the expected transition count of the robot's kind is >= ``min_count`` (and
+a_ii), renormalised per row (:func:`experienced_mask`, :func:`planning_matrix`).  A goal with no
+experienced path is "unreachable for this robot", and :meth:`Navigator.frontier` proposes a state at
+the edge of the robot's own experience to explore from.  See docs/navigation.md.
 """
 
 from __future__ import annotations
@@ -20,10 +28,17 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from scipy.sparse.csgraph import shortest_path
 
 from coopsim.errors import CoopsimError
+from coopsim.topo.map import initial_transition_matrix
 
 log = logging.getLogger(__name__)
+
+
+#: floor of the state weights in the Navigator: a state whose recognisability underflows to 0 stays
+#: plannable (as the least attractive place) instead of silently cutting every path through it
+_W_FLOOR = 1e-12
 
 
 class NavigationError(CoopsimError):
@@ -141,6 +156,88 @@ def best_sequence_variable(A: Any, weights: Any, start: int, goal: int, L: int) 
 
 
 # --------------------------------------------------------------------------------------------------
+# experienced transitions: the planning matrix
+
+
+def collapse(states: list[int]) -> list[int]:
+    """The sequence the robot follows: repeated states collapsed and loops cut.
+
+    With self-transitions a_ii in the max-product, a sequence over Delta steps may "wait" in a state
+    (l(k) = l(k-1)) or, in a fixed horizon, come back to a state; neither is something to drive.
+    Consecutive repeats are merged and a revisit of state s cuts the loop since its first visit, so
+    every state appears once.  Removing waits and loops removes factors a*w <= 1, so the result is at
+    least as probable as the input (as a shorter Delta).
+    """
+    out: list[int] = []
+    pos: dict[int, int] = {}
+    for s in states:
+        if s in pos:
+            k = pos[s]
+            for dropped in out[k + 1 :]:
+                del pos[dropped]
+            del out[k + 1 :]
+        else:
+            pos[s] = len(out)
+            out.append(s)
+    return out
+
+
+def kind_counts(topo_map: Any, robot: str, kind: str | None = None) -> np.ndarray:
+    """Expected transition counts of the robot's kind, (N, N) in ``map.state_ids`` order.
+
+    c_ij = max(counts of ``robot``, counts of ``"kind:<kind>"``): the kind's pool is what decides
+    (two ATRV-Jrs share abilities; the server pools a kind's robots), and the robot's own counts
+    cover a pool that lags behind it.  No other kind's links ever enter (the blimp's counts across
+    debris or water must not open a transition for a ground robot).  Zeros when neither exists.
+    """
+    N = topo_map.n_states
+    c = np.zeros((N, N))
+    for key in (robot, None if kind is None else f"kind:{kind}"):
+        if key is not None and key in topo_map.links:
+            c = np.maximum(c, topo_map.links[key].counts)
+    return c
+
+
+def experienced_mask(
+    topo_map: Any, robot: str, kind: str | None = None, min_count: float = 0.5
+) -> np.ndarray:
+    """(N, N) bool: transitions the robot's kind has experienced, c_ij >= ``min_count``, plus i -> i.
+
+    c_ij from :func:`kind_counts`.  The diagonal is always True (staying is always possible); this is
+    the mask :class:`Navigator` plans with (before excluding its failed transitions).
+    """
+    if not (isinstance(min_count, (int, float)) and math.isfinite(min_count) and min_count >= 0):
+        raise NavigationError(f"min_count must be a finite number >= 0, got {min_count!r}")
+    mask = kind_counts(topo_map, robot, kind) >= min_count
+    np.fill_diagonal(mask, True)
+    return mask
+
+
+def planning_matrix(A: Any, mask: Any) -> np.ndarray:
+    """a_ij kept where ``mask`` (and on the diagonal), 0 elsewhere, rows renormalised to sum 1.
+
+    A row left with no mass (a_ii = 0 and nothing experienced) stays all zero: no plan leaves it.
+    """
+    A = np.asarray(A, dtype=float)
+    m = np.asarray(mask, dtype=bool)
+    if A.ndim != 2 or A.shape[0] != A.shape[1] or m.shape != A.shape:
+        raise NavigationError(f"A {A.shape} and mask {m.shape} must be the same square shape")
+    m = m.copy()
+    np.fill_diagonal(m, True)
+    P = np.where(m, A, 0.0)
+    rs = P.sum(axis=1, keepdims=True)
+    return np.divide(P, rs, out=np.zeros_like(P), where=rs > 0)
+
+
+def _hops_from(adj: np.ndarray, source: int, reverse: bool = False) -> np.ndarray:
+    """Number of transitions from ``source`` to every state over ``adj`` (to, if reverse); inf if none."""
+    g = adj.T if reverse else adj
+    g = g.copy()
+    np.fill_diagonal(g, False)
+    return shortest_path(g.astype(float), unweighted=True, directed=True, indices=int(source))
+
+
+# --------------------------------------------------------------------------------------------------
 # the per-robot navigator
 
 
@@ -150,34 +247,135 @@ class NavigatorConfig:
 
     Delta: fixed horizon (number of transitions of the planned sequence).
     L: when set, variable horizon Delta in 1..L (4.3) instead of the fixed Delta.
+    min_count: a transition carries plans only when the expected count of the robot's kind is >= this
+        (:func:`experienced_mask`); everything else is 0 for planning (the prior still serves
+        localization).
+    max_steps_on_link: when set, :meth:`Navigator.step` marks the next planned transition failed after
+        this many consecutive calls that found the robot still in its start state (the robot pushed
+        toward theta_ij but localization never moved to j); None leaves it to the caller
+        (:meth:`Navigator.mark_failed`).
+    failed_ttl_steps: a failed transition is excluded for this many ``step`` calls (None: until
+        :meth:`Navigator.clear_failed`), or until the kind's count on it grows by ``min_count``.
+    frontier_k: size of the (3.4) prior neighbourhood of a state (its k most likely prior successors).
+    frontier_gamma: per-hop discount of the frontier score (hops to the frontier and beyond it).
+    frontier_prior_weight: value of an opening suggested by the prior only (1 for another kind's link).
+    frontier_revisit_weight: value of an opening toward a state the kind has already been in.
     """
 
     Delta: int = 4
     L: int | None = None
+    min_count: float = 0.5
+    max_steps_on_link: int | None = None
+    failed_ttl_steps: int | None = 2400
+    frontier_k: int = 4
+    frontier_gamma: float = 0.7
+    frontier_prior_weight: float = 0.25
+    frontier_revisit_weight: float = 0.5
 
     def __post_init__(self) -> None:
-        if self.Delta < 1 or (self.L is not None and self.L < 1):
-            raise NavigationError("NavigatorConfig: Delta and L must be >= 1")
+        bad = []
+        if not _is_int(self.Delta) or self.Delta < 1:
+            bad.append(f"Delta={self.Delta!r} (integer >= 1)")
+        if self.L is not None and (not _is_int(self.L) or self.L < 1):
+            bad.append(f"L={self.L!r} (integer >= 1 or None)")
+        if not _is_num(self.min_count) or self.min_count < 0:
+            bad.append(f"min_count={self.min_count!r} (number >= 0)")
+        for name in ("max_steps_on_link", "failed_ttl_steps"):
+            v = getattr(self, name)
+            if v is not None and (not _is_int(v) or v < 1):
+                bad.append(f"{name}={v!r} (integer >= 1 or None)")
+        if not _is_int(self.frontier_k) or self.frontier_k < 1:
+            bad.append(f"frontier_k={self.frontier_k!r} (integer >= 1)")
+        for name in ("frontier_gamma", "frontier_prior_weight", "frontier_revisit_weight"):
+            v = getattr(self, name)
+            if not _is_num(v) or not 0.0 < v <= 1.0:
+                bad.append(f"{name}={v!r} (number in (0, 1])")
+        if bad:
+            raise NavigationError("NavigatorConfig: bad " + ", ".join(bad))
+
+    @property
+    def horizon(self) -> int:
+        """Longest plan in transitions: L with a variable horizon, else Delta."""
+        return self.L if self.L is not None else self.Delta
+
+
+def _is_int(v: Any) -> bool:
+    return isinstance(v, (int, np.integer)) and not isinstance(v, bool)
+
+
+def _is_num(v: Any) -> bool:
+    return (
+        isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool) and math.isfinite(v)
+    )
 
 
 @dataclass
 class NavigationCommand:
-    """Output of one navigator step."""
+    """Output of one navigator step.
+
+    ``sequence`` is the collapsed plan still ahead (from ``current``; every state once); ``n_states``
+    its number of distinct states; ``unexperienced`` the number of its transitions whose count for the
+    robot's kind is below ``min_count`` (0 by construction of the mask; computed from the counts so a
+    regression shows).  ``unreachable``: no experienced path from ``current`` to the goal within the
+    horizon (``next_state`` None, ``sequence`` empty; see :meth:`Navigator.frontier`).
+    ``theta_count``: heading samples behind ``theta_d`` (the caller's trust threshold).
+    """
 
     current: int  # state id the robot is localized in
     next_state: int | None  # next state id to head for (None when the goal is reached or no plan)
     theta_d: float  # desired heading theta_ij in radians, NaN if not learned yet
     sequence: list[int] = field(default_factory=list)  # remaining planned state ids, from current
-    prob: float = 0.0  # probability of the plan
+    prob: float = 0.0  # value of the criterion (4.19) the plan maximises (DP over the masked A)
     replanned: bool = False
     reached: bool = False
+    unreachable: bool = False
+    n_states: int = 0
+    unexperienced: int = 0
+    theta_count: float = 0.0
+
+
+@dataclass
+class Frontier:
+    """Where to explore from (:meth:`Navigator.frontier_detail`).
+
+    state: the frontier state id (None when there is none); sequence: the plan to it over experienced
+    transitions (``[current]`` when the robot is already there); score: its frontier score;
+    hops: experienced transitions from current (BFS); toward: the state its best opening leads to;
+    theta: the heading of that opening from another kind's links (NaN when only the prior suggests
+    it); source: "other-kind" or "prior".
+    """
+
+    state: int | None
+    sequence: list[int]
+    score: float = 0.0
+    hops: int = 0
+    toward: int | None = None
+    theta: float = math.nan
+    source: str = ""
+
+
+@dataclass
+class _Model:
+    """Per-map-version planning inputs, indexed in ``ids`` order."""
+
+    ids: list[int]
+    index: dict[int, int]
+    A: np.ndarray  # the kind's (else the robot's, else (3.4)) transition matrix
+    theta: np.ndarray
+    theta_count: np.ndarray
+    counts: np.ndarray  # kind_counts
+    experienced: np.ndarray  # experienced_mask (diag True)
+    w: np.ndarray  # recognisability
+    extra: dict[str, Any] = field(default_factory=dict)  # lazily computed (prior, other kinds)
 
 
 class Navigator:
-    """Plans with the robot's own links ``map.get_links(robot, kind)`` and follows the sequence.
+    """Plans with the links of the robot's kind over experienced transitions and follows the plan.
 
-    Re-plans when the goal changes, the map changes, or localization leaves the sequence; while the
-    robot stays on the sequence the plan is truncated to start at the current state (4.4).
+    Planning links: ``"kind:<kind>"`` when the map has them (their A and theta come from the pooled
+    counts of the kind's robots), else ``map.get_links(robot, kind)``.  Re-plans when the goal changes,
+    the map version changes, localization leaves the sequence, or a transition is marked failed;
+    while the robot stays on the sequence the plan is truncated to start at the current state (4.4).
     """
 
     def __init__(
@@ -191,7 +389,116 @@ class Navigator:
         self.sequence: list[int] = []
         self.prob = 0.0
         self.n_replans = 0
+        self.n_steps = 0  # calls of step (the clock of failures and of the link counter)
+        self.steps_on_link = 0  # consecutive steps in current with the same next state
+        self.failed: dict[tuple[int, int], tuple[int, float]] = {}  # (i_id, j_id) -> (step, count then)
+        self._failed_version = 0
+        self._link: tuple[int, int] | None = None
         self._map_version = -1
+        self._model_key: tuple[int, int] | None = None
+        self._model_cache: _Model | None = None
+        self._plan_key: tuple | None = None
+        self._plan_from: int | None = None
+
+    # ---- model ------------------------------------------------------------------------------------
+
+    def _links(self) -> Any:
+        key = None if self.kind is None else f"kind:{self.kind}"
+        if key is not None and key in self.map.links:
+            return self.map.links[key]
+        return self.map.get_links(self.robot, self.kind)
+
+    def _model(self) -> _Model:
+        key = (id(self.map), int(self.map.version))
+        if self._model_cache is None or self._model_key != key:
+            ids = self.map.state_ids
+            links = self._links()
+            self._model_cache = _Model(
+                ids=ids,
+                index={s: k for k, s in enumerate(ids)},
+                A=np.asarray(links.A, dtype=float),
+                theta=links.theta,
+                theta_count=links.theta_count,
+                counts=kind_counts(self.map, self.robot, self.kind),
+                experienced=experienced_mask(self.map, self.robot, self.kind, self.config.min_count),
+                w=np.maximum(self.map.recognisability(), _W_FLOOR),
+            )
+            self._model_key = key
+            self._forget_vanished(set(ids))
+        return self._model_cache
+
+    def _forget_vanished(self, ids: set[int]) -> None:
+        gone = [k for k in self.failed if k[0] not in ids or k[1] not in ids]
+        for k in gone:
+            del self.failed[k]
+        if gone:
+            self._failed_version += 1
+
+    def _failed_mask(self, m: _Model) -> np.ndarray:
+        f = np.zeros(m.experienced.shape, dtype=bool)
+        for i, j in self.failed:
+            if i in m.index and j in m.index:
+                f[m.index[i], m.index[j]] = True
+        return f
+
+    def _plan_mask(self, m: _Model) -> np.ndarray:
+        """Experienced transitions minus the failed ones (diagonal True)."""
+        mask = m.experienced & ~self._failed_mask(m)
+        np.fill_diagonal(mask, True)
+        return mask
+
+    def planning_A(self) -> np.ndarray:
+        """The matrix plans use: :func:`planning_matrix` of the kind's A on the plan mask."""
+        m = self._model()
+        return planning_matrix(m.A, self._plan_mask(m))
+
+    def _index(self, m: _Model, state_id: int, what: str) -> int:
+        try:
+            return m.index[state_id]
+        except (KeyError, TypeError):
+            raise NavigationError(f"{what} state {state_id} is not in the map") from None
+
+    # ---- failed transitions -------------------------------------------------------------------------
+
+    def mark_failed(self, i_id: int, j_id: int) -> None:
+        """Exclude the transition i -> j from this robot's plans for ``config.failed_ttl_steps`` steps.
+
+        For the caller that pushed toward theta_ij for too long without localization ever reaching j
+        (or for :attr:`NavigatorConfig.max_steps_on_link`).  Lifted early when the kind's count on
+        i -> j grows by ``min_count`` (the kind made the transition after all).  The next step re-plans.
+        """
+        m = self._model()
+        i, j = (
+            self._index(m, i_id, "failed transition's start"),
+            self._index(m, j_id, "failed transition's end"),
+        )
+        if i == j:
+            raise NavigationError(f"cannot mark the self-transition {i_id} -> {j_id} as failed")
+        self.failed[(int(i_id), int(j_id))] = (self.n_steps, float(m.counts[i, j]))
+        self._failed_version += 1
+        log.debug("%s: transition %s -> %s marked failed", self.robot, i_id, j_id)
+
+    def clear_failed(self) -> None:
+        """Forget every failed transition."""
+        if self.failed:
+            self.failed.clear()
+            self._failed_version += 1
+
+    def _expire_failed(self, m: _Model) -> None:
+        ttl = self.config.failed_ttl_steps
+        gone = []
+        for (i_id, j_id), (since, c0) in self.failed.items():
+            if ttl is not None and self.n_steps - since >= ttl:
+                gone.append((i_id, j_id))
+            elif i_id in m.index and j_id in m.index:
+                if m.counts[m.index[i_id], m.index[j_id]] >= c0 + self.config.min_count:
+                    gone.append((i_id, j_id))
+        for k in gone:
+            del self.failed[k]
+        if gone:
+            self._failed_version += 1
+
+    # ---- planning -----------------------------------------------------------------------------------
 
     def set_goal(self, goal_id: int) -> None:
         if goal_id not in self.map.state_ids:
@@ -199,44 +506,198 @@ class Navigator:
         if goal_id != self.goal:
             self.goal = goal_id
             self.sequence = []
+            self._plan_key = None
 
-    def plan(self, current: int) -> tuple[list[int], float]:
-        """Best sequence of state ids from ``current`` to the goal with the robot's own A."""
-        if self.goal is None:
+    def plan(self, current: int, goal: int | None = None) -> tuple[list[int], float]:
+        """Best collapsed sequence of state ids from ``current`` to ``goal`` (default: the set goal).
+
+        Max-product (4.19)-(4.25) of a_ij * w_j over the planning matrix (experienced transitions of the
+        robot's kind, minus failed ones, rows renormalised), fixed Delta or variable Delta <= L (4.3);
+        waits and loops collapsed (:func:`collapse`).  ``([], 0.0)`` when no experienced path exists
+        within the horizon.  Does not change what the navigator follows.
+        """
+        goal = self.goal if goal is None else goal
+        if goal is None:
             raise NavigationError("no goal set")
-        ids = self.map.state_ids
-        if current not in ids or self.goal not in ids:
-            raise NavigationError(f"state {current} or goal {self.goal} not in the map")
-        A = self.map.get_links(self.robot, self.kind).A
-        w = self.map.recognisability()
-        i, j = ids.index(current), ids.index(self.goal)
+        m = self._model()
+        i, j = self._index(m, current, "current"), self._index(m, goal, "goal")
+        if i == j:
+            return [m.ids[i]], 1.0
+        A = planning_matrix(m.A, self._plan_mask(m))
         if self.config.L is not None:
-            seq, p = best_sequence_variable(A, w, i, j, self.config.L)
+            seq, p = best_sequence_variable(A, m.w, i, j, self.config.L)
         else:
-            seq, p = best_sequence(A, w, i, j, self.config.Delta)
-        self._map_version = self.map.version
-        self.n_replans += 1
-        return [ids[k] for k in seq], p
+            seq, p = best_sequence(A, m.w, i, j, self.config.Delta)
+        return [m.ids[k] for k in collapse(seq)], p
+
+    def plan_stats(self, sequence: list[int]) -> tuple[int, int]:
+        """(distinct states, transitions whose count for the robot's kind is < min_count)."""
+        m = self._model()
+        idx = [m.index[s] for s in sequence]
+        unexp = sum(
+            1
+            for a, b in zip(idx[:-1], idx[1:], strict=True)
+            if a != b and m.counts[a, b] < self.config.min_count
+        )
+        return len(set(sequence)), unexp
 
     def step(self, current: int) -> NavigationCommand:
         """Given the localized state id, return the next state and desired heading theta_ij."""
         if self.goal is None:
             raise NavigationError("no goal set")
+        m = self._model()
+        self._index(m, current, "current")
+        self._index(m, self.goal, "goal")
+        self.n_steps += 1
+        self._expire_failed(m)
         if current == self.goal:
             self.sequence = [current]
-            return NavigationCommand(current, None, math.nan, [current], 1.0, False, True)
-        replanned = False
-        if self.map.version != self._map_version or current not in self.sequence:
-            self.sequence, self.prob = self.plan(current)
-            replanned = True
+            self._link, self.steps_on_link = None, 0
+            return NavigationCommand(current, None, math.nan, [current], 1.0, False, True, False, 1, 0)
+        replanned = self._follow(current, m)
+        if self.sequence and self.config.max_steps_on_link is not None:
+            link = (current, self.sequence[1])
+            self.steps_on_link = self.steps_on_link + 1 if link == self._link else 1
+            self._link = link
+            if self.steps_on_link > self.config.max_steps_on_link:
+                log.info(
+                    "%s: no progress on %s -> %s for %d steps", self.robot, *link, self.steps_on_link - 1
+                )
+                self.mark_failed(*link)
+                self._link, self.steps_on_link = None, 0
+                replanned = self._follow(current, m) or replanned
+        if not self.sequence:
+            return NavigationCommand(current, None, math.nan, [], 0.0, replanned, False, True, 0, 0)
+        nxt = self.sequence[1]
+        i, j = m.index[current], m.index[nxt]
+        theta, tc = float(m.theta[i, j]), float(m.theta_count[i, j])
+        n, unexp = self.plan_stats(self.sequence)
+        return NavigationCommand(
+            current, nxt, theta, list(self.sequence), self.prob, replanned, False, False, n, unexp, tc
+        )
+
+    def _follow(self, current: int, m: _Model) -> bool:
+        """Truncate the plan at ``current`` or re-plan; True when it re-planned."""
+        key = (self._model_key, self._failed_version, self.goal, self.config.min_count)
+        if key == self._plan_key and (
+            current in self.sequence or (not self.sequence and current == self._plan_from)
+        ):
             if self.sequence:
-                log.debug("%s: re-planned %s", self.robot, self.sequence)
+                self.sequence = self.sequence[self.sequence.index(current) :]
+            return False
+        self.sequence, self.prob = self.plan(current)
+        if not self.sequence:
+            self.prob = 0.0
+        self._plan_key, self._plan_from = key, current
+        self._map_version = self.map.version
+        self.n_replans += 1
+        log.debug("%s: re-planned %s", self.robot, self.sequence or "(unreachable)")
+        return True
+
+    # ---- exploration --------------------------------------------------------------------------------
+
+    def _other_kinds(self, m: _Model) -> tuple[np.ndarray, np.ndarray]:
+        """(mask of transitions another kind experienced (off-diagonal), heading of the best-counted)."""
+        if "other" not in m.extra:
+            N = len(m.ids)
+            best = np.zeros((N, N))
+            theta = np.full((N, N), np.nan)
+            for key, links in self.map.links.items():
+                if not key.startswith("kind:") or (self.kind is not None and key == f"kind:{self.kind}"):
+                    continue
+                if self.kind is None:
+                    continue  # the robot's kind is unknown: no pool is surely "another kind"
+                better = links.counts > best
+                best = np.where(better, links.counts, best)
+                theta = np.where(better, links.theta, theta)
+            mask = best >= self.config.min_count
+            np.fill_diagonal(mask, False)
+            m.extra["other"] = (mask, theta)
+        return m.extra["other"]
+
+    def _prior(self, m: _Model) -> np.ndarray:
+        if "A0" not in m.extra:
+            m.extra["A0"] = initial_transition_matrix(self.map.state_means(), self.map.init_links.c)
+        return m.extra["A0"]
+
+    def frontier(self, current: int, goal: int | None = None) -> tuple[int | None, list[int]]:
+        """(frontier state id or None, plan to it from ``current``) - see :meth:`frontier_detail`."""
+        f = self.frontier_detail(current, goal)
+        return f.state, f.sequence
+
+    def frontier_detail(self, current: int, goal: int | None = None) -> Frontier:
+        """A state at the edge of the robot's own links to explore from, and the plan to it.
+
+        Candidates: states s reachable from ``current`` over the plan mask in h(s) <= horizon
+        transitions.  An *opening* of s is a transition s -> j out of the reachable set R (j not
+        reachable over experienced links), not failed, suggested by another kind's experience
+        (count >= min_count; value 1) or by the (3.4) prior neighbourhood of s (j among the
+        ``frontier_k`` largest a0_sj; value ``frontier_prior_weight``), times
+        ``frontier_revisit_weight`` when the kind has been in j before, times (with a goal)
+        gamma^d(j) with d(j) the transitions from j to the goal over the optimistic graph (the kind's
+        experienced transitions plus other kinds'), or gamma^(horizon+1) * a0[j, goal] / max_k a0[k, goal]
+        when the goal is not reachable there either.  score(s) = gamma^h(s) * max over openings;
+        the best score wins (ties: fewer hops, then map order).
+        """
+        cfg = self.config
+        m = self._model()
+        i = self._index(m, current, "current")
+        g = None if goal is None else self._index(m, goal, "goal")
+        N, H, gamma = len(m.ids), cfg.horizon, cfg.frontier_gamma
+        plan_mask = self._plan_mask(m)
+        failed = self._failed_mask(m)
+        h = _hops_from(plan_mask, i)
+        reach = np.isfinite(h)
+        cand = h <= H
+        other, other_theta = self._other_kinds(m)
+        A0 = self._prior(m)
+        prior_nb = np.zeros((N, N), dtype=bool)
+        if N > 1:
+            off = A0.copy()
+            np.fill_diagonal(off, -np.inf)
+            k = min(cfg.frontier_k, N - 1)
+            top = np.argpartition(-off, k - 1, axis=1)[:, :k]
+            prior_nb[np.arange(N)[:, None], top] = True
+            np.fill_diagonal(prior_nb, False)
+        opening = (other | prior_nb) & ~failed & ~reach[None, :] & cand[:, None]
+        if not opening.any():
+            return Frontier(None, [])
+        visited = (m.counts.sum(axis=0) + m.counts.sum(axis=1)) >= cfg.min_count
+        value = (
+            np.where(other, 1.0, cfg.frontier_prior_weight)
+            * np.where(visited, cfg.frontier_revisit_weight, 1.0)[None, :]
+        )
+        if g is not None:
+            optimistic = ((m.experienced & ~failed) | other) & ~failed
+            d = _hops_from(optimistic, g, reverse=True)
+            a0g = A0[:, g].copy()
+            a0g[g] = 0.0
+            top_a0 = a0g.max() if a0g.max() > 0 else 1.0
+            far = gamma ** (H + 1) * a0g / top_a0
+            gterm = np.where(np.isfinite(d), gamma ** np.where(np.isfinite(d), d, 0.0), far)
+            gterm[g] = 1.0
+            value = value * gterm[None, :]
+        V = np.where(opening, value, 0.0)
+        best_j = V.argmax(axis=1)
+        score = np.where(cand, gamma ** np.where(cand, h, 0.0), 0.0) * V.max(axis=1)
+        order = np.lexsort((np.arange(N), np.where(cand, h, np.inf), -score))
+        s = int(order[0])
+        if score[s] <= 0.0:
+            return Frontier(None, [])
+        j = int(best_j[s])
+        if s == i:
+            seq = [m.ids[i]]
         else:
-            self.sequence = self.sequence[self.sequence.index(current) :]
-        nxt = next((s for s in self.sequence if s != current), None)
-        theta = math.nan
-        if nxt is not None:
-            ids = self.map.state_ids
-            links = self.map.get_links(self.robot, self.kind)
-            theta = float(links.theta[ids.index(current), ids.index(nxt)])
-        return NavigationCommand(current, nxt, theta, list(self.sequence), self.prob, replanned, False)
+            A = planning_matrix(m.A, plan_mask)
+            states, _ = best_sequence_variable(A, m.w, i, s, H)
+            seq = [m.ids[k] for k in collapse(states)]
+        from_other = bool(other[s, j])
+        return Frontier(
+            state=m.ids[s],
+            sequence=seq,
+            score=float(score[s]),
+            hops=int(h[s]),
+            toward=m.ids[j],
+            theta=float(other_theta[s, j]) if from_other else math.nan,
+            source="other-kind" if from_other else "prior",
+        )
