@@ -1,0 +1,250 @@
+"""Map and localization measures with their null baselines (coopsim.eval.map_measures): known answers on
+synthetic arrays, and a short earthquake mission whose report.json carries every key, nulls included."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from coopsim.eval.map_measures import (
+    MAP_MEASURES,
+    contingency,
+    cross_kind_share,
+    fix_times,
+    gps_denied_mask,
+    grid_cells,
+    heldout_split,
+    localization_measures,
+    mapped_accuracy,
+    partition_scores,
+)
+from coopsim.eval.metrics import localization_accuracy, map_quality
+
+ROOT = Path(__file__).resolve().parents[1]
+
+#: three places of 3, 2 and 4 samples, one sample outside every place
+PLACES = np.array([0, 0, 0, 1, 1, 2, 2, 2, 2, -1])
+
+
+# ---------------------------------------------------------------------------------------- the map
+
+
+def test_perfect_states_score_one_whatever_their_ids() -> None:
+    states = np.array([7, 7, 7, 3, 3, 11, 11, 11, 11, 5])  # a relabelling of the places
+    s = partition_scores(states, PLACES)
+    assert s["n"] == 9
+    for key in ("purity", "completeness", "ari", "nmi"):
+        assert s[key] == pytest.approx(1.0), key
+
+
+def test_one_state_purity_is_the_majority_share() -> None:
+    s = partition_scores(np.zeros(len(PLACES), dtype=int), PLACES)
+    assert s["purity"] == pytest.approx(4 / 9)  # the largest place holds 4 of the 9 samples in places
+    assert s["completeness"] == pytest.approx(1.0)
+    assert s["ari"] == pytest.approx(0.0) and s["nmi"] == pytest.approx(0.0)
+
+
+def test_finer_states_are_pure_but_incomplete() -> None:
+    # every place split into two states of sizes (2, 1), (1, 1), (2, 2)
+    states = np.array([0, 0, 1, 2, 3, 4, 4, 5, 5, 9])
+    s = partition_scores(states, PLACES)
+    assert s["purity"] == pytest.approx(1.0)
+    assert s["completeness"] == pytest.approx((2 + 1 + 2) / 9)
+    assert s["ari"] < 1.0
+
+
+def test_partition_scores_match_map_quality_on_random_labels() -> None:
+    rng = np.random.default_rng(3)
+    places = rng.integers(-1, 5, 300)
+    states = np.where(rng.random(300) < 0.7, places + 10, rng.integers(0, 8, 300))
+    s = partition_scores(states, places)
+    ari, nmi = map_quality(states, places)
+    assert s["ari"] == pytest.approx(ari) and s["nmi"] == pytest.approx(nmi)
+    C = contingency(states, places)
+    assert C.sum() == int((places >= 0).sum()) == s["n"]
+    assert s["purity"] == pytest.approx(C.max(axis=1).sum() / C.sum())
+
+
+def test_partition_scores_empty_and_bad_input() -> None:
+    s = partition_scores([1, 2], [-1, -1])
+    assert s["n"] == 0 and all(math.isnan(s[k]) for k in ("purity", "completeness", "ari", "nmi"))
+    with pytest.raises(ValueError, match="differ in length"):
+        partition_scores([0, 1], [0])
+    with pytest.raises(ValueError, match="integer"):
+        partition_scores([0.5, 1.0], [0, 1])
+
+
+def test_cross_kind_share_counts_states_at_places_both_kinds_visited() -> None:
+    # place 0 visited by both kinds; place 1 by the ground robot only
+    # state 0: 3 ground + 3 air rows at place 0 -> holds both; state 1: 4 ground + 2 air rows at place 0
+    # -> counted, holds only the ground kind (2 < k); state 2: 5 ground rows at place 1 -> not counted;
+    # state 3: 2 ground rows at place 0 -> too few rows to count
+    states = np.array([0] * 6 + [1] * 6 + [2] * 5 + [3] * 2)
+    places = np.array([0] * 6 + [0] * 6 + [1] * 5 + [0] * 2)
+    air = np.array([0, 0, 0, 1, 1, 1] + [0, 0, 0, 0, 1, 1] + [0] * 5 + [0, 0], dtype=bool)
+    share, n = cross_kind_share(states, places, {"atrv_jr": ~air, "blimp": air}, k=3)
+    assert n == 2 and share == pytest.approx(0.5)
+    # with k = 2 state 1 holds both kinds too, and state 3 (2 rows at place 0) counts
+    share, n = cross_kind_share(states, places, {"atrv_jr": ~air, "blimp": air}, k=2)
+    assert n == 3 and share == pytest.approx(2 / 3)
+    # a co-observation row holds both kinds at once
+    both = np.ones(6, dtype=bool)
+    share, n = cross_kind_share(np.zeros(6, int), np.zeros(6, int), {"a": both, "b": both})
+    assert (share, n) == (1.0, 1)
+    # no place both kinds visited: nothing to count
+    share, n = cross_kind_share(states, places, {"atrv_jr": np.ones(19, bool), "blimp": np.zeros(19, bool)})
+    assert n == 0 and math.isnan(share)
+    with pytest.raises(ValueError, match="two kinds"):
+        cross_kind_share(states, places, {"atrv_jr": air})
+
+
+# ------------------------------------------------------------------------------------ localization
+
+
+def test_mapped_accuracy_is_localization_accuracy_in_sample() -> None:
+    rng = np.random.default_rng(5)
+    places = rng.integers(-1, 6, 500)
+    est = np.where(rng.random(500) < 0.6, places, rng.integers(0, 9, 500))
+    assert mapped_accuracy(est, places) == pytest.approx(localization_accuracy(est, places))
+    assert mapped_accuracy(np.zeros(10, int), PLACES) == pytest.approx(4 / 9)
+
+
+def test_a_grid_that_matches_the_places_scores_one() -> None:
+    rng = np.random.default_rng(0)
+    xy = rng.uniform(0.0, 40.0, (400, 2))
+    places = (np.floor(xy[:, 0] / 10) * 4 + np.floor(xy[:, 1] / 10)).astype(int)  # 16 places, 10 m squares
+    assert mapped_accuracy(grid_cells(xy, 10.0), places) == pytest.approx(1.0)
+    # a 20 m grid merges 2x2 places: each cell scores its largest place's share
+    g20 = grid_cells(xy, 20.0)
+    expected = sum(np.bincount(places[g20 == c]).max() for c in np.unique(g20)) / len(xy)
+    assert mapped_accuracy(g20, places) == pytest.approx(expected) and expected < 0.5
+    # the grid's corners sit on the origin: shifted by half a cell it no longer matches
+    assert mapped_accuracy(grid_cells(xy, 10.0, origin=(5.0, 5.0)), places) < 0.6
+    with pytest.raises(ValueError, match="finite"):
+        grid_cells([[0.0, np.nan]], 10.0)
+
+
+def test_heldout_split_is_per_robot_and_in_order() -> None:
+    fit, score = heldout_split(np.array([0, 0, 0, 1, 1, 1, 1]))
+    assert fit.tolist() == [True, False, False, True, True, False, False]
+    assert (score == ~fit).all()
+
+
+def test_heldout_undoes_the_in_sample_advantage_of_fine_partitions() -> None:
+    # one label per tick: the majority mapping on the same ticks is perfect, held out it knows nothing
+    places = np.repeat([0, 1, 2, 3], 25)
+    per_tick = np.arange(100)
+    assert mapped_accuracy(per_tick, places) == 1.0
+    fit, score = heldout_split(np.zeros(100, int))
+    assert mapped_accuracy(per_tick, places, fit=fit, score=score) == 0.0
+    # on a one-way trip the second half's places are new: a state that found them is unmapped (wrong)
+    assert mapped_accuracy(places + 50, places, fit=fit, score=score) == 0.0
+    # a method that found the places keeps its score held out when the robot comes back; one state no
+    loop = np.tile([0, 1, 2, 3], 25)  # the robot comes back to every place in both halves
+    assert mapped_accuracy(loop + 50, loop, fit=fit, score=score) == 1.0
+    # one state: mapped to place 0 (13 of the first 50 ticks, a tie with place 1 goes to the lower label)
+    assert mapped_accuracy(np.zeros(100, int), loop, fit=fit, score=score) == pytest.approx(
+        np.mean(loop[score] == 0)
+    )
+
+
+def test_gps_denied_mask_and_fix_times() -> None:
+    t = np.arange(0.0, 10.0, 0.5)
+    counts = np.zeros(len(t), int)
+    counts[t >= 1.0] = 1
+    counts[t >= 2.0] = 2
+    counts[t >= 8.0] = 3
+    f = fix_times(t, counts)
+    assert f.tolist() == [1.0, 2.0, 8.0]
+    d = gps_denied_mask(t, f, gap_s=3.0)
+    # before the first fix, and from more than 3 s after the fix at 2 s until the fix at 8 s
+    assert d.tolist() == [x < 1.0 or 5.0 < x < 8.0 for x in t]
+    assert gps_denied_mask([0.0, 100.0], []).all()  # no GPS at all
+    with pytest.raises(ValueError):
+        fix_times(t, counts[:-1])
+
+
+def test_localization_measures_nulls_on_the_same_ticks() -> None:
+    # a robot drives along x through four 10 m places; its EKF pose drifts 12 m east from t = 300 s
+    n = 400
+    t = np.linspace(0.0, 600.0, n)
+    x = 5.0 + 35.0 * (0.5 - 0.5 * np.cos(2 * np.pi * t / 200.0))  # back and forth, 3 laps
+    places = np.floor(x / 10).astype(int)
+    ekf = np.c_[x + np.where(t > 300.0, 12.0, 0.0), np.full(n, 5.0)]
+    states = places + 100  # the method localizes perfectly
+    denied = t > 300.0
+    m = localization_measures(states, places, ekf, t, denied=denied)
+    assert set(m) <= set(MAP_MEASURES)
+    assert m["loc_ticks"] == n
+    assert m["localization_accuracy"] == 1.0 and m["localization_accuracy_heldout"] == 1.0
+    assert m["loc_null_one_state"] == pytest.approx(np.bincount(places).max() / n)
+    assert m["loc_accuracy_gps_denied"] == 1.0 and m["loc_accuracy_gps_denied_after_5min"] == 1.0
+    # the drifted grid is wrong where the drift moved the pose to another cell
+    assert m["loc_null_grid20_gps_denied"] < 0.8
+    assert m["loc_null_grid10"] == pytest.approx(mapped_accuracy(grid_cells(ekf, 10.0), places))
+    assert m["loc_gps_denied_ticks"] == int(denied.sum())
+    assert m["loc_null_grid20_gps_denied_after_5min"] == m["loc_null_grid20_gps_denied"]
+    # GPS-denied ticks unknown: those keys are NaN, the rest unchanged
+    u = localization_measures(states, places, ekf, t, denied=None)
+    assert math.isnan(u["loc_accuracy_gps_denied"]) and math.isnan(u["loc_gps_denied_ticks"])
+    assert u["loc_null_grid20"] == m["loc_null_grid20"]
+    with pytest.raises(ValueError, match="differ in length"):
+        localization_measures(states, places, ekf[:-1], t)
+
+
+# ------------------------------------------------------------------------------- a real mission
+
+
+def test_every_measure_is_documented() -> None:
+    text = (ROOT / "docs" / "evaluation.md").read_text()
+    assert "## Map and localization measures" in text
+    missing = [k for k in MAP_MEASURES if f"| `{k}` |" not in text]
+    assert not missing, f"not in docs/evaluation.md: {missing}"
+
+
+@pytest.fixture(scope="module")
+def short_report(tmp_path_factory) -> dict:
+    from coopsim.agents.topological import TopologicalConfig
+    from coopsim.mission import MissionOptions, run_mission
+
+    out = tmp_path_factory.mktemp("map_measures")
+    opts = MissionOptions(
+        seed=0,
+        time_limit_s=90.0,
+        out_dir=out,
+        policy_kwargs={"config": TopologicalConfig(learn_s=8.0)},
+    )
+    res = run_mission(ROOT / "scenarios" / "earthquake.toml", opts)
+    return json.loads(res.report_path.read_text())
+
+
+def test_report_json_holds_every_map_measure(short_report) -> None:
+    metrics = short_report["metrics"]
+    missing = [k for k in MAP_MEASURES if k not in metrics]
+    assert not missing, f"report.json lacks {missing}"
+    for key in ("map_purity", "map_completeness", "map_ari", "map_nmi"):
+        assert metrics[key] is not None and -1.0 <= metrics[key] <= 1.0, key
+    assert metrics["loc_ticks"] > 20
+
+
+def test_report_json_keeps_the_null_baselines(short_report) -> None:
+    """Fails when the nulls are dropped from the report: they must sit beside the accuracy, finite."""
+    metrics = short_report["metrics"]
+    for key in (
+        "localization_accuracy",
+        "loc_null_grid10",
+        "loc_null_grid20",
+        "loc_null_one_state",
+        "localization_accuracy_heldout",
+        "loc_null_grid10_heldout",
+        "loc_null_grid20_heldout",
+        "loc_null_one_state_heldout",
+    ):
+        v = metrics.get(key)
+        assert v is not None and math.isfinite(v) and 0.0 <= v <= 1.0, (key, v)
+    # one state for everything can never beat the majority mapping of the method on the same ticks
+    assert metrics["loc_null_one_state"] <= metrics["localization_accuracy"] + 1e-12
