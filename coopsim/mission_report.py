@@ -213,6 +213,10 @@ def collect_metrics(run: Any) -> dict[str, Any]:
         asg = _map_assignments(run)
         if asg is not None:
             m["map_ari"], m["map_nmi"] = map_quality(*asg)
+    # map purity per kind, cross-kind share, localization beside its nulls (coopsim.eval.map_measures)
+    from coopsim.eval.map_measures import map_measures
+
+    m.update(map_measures(run))
     m["n_states"] = int(final.n_states) if final is not None else 0
     m["success"] = mission_success(run, score, m["n_states"])
     m["map_updates"] = int(run.server.stats.map_updates) if run.server is not None else 0
