@@ -106,7 +106,7 @@ def test_heterogeneous_rows_missing_different_blocks():
 # ---- change: a place appears, a place disappears -----------------------------------------------------
 
 
-def test_stream_adds_state_for_new_place_and_prunes_it_when_it_leaves_the_buffer():
+def test_stream_adds_state_for_new_place_and_without_statistics_prunes_it_when_it_leaves_the_buffer():
     rng = np.random.default_rng(0)
     mus = np.vstack([np.zeros(4), 6 * np.eye(4)])  # 5 places in 4-D
 
@@ -114,7 +114,7 @@ def test_stream_adds_state_for_new_place_and_prunes_it_when_it_leaves_the_buffer
         k = rng.choice(which, n)
         return mus[k] + rng.normal(size=(n, 4)) * 0.7
 
-    em = DynamicEM(random_state=0, buffer_size=1000)
+    em = DynamicEM(random_state=0, buffer_size=1000, keep_statistics=False)
     for _ in range(10):
         em.partial_fit(batch([0, 1, 2, 3]))
     assert em.n_states_ == 4
@@ -140,9 +140,77 @@ def test_stream_adds_state_for_new_place_and_prunes_it_when_it_leaves_the_buffer
     assert em.n_seen_ == 100 * (20 + _ + 1)
 
 
+def _three_then_two(keep: bool) -> tuple[DynamicEM, dict[int, np.ndarray], np.ndarray]:
+    """600 rows of places 0-2, then 3000 rows (6 buffers) of places 3-4 only; returns the estimator,
+    the means of the first three places' states after the first phase (by id) and the true means."""
+    rng = np.random.default_rng(4)
+    mus = np.array([[0.0, 0, 0], [6, 0, 0], [0, 6, 0], [0, 0, 6], [6, 6, 6]])
+    em = DynamicEM(random_state=0, buffer_size=500, keep_statistics=keep)
+    for _ in range(6):
+        k = rng.choice(3, 100)
+        em.partial_fit(mus[k] + rng.normal(size=(100, 3)) * 0.6)
+    assert em.n_states_ == 3
+    old = {int(i): em.means_[j].copy() for j, i in enumerate(em.state_ids_)}
+    for _ in range(30):
+        k = rng.choice([3, 4], 100)
+        em.partial_fit(mus[k] + rng.normal(size=(100, 3)) * 0.6)
+    return em, old, mus
+
+
+def test_stream_keeps_places_whose_rows_left_the_buffer():
+    """No forgetting (issue 10.4): 3 places, then 6 buffers' worth of 2 other places; the first three stay
+    states with their ids, old means and occupancy, from the sufficient statistics of the rows that left
+    the buffer; without them (keep_statistics=False) the three are pruned as empty."""
+    em, old, mus = _three_then_two(keep=True)
+    assert em.n_states_ == 5
+    # memory: the buffer plus at most one block (n, D sums, D x D sums) per state
+    assert em._buffer().shape[0] == 500 and em._blocks.s2.shape[0] <= em.n_states_
+    for sid, mu in old.items():
+        assert sid in em.state_ids_.tolist()
+        j = em.state_ids_.tolist().index(sid)
+        np.testing.assert_allclose(em.means_[j], mu, atol=1e-6)  # no row of it since: mean unchanged
+        assert np.min(np.linalg.norm(mus[:3] - em.means_[j], axis=1)) < 0.2
+        assert 150 < em.past_occupancy_[j] < 250 and em.occupancy_[j] == pytest.approx(em.past_occupancy_[j])
+    # every row seen is accounted for once: buffer + kept statistics
+    assert em.occupancy_.sum() == pytest.approx(em.n_seen_)
+    gone, old2, _ = _three_then_two(keep=False)
+    assert gone.n_states_ == 2 and not set(old2) & set(gone.state_ids_.tolist())
+
+
+def test_kept_statistics_stand_for_the_rows_that_left_the_buffer():
+    """The sums kept for rows that left the buffer are the M-step's own: 300 rows fitted, then 300 more
+    through a buffer of 300 (the first 300 now only statistics) give the parameters of the EM on all
+    600 rows on the dims every row observes (well-separated places: the responsibilities frozen at
+    absorption are the final ones); on the dims half the rows miss, the completions frozen under the
+    first fit's parameters leave a small difference."""
+    X, _ = places(5, K=3, n=200)
+    Xh = X.copy()
+    Xh[::2, 4:] = np.nan
+    rng = np.random.default_rng(0)
+    Xh = Xh[rng.permutation(len(Xh))]
+    full = DynamicEM(random_state=0, buffer_size=600).fit(Xh)
+    half = DynamicEM(random_state=0, buffer_size=300).fit(Xh[:300])
+    half.partial_fit(Xh[300:])
+    assert full.n_states_ == half.n_states_ == 3
+    assert half.past_occupancy_.sum() == pytest.approx(300)
+    order = [int(np.argmin(np.linalg.norm(half.means_ - m, axis=1))) for m in full.means_]
+    obs = slice(0, 4)
+    np.testing.assert_allclose(half.means_[order][:, obs], full.means_[:, obs], atol=1e-5)
+    # (the diagonals differ by reg_covar x each estimator's own feature scale, ~1e-4)
+    np.testing.assert_allclose(
+        half.covariances_[order][:, obs, obs], full.covariances_[:, obs, obs], atol=3e-4
+    )
+    np.testing.assert_allclose(half.weights_[order], full.weights_, atol=1e-6)
+    np.testing.assert_allclose(half.means_[order], full.means_, atol=0.1)
+    forgetful = DynamicEM(random_state=0, buffer_size=300, keep_statistics=False).fit(Xh[:300])
+    forgetful.partial_fit(Xh[300:])
+    gap = np.abs(forgetful.means_[order][:, obs] - full.means_[:, obs]).max()
+    assert gap > 100 * np.abs(half.means_[order][:, obs] - full.means_[:, obs]).max()
+
+
 def test_partial_fit_ids_stable_and_never_reused():
     X, _ = six_separated(2)
-    em = DynamicEM(random_state=0, buffer_size=600).fit(X)
+    em = DynamicEM(random_state=0, buffer_size=600, keep_statistics=False).fit(X)
     ids0 = em.state_ids_.copy()
     em.partial_fit(X[:300])
     np.testing.assert_array_equal(em.state_ids_, ids0)

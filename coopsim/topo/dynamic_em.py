@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import logging
 from collections import deque
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -27,6 +28,7 @@ from coopsim.topo.em_core import (
     e_step,
     m_step,
     state_entropy,
+    sufficient_statistics,
     validate_observations,
 )
 
@@ -39,6 +41,29 @@ _INIT_METHODS = ("residual", "split", "combination", "uniform")
 #: floor of reg_covar: keeps a state whose members coincide positive definite (the M-step's moment
 #: sums lose ~1e-16 * |mu|^2 of a variance to rounding)
 _MIN_REG = 1e-10
+
+
+@dataclass
+class _Blocks:
+    """Rows kept as sufficient statistics (z units): block h holds n_h soft rows with sums s1_h (D,),
+    s2_h (D, D) of their completed values and H_h = sum w log w of their responsibilities."""
+
+    n: np.ndarray
+    s1: np.ndarray
+    s2: np.ndarray
+    H: np.ndarray
+
+    @classmethod
+    def empty(cls, D: int) -> _Blocks:
+        return cls(np.zeros(0), np.zeros((0, D)), np.zeros((0, D, D)), np.zeros(0))
+
+    def extend(self, other: _Blocks) -> _Blocks:
+        return _Blocks(
+            np.concatenate([self.n, other.n]),
+            np.concatenate([self.s1, other.s1]),
+            np.concatenate([self.s2, other.s2]),
+            np.concatenate([self.H, other.H]),
+        )
 
 
 class NotFittedError(EMInputError):
@@ -89,8 +114,19 @@ class DynamicEM:
     Streams: :meth:`partial_fit` keeps a fixed-size **recency buffer** (ring buffer, the last
     ``buffer_size`` observations) and refits on it warm-started from the current states, with at
     most ``partial_max_iter`` EM iterations per stage and ``partial_max_add_attempts`` additions, so
-    its cost depends on ``buffer_size`` and not on the length of the stream; a place that is no longer
-    observed loses its observations from the buffer and its state is pruned as empty.
+    its cost depends on ``buffer_size`` and not on the length of the stream.  With
+    ``keep_statistics`` (default) a row that leaves the buffer is not forgotten: under the model of
+    that moment its expected sufficient statistics -- w_ij, w_ij E[o | o^obs, s_j],
+    w_ij E[o o^T | o^obs, s_j] (missing dimensions completed as in the M-step) and w_ij log w_ij --
+    are added to a **block** per state (a Gaussian summary with a soft count n_h).  Every E-step
+    re-assigns the blocks to the current states as n_h virtual samples of their Gaussian
+    (hierarchical EM), every M-step adds the assigned blocks' sums to the buffer's
+    (``em_core.m_step(prior=...)``), and the entropy test counts them in n_j and H_j; after each
+    call the blocks of one state are merged, so there are at most N of them.  So a place whose rows
+    left the buffer keeps its state, mean, covariance and c_j, and a block follows its place when the
+    states change (a state that spanned two places when the rows left cannot hold on to them).
+    Without ``keep_statistics`` a place that is no longer observed loses its rows from the buffer
+    and its state is pruned as empty (a map that follows a changing world).
 
     State ids are stable: after each fit the new states are matched to the states before it by
     ``scipy.optimize.linear_sum_assignment`` on the Bhattacharyya distance; pairs closer than
@@ -131,6 +167,7 @@ class DynamicEM:
         partial_max_add_attempts: int = 1,
         match_threshold: float = 2.0,
         history_size: int = 100_000,
+        keep_statistics: bool = True,
         random_state: int | np.random.Generator | None = None,
     ):
         self.n_init_states = n_init_states
@@ -153,6 +190,7 @@ class DynamicEM:
         self.partial_max_add_attempts = partial_max_add_attempts
         self.match_threshold = match_threshold
         self.history_size = history_size
+        self.keep_statistics = keep_statistics
         self.random_state = random_state
 
     # ---- scikit-learn plumbing ---------------------------------------------------------------------
@@ -178,6 +216,7 @@ class DynamicEM:
         "partial_max_add_attempts",
         "match_threshold",
         "history_size",
+        "keep_statistics",
         "random_state",
     )
 
@@ -240,8 +279,10 @@ class DynamicEM:
         Starts from ``n_init_states`` random states (uniform means in the data range (5.2.1)) and
         adjusts their number; with ``n_init`` > 1 the whole search is run that many times (from new
         random draws) and the model with the lowest BIC, -2 L(S) + (free parameters) log t, is kept.
-        The buffer for later :meth:`partial_fit` calls is set to the last ``buffer_size`` rows of X.
-        Ids continue from previous fits (never reused).
+        The buffer for later :meth:`partial_fit` calls is set to the last ``buffer_size`` rows of X; with
+        ``keep_statistics`` the rows before them are kept as sufficient statistics under the fitted
+        model.  Statistics of earlier calls are discarded (a cold start).  Ids continue from previous
+        fits (never reused).
         """
         self._check_params()
         X = validate_observations(X)
@@ -255,6 +296,7 @@ class DynamicEM:
         self._buf = np.empty((self.buffer_size, D))
         self._buf_n = 0
         self._buf_pos = 0
+        self._reset_statistics(D)
         Z = self._z(X)
         self._push(Z)
         data = PatternData(Z)
@@ -277,6 +319,9 @@ class DynamicEM:
             if best is not None:
                 for k, v in best.items():
                     setattr(self, k, v)
+            if self.keep_statistics and n > self.buffer_size:
+                self._absorb(Z[: n - self.buffer_size])
+                self._merge_blocks()
         finally:
             self._params_from_z()
         return self
@@ -296,6 +341,7 @@ class DynamicEM:
         "occupancy_",
         "entropy_",
         "lower_bound_",
+        "_past_occ",
     )
 
     def _bic(self, n: int) -> float:
@@ -315,16 +361,24 @@ class DynamicEM:
         X = validate_observations(X, self.n_features_in_)
         rng = self._rng()
         saved = (self._buf.copy(), self._buf_n, self._buf_pos, self._lo.copy(), self._hi.copy())
-        self._push(self._z(X))
+        Z = self._z(X)
+        leaving = self._leaving(Z)
+        self._push(Z)
         B = self._buffer()
         try:
-            check_columns_observed(B, what="the observation buffer")
+            seen = self._s_seen if self.keep_statistics else None
+            if seen is None or not seen.all():
+                check_columns_observed(
+                    B if seen is None else np.where(seen, 0.0, B), what="the observation buffer"
+                )
         except EMInputError:
             self._buf, self._buf_n, self._buf_pos, self._lo, self._hi = saved
             raise
         self.n_seen_ += X.shape[0]
         self._params_to_z()
         try:
+            if self.keep_statistics and leaving.shape[0]:
+                self._absorb(leaving)
             old = (self.means_.copy(), self.covariances_.copy(), self.state_ids_.copy())
             self.state_ids_ = self.state_ids_.copy()
             self._run(PatternData(B), rng, self.partial_max_iter, self.partial_max_add_attempts, old=old)
@@ -356,6 +410,13 @@ class DynamicEM:
     def n_states_(self) -> int:
         self._check_fitted()
         return int(self.means_.shape[0])
+
+    @property
+    def past_occupancy_(self) -> np.ndarray:
+        """Soft count per state of the rows kept as sufficient statistics (rows that left the buffer;
+        for a map warm start, the observations the map stood for)."""
+        self._check_fitted()
+        return self._past_occ.copy()
 
     # ---- map conversion ----------------------------------------------------------------------------
 
@@ -400,11 +461,15 @@ class DynamicEM:
         return m
 
     @classmethod
-    def from_map(cls, topo_map: Any, **params: Any) -> DynamicEM:
+    def from_map(cls, topo_map: Any, n_observations: float = 0, **params: Any) -> DynamicEM:
         """A fitted estimator warm-started from a map's states (ids, means, covariances, priors).
 
         A state with several components is collapsed to the moment-matched single Gaussian.  The
-        buffer starts empty; feed observations with :meth:`partial_fit`.
+        buffer starts empty; feed observations with :meth:`partial_fit`.  ``n_observations`` > 0 (with
+        ``keep_statistics``): the map stands for that many past observations; they become the
+        sufficient statistics of the states, c_j * n_observations rows at each state's mean and
+        covariance, so the states keep their weight until new rows outnumber them (a map file, or a
+        server restart whose buffer holds only the recent rows).
         """
         est = cls(**params)
         est._check_params()
@@ -444,11 +509,114 @@ class DynamicEM:
         est.n_iter_ = 0
         est.converged_ = False
         est.events_ = []
-        est.entropy_ = np.zeros(est.means_.shape[0])
-        est.occupancy_ = np.zeros(est.means_.shape[0])
+        N = est.means_.shape[0]
+        est.entropy_ = np.zeros(N)
+        est._reset_statistics(D)
+        est._past_occ = np.zeros(N)
+        if est.keep_statistics and n_observations > 0:
+            est._params_to_z()
+            n_j = est.weights_ * float(n_observations)
+            mm = est.means_[:, :, None] * est.means_[:, None, :]
+            keep = n_j > 0
+            est._blocks = _Blocks(
+                n_j[keep],
+                (n_j[:, None] * est.means_)[keep],
+                (n_j[:, None, None] * (est.covariances_ + mm))[keep],
+                np.zeros(int(keep.sum())),
+            )
+            est._s_seen[:] = True
+            est._past_occ = n_j.copy()
+            est._params_from_z()
+        est.occupancy_ = est._past_occ.copy()
         return est
 
     # ---- internals ---------------------------------------------------------------------------------
+
+    def _reset_statistics(self, D: int) -> None:
+        """No rows kept outside the buffer."""
+        self._blocks = _Blocks.empty(D)
+        self._s_seen = np.zeros(D, dtype=bool)
+        self._past_occ = np.zeros(getattr(self, "means_", np.zeros((0, D))).shape[0])
+
+    def _leaving(self, Z: np.ndarray) -> np.ndarray:
+        """Rows (z units) that pushing Z will drop: the oldest of the buffer, then Z's own first rows
+        when Z is longer than the buffer."""
+        cap = self.buffer_size
+        drop = max(0, self._buf_n + Z.shape[0] - cap)
+        k = min(self._buf_n, drop)
+        if k == 0:
+            old = Z[:0]
+        else:
+            start = self._buf_pos if self._buf_n == cap else 0
+            old = self._buf[(start + np.arange(k)) % cap]
+        return np.concatenate([old, Z[: max(0, Z.shape[0] - cap)]]) if Z.shape[0] > cap else old
+
+    def _absorb(self, Z: np.ndarray) -> None:
+        """Keep rows Z (z units, leaving the buffer) as sufficient statistics: one block per state of
+        the current model (z units too) with the rows' expected sums under that state (S0, S1, S2 of
+        :func:`~coopsim.topo.em_core.sufficient_statistics`) and their sum of w log w."""
+        data = PatternData(Z)
+        es = e_step(data, self.weights_, self.means_, self.covariances_)
+        S0, S1, S2 = sufficient_statistics(data, es.resp, self.means_, es.cond)
+        keep = S0 > 1e-9
+        self._blocks = self._blocks.extend(
+            _Blocks(S0[keep], S1[keep], S2[keep], state_entropy(es.resp)[keep])
+        )
+        self._s_seen = self._s_seen | ~np.isnan(Z).all(axis=0)
+
+    def _block_resp(self) -> np.ndarray | None:
+        """Responsibilities (B, N) of the kept blocks under the current states (z units), as n_h virtual
+        samples each of the block's Gaussian (hierarchical EM, Vasconcelos & Lippman 1999):
+        log rho_hj = log c_j + n_h (log N(m_h; mu_j, R_j) - tr(R_j^-1 S_h) / 2) + const_h."""
+        bl = self._blocks
+        if not self.keep_statistics or bl.n.size == 0:
+            return None
+        m = bl.s1 / bl.n[:, None]
+        S = bl.s2 / bl.n[:, None, None] - m[:, :, None] * m[:, None, :]
+        from coopsim.topo.em_core import _batched_chol
+
+        L = _batched_chol(self.covariances_)
+        Linv = np.linalg.inv(L)
+        P = np.swapaxes(Linv, 1, 2) @ Linv  # R_j^-1
+        logdet = 2.0 * np.log(np.diagonal(L, axis1=1, axis2=2)).sum(axis=1)
+        diff = m[:, None, :] - self.means_[None, :, :]  # (B, N, D)
+        z = np.einsum("jab,hjb->hja", Linv, diff)
+        ell = -0.5 * (np.einsum("hja,hja->hj", z, z) + np.einsum("jab,hab->hj", P, S) + logdet[None, :])
+        with np.errstate(divide="ignore"):
+            lr = np.log(self.weights_)[None, :] + bl.n[:, None] * ell
+        lr -= lr.max(axis=1, keepdims=True)
+        r = np.exp(lr)
+        return r / r.sum(axis=1, keepdims=True)
+
+    def _statistics(self, rho: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """The kept blocks' sums per state under responsibilities rho (the M-step's prior)."""
+        if rho is None:
+            return None
+        bl = self._blocks
+        w = rho * bl.n[:, None]
+        return w.sum(axis=0), rho.T @ bl.s1, np.einsum("hj,hab->jab", rho, bl.s2)
+
+    def _merge_blocks(self) -> None:
+        """Merge the blocks that belong to the same state (argmax rho): at most one block per state."""
+        rho = self._block_resp()
+        if rho is None:
+            self._past_occ = np.zeros(self.means_.shape[0])
+            return
+        self._past_occ = (rho * self._blocks.n[:, None]).sum(axis=0)
+        owner = np.argmax(rho, axis=1)
+        if np.unique(owner).size == owner.size:
+            return
+        bl = self._blocks
+        uniq, inv = np.unique(owner, return_inverse=True)
+        n = np.zeros(uniq.size)
+        s1 = np.zeros((uniq.size, bl.s1.shape[1]))
+        s2 = np.zeros((uniq.size, *bl.s2.shape[1:]))
+        H = np.zeros(uniq.size)
+        np.add.at(n, inv, bl.n)
+        np.add.at(s1, inv, bl.s1)
+        np.add.at(s2, inv, bl.s2)
+        np.add.at(H, inv, bl.H)
+        self._blocks = _Blocks(n, s1, s2, H)
 
     def _setup_scale(self, X: np.ndarray) -> None:
         """Internal standardisation z = (x - loc) / scale, fixed at the first fit (constant columns: 1)."""
@@ -537,7 +705,13 @@ class DynamicEM:
                 return es
             past.append(es.resp)
             self.weights_, self.means_, self.covariances_, _ = m_step(
-                data, es.resp, self.means_, self.covariances_, es.cond, reg
+                data,
+                es.resp,
+                self.means_,
+                self.covariances_,
+                es.cond,
+                reg,
+                prior=self._statistics(self._block_resp()),
             )
             max_iter -= 1
             budget[0] -= 1
@@ -545,9 +719,16 @@ class DynamicEM:
             self.n_states_history_.append(self.means_.shape[0])
 
     def _assess(self, es: EStepResult, n: int) -> tuple[np.ndarray, np.ndarray, list[int], list[int]]:
-        """Occupancy n_j, normalised entropy h_j = H_j/n_j (5.16), empty and ambiguous states."""
+        """Occupancy n_j, normalised entropy h_j = H_j/n_j (5.16), empty and ambiguous states; rows kept
+        as statistics count in n_j and H_j, the threshold stays a share of the buffer's t."""
         occ = es.resp.sum(axis=0)
         H = state_entropy(es.resp)
+        rho = self._block_resp()
+        if rho is not None:
+            bl = self._blocks
+            occ = occ + rho.T @ bl.n
+            # a block's rows keep their entropy; its virtual samples add n_h rho log rho
+            H = H + rho.T @ bl.H + (bl.n[:, None] * rho * np.log(np.maximum(rho, 1e-300))).sum(axis=0)
         h = np.where(occ > 0, H / np.maximum(occ, 1e-300), 0.0)
         empty = [int(j) for j in np.flatnonzero(occ < self._thresholds(n))]
         amb = [int(j) for j in np.flatnonzero(h < self.H_min) if j not in empty]
@@ -797,6 +978,7 @@ class DynamicEM:
         # mean log p(o_i|S) in the caller's units (minus the Jacobian of the internal standardisation)
         jac = (~np.isnan(data.X)) @ np.log(self._scale)
         self.lower_bound_ = float(es.log_norm.mean() - jac.mean())
+        self._merge_blocks()
         self._assign_ids(old)
 
     def _improved(self, es: EStepResult, before: EStepResult, data: PatternData) -> bool:
@@ -841,6 +1023,7 @@ class DynamicEM:
         self.covariances_ = self.covariances_[order]
         self.occupancy_ = self.occupancy_[order]
         self.entropy_ = self.entropy_[order]
+        self._past_occ = self._past_occ[order]
         self.events_ = [ev for ev in events if ev[0] == "add" or ev[1] >= 0]
         if self.events_:
             log.info("dynamic EM: %d states after %d iterations; changes %s", N, self.n_iter_, self.events_)

@@ -262,25 +262,18 @@ def _weighted_moments(pat: Pattern, W: np.ndarray) -> tuple[np.ndarray, np.ndarr
     return M0, M1, M2
 
 
-def m_step(
-    data: PatternData,
-    resp: np.ndarray,
-    means: np.ndarray,
-    covariances: np.ndarray,
-    cond: CondCache,
-    reg: np.ndarray,
-    min_mass: float = 1e-10,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Maximization step (5.11)-(5.13) of the missing-data EM.
+def sufficient_statistics(
+    data: PatternData, resp: np.ndarray, means: np.ndarray, cond: CondCache
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Expected complete-data sufficient statistics of the missing-data EM (the sums behind (5.11)-(5.13)).
 
-    ``means`` are the parameters the E-step used: under state j a row's missing block is completed by
-    its conditional expectation x^mis = mu^mis + B_j (x^obs - mu^obs), linear in x^obs, so the
-    completed moments follow exactly from the moments of x^obs (:func:`_weighted_moments`), and
-    the conditional covariance C_j is added to the missing block of the second moment.  ``reg`` (D,)
-    is added to each covariance's diagonal.  A state whose total responsibility is below
-    ``min_mass`` keeps its old mean and covariance.
-
-    Returns (c, mu, R, occupancy) with occupancy_j = sum_i w_ij.
+    S0_j = sum_i w_ij, S1_j = sum_i w_ij E[o_i | o_i^obs, s_j], S2_j = sum_i w_ij E[o_i o_i^T | o_i^obs, s_j].
+    ``means`` and ``cond`` are those of the E-step that gave ``resp``: under state j a row's missing
+    block is completed by its conditional expectation x^mis = mu^mis + B_j (x^obs - mu^obs), linear in
+    x^obs, so the completed moments follow exactly from the moments of x^obs
+    (:func:`_weighted_moments`), and the conditional covariance C_j is added to the missing block of
+    the second moment.  These sums are what :class:`~coopsim.topo.dynamic_em.DynamicEM` keeps for rows
+    that left its buffer (they add up over any split of the rows).
     """
     N, D = means.shape
     S0 = np.zeros(N)
@@ -313,6 +306,35 @@ def m_step(
             + np.swapaxes(cm, 1, 2)
             + M0[:, None, None] * (c[:, :, None] * c[:, None, :] + C)
         )
+    return S0, S1, S2
+
+
+def m_step(
+    data: PatternData,
+    resp: np.ndarray,
+    means: np.ndarray,
+    covariances: np.ndarray,
+    cond: CondCache,
+    reg: np.ndarray,
+    min_mass: float = 1e-10,
+    prior: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Maximization step (5.11)-(5.13) of the missing-data EM.
+
+    The moments come from :func:`sufficient_statistics`; ``prior`` = (S0, S1, S2) of rows that are
+    not in ``data`` any more (the statistics a stream keeps for rows that left its buffer) is added to
+    them, so those rows count in the means, covariances and c_j exactly as when they were last seen.
+    ``reg`` (D,) is added to each covariance's diagonal.  A state whose total responsibility is below
+    ``min_mass`` keeps its old mean and covariance.
+
+    Returns (c, mu, R, occupancy) with occupancy_j = sum_i w_ij (+ the prior's S0_j).
+    """
+    N, D = means.shape
+    S0, S1, S2 = sufficient_statistics(data, resp, means, cond)
+    if prior is not None:
+        S0 = S0 + prior[0]
+        S1 = S1 + prior[1]
+        S2 = S2 + prior[2]
     occupancy = S0.copy()
     new_means = means.copy()
     new_covs = covariances.copy()
@@ -324,8 +346,7 @@ def m_step(
         R = 0.5 * (R + np.swapaxes(R, 1, 2))
         R[:, np.arange(D), np.arange(D)] += reg
         new_covs[ok] = R
-    n = resp.shape[0]
-    w = np.maximum(S0, 0.0) / n  # (5.13) with lambda = t
+    w = np.maximum(S0, 0.0)  # (5.13) with lambda = t (the normalisation below)
     tot = w.sum()
     w = w / tot if tot > 0 else np.full(N, 1.0 / N)
     return w, new_means, new_covs, occupancy
