@@ -5,11 +5,13 @@
   (:class:`coopsim.control.RandomExplorer`) and backs out when wedged; the blimp holds random headings
   at a safe altitude (:class:`coopsim.control.BlimpGuidance`). Poses are the robots' own estimates.
 * ``oracle`` (:class:`OraclePolicy`, upper bound, ``uses_ground_truth = True``): knows the true map —
-  the obstacles of the scenario, the victims' positions — and its true pose. The ATRV-Jr plans metric
-  shortest paths on an occupancy grid of the obstacles (inflated by its radius; Dijkstra on the
-  8-connected grid), visits the victims it can see (not covered) in greedy nearest-first order of path
-  length and faces each one for a moment; the blimp flies over the covered victims first (only it can
-  see them), then the others.
+  the obstacles of the scenario, the victims' positions — and its true pose. The ATRV-Jr does the
+  rescue task (appendix A): it plans metric shortest paths on an occupancy grid of the obstacles
+  (inflated by its radius; Dijkstra on the 8-connected grid), visits every victim it can reach (covered
+  ones too: it can drive up to their rubble ring) in greedy nearest-first order of path length, comes
+  within ``arrive_m`` (inside the mission's reach radius) and faces each one for a moment; it logs each
+  victim it takes as its goal in ``goal_log`` (for SPL, :mod:`coopsim.eval.rescue`). The blimp flies
+  over the covered victims first (only it can see them), then the others.
 
 Both only choose actions: the mission detects and reports victims from every robot's own cameras, for
 every policy alike, so victims found compares how well each policy brings the cameras there.
@@ -42,6 +44,7 @@ from coopsim.control import (
 )
 from coopsim.errors import CoopsimError
 from coopsim.scenario import KIND_RADIUS, KIND_START_Z, Scenario
+from coopsim.scenario.checks import bank_walls, points_in_polygon
 
 __all__ = [
     "GridPlanner",
@@ -213,9 +216,10 @@ def occupancy_grid(
     sc: Scenario, resolution: float = 0.5, cover_radius: float = 2.0, victim_radius: float = 1.0
 ) -> OccupancyGrid:
     """What blocks the ATRV-Jr, from the scenario: buildings (intact or collapsed), walls, debris with
-    ``blocks_ground``, tree trunks, parked cars, victims (a disc of ``victim_radius``) and the
-    enclosures of covered victims (``cover_radius``). Moving people and cars are not in it (the
-    behaviour law avoids them)."""
+    ``blocks_ground``, tree trunks, parked cars, victims (a disc of ``victim_radius``), the
+    enclosures of covered victims (``cover_radius``) and water patches (``kind = "water"``, their quay
+    walls included; a bridge, the dry gap between two water patches, stays free). Moving people and
+    cars are not in it (the behaviour law avoids them)."""
     if resolution <= 0:
         raise ValueError("resolution must be positive")
     sx, sy = sc.site.size
@@ -239,6 +243,11 @@ def occupancy_grid(
     for v in sc.victims:
         r = cover_radius if v.covered else victim_radius
         b |= np.hypot(xx - v.position[0], yy - v.position[1]) <= r
+    for t in sc.terrain:
+        if t.is_water:
+            b |= points_in_polygon(xx, yy, t.polygon)
+            for center, size, yaw in bank_walls(t.polygon, t.bank_thickness):
+                b |= _rect(xx, yy, center, size, math.radians(yaw))
     clearance = ndimage.distance_transform_edt(~b) * resolution
     return OccupancyGrid((0.0, 0.0), float(resolution), b, clearance)
 
@@ -312,7 +321,9 @@ def greedy_tour(dist: np.ndarray) -> list[int]:
 @dataclass(frozen=True)
 class OracleConfig:
     """resolution: grid cell (m); margin: clearance added to the robot radius when planning (m);
-    arrive_m: a victim is reached when the robot is this close (m); dwell_s: time spent facing it so
+    cover_radius: radius (m) of the disc the oracle's grid blocks around a covered victim (its rubble
+    ring is 3 × 2.2 m; the scoring grid blocks 2 m); arrive_m: a victim is reached when the robot is this
+    close (m; at most the mission's reach radius − 0.25 m); dwell_s: time spent facing it so
     the camera sees it; lookahead_m: pure-pursuit look-ahead along the path (m); replan_s: the ground
     path is re-planned from the current pose this often (s); blimp_z_m: blimp cruise altitude (None:
     :func:`cruise_altitude`); blimp_arrive_m: horizontal arrival radius of the blimp (m), where it
@@ -320,6 +331,7 @@ class OracleConfig:
 
     resolution: float = 0.5
     margin: float = 0.45
+    cover_radius: float = 1.6
     arrive_m: float = 2.5
     dwell_s: float = 2.0
     lookahead_m: float = 2.0
@@ -346,6 +358,9 @@ class OraclePolicy:
         self._dwell = 0.0
         self._guidance: BlimpGuidance | None = None
         self._z_ref = 0.0
+        self._arrive = self.config.arrive_m
+        self.goal_log: list[dict[str, Any]] = []
+        """victim goals as the ATRV-Jr takes them: ``{"t", "kind": "victim", "xy"}`` (the blimp logs none)"""
 
     @staticmethod
     def _truth(view: RobotView) -> Mapping[str, Any]:
@@ -362,10 +377,15 @@ class OraclePolicy:
         sc = view.scenario
         pose = self._pose(view)
         self.visited, self._dwell = [], 0.0
+        self.goal_log = []
         if view.kind == "atrv_jr":
-            victims = [np.asarray(v.position, dtype=float) for v in sc.victims if not v.covered]
+            from coopsim.eval.rescue import reach_radius
+
+            self._arrive = min(c.arrive_m, reach_radius(sc) - 0.25)
+            victims = [np.asarray(v.position, dtype=float) for v in sc.victims]
             self._planner = GridPlanner(
-                occupancy_grid(sc, c.resolution), inflate=KIND_RADIUS["atrv_jr"] + c.margin
+                occupancy_grid(sc, c.resolution, cover_radius=c.cover_radius),
+                inflate=KIND_RADIUS["atrv_jr"] + c.margin,
             )
             nodes = [self._planner.nearest_free(pose[:2])] + [self._planner.nearest_free(v) for v in victims]
             dist, _ = self._planner.distances(nodes)
@@ -376,7 +396,7 @@ class OraclePolicy:
                 )
             self._goal_cells = [nodes[k] for k in tour]
             self.targets = [victims[k - 1] for k in tour]
-            self._replan(pose)
+            self._replan(pose, view.t)
             return
         self._guidance = BlimpGuidance(c.blimp)
         self._z_ref = float(c.blimp_z_m) if c.blimp_z_m is not None else cruise_altitude(view)
@@ -388,14 +408,18 @@ class OraclePolicy:
                 cur = pts.pop(int(np.argmin([np.hypot(*(q - cur)) for q in pts])))
                 self.targets.append(cur)
 
-    def _replan(self, pose: np.ndarray) -> None:
-        """Shortest path from the current pose to the next victim of the tour."""
+    def _replan(self, pose: np.ndarray, t: float | None = None) -> None:
+        """Shortest path from the current pose to the next victim of the tour; ``t``: a new leg starts
+        (the victim is taken as the goal, logged in ``goal_log``)."""
         assert self._planner is not None
         self._since_plan = 0.0
         k = len(self.visited)
         if k >= len(self.targets):
             self.path = np.zeros((0, 2))
             return
+        if t is not None:
+            xy = (float(self.targets[k][0]), float(self.targets[k][1]))
+            self.goal_log.append({"t": float(t), "kind": "victim", "xy": xy})
         _, pred = self._planner.distances([self._planner.nearest_free(pose[:2])])
         self.path = self._planner.path(pred[0], self._goal_cells[k])
 
@@ -409,14 +433,14 @@ class OraclePolicy:
         if k >= len(self.targets):
             return ground_action(0.0, 0.0)
         goal = self.targets[k]
-        if np.hypot(*(goal - pose[:2])) <= c.arrive_m:
+        if np.hypot(*(goal - pose[:2])) <= self._arrive:
             # face the victim for dwell_s so the camera sees it, then plan the next leg
             err = float(wrap_angle(bearing(pose[:2], goal) - pose[2]))
             self._dwell += _dt(view)
             if self._dwell >= c.dwell_s and abs(err) < 0.3:
                 self.visited.append(k)
                 self._dwell = 0.0
-                self._replan(pose)
+                self._replan(pose, view.t)
             return ground_action(0.0, float(np.clip(2.0 * err, -1.5, 1.5)))
         self._since_plan += _dt(view)
         if self._since_plan >= c.replan_s:

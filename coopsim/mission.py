@@ -19,7 +19,13 @@ The loop, per control tick (DESIGN.md §6, figure 2.3):
 
 Victims count as found when some robot reported a victim within ``mission.found_radius_m`` (5 m) of its
 true position (:func:`coopsim.eval.metrics.score_victims`); reports come from the robots' own cameras,
-for every policy alike. Ground truth is read only by the scoring and the recorder.
+for every policy alike. A victim is *reached* when a ground robot's true position comes within
+``mission.reach_radius_m`` (3 m) of it (:mod:`coopsim.eval.rescue`, the rescue task of appendix A).
+Ground truth is read only by the scoring, the stop-when-reached test and the recorder.
+
+The run ends at the time limit; when a robot flips or crashes (the env terminates it: a failure, with
+its reason in the report); or, with ``stop_when_reached`` (the default), once a ground robot has
+reached every ground-reachable victim and every victim has been found (``metrics["ended"]``).
 """
 
 from __future__ import annotations
@@ -71,6 +77,10 @@ class MissionOptions:
     seed: seed of the run; None = the scenario's ``seed``.
     team: robots to keep (scenario ``name``, agent name like ``atrvjr_0``, or kind); None = all.
     policy: registered policy name (:data:`coopsim.agents.POLICIES`).
+    ground_policy: policy of the ground robots (kind ``atrv_jr``); None = ``policy``. So that variants
+    compare ground robots behind the same blimp (``policy`` then drives the blimps).
+    stop_when_reached: end the run once every ground-reachable victim has been reached by a ground robot
+    and every victim found (``ended = "all_reached"``).
     overrides: scenario field-path overrides ``{"mission.time_limit_s": 120.0}``.
     record: write a Rerun recording there. out_dir: write report.json, report.md and plots there.
     server: ``"inproc"`` (in-process server, deterministic) or a Zenoh address of ``coopsim serve``.
@@ -93,6 +103,19 @@ class MissionOptions:
     server_config: Any = None
     detector: DetectorConfig = field(default_factory=DetectorConfig)
     policy_kwargs: dict[str, Any] = field(default_factory=dict)
+    ground_policy: str | None = None
+    ground_policy_kwargs: dict[str, Any] | None = None
+    """keyword arguments of the ground policy's factory; None = ``policy_kwargs`` when the ground robots
+    run ``policy``, else none"""
+    stop_when_reached: bool = True
+
+    def policy_for(self, kind: str) -> tuple[str, dict[str, Any]]:
+        """(policy name, factory keyword arguments) of a robot of ``kind``."""
+        if kind != "atrv_jr" or self.ground_policy is None:
+            return self.policy, self.policy_kwargs
+        if self.ground_policy_kwargs is not None:
+            return self.ground_policy, self.ground_policy_kwargs
+        return self.ground_policy, (self.policy_kwargs if self.ground_policy == self.policy else {})
 
 
 @dataclass
@@ -352,6 +375,8 @@ def run_mission(scenario: str | Path | Scenario, options: MissionOptions | None 
     if opts.seed is None:
         opts = replace(opts, seed=sc.seed)
     check_policy(opts.policy)  # before the world is built
+    if opts.ground_policy is not None:
+        check_policy(opts.ground_policy)
     _check_outputs(opts)
     if opts.server != "inproc":  # a malformed address is refused before the world is built
         from coopsim.server.zenoh_transport import parse_address
@@ -380,6 +405,7 @@ def run_mission(scenario: str | Path | Scenario, options: MissionOptions | None 
         if opts.out_dir is None:
             raise
         run.interrupted, run.wall_s = True, time.perf_counter() - t0
+        run.ended = "interrupted"
         log.warning("interrupted at t = %.1f s; writing the partial report to %s", run.t, opts.out_dir)
     finally:
         run.close()
@@ -465,14 +491,15 @@ class _Mission:
                 if s is not None and s.enabled:
                     cams[key] = _camera_geometry(key, s)
             endpoint = self.radio.endpoint(a, self._client_endpoint(a))
+            pname, pkwargs = opts.policy_for(rcfg.kind)
             policy = make_policy(
-                opts.policy,
+                pname,
                 robot=a,
                 kind=rcfg.kind,
                 scenario=sc,
                 endpoint=endpoint,
                 initial_map=self.initial_map,
-                **opts.policy_kwargs,
+                **pkwargs,
             )
             self.robots[a] = _Robot(a, rcfg.kind, tracker, cams, SightingTracker(), policy, rng)
         if self.hub is None and self.robots:
@@ -503,9 +530,57 @@ class _Mission:
         self.steps = 0
         self.wall_s = 0.0
         self.interrupted = False
+        self.ended = "time_limit"
+        self.failure_reason: str | None = None
+        self.flips = 0
+        self.rescue, self.rescue_grid = self._setup_rescue()
         self._last_map_version = -1
         self._events: list[tuple[float, str, str]] = []
         self._logged_estimate: dict[str, Any] = {}
+
+    # -- the rescue task ------------------------------------------------------------------------
+    def _setup_rescue(self) -> tuple[Any, Any]:
+        """(tracker, grid) of the victims a ground robot can reach (ground truth, for scoring and the
+        stop-when-reached test only); (None, None) without victims or ground robots."""
+        from coopsim.eval.rescue import RescueGrid, RescueTracker
+
+        starts = [
+            self.infos[a]["ground_truth"]["position"][:2]
+            for a in self.names
+            if self.kinds[a] == "atrv_jr" and a in self.infos
+        ]
+        if not self.sc.victims or not starts:
+            return None, None
+        grid = RescueGrid(self.sc)
+        reachable = grid.reachable(starts)
+        log.info(
+            "%d of %d victims reachable on the ground (reach radius %.1f m)",
+            int(reachable.sum()),
+            len(reachable),
+            grid.radius,
+        )
+        return RescueTracker(grid.victims, grid.radius, reachable), grid
+
+    def _check_reached(self) -> None:
+        if self.rescue is None:
+            return
+        pos = {a: xy[-1] for a, xy in self.truth_xy.items() if self.kinds[a] == "atrv_jr" and xy}
+        for k in self.rescue.update(self.t, pos):
+            v = self.sc.victims[k]
+            self._event(
+                "victim_reached",
+                f"{self.rescue.reached_by[k]} reached {v.name} at ({v.position[0]:.1f}, {v.position[1]:.1f})"
+                + ("" if self.rescue.reachable[k] else " (not ground-reachable on the grid)"),
+            )
+
+    def _done(self) -> bool:
+        """stop_when_reached: every ground-reachable victim reached and every victim found."""
+        return (
+            self.opts.stop_when_reached
+            and self.rescue is not None
+            and self.rescue.all_reached()
+            and self._n_found() == len(self.sc.victims)
+        )
 
     # -- server ---------------------------------------------------------------------------------
     def _setup_server(self) -> None:
@@ -610,17 +685,34 @@ class _Mission:
         for a, r in self.robots.items():
             r.tracker.update(self.obs[a])
             r.policy.reset(self._view(r), r.rng)
-        self._event("mission", f"start: {len(self.names)} robots, policy {self.opts.policy}")
+        ground = self.opts.policy_for("atrv_jr")[0]
+        self._event(
+            "mission",
+            f"start: {len(self.names)} robots, policy {self.opts.policy}"
+            + (f", ground policy {ground}" if ground != self.opts.policy else ""),
+        )
         while self.env.agents and self.steps < n_steps:
             self._tick()
             if bar is not None:
                 bar.update(1)
                 if self.steps % 40 == 0:
                     bar.set_postfix(found=self._n_found(), states=self._n_states())
+            if self.failure_reason is not None:
+                break
+            if self._done():
+                self.ended = "all_reached"
+                break
         self.wall_s = time.perf_counter() - t0
         if bar is not None:
             bar.close()
-        self._event("mission", f"end at t={self.t:.1f}s: {self._n_found()} victims found")
+        reached = (
+            f", {sum(self.rescue.reachable[k] for k in self.rescue.reached_t)}/{self.rescue.n_reachable} "
+            "reachable victims reached"
+            if self.rescue is not None
+            else ""
+        )
+        found = self._n_found()
+        self._event("mission", f"end at t={self.t:.1f}s ({self.ended}): {found} victims found{reached}")
 
     def _n_found(self) -> int:
         from coopsim.eval.metrics import score_victims
@@ -671,10 +763,17 @@ class _Mission:
             self.collisions += int(self.world.contacts(a) > 0)
             if term.get(a):
                 self.robots[a].alive = False
+                self.flips += 1
+                what = "flipped" if self.kinds[a] == "atrv_jr" else "crashed"
                 self._event("mission", f"{a} terminated")
+                if self.failure_reason is None:
+                    self.failure_reason = f"{a} {what} at {self.t:.1f} s"
+                    self.ended = "flip" if self.kinds[a] == "atrv_jr" else "crash"
+                    self._event("failure", f"mission failed: {self.failure_reason}")
         for a in self.env.agents:
             self.robots[a].tracker.update(self.obs[a])
         self._collect()
+        self._check_reached()
 
     def _pump_server(self) -> None:
         assert self.server is not None and self.server_endpoint is not None

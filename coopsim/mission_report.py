@@ -4,7 +4,9 @@ transition matrices).
 
 The metric names are the evaluation table's columns (:data:`coopsim.eval.metrics.METRICS`) plus a few
 mission-only ones (``wall_s``, per-robot path lengths, the debris-crossing links). Ground truth is read
-here, for scoring only.
+here, for scoring only: victims found (anyone's reports), victims reached by the ground robots and SPL
+(:mod:`coopsim.eval.rescue`), the ground policy's steering and planning statistics
+(:func:`coopsim.eval.metrics.steering_metrics`), map and link measures.
 """
 
 from __future__ import annotations
@@ -23,9 +25,10 @@ from coopsim.eval.metrics import (
     path_length,
     place_labels,
     score_victims,
+    steering_metrics,
 )
 
-__all__ = ["collect_metrics", "debris_links", "write_report"]
+__all__ = ["collect_metrics", "debris_links", "rescue_score", "write_report"]
 
 
 def _segment_hits_rect(p: np.ndarray, q: np.ndarray, center: Any, size: Any, yaw: float, n: int = 64) -> bool:
@@ -156,15 +159,44 @@ def mission_success(run: Any, score: Any, n_states: int) -> int:
     return int(poly is not None and any(point_in_polygon(xy, poly) for xy in ends))
 
 
+def _ground(run: Any) -> list[str]:
+    return [a for a in run.names if run.kinds[a] == "atrv_jr"]
+
+
+def rescue_score(run: Any) -> Any:
+    """The rescue score of a run (:func:`coopsim.eval.rescue.score_rescue`), or None without victims or
+    ground robots. Each ground robot's goal log is its policy's ``goal_log`` (None: it keeps none)."""
+    from coopsim.eval.rescue import score_rescue
+
+    grid, tracker = getattr(run, "rescue_grid", None), getattr(run, "rescue", None)
+    if grid is None or tracker is None:
+        return None
+    sc = run.sc
+    victims = np.array([v.position for v in sc.victims], dtype=float).reshape(-1, 2)
+    score = score_victims([r[:3] for r in run.reports], victims, sc.mission.found_radius_m)
+    ground = _ground(run)
+    return score_rescue(
+        grid,
+        np.asarray(run.truth_t, dtype=float),
+        {a: np.asarray(run.truth_xy[a], dtype=float).reshape(-1, 2) for a in ground},
+        {a: getattr(run.robots[a].policy, "goal_log", None) for a in ground},
+        dict(zip(score.found, score.found_times, strict=True)),
+        sc.mission.found_radius_m,
+        reachable=tracker.reachable,
+    )
+
+
 def collect_metrics(run: Any) -> dict[str, Any]:
     """The flat metrics dict of a finished mission."""
     sc = run.sc
     victims = np.array([v.position for v in sc.victims], dtype=float).reshape(-1, 2)
     score = score_victims([r[:3] for r in run.reports], victims, sc.mission.found_radius_m)
+    ground_policy = run.opts.ground_policy or run.opts.policy
     m: dict[str, Any] = {
         "scenario": sc.name,
         "seed": int(run.opts.seed),
         "policy": run.opts.policy,
+        "ground_policy": ground_policy,
         "team": ",".join(run.names),
         "victims_total": score.n_victims,
         "victims_found": score.n_found,
@@ -218,7 +250,24 @@ def collect_metrics(run: Any) -> dict[str, Any]:
 
     m.update(map_measures(run))
     m["n_states"] = int(final.n_states) if final is not None else 0
-    m["success"] = mission_success(run, score, m["n_states"])
+    failure = getattr(run, "failure_reason", None)
+    m["success"] = 0 if failure else mission_success(run, score, m["n_states"])
+    m["ended"] = str(getattr(run, "ended", "time_limit"))
+    m["failure_reason"] = failure or ""
+    m["flips"] = int(getattr(run, "flips", 0))
+    # the rescue task: victims reached by the ground robots, SPL (NaN / absent without ground robots)
+    rs = rescue_score(run)
+    if rs is not None:
+        m.update(rs.metrics())
+    # the ground policy's steering and planning statistics, where it keeps them
+    pols = [run.robots[a].policy for a in _ground(run) if a in run.robots]
+    m.update(
+        steering_metrics(
+            [c for p in pols if (c := getattr(p, "steer_counts", None)) is not None],
+            [c for p in pols if (c := getattr(p, "goal_ticks", None)) is not None],
+            [c for p in pols if (c := getattr(p, "plan_log", None)) is not None],
+        )
+    )
     m["map_updates"] = int(run.server.stats.map_updates) if run.server is not None else 0
     m["link_diff_mean"] = m["links_air_only"] = float("nan")
     m["debris_link_pairs"] = m["debris_air_open"] = m["debris_air_open_ground_near_zero"] = 0
@@ -384,6 +433,7 @@ def write_report(run: Any, metrics: dict[str, Any], out_dir: Path) -> Path:
             fig.savefig(out_dir / "links.png", dpi=100)
             plt.close(fig)
             pngs.append("links.png")
+    rs = rescue_score(run)
     victims_rows = []
     for k, v in enumerate(sc.victims):
         first = next(
@@ -404,11 +454,28 @@ def write_report(run: Any, metrics: dict[str, Any], out_dir: Path) -> Path:
                 "by": first[3] if first and k in found_t else None,
             }
         )
+        if rs is not None:
+            r = rs.victims[k]
+            victims_rows[-1].update(
+                {
+                    "reachable": r.reachable,
+                    "reached": r.reached,
+                    "reached_time_s": r.reached_t if r.reached else None,
+                    "reached_by": r.reached_by,
+                    "goal_time_s": _jsonable(r.goal_t),
+                    "shortest_m": _jsonable(r.shortest_m),
+                    "driven_m": _jsonable(r.driven_m),
+                    "spl": r.spl,
+                }
+            )
     report = {
         "scenario": sc.name,
         "seed": int(run.opts.seed),
         "policy": run.opts.policy,
+        "ground_policy": metrics.get("ground_policy", run.opts.policy),
         "robots": {a: run.kinds[a] for a in run.names},
+        "ended": metrics.get("ended"),
+        "failure_reason": metrics.get("failure_reason") or None,
         "metrics": {k: _jsonable(v) for k, v in metrics.items()},
         "victims": victims_rows,
         "reports": [{"t": t, "x": x, "y": y, "robot": who} for t, x, y, who in run.reports],
@@ -429,15 +496,44 @@ def write_report(run: Any, metrics: dict[str, Any], out_dir: Path) -> Path:
         f"**Victims found: {metrics['victims_found']} / {metrics['victims_total']}**"
         f" (first at {metrics['time_to_first_s']:.0f} s).",
         "",
-        "| victim | position | covered | found | time (s) | by |",
-        "|---|---|---|---|---|---|",
     ]
+    if metrics.get("failure_reason"):
+        md[1:1] = ["", f"**FAILURE: {metrics['failure_reason']}** (success 0)."]
+    ground_policy = metrics.get("ground_policy", run.opts.policy)
+    if ground_policy != run.opts.policy:
+        md.append(f"Ground robots: policy {ground_policy}.")
+        md.append("")
+    md.append(f"Ended: {metrics.get('ended')}.")
+    md.append("")
+    if rs is not None:
+        md += [
+            f"**Victims reached by the ground robot: {metrics['victims_reached']} / "
+            f"{metrics['victims_reachable']} ground-reachable**, mean SPL {metrics['spl_mean']:.2f} "
+            f"({metrics['victims_no_goal']} reachable victims never taken as a goal).",
+            "",
+        ]
+
+    def cell(x: Any, fmt: str = "{:.0f}") -> str:
+        return "" if x is None else fmt.format(x)
+
+    head = "| victim | position | covered | found | time (s) | by |"
+    if rs is not None:
+        head += " reachable | reached (s) | by | goal at (s) | shortest (m) | driven (m) | SPL |"
+    md += [head, "|" + "---|" * (head.count("|") - 1)]
     for row in victims_rows:
-        md.append(
+        line = (
             f"| {row['name']} | ({row['position'][0]:.0f}, {row['position'][1]:.0f}) | "
             f"{'yes' if row['covered'] else 'no'} | {'yes' if row['found'] else '**no**'} | "
             f"{'' if row['time_s'] is None else round(row['time_s'])} | {row['by'] or ''} |"
         )
+        if rs is not None:
+            line += (
+                f" {'yes' if row['reachable'] else 'no'} | {cell(row['reached_time_s'])} | "
+                f"{row['reached_by'] or ''} | {cell(row['goal_time_s'])} | "
+                f"{cell(row['shortest_m'], '{:.1f}')} | {cell(row['driven_m'], '{:.1f}')} | "
+                f"{row['spl']:.2f} |"
+            )
+        md.append(line)
     md += ["", "| metric | value |", "|---|---|"]
     for k, v in metrics.items():
         md.append(f"| {k} | {v:.4g} |" if isinstance(v, float) else f"| {k} | {v} |")

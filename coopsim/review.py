@@ -25,6 +25,10 @@ log = logging.getLogger(__name__)
 
 #: the position in a ``victim_reported`` event text: "... reports a victim at (12.3, -4.5) ..."
 _AT_XY = re.compile(r"at \((-?\d+(?:\.\d*)?), (-?\d+(?:\.\d*)?)\)")
+#: the mission's event text prefix: "[kind] t=12.3s "
+_PREFIX = re.compile(r"^\[[^\]]*\] (?:t=-?\d+(?:\.\d*)?s )?")
+#: why the run ended, in the mission's end event: "end at t=300.0s (time_limit): ..."
+_ENDED = re.compile(r"end at t=[-\d.]+s \((\w+)\)")
 
 
 class RecordingError(CoopsimError):
@@ -77,6 +81,26 @@ class RunRecording:
             if m:
                 out.append((t, float(m.group(1)), float(m.group(2))))
         return out
+
+    def failures(self) -> list[tuple[float, str]]:
+        """``(t, reason)`` of the mission's ``failure`` events (a robot flipped or crashed)."""
+        return [
+            (t, _PREFIX.sub("", txt).removeprefix("mission failed: ")) for t, txt in self.events_of("failure")
+        ]
+
+    def victims_reached(self) -> list[tuple[float, str]]:
+        """``(t, text)`` of the ``victim_reached`` events ("atrvjr_0 reached v_x at (x, y)")."""
+        return [(t, _PREFIX.sub("", txt)) for t, txt in self.events_of("victim_reached")]
+
+    @property
+    def ended(self) -> str | None:
+        """Why the run ended (``all_reached``, ``time_limit``, ``flip``, ``crash``), from the mission's end
+        event; None when the recording has none (an interrupted run, or an older recording)."""
+        for _t, txt in reversed(self.events_of("mission")):
+            m = _ENDED.search(txt)
+            if m:
+                return m.group(1)
+        return None
 
     def victim_score(self, radius: float = FOUND_RADIUS_M) -> VictimScore:
         """The reports scored against the true victims with the 5 m rule (:func:`score_victims`)."""
@@ -245,6 +269,15 @@ def summary(run: RunRecording) -> str:
     lines.append(
         f"victim reports: {score.n_reports} ({score.n_duplicates} duplicates, {score.n_false} false)"
     )
+    reached = run.victims_reached()
+    if reached:
+        lines.append(
+            f"victims reached by the ground robots: {len(reached)}, first at {reached[0][0]:.1f} s, "
+            f"last at {reached[-1][0]:.1f} s"
+        )
+    lines.append(f"ended: {run.ended or 'unknown (no end event)'}")
+    for t, reason in run.failures():
+        lines.append(f"mission FAILED: {reason} (event at {t:.1f} s)")
     lines.append(f"camera frames: {run.n_images}")
     counts: dict[str, int] = defaultdict(int)
     for _t, txt in run.events:

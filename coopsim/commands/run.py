@@ -1,6 +1,7 @@
 """``coopsim run SCENARIO``: run a mission end to end with a progress bar; write the recording and report.
 
-See docs/mission.md. Exit status 0 when the run finished (whatever it found), 2 on a user error.
+See docs/mission.md. Exit status 0 when the run finished (whatever it found, a flip included: the report
+says failure), 2 on a user error.
 """
 
 from __future__ import annotations
@@ -48,6 +49,19 @@ def register(sub: argparse._SubParsersAction) -> None:
         "(--team ground,blimp or --team ground --team blimp)",
     )
     p.add_argument("--policy", default="topological", help="registered policy (default: topological)")
+    p.add_argument(
+        "--ground-policy",
+        default=None,
+        metavar="NAME",
+        help="policy of the ground robots (ATRV-Jr); --policy then drives the blimps (default: --policy)",
+    )
+    p.add_argument(
+        "--no-stop-when-reached",
+        dest="stop_when_reached",
+        action="store_false",
+        help="run to the time limit even when every ground-reachable victim has been reached and every "
+        "victim found (default: the run ends then)",
+    )
     p.add_argument("--time-limit", type=float, default=None, metavar="S", help="stop after S sim seconds")
     p.add_argument(
         "--set",
@@ -91,6 +105,8 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         team=tuple(t.strip() for a in args.team for t in a.split(",") if t.strip()) if args.team else None,
         policy=args.policy,
+        ground_policy=args.ground_policy,
+        stop_when_reached=args.stop_when_reached,
         overrides=overrides,
         record=args.record,
         out_dir=out,
@@ -101,11 +117,19 @@ def run(args: argparse.Namespace) -> int:
     )
     result = run_mission(args.scenario, opts)
     m = result.metrics
+    reached = ""
+    if "victims_reachable" in m:
+        reached = (
+            f"{m['victims_reached']}/{m['victims_reachable']} reachable victims reached "
+            f"(mean SPL {m['spl_mean']:.2f}), "
+        )
     print(
         f"{m['scenario']} seed {m['seed']}: {m['victims_found']}/{m['victims_total']} victims found, "
-        f"{m['n_states']} states, {m['sim_time_s']:.0f} s simulated in {m['wall_s']:.0f} s "
-        f"(x{m['real_time_factor']:.1f})"
+        f"{reached}{m['n_states']} states, {m['sim_time_s']:.0f} s simulated in {m['wall_s']:.0f} s "
+        f"(x{m['real_time_factor']:.1f}), ended: {m['ended']}"
     )
+    if m.get("failure_reason"):
+        print(f"FAILURE: {m['failure_reason']}")
     print(f"report: {result.report_path}")
     if result.map_path is not None:
         print(f'map: {result.map_path} (warm start: mission.start = "warm", mission.map_file)')

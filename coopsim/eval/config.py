@@ -37,8 +37,10 @@ from pydantic import BaseModel, ConfigDict, Field, Strict, ValidationError, fiel
 from coopsim.eval.runner import EvalError, RunSpec, plan_runs
 from coopsim.scenario import ScenarioError, format_loc, load, override, parse_assignment
 
-#: policies a variant may name (coopsim.agents.base.POLICIES registers them)
-POLICY_NAMES = ("topological", "random_walk", "oracle")
+#: policies a variant may name (coopsim.agents.base.POLICIES registers them; ``bearing`` is the
+#: topological agent with straight-bearing ground navigation, no map, coopsim.agents)
+POLICY_NAMES = ("topological", "bearing", "random_walk", "oracle")
+PolicyName = Literal["topological", "bearing", "random_walk", "oracle"]
 
 #: variant shorthands → the scenario field each one sets
 SHORTHANDS: dict[str, str] = {
@@ -49,7 +51,7 @@ SHORTHANDS: dict[str, str] = {
 }
 
 #: MissionOptions fields the batch sets itself (a variant may not)
-BATCH_OWNED = frozenset({"seed", "record", "out_dir", "progress", "policy_kwargs"})
+BATCH_OWNED = frozenset({"seed", "record", "out_dir", "progress", "policy_kwargs", "ground_policy_kwargs"})
 
 _NAME = r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$"
 VariantName = Annotated[str, Strict(), Field(pattern=_NAME, max_length=64)]
@@ -96,8 +98,14 @@ class Variant(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    policy: Literal["topological", "random_walk", "oracle"] = "topological"
-    """controller of every robot: the topological agent, the random-walk lower bound or the oracle"""
+    policy: PolicyName = "topological"
+    """controller of every robot (of the blimps when ground_policy is set): the topological agent, the
+    bearing agent, the random-walk lower bound or the oracle"""
+    ground_policy: PolicyName | None = None
+    """controller of the ground robots (ATRV-Jr); None = ``policy``"""
+    ground_policy_config: dict[str, Any] = Field(default_factory=dict)
+    """fields of the ground policy's config dataclass by dotted path (like ``policy_config``); only
+    with ``ground_policy``"""
     team: tuple[Annotated[str, Strict()], ...] | None = None
     """robots to field: scenario ``robots[].name``, agent names (``atrvjr_0``) or kinds; None = all"""
     features: tuple[Annotated[str, Strict()], ...] | None = None
@@ -230,6 +238,15 @@ def mission_options(cfg: EvalConfig, v: Variant, base: Path | None) -> dict[str,
 
         policy_config(v.policy, changes)  # fails here, at load time, on a bad path or value
         opts["policy_config"] = changes
+    if v.ground_policy is not None:
+        opts["ground_policy"] = v.ground_policy
+    if v.ground_policy_config:
+        if v.ground_policy is None:
+            raise ValueError("ground_policy_config needs ground_policy (else use policy_config)")
+        from coopsim.eval.runs import policy_config
+
+        policy_config(v.ground_policy, v.ground_policy_config)
+        opts["ground_policy_config"] = dict(v.ground_policy_config)
     if v.team is not None:
         opts["team"] = list(v.team)
     if cfg.time_limit_s is not None:

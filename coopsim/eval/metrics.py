@@ -6,8 +6,9 @@ no algorithm of the robots may call them.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from matplotlib.path import Path as _MplPath
@@ -16,6 +17,9 @@ from sklearn.metrics import adjusted_rand_score, normalized_mutual_info_score
 
 #: a victim counts as found when reported within this distance of its true position (appendix A)
 FOUND_RADIUS_M = 5.0
+
+#: plans toward goals farther than this (m) count in plan_len_far_mean (issue 11: ">= 3 states beyond 30 m")
+FAR_GOAL_M = 30.0
 
 #: the metric columns of a results table, in order, with their definitions (docs/evaluation.md lists
 #: them from here). NaN (an empty cell) means "not defined for this run", e.g. time to all when not
@@ -55,6 +59,60 @@ METRICS: dict[str, str] = {
     "server_latency_s": "mean wall time from an observation batch arriving to the map update with it (s)",
     "sim_time_s": "simulated duration of the run (s)",
     "real_time_factor": "sim time / wall time of the mission loop",
+    # the rescue task (appendix A): the ground robot reaches the victims (coopsim.eval.rescue)
+    "victims_reachable": "ground-reachable victims: a free cell of the true obstacle grid within "
+    "reach_radius_m (3 m) of the victim is connected to a ground robot's start",
+    "victims_reached": "ground-reachable victims whose true position a ground robot's true position "
+    "came within reach_radius_m of",
+    "victims_reached_frac": "victims_reached / victims_reachable (pooled over runs with a Wilson interval)",
+    "victims_reached_unreachable": "victims reached that the grid calls unreachable (should be 0: a "
+    "too-conservative grid)",
+    "all_reached": "1 if every ground-reachable victim was reached, else 0 (empty without reachable victims)",
+    "spl_mean": "mean SPL over the ground-reachable victims: SPL_i = S_i l_i / max(p_i, l_i), l_i the "
+    "shortest ground path on the true grid from where the robot took victim i as its goal, p_i the path "
+    "it drove until it reached it; 0 for victims not reached or never taken as a goal",
+    "victims_no_goal": "ground-reachable victims no ground robot took as a goal (their SPL is 0); for a "
+    "policy without a goal log, those never reported nor reached",
+    "time_to_first_reached_s": "sim time a ground robot first reached a victim (s; empty if none)",
+    "time_to_last_reached_s": "sim time of the last victim reached (s; empty if none)",
+    "time_to_all_reached_s": "sim time when every ground-reachable victim had been reached (s; empty "
+    "unless all were)",
+    "ended": "why the run ended: all_reached (every ground-reachable victim reached and every victim "
+    "found, with stop_when_reached), time_limit, flip (an ATRV-Jr flipped), crash (a blimp crashed) or "
+    "interrupted",
+    "failure_reason": "what made the run a failure, e.g. 'atrvjr_0 flipped at 50.1 s' (empty if none)",
+    "flips": "robots the env terminated (ATRV-Jr flipped, blimp crashed); any ends the run as a failure",
+    # steering and planning of the ground policy (read from the policy; empty when it does not report)
+    **{
+        f"steer_counts_{s}": f"control ticks the ground robots' heading was set by '{s}' ({what})"
+        for s, what in (
+            ("link_heading", "θ_ij of the next planned link, (4.26)"),
+            ("plan_state", "toward the next planned state"),
+            ("victim_camera", "the last metres to a victim its own camera sees"),
+            ("bearing", "straight bearing to the goal position"),
+            ("explore", "exploration toward the frontier"),
+            ("look", "turning on the spot at the goal"),
+            ("unstick", "backing out of a wedge"),
+            ("learn", "learning-phase random exploration"),
+            ("comms_return", "returning toward the last good radio link"),
+        )
+    },
+    "goal_driving_ticks": "control ticks the ground robots drove with a victim as their goal",
+    "plan_steer_share": "share of those ticks steered by a plan step (link_heading + plan_state)",
+    "plans": "plans the ground robots made",
+    "plans_far": "plans toward goals more than 30 m away",
+    "plan_len_far_mean": "mean plan length (states) of the plans toward goals more than 30 m away",
+    "plan_unexperienced_share": "share of the plans with a transition the robot's kind never made",
+}
+
+#: the mission's proportions: metric → (numerator column, denominator column; None = one per run).
+#: Summaries pool them over runs (k = Σ numerator, n = Σ denominator) with a Wilson 95 % interval
+#: (:func:`wilson_ci`) instead of the Student-t interval of the other metrics.
+PROPORTIONS: dict[str, tuple[str, str | None]] = {
+    "victims_reached_frac": ("victims_reached", "victims_reachable"),
+    "victims_found_frac": ("victims_found", "victims_total"),
+    "success": ("success", None),
+    "all_reached": ("all_reached", None),
 }
 
 
@@ -188,6 +246,80 @@ def link_difference(A_a: np.ndarray, A_b: np.ndarray, blocked: float = 0.02, ope
         "open_a_blocked_b": int(np.sum(off & (a >= open_) & (b < blocked))),
         "open_b_blocked_a": int(np.sum(off & (b >= open_) & (a < blocked))),
     }
+
+
+def spl(reached: bool, shortest: float, driven: float) -> float:
+    """Success weighted by path length for one episode: S · l / max(p, l) (Anderson et al. 2018).
+
+    ``shortest`` l: the shortest path length from the start to the goal region; ``driven`` p: the path
+    length actually driven. 0 when not reached; 1 when reached and the start was already in the goal
+    region (l = 0)."""
+    if not reached:
+        return 0.0
+    l, p = float(shortest), float(driven)
+    if not (l >= 0 and p >= 0):
+        raise ValueError(f"path lengths must be >= 0, got shortest {shortest}, driven {driven}")
+    if l == 0.0:
+        return 1.0
+    return l / max(p, l)
+
+
+def wilson_ci(k: int | float, n: int | float) -> tuple[float, float, float]:
+    """Proportion k/n and its 95 % Wilson score interval (``scipy.stats.binomtest(k, n)
+    .proportion_ci(method="wilson")``); NaNs for n = 0."""
+    k, n = int(round(k)), int(round(n))
+    if n <= 0:
+        return float("nan"), float("nan"), float("nan")
+    if not 0 <= k <= n:
+        raise ValueError(f"need 0 <= k <= n, got k={k}, n={n}")
+    ci = stats.binomtest(k, n).proportion_ci(confidence_level=0.95, method="wilson")
+    return k / n, float(ci.low), float(ci.high)
+
+
+#: steering sources that count as "steered by a plan step" (θ_ij of the next link, or the next state)
+PLAN_SOURCES = ("link_heading", "plan_state")
+
+
+def steering_metrics(
+    steer_counts: Sequence[Mapping[str, int]],
+    goal_ticks: Sequence[Mapping[str, int]],
+    plan_logs: Sequence[Sequence[Mapping[str, Any]]],
+    far_m: float = FAR_GOAL_M,
+) -> dict[str, float | int]:
+    """Steering and planning statistics of the ground robots (their policies' ``steer_counts``,
+    ``goal_ticks`` and ``plan_log``, one entry per robot that has them; empty = not reported).
+
+    ``steer_counts_<source>`` (summed ticks per steering source; the known sources are always present
+    once any robot reports), ``goal_driving_ticks`` and ``plan_steer_share`` (share of the victim-goal
+    ticks steered by :data:`PLAN_SOURCES`), ``plans``, ``plans_far`` and ``plan_len_far_mean`` (mean
+    ``n_states`` of the plans whose ``goal_dist_m`` > ``far_m``), ``plan_unexperienced_share`` (share of
+    the plans with ``unexperienced`` > 0)."""
+    out: dict[str, float | int] = {}
+    if steer_counts:
+        known = [s.removeprefix("steer_counts_") for s in METRICS if s.startswith("steer_counts_")]
+        total: dict[str, int] = dict.fromkeys(known, 0)
+        for c in steer_counts:
+            for k, v in c.items():
+                total[k] = total.get(k, 0) + int(v)
+        out.update({f"steer_counts_{k}": v for k, v in total.items()})
+    if goal_ticks:
+        g: dict[str, int] = {}
+        for c in goal_ticks:
+            for k, v in c.items():
+                g[k] = g.get(k, 0) + int(v)
+        n = sum(g.values())
+        out["goal_driving_ticks"] = n
+        out["plan_steer_share"] = sum(g.get(s, 0) for s in PLAN_SOURCES) / n if n else float("nan")
+    if plan_logs:
+        plans = [p for log in plan_logs for p in log]
+        far = [int(p["n_states"]) for p in plans if float(p["goal_dist_m"]) > far_m]
+        out["plans"] = len(plans)
+        out["plans_far"] = len(far)
+        out["plan_len_far_mean"] = float(np.mean(far)) if far else float("nan")
+        out["plan_unexperienced_share"] = (
+            sum(int(p.get("unexperienced", 0)) > 0 for p in plans) / len(plans) if plans else float("nan")
+        )
+    return out
 
 
 def mean_ci95(values: Sequence[float]) -> tuple[float, float, int]:

@@ -1,15 +1,47 @@
-"""Summary of a batch: tables of mean ± 95 % CI per scenario and variant, and bar plots (PNG)."""
+"""Summary of a batch: tables per scenario and variant, and bar plots (PNG).
+
+Continuous metrics: mean ± half-width of the 95 % Student-t interval over the runs. Proportions
+(:data:`coopsim.eval.metrics.PROPORTIONS`: victims reached / reachable, victims found / total, success):
+pooled over the runs — k = Σ numerator, n = Σ denominator — with the 95 % Wilson score interval.
+"""
 
 from __future__ import annotations
 
 import math
 from collections import defaultdict
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from coopsim.eval.metrics import mean_ci95
+from coopsim.eval.metrics import PROPORTIONS, mean_ci95, wilson_ci
+
+
+@dataclass(frozen=True)
+class Proportion:
+    """A pooled proportion k/n with its 95 % Wilson interval [low, high]."""
+
+    k: int
+    n: int
+    p: float
+    low: float
+    high: float
+
+
+def pooled_proportion(rows: Sequence[dict[str, str]], metric: str) -> Proportion:
+    """Pool ``metric`` (a key of :data:`PROPORTIONS`) over ``rows``: k = Σ numerator, n = Σ denominator
+    (one per run when the denominator is None), over the rows where both are defined."""
+    num, den = PROPORTIONS[metric]
+    k = n = 0
+    for r in rows:
+        a = _num(r.get(num))
+        b = _num(r.get(den)) if den is not None else (1.0 if a is not None else None)
+        if a is None or b is None:
+            continue
+        k, n = k + int(round(a)), n + int(round(b))
+    p, lo, hi = wilson_ci(k, n)
+    return Proportion(k, n, p, lo, hi)
 
 
 def _num(v: str | None) -> float | None:
@@ -23,16 +55,34 @@ def _num(v: str | None) -> float | None:
 
 
 def aggregate(rows: Sequence[dict[str, str]], metrics: Sequence[str]) -> dict[tuple[str, str], dict]:
-    """(scenario, variant) → {metric: (mean, half-width, n)} over the runs with status ok."""
+    """(scenario, variant) → {metric: (mean, half-width, n)} over the runs with status ok; for the
+    proportions of :data:`PROPORTIONS` a pooled :class:`Proportion` instead."""
     groups: dict[tuple[str, str], list[dict[str, str]]] = defaultdict(list)
     for r in rows:
         if r.get("status") == "ok":
             groups[(Path(r["scenario"]).stem, r["variant"])].append(r)
     out: dict[tuple[str, str], dict] = {}
     for key, rs in sorted(groups.items()):
-        out[key] = {m: mean_ci95([x for x in (_num(r.get(m)) for r in rs) if x is not None]) for m in metrics}
+        out[key] = {
+            m: pooled_proportion(rs, m)
+            if m in PROPORTIONS
+            else mean_ci95([x for x in (_num(r.get(m)) for r in rs) if x is not None])
+            for m in metrics
+        }
         out[key]["_runs"] = len(rs)
     return out
+
+
+def _count(cell: tuple | Proportion) -> int:
+    return cell.n if isinstance(cell, Proportion) else cell[2]
+
+
+def _fmt_cell(cell: tuple | Proportion) -> str:
+    if isinstance(cell, Proportion):
+        if cell.n == 0:
+            return "–"
+        return f"{cell.p:.3g} [{cell.low:.2f}, {cell.high:.2f}] ({cell.k}/{cell.n})"
+    return _fmt(*cell)
 
 
 def _fmt(mean: float, half: float, n: int) -> str:
@@ -72,12 +122,14 @@ def write_summary(
         f"# {title}",
         "",
         f"{len(rows)} runs in the table, {len(failed)} failed. "
-        "Cells: mean ± half-width of the 95 % Student-t interval (n runs).",
+        "Cells: mean ± half-width of the 95 % Student-t interval (n runs); proportions "
+        f"({', '.join(m for m in PROPORTIONS if m in metrics)}): pooled over the runs, "
+        "p [95 % Wilson interval] (k/n).",
         "",
     ]
     for sc in scenarios:
         variants = [k[1] for k in agg if k[0] == sc]
-        shown = [m for m in metrics if any(agg[(sc, v)][m][2] for v in variants)]
+        shown = [m for m in metrics if any(_count(agg[(sc, v)][m]) for v in variants)]
         lines += [
             f"## {sc}",
             "",
@@ -85,24 +137,33 @@ def write_summary(
             "|---|---|" + "---|" * len(shown),
         ]
         for v in variants:
-            cells = [_fmt(*agg[(sc, v)][m]) for m in shown]
+            cells = [_fmt_cell(agg[(sc, v)][m]) for m in shown]
             lines.append(f"| {v} | {agg[(sc, v)]['_runs']} | " + " | ".join(cells) + " |")
         lines.append("")
     if failed:
         lines += ["## Failed runs", ""] + [f"- `{r['run_id']}`: {r.get('error', '')}" for r in failed] + [""]
     written = [out_dir / "summary.md"]
-    plots = [m for m in (plot_metrics or metrics) if any(agg[k][m][2] for k in agg)]
+    plots = [m for m in (plot_metrics or metrics) if any(_count(agg[k][m]) for k in agg)]
     for m in plots:
         fig, ax = plt.subplots(figsize=(max(4, 1.6 * len(agg)), 3.2))
-        labels, means, errs = [], [], []
+        labels, means, lo, hi = [], [], [], []
         for (sc, v), d in agg.items():
-            mean, half, n = d[m]
             labels.append(f"{sc}\n{v}")
+            cell = d[m]
+            if isinstance(cell, Proportion):
+                means.append(cell.p if cell.n else np.nan)
+                lo.append(cell.p - cell.low if cell.n else 0.0)
+                hi.append(cell.high - cell.p if cell.n else 0.0)
+                continue
+            mean, half, n = cell
             means.append(mean if n else np.nan)
-            errs.append(0 if n < 2 or math.isnan(half) else half)
-        ax.bar(range(len(labels)), means, yerr=errs, capsize=4, color="tab:blue", alpha=0.8)
+            e = 0 if n < 2 or math.isnan(half) else half
+            lo.append(e)
+            hi.append(e)
+        ax.bar(range(len(labels)), means, yerr=[lo, hi], capsize=4, color="tab:blue", alpha=0.8)
         ax.set_xticks(range(len(labels)), labels, fontsize=7)
-        ax.set(title=f"{m} (mean ± 95 % CI)", ylabel=m)
+        kind = "pooled, 95 % Wilson interval" if m in PROPORTIONS else "mean ± 95 % CI"
+        ax.set(title=f"{m} ({kind})", ylabel=m)
         name = out_dir / f"plot_{m}.png"
         fig.savefig(name, dpi=110, bbox_inches="tight")
         plt.close(fig)

@@ -6,7 +6,9 @@ worker, never inherited from the parent process.
 
 A variant may change the policy's own config (``policy_config``, dotted field paths of the policy's
 config dataclass, e.g. ``{"navigator.Delta": 4, "navigator.L": None}`` for a fixed horizon Δ = 4): the
-worker builds that config and hands it to the policy factories (``MissionOptions.policy_kwargs``).
+worker builds that config and hands it to the policy factories (``MissionOptions.policy_kwargs``);
+``ground_policy_config`` likewise for the ground robots' ``ground_policy``
+(``MissionOptions.ground_policy_kwargs``).
 """
 
 from __future__ import annotations
@@ -85,5 +87,8 @@ def run_spec(spec: RunSpec) -> dict[str, Any]:
     if changes:
         config = policy_config(opts.get("policy", "topological"), changes)
         opts["policy_kwargs"] = {**opts.get("policy_kwargs", {}), "config": config}
+    ground_changes = opts.pop("ground_policy_config", None)
+    if ground_changes:
+        opts["ground_policy_kwargs"] = {"config": policy_config(opts["ground_policy"], ground_changes)}
     result = run_mission(spec.scenario, MissionOptions(seed=spec.seed, progress=False, **opts))
     return metric_row(result.metrics)
