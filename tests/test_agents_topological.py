@@ -17,21 +17,31 @@ from coopsim.agents.topological import (
     gps_standardization,
     state_positions,
 )
+from coopsim.agents.learning import place_signal
+from coopsim.errors import CoopsimError
 from coopsim.mission import Radio
 from coopsim.scenario import load, override
 from coopsim.topo import TopologicalMap
 from coopsim.world.comms import CommsConfig, CommsModel
 
 
-def _samples(rng: np.random.Generator, n: int = 60) -> list[dict]:
+def _samples(rng: np.random.Generator, n: int = 80) -> list[dict]:
+    """Learning-phase raw data along a smooth drive: ranges and colours change slowly with the place
+    (a place signal), the IMU is pure noise (a flat site)."""
     out = []
     ang = np.linspace(-math.pi / 2, math.pi / 2, 181)
     for k in range(n):
-        img = np.clip(rng.normal(120 + 60 * math.sin(k / 5), 20, (30, 40, 3)), 0, 255).astype(np.uint8)
-        img[..., 0] = np.clip(img[..., 0] + 40 * (k % 7), 0, 255)
-        r = np.full(181, 5.0 + 10 * (k % 11) / 10) + rng.normal(0, 0.05, 181)
+        img = np.clip(rng.normal(120 + 60 * math.sin(k / 9), 10, (30, 40, 3)), 0, 255).astype(np.uint8)
+        img[..., 0] = np.clip(img[..., 0].astype(int) + int(60 * (1 + math.cos(k / 13))), 0, 255)
+        r = 8.0 + 4 * math.sin(k / 10) + (2 + math.cos(k / 7)) * np.cos(2 * ang) + rng.normal(0, 0.05, 181)
         out.append(
-            {"gps": np.array([10.0 + k, 40.0 + 0.1 * k]), "laser": (r, ang), "cam": img, "down_cam": img}
+            {
+                "gps": np.array([10.0 + k, 40.0 + 0.1 * k]),
+                "laser": (r, ang),
+                "cam": img,
+                "down_cam": img,
+                "imu": rng.normal(0, 0.01, 3),
+            }
         )
     return out
 
@@ -39,26 +49,40 @@ def _samples(rng: np.random.Generator, n: int = 60) -> list[dict]:
 def _agent(sc, robot: str, kind: str, rng: np.random.Generator) -> TopologicalAgent:
     ag = TopologicalAgent(robot, kind, sc, endpoint=None)
     ag.samples = _samples(rng)
-    ag._sample_meta = [(0.5 * k, 0.0) for k in range(len(ag.samples))]
+    ag._sample_meta = [(0.5 * k, 0.0, (10.0 + k, 40.0)) for k in range(len(ag.samples))]
     return ag
 
 
-def test_ground_and_air_share_the_gps_scale() -> None:
+def test_default_map_features_are_appearance_without_gps() -> None:
+    """Issue 10 (a): GPS must not enter the default state features; the learning phase keeps place
+    descriptors and drops the IMU noise of a flat site."""
     sc = load("earthquake")
     rng = np.random.default_rng(0)
     g, a = _agent(sc, "atrvjr_0", "atrv_jr", rng), _agent(sc, "blimp_0", "blimp", rng)
     g._learn(20.0)
     a._learn(20.0)
-    assert g.model.names == a.model.names == GPS_DIMS  # default lc = 0: a GPS-only map
-    raw = {"gps": np.array([30.0, 70.0])}
-    centre, scale = gps_standardization(sc)
-    np.testing.assert_allclose(scale, np.array([100.0, 80.0]) / math.sqrt(12.0))
-    np.testing.assert_allclose(g.model(raw), a.model(raw))
-    np.testing.assert_allclose(g.model(raw), (np.array([30.0, 70.0]) - centre) / scale)
-    assert g.phase == a.phase == "mission" and g.samples == []
+    for ag in (g, a):
+        assert ag.model.names and not any(n.startswith("gps.") for n in ag.model.names)
+        assert not any(n.startswith("imu.") for n in ag.model.names)
+        assert ag.phase == "mission" and ag.samples == []
+    assert any(n.startswith("down_cam.") for n in a.model.names)
+    assert {e.name for e in g.model.space.extractors} & {"laser.free_area", "ring.free_area", "cam.hspca"}
+    info = g.learning_info["groups"]
+    assert "place signal" in info["imu.roll"]["dropped"] and info["laser.free_area"]["place_signal"] > 0.6
+    assert len(g.learning_info["selected"]) == 2  # LearningConfig.lc
 
 
-def test_scenario_feature_selectors_choose_the_groups() -> None:
+def test_place_signal_separates_noise_from_places() -> None:
+    rng = np.random.default_rng(3)
+    t = np.arange(200)
+    assert place_signal(np.c_[np.sin(t / 15), np.cos(t / 20)] + rng.normal(0, 0.05, (200, 2))) > 0.9
+    assert abs(place_signal(rng.normal(0, 1, (200, 3)))) < 0.2
+    assert place_signal(np.ones((50, 2))) == 0.0  # no spread at all
+
+
+def test_hybrid_map_shares_the_gps_scale() -> None:
+    """``mission.features`` naming gps gives the documented hybrid map, with one site-wide GPS scale
+    for both kinds (so their GPS dims mean the same)."""
     sc = override(load("earthquake"), {"mission.features": ["gps", "laser.free_area"]})
     g = _agent(sc, "atrvjr_0", "atrv_jr", np.random.default_rng(1))
     g._learn(20.0)
@@ -67,12 +91,29 @@ def test_scenario_feature_selectors_choose_the_groups() -> None:
     a = _agent(sc, "blimp_0", "blimp", np.random.default_rng(1))
     a._learn(20.0)
     assert a.model.names == GPS_DIMS  # the blimp has no laser
+    raw = {"gps": np.array([30.0, 70.0])}
+    centre, scale = gps_standardization(sc)
+    np.testing.assert_allclose(scale, np.array([100.0, 80.0]) / math.sqrt(12.0))
+    np.testing.assert_allclose(g.model(raw)[:2], a.model(raw))
+    np.testing.assert_allclose(a.model(raw), (np.array([30.0, 70.0]) - centre) / scale)
     names = global_feature_names(sc)
     assert set(g.model.names) <= set(names) and names[:2] == GPS_DIMS
     assert any(n.startswith("down_cam.") for n in names) and any(n.startswith("cam.") for n in names)
 
 
-def test_state_positions_undo_the_standardisation() -> None:
+def test_learning_refuses_a_robot_with_nothing_to_map() -> None:
+    sc = load("earthquake")
+    g = TopologicalAgent("atrvjr_0", "atrv_jr", sc, endpoint=None)
+    rng = np.random.default_rng(2)
+    g.samples = [{"gps": np.array([1.0, 2.0]), "imu": rng.normal(0, 0.01, 3)} for _ in range(40)]
+    g._sample_meta = [(0.5 * k, 0.0, (1.0, 2.0)) for k in range(40)]
+    with pytest.raises(CoopsimError, match="no feature group describes places"):
+        g._learn(20.0)
+
+
+def test_state_positions_for_plots() -> None:
+    """Plots place states at their ``position`` annotation (server metadata), a hybrid map at its
+    de-standardised GPS means; an appearance state without either has none."""
     sc = load("earthquake")
     centre, scale = gps_standardization(sc)
     m = TopologicalMap(list(GPS_DIMS) + ["laser.free_area.mean"])
@@ -80,7 +121,13 @@ def test_state_positions_undo_the_standardisation() -> None:
     for p in pts:
         m.add_state(np.r_[(p - centre) / scale, 0.0], np.eye(3) * 0.01)
     np.testing.assert_allclose(state_positions(m, sc), pts)
-    assert np.isnan(state_positions(TopologicalMap(["cam.hue.c1"]), sc)).all()
+    app = TopologicalMap(["cam.hue.c1"])
+    a = app.add_state(np.zeros(1), np.eye(1))
+    app.add_state(np.ones(1), np.eye(1))
+    app.update_state(a, annotations={"position": [12.0, 34.0]})
+    sp = state_positions(app, sc)
+    np.testing.assert_allclose(sp[0], [12.0, 34.0])
+    assert np.isnan(sp[1]).all()
 
 
 def test_blimp_position_filter_beats_raw_gps_on_a_drifting_track() -> None:

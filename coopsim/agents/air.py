@@ -1,0 +1,105 @@
+"""The blimp's role (appendix A): map the site from above first, then follow the ground robot in
+formation as a radio relay.
+
+The coverage flight is a lawn-mower over the site at ``coverage_altitude`` with lanes spaced by the
+down camera's footprint (:func:`~coopsim.control.camera_swath` with ``coverage_overlap``); its down
+camera marks the victims for the team and its observations are the learning phase of its map
+features (5.5). Then it follows the ground robot (:meth:`~coopsim.control.BlimpGuidance.follow`,
+:class:`~coopsim.control.FormationConfig`: behind it and above it, pulled toward the base station by
+``relay_weight``), so that it keeps relaying the ground robot's radio and its down camera sees the
+ground robot's surroundings: the server joins those observations of one instant into co-observation
+rows (docs/mapping.md), the bridge between ground and air views of one place.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from coopsim.agents.base import RobotView
+from coopsim.control import (
+    BlimpGuidance,
+    BlimpGuidanceConfig,
+    CoveragePlanner,
+    FormationConfig,
+    camera_swath,
+    lawnmower,
+)
+from coopsim.scenario import Scenario
+
+__all__ = ["AirConfig", "AirRole"]
+
+
+@dataclass(frozen=True)
+class AirConfig:
+    """Parameters of the blimp's role."""
+
+    coverage_altitude: float = 20.0
+    coverage_overlap: float = 0.15
+    coverage_margin: float = 6.0
+    blimp: BlimpGuidanceConfig = field(default_factory=lambda: BlimpGuidanceConfig(cruise=0.7))
+    formation: FormationConfig = field(
+        default_factory=lambda: FormationConfig(offset_xy=(-4.0, 0.0), altitude_above=15.0, relay_weight=0.5)
+    )
+
+
+class AirRole:
+    """Coverage flight, then formation relay over the ground robot."""
+
+    def __init__(self, scenario: Scenario, config: AirConfig, dt: float) -> None:
+        self.scenario, self.config, self.dt = scenario, config, dt
+        self.covering = True
+
+    def _down_fov(self) -> float:
+        for r in self.scenario.robots:
+            if r.kind == "blimp" and r.sensors.down_camera is not None:
+                return float(r.sensors.down_camera.fov_deg)
+        return 60.0
+
+    def reset(self, view: RobotView, rng: np.random.Generator) -> None:
+        c = self.config
+        sx, sy = (float(v) for v in self.scenario.site.size)
+        self.guidance = BlimpGuidance(c.blimp)
+        swath = camera_swath(c.coverage_altitude, math.radians(self._down_fov()), c.coverage_overlap)
+        m = min(c.coverage_margin, 0.25 * min(sx, sy))
+        pts = lawnmower(0.0, 0.0, sx, sy, swath, margin=m)
+        # start with the lane end nearest to the start position
+        if np.linalg.norm(pts[-1] - view.pose[:2]) < np.linalg.norm(pts[0] - view.pose[:2]):
+            pts = pts[::-1]
+        self.coverage = CoveragePlanner(pts, accept_radius=4.0)
+        self.covering = True
+
+    def act(self, obs: Mapping[str, Any], view: RobotView) -> np.ndarray:
+        c = self.config
+        z = view.z
+        rate = float(np.asarray(obs["imu"]["rates"]).reshape(-1)[2]) if obs.get("imu") else None
+        target = self.coverage.target(view.pose[:2])
+        if target is not None:
+            act = self.guidance.go_to(
+                view.pose, z, view.vz, target, c.coverage_altitude, self.dt, yaw_rate=rate
+            )
+            return act.astype(np.float32)
+        self.covering = False
+        ground = sorted(n for n in view.teammates if not n.startswith("blimp"))
+        if not ground:  # nobody to follow: hold over the site centre
+            sx, sy = self.scenario.site.size
+            act = self.guidance.go_to(
+                view.pose, z, view.vz, (sx / 2, sy / 2), c.coverage_altitude, self.dt, yaw_rate=rate
+            )
+            return act.astype(np.float32)
+        base = self.scenario.comms.base_station[:2] if self.scenario.comms is not None else None
+        act = self.guidance.follow(
+            view.pose,
+            z,
+            view.vz,
+            view.teammates[ground[0]],
+            self.dt,
+            c.formation,
+            base_xy=base,
+            yaw_rate=rate,
+        )
+        return act.astype(np.float32)

@@ -1,0 +1,508 @@
+"""The ground robot's navigation by the shared map (thesis ch. 4, 4.2-4.3, appendix A).
+
+The aerial robot finds and annotates victims on the shared map; the ATRV-Jr must *reach* them. Its
+goals are the victims annotated on the server's map (anyone's sightings, its own camera's included)
+that it has not reached yet. Toward a goal it navigates topologically:
+
+1. **Plan** (:class:`~coopsim.topo.Navigator`, (4.19)-(4.25) with variable Δ ≤ L, 4.3) from its
+   localized state to the victim's annotated state over the transitions *its kind has experienced*
+   (expected counts ≥ ``min_count``): a transition the ATRV-Jr never made — across debris or water,
+   or the (3.4) prior's "teleport" between far states — never carries a plan.
+2. **Motion** (4.26)-(4.27) with the behaviours (4.28)-(4.34): θ_d = θ_ij^(r) of the plan's next link
+   (``link_heading``) when that heading is learned from ``theta_min_count`` transitions, else the
+   bearing to where the robot itself was while localized in the next state (``plan_state``, its own
+   memory of its own trajectory). Obstacle avoidance is the behaviour law's
+   (:class:`~coopsim.control.behaviors.BehaviorController`).
+3. **Unreachable for this robot**: no experienced path → it explores from the frontier of its own
+   links (:meth:`~coopsim.topo.Navigator.frontier_detail`): the plan to the frontier state
+   (``frontier_plan``), there the heading of the opening another kind's links suggest
+   (``frontier_heading``), and without either the nearest unvisited site cells toward the goal
+   (``explore``, the learning-phase behaviour of 5.5: the robot learns the part of the map it lacks).
+4. **The last metres**: inside the goal state, or within ``final_radius_m`` of the victim, the robot
+   heads for the victim — where its own camera sees it (``victim_camera``, the honest metric tool
+   of DESIGN.md §5), else the reported position (``final_approach``, covered victims the ground
+   camera cannot see). When the robot cannot localize (lost / outside the map) it heads for the
+   reported position (``bearing``) until it can.
+
+Every tick's steering source is counted in :attr:`GroundNavigation.steer_counts` (and, while the goal is
+a victim, in :attr:`goal_ticks`); plans are logged in :attr:`plan_log` and goals in :attr:`goal_log`
+for the mission report. With ``navigation = "bearing"`` (the ablation) the robot has the same goals,
+behaviours, stall handling and exploration but steers straight at the reported victim (``bearing``)
+and never plans.
+
+Progress is watched: when the distance to the goal has not shrunk by ``progress_m`` for ``stall_s``,
+the plan's current link is marked failed for this robot (:meth:`~coopsim.topo.Navigator.mark_failed`)
+and it re-plans; after ``max_stalls`` the goal is given up and may be retried after ``retry_s``.
+When the robot has not moved ``unstick_m`` in ``unstick_s`` it backs out (``unstick``). When its
+unacked observations pile up (``comms_backlog``, out of radio range: the map would freeze) it drives
+back to where the server last acknowledged it (``comms_return``).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections import Counter
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from coopsim.agents.base import RobotView, laser_scan
+from coopsim.agents.map_client import MapClient
+from coopsim.control import (
+    BehaviorConfig,
+    ExplorationConfig,
+    RandomExplorer,
+    bearing,
+    ground_action,
+    wrap_angle,
+)
+from coopsim.control.behaviors import BehaviorController
+from coopsim.scenario import Scenario
+from coopsim.topo import NavigationError, Navigator, NavigatorConfig
+
+__all__ = ["GroundConfig", "GroundNavigation", "Goal", "PLAN_SOURCES"]
+
+log = logging.getLogger(__name__)
+
+#: steering sources that are a step of a topological plan
+PLAN_SOURCES = ("link_heading", "plan_state", "frontier_plan", "frontier_heading")
+
+
+@dataclass(frozen=True)
+class GroundConfig:
+    """Parameters of the ground navigation (see the module docstring for their roles)."""
+
+    navigation: str = "topological"  # or "bearing" (the ablation: no map in the steering)
+    navigator: NavigatorConfig = field(default_factory=lambda: NavigatorConfig(L=16, min_count=0.5))
+    behavior: BehaviorConfig = field(default_factory=lambda: BehaviorConfig(V=0.8, omega_max=1.2))
+    exploration_hold_s: tuple[float, float] = (8.0, 25.0)
+    theta_min_count: float = 1.0
+    final_radius_m: float = 6.0
+    arrive_m: float = 1.5
+    confirm_radius_m: float = 5.0
+    goal_timeout_s: float = 240.0
+    progress_m: float = 2.0
+    stall_s: float = 25.0
+    max_stalls: int = 3
+    retry_s: float = 90.0
+    unstick_m: float = 0.4
+    unstick_s: float = 6.0
+    reverse_s: float = 2.5
+    reverse_speed: float = 0.3
+    explore_cell_m: float = 10.0
+    explore_choices: int = 3
+    comms_backlog: int = 160
+    choose_every: int = 8
+
+    def __post_init__(self) -> None:
+        if self.navigation not in ("topological", "bearing"):
+            raise ValueError(f"navigation must be 'topological' or 'bearing', got {self.navigation!r}")
+
+
+@dataclass
+class Goal:
+    """What the ground robot is driving to: a victim (reported position, annotated state) or a site
+    cell to explore."""
+
+    xy: np.ndarray
+    state_id: int | None
+    t_start: float
+    kind: str = "victim"  # or "explore"
+    best_d: float = math.inf  # closest approach so far (m) and when
+    t_best: float = 0.0
+    stalls: int = 0
+
+    @property
+    def explore(self) -> bool:
+        return self.kind == "explore"
+
+
+class GroundNavigation:
+    """The ATRV-Jr's role: reach the victims on the shared map (see the module docstring)."""
+
+    def __init__(self, name: str, scenario: Scenario, config: GroundConfig, dt: float) -> None:
+        self.name, self.scenario, self.config, self.dt = name, scenario, config, dt
+        self.goal: Goal | None = None
+        self.navigator: Navigator | None = None
+        self.done: list[np.ndarray] = []
+        self.failed: list[tuple[np.ndarray, float]] = []  # (victim xy, time given up)
+        self.events: list[tuple[float, str, str]] = []
+        self.steer_counts: Counter[str] = Counter()
+        self.goal_ticks: Counter[str] = Counter()
+        self.goal_log: list[dict[str, Any]] = []
+        self.plan_log: list[dict[str, Any]] = []
+        self._visited: set[tuple[int, int]] = set()
+        self._motion_ref: tuple[float, np.ndarray] | None = None
+        self._reverse_until = -1.0
+        self._reverse_turn = 0.0
+        self._last_link: np.ndarray | None = None
+        self._last_unacked = 0
+        self._tick = -1
+        self._nav_map_version = -1
+
+    def reset(self, view: RobotView, rng: np.random.Generator) -> None:
+        c = self.config
+        sx, sy = (float(v) for v in self.scenario.site.size)
+        self.rng = rng
+        ex = ExplorationConfig(
+            hold_min_s=c.exploration_hold_s[0],
+            hold_max_s=c.exploration_hold_s[1],
+            bounds=(0.0, 0.0, sx, sy),
+            bounds_margin=min(3.0, 0.2 * min(sx, sy)),
+            behavior=c.behavior,
+        )
+        self.explorer = RandomExplorer(ex, rng, theta0=float(view.pose[2]))
+        self.controller = BehaviorController(c.behavior)
+        self._last_link = np.asarray(view.pose[:2], dtype=float).copy()
+
+    # ---------------------------------------------------------------------------------- helpers
+    def _count(self, source: str) -> None:
+        self.steer_counts[source] += 1
+        if self.goal is not None and not self.goal.explore:
+            self.goal_ticks[source] += 1
+
+    def _steer(self, source: str, theta_d: float, obs: Mapping[str, Any], view: RobotView) -> np.ndarray:
+        self._count(source)
+        ranges, angles = laser_scan(obs)
+        v, w = self.controller.step(float(wrap_angle(theta_d - view.pose[2])), ranges, angles, self.dt)
+        return ground_action(v, w)
+
+    def _cell(self, xy: Any) -> tuple[int, int]:
+        k = self.config.explore_cell_m
+        return int(float(xy[0]) // k), int(float(xy[1]) // k)
+
+    def _sync_navigator(self, mapc: MapClient) -> None:
+        if mapc.map is None:
+            return
+        if self.navigator is None:
+            self.navigator = Navigator(mapc.map, self.name, "atrv_jr", self.config.navigator)
+        elif mapc.map_version != self._nav_map_version:
+            self.navigator.map = mapc.map
+            if self.navigator.goal is not None and self.navigator.goal not in mapc.map.state_ids:
+                self.navigator.goal = None
+        self._nav_map_version = mapc.map_version
+
+    # -------------------------------------------------------------------------------- the tick
+    def act(self, obs: Mapping[str, Any], view: RobotView, mapc: MapClient, learning: bool) -> np.ndarray:
+        self._tick += 1
+        self._visited.add(self._cell(view.pose[:2]))
+        ranges, angles = laser_scan(obs)
+        back = self._unstick(view)
+        if back is not None:
+            self._count("unstick")
+            return back
+        if learning:
+            self._count("learn")
+            v, w = self.explorer.step(view.pose, ranges, angles, self.dt)
+            return ground_action(v, w)
+        self._sync_navigator(mapc)
+        home = self._comms(view, mapc)
+        if home is not None:
+            return self._steer("comms_return", bearing(view.pose[:2], home), obs, view)
+        self._update_goal(view, mapc)
+        g = self.goal
+        if g is None:
+            self._count("explore")
+            v, w = self.explorer.step(view.pose, ranges, angles, self.dt)
+            return ground_action(v, w)
+        if g.explore:
+            return self._steer("explore", bearing(view.pose[:2], g.xy), obs, view)
+        return self._drive_to_victim(obs, view, mapc)
+
+    # ----------------------------------------------------------------------------------- goals
+    def _victims(self, view: RobotView, mapc: MapClient) -> list[tuple[np.ndarray, int | None]]:
+        """Victims on the map not reached yet (and not given up recently), with their states."""
+        upd = mapc.map_update
+        if upd is None:
+            return []
+        c, out = self.config, []
+        recent_fail = [p for p, t in self.failed if view.t - t < c.retry_s]
+        for v in upd.annotations.get("victims", []):
+            xy = np.array([float(v["x"]), float(v["y"])])
+            if any(np.linalg.norm(xy - p) <= c.confirm_radius_m for p in self.done + recent_fail):
+                continue
+            if any(np.linalg.norm(xy - p) <= c.confirm_radius_m for p, _ in out):
+                continue
+            sid = v.get("state_id")
+            ok = sid is not None and mapc.map is not None and sid in mapc.map
+            out.append((xy, int(sid) if ok else None))
+        return out
+
+    def _plan_hops(self, cur: int | None, sid: int | None) -> float:
+        """Distinct states of the experienced-link plan from cur to sid (inf when none)."""
+        if self.config.navigation != "topological" or self.navigator is None or cur is None or sid is None:
+            return math.inf
+        try:
+            seq, p = self.navigator.plan(cur, sid)
+        except NavigationError:
+            return math.inf
+        return float(len(seq)) if seq and p > 0 else math.inf
+
+    def _update_goal(self, view: RobotView, mapc: MapClient) -> None:
+        c, g = self.config, self.goal
+        if g is not None and g.explore and self._cell(g.xy) in self._visited:
+            self.goal = g = None
+        if g is not None and not g.explore and view.t - g.t_start > c.goal_timeout_s:
+            self._give_up(view, "timeout")
+            g = None
+        if (g is None or g.explore) and self._tick % c.choose_every == 0:
+            cands = self._victims(view, mapc)
+            if cands:
+                cur = mapc.current_state()
+                key = [
+                    (self._plan_hops(cur, sid), float(np.linalg.norm(xy - view.pose[:2])), k)
+                    for k, (xy, sid) in enumerate(cands)
+                ]
+                _, _, k = min(key)
+                xy, sid = cands[k]
+                self.goal = Goal(xy, sid, view.t, t_best=view.t)
+                if sid is not None and self.navigator is not None:
+                    self.navigator.set_goal(sid)
+                self.goal_log.append({"t": view.t, "kind": "victim", "xy": (float(xy[0]), float(xy[1]))})
+                self.events.append(
+                    (view.t, "replan", f"{self.name}: goal victim at ({xy[0]:.1f}, {xy[1]:.1f}) state {sid}")
+                )
+                return
+        if self.goal is None:
+            self._choose_exploration(view, None)
+
+    def _give_up(self, view: RobotView, why: str) -> None:
+        g = self.goal
+        if g is None:
+            return
+        if not g.explore:
+            self.failed.append((g.xy, view.t))
+            self.events.append((view.t, "mission", f"{self.name}: gave up goal ({why})"))
+        else:
+            self._visited.add(self._cell(g.xy))  # unreachable (a building?): do not try again
+        self.goal = None
+        if self.navigator is not None:
+            self.navigator.goal = None
+
+    def _choose_exploration(self, view: RobotView, toward: np.ndarray | None) -> None:
+        """Head for one of the ``explore_choices`` best unvisited site cells: the nearest, or with a
+        goal the ones that also bring the robot nearer to it."""
+        c = self.config
+        sx, sy = (float(v) for v in self.scenario.site.size)
+        k = c.explore_cell_m
+        cells = [(i, j) for i in range(int(math.ceil(sx / k))) for j in range(int(math.ceil(sy / k)))]
+        free = [ij for ij in cells if ij not in self._visited]
+        if not free:
+            self._visited.clear()
+            return
+        centres = np.array([[(i + 0.5) * k, (j + 0.5) * k] for i, j in free])
+        cost = np.linalg.norm(centres - view.pose[:2], axis=1)
+        if toward is not None:
+            cost = cost + np.linalg.norm(centres - toward, axis=1)
+        pick = self.rng.choice(np.argsort(cost)[: c.explore_choices])
+        self.goal = Goal(centres[pick], None, view.t, kind="explore", t_best=view.t)
+        self.goal_log.append(
+            {"t": view.t, "kind": "explore", "xy": (float(centres[pick][0]), float(centres[pick][1]))}
+        )
+
+    # ------------------------------------------------------------------------------ to a victim
+    def _own_sighting(self, view: RobotView, g: Goal) -> np.ndarray | None:
+        """The robot's own latest camera detection of this goal's victim (within confirm radius)."""
+        for d in reversed(view.detections):
+            p = np.asarray(d.position, dtype=float)
+            if np.linalg.norm(p - g.xy) <= self.config.confirm_radius_m:
+                return p
+        return None
+
+    def _drive_to_victim(self, obs: Mapping[str, Any], view: RobotView, mapc: MapClient) -> np.ndarray:
+        c, g = self.config, self.goal
+        assert g is not None
+        xy = np.asarray(view.pose[:2], dtype=float)
+        seen = self._own_sighting(view, g)
+        target = seen if seen is not None else g.xy
+        d = float(np.linalg.norm(target - xy))
+        if d <= c.arrive_m:
+            self.done.append(g.xy)
+            self.events.append((view.t, "mission", f"{self.name}: at victim ({g.xy[0]:.1f}, {g.xy[1]:.1f})"))
+            self.goal = None
+            if self.navigator is not None:
+                self.navigator.goal = None
+            self._count("look")
+            return ground_action(0.0, 0.0)
+        if d < g.best_d - c.progress_m:
+            g.best_d, g.t_best = d, view.t
+        elif view.t - g.t_best > c.stall_s:
+            g.stalls += 1
+            g.t_best = view.t
+            self._on_stall(view, mapc)
+            if g.stalls >= c.max_stalls:
+                self._give_up(view, "no progress")
+                self._count("explore")
+                v, w = self.explorer.step(view.pose, *laser_scan(obs), self.dt)
+                return ground_action(v, w)
+        if seen is not None and d <= 2.0 * c.final_radius_m:
+            return self._steer("victim_camera", bearing(xy, seen), obs, view)
+        if c.navigation == "bearing":
+            return self._steer("bearing", bearing(xy, target), obs, view)
+        if d <= c.final_radius_m:
+            return self._steer("final_approach", bearing(xy, target), obs, view)
+        return self._topological_step(obs, view, mapc, target)
+
+    def _on_stall(self, view: RobotView, mapc: MapClient) -> None:
+        nav, cur = self.navigator, mapc.current_state()
+        msg = f"{self.name}: no progress toward the goal"
+        if nav is not None and cur is not None and nav.sequence and cur in nav.sequence:
+            k = nav.sequence.index(cur)
+            if k + 1 < len(nav.sequence):
+                nav.mark_failed(cur, nav.sequence[k + 1])
+                msg += f"; link {cur}->{nav.sequence[k + 1]} marked failed, re-planning"
+        self.events.append((view.t, "replan", msg))
+
+    def _topological_step(
+        self, obs: Mapping[str, Any], view: RobotView, mapc: MapClient, target: np.ndarray
+    ) -> np.ndarray:
+        g, nav, xy = self.goal, self.navigator, np.asarray(view.pose[:2], dtype=float)
+        assert g is not None
+        cur = mapc.current_state()
+        if nav is None or cur is None or mapc.map is None:
+            return self._steer("bearing", bearing(xy, target), obs, view)  # cannot localize yet
+        if g.state_id is None or g.state_id not in mapc.map:
+            return self._explore_toward(obs, view, mapc, cur, None, target)
+        if nav.goal != g.state_id:
+            nav.set_goal(g.state_id)
+        try:
+            cmd = nav.step(cur)
+        except NavigationError as exc:
+            log.debug("%s: %s", self.name, exc)
+            return self._steer("bearing", bearing(xy, target), obs, view)
+        if cmd.replanned:
+            self.plan_log.append(
+                {
+                    "t": view.t,
+                    "goal_dist_m": float(np.linalg.norm(target - xy)),
+                    "n_states": int(cmd.n_states),
+                    "unexperienced": int(cmd.unexperienced),
+                    "unreachable": bool(cmd.unreachable),
+                    "sequence": list(cmd.sequence),
+                }
+            )
+            if cmd.sequence:
+                self.events.append((view.t, "replan", f"{self.name}: plan {cmd.sequence}"))
+        if cmd.reached:
+            return self._steer("final_approach", bearing(xy, target), obs, view)
+        if cmd.unreachable or cmd.next_state is None:
+            return self._explore_toward(obs, view, mapc, cur, g.state_id, target)
+        return self._follow_link(
+            obs, view, mapc, cmd.next_state, cmd.theta_d, cmd.theta_count, "link_heading"
+        )
+
+    def _follow_link(
+        self,
+        obs: Mapping[str, Any],
+        view: RobotView,
+        mapc: MapClient,
+        nxt: int,
+        theta: float,
+        theta_count: float,
+        source: str,
+    ) -> np.ndarray:
+        """θ_d = θ_ij of the link to ``nxt`` when learned, else toward where the robot was in ``nxt``."""
+        if math.isfinite(theta) and theta_count >= self.config.theta_min_count:
+            return self._steer(source, float(theta), obs, view)
+        pos = mapc.remembered_position(nxt)
+        if pos is not None and np.linalg.norm(pos - view.pose[:2]) > 1.0:
+            return self._steer(
+                "plan_state" if source == "link_heading" else source, bearing(view.pose[:2], pos), obs, view
+            )
+        assert self.goal is not None
+        return self._steer("bearing", bearing(view.pose[:2], self.goal.xy), obs, view)
+
+    def _explore_toward(
+        self,
+        obs: Mapping[str, Any],
+        view: RobotView,
+        mapc: MapClient,
+        cur: int,
+        goal_state: int | None,
+        target: np.ndarray,
+    ) -> np.ndarray:
+        """No experienced path: head for the frontier of the robot's own links (see the docstring)."""
+        nav = self.navigator
+        if nav is not None:
+            try:
+                f = nav.frontier_detail(cur, goal_state)
+            except NavigationError:
+                f = None
+            if f is not None and f.state is not None:
+                seq = f.sequence
+                if f.state != cur and len(seq) > 1:
+                    k = seq.index(cur) if cur in seq else 0
+                    nxt = seq[min(k + 1, len(seq) - 1)]
+                    links = mapc.map.get_links(self.name, "atrv_jr")
+                    ids = mapc.map.state_ids
+                    i, j = ids.index(cur), ids.index(nxt)
+                    return self._follow_link(
+                        obs,
+                        view,
+                        mapc,
+                        nxt,
+                        float(links.theta[i, j]),
+                        float(links.theta_count[i, j]),
+                        "frontier_plan",
+                    )
+                if math.isfinite(f.theta):
+                    return self._steer("frontier_heading", f.theta, obs, view)
+        # nothing on the map to go by: explore the site cells toward the goal (learning more map)
+        cell = self._cell(target)
+        if self._cell(view.pose[:2]) == cell:
+            return self._steer("bearing", bearing(view.pose[:2], target), obs, view)
+        return self._steer("explore", bearing(view.pose[:2], self._explore_cell(view, target)), obs, view)
+
+    def _explore_cell(self, view: RobotView, toward: np.ndarray) -> np.ndarray:
+        """Centre of the best unvisited cell between the robot and ``toward`` (cached per goal)."""
+        g = self.goal
+        assert g is not None
+        cached = getattr(g, "_cell_target", None)
+        if cached is not None and self._cell(cached) not in self._visited:
+            return cached
+        c = self.config
+        sx, sy = (float(v) for v in self.scenario.site.size)
+        k = c.explore_cell_m
+        cells = [(i, j) for i in range(int(math.ceil(sx / k))) for j in range(int(math.ceil(sy / k)))]
+        free = [ij for ij in cells if ij not in self._visited] or cells
+        centres = np.array([[(i + 0.5) * k, (j + 0.5) * k] for i, j in free])
+        cost = np.linalg.norm(centres - view.pose[:2], axis=1) + np.linalg.norm(centres - toward, axis=1)
+        pick = self.rng.choice(np.argsort(cost)[: c.explore_choices])
+        g._cell_target = centres[pick]  # type: ignore[attr-defined]
+        return centres[pick]
+
+    # ------------------------------------------------------------------------- safety behaviours
+    def _unstick(self, view: RobotView) -> np.ndarray | None:
+        """Back out of a wedge: when the robot has not moved ``unstick_m`` in ``unstick_s`` (a slot too
+        narrow to turn in, where the behaviour law stops at d_stop and neither it nor the detour
+        reverses), reverse with a turn for ``reverse_s``. Returns the action while reversing."""
+        c, t, xy = self.config, view.t, np.asarray(view.pose[:2], dtype=float)
+        if t < self._reverse_until:
+            return ground_action(-c.reverse_speed, self._reverse_turn)
+        if self._motion_ref is None or np.linalg.norm(xy - self._motion_ref[1]) > c.unstick_m:
+            self._motion_ref = (t, xy)
+            return None
+        if t - self._motion_ref[0] > c.unstick_s:
+            self._reverse_until = t + c.reverse_s
+            self._reverse_turn = float(self.rng.choice([-0.6, 0.6]))
+            self._motion_ref = (t + c.reverse_s, xy)
+            self.controller.reset()
+            self.events.append((t, "replan", f"{self.name}: wedged, backing out"))
+            return ground_action(-c.reverse_speed, self._reverse_turn)
+        return None
+
+    def _comms(self, view: RobotView, mapc: MapClient) -> np.ndarray | None:
+        """Where to drive to get the radio back, when the unacked observations pile up (else None)."""
+        n = mapc.unacked()
+        xy = np.asarray(view.pose[:2], dtype=float)
+        if n < self._last_unacked or n <= 2:  # acks are coming in: here the link is good
+            self._last_link = xy.copy()
+        self._last_unacked = n
+        if n < self.config.comms_backlog or self._last_link is None:
+            return None
+        if np.linalg.norm(self._last_link - xy) < 2.0:
+            return None
+        return self._last_link
