@@ -1,4 +1,4 @@
-"""Geometric and cross-reference checks of a scenario (pure Python, no pybullet).
+"""Geometric and cross-reference checks of a scenario (pure Python and numpy, no pybullet).
 
 :func:`check_scenario` returns a list of problems, each ``"<field path>: <what is wrong>"``; the
 scenario model runs it as its last validation step.
@@ -10,8 +10,10 @@ import math
 from collections.abc import Iterable, Sequence
 from typing import TYPE_CHECKING
 
+import numpy as np
+
 if TYPE_CHECKING:
-    from coopsim.scenario.model import Scenario
+    from coopsim.scenario.model import Scenario, Terrain
 
 Point = tuple[float, float]
 
@@ -121,6 +123,70 @@ def point_segment_distance(p: Point, a: Point, b: Point) -> float:
     return math.dist(p, (a[0] + t * ax, a[1] + t * ay))
 
 
+def points_in_polygon(x: np.ndarray, y: np.ndarray, poly: Sequence[Point]) -> np.ndarray:
+    """Vectorised :func:`point_in_polygon` (even-odd rule) on arrays of coordinates of one shape."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    inside = np.zeros(np.broadcast(x, y).shape, dtype=bool)
+    n = len(poly)
+    for i in range(n):
+        x0, y0 = poly[i]
+        x1, y1 = poly[(i + 1) % n]
+        if y0 == y1:
+            continue
+        crosses = (y0 > y) != (y1 > y)
+        xc = x0 + (y - y0) * (x1 - x0) / (y1 - y0)
+        inside ^= crosses & (x < xc)
+    return inside
+
+
+Box = tuple[Point, tuple[float, float], float]
+"""An oriented rectangle: (centre [x, y], size [length, width], yaw_deg)."""
+
+
+def bank_walls(polygon: Sequence[Point], thickness: float) -> list[Box]:
+    """The quay walls of a water polygon: one box per edge, ``thickness`` wide, lying inside the polygon
+    with its outer face on the edge (so the dry land around the water keeps its full width, and the
+    gap between two water patches — a bridge — keeps its full span)."""
+    ccw = polygon_area(polygon) > 0
+    out: list[Box] = []
+    n = len(polygon)
+    for i in range(n):
+        (x0, y0), (x1, y1) = polygon[i], polygon[(i + 1) % n]
+        length = math.hypot(x1 - x0, y1 - y0)
+        ux, uy = (x1 - x0) / length, (y1 - y0) / length
+        nx, ny = (-uy, ux) if ccw else (uy, -ux)  # unit normal towards the inside
+        h = thickness / 2
+        center = ((x0 + x1) / 2 + nx * h, (y0 + y1) / 2 + ny * h)
+        out.append((center, (length, thickness), math.degrees(math.atan2(uy, ux))))
+    return out
+
+
+def water_at(p: Point, terrain: Iterable[Terrain], margin: float = 0.0) -> int | None:
+    """Index (in ``terrain``) of the water patch that ``p`` is in, or within ``margin`` m of; else None."""
+    for k, t in enumerate(terrain):
+        if not t.is_water:
+            continue
+        if point_in_polygon(p, t.polygon):
+            return k
+        if margin > 0:
+            m = len(t.polygon)
+            if any(
+                point_segment_distance(p, t.polygon[i], t.polygon[(i + 1) % m]) < margin for i in range(m)
+            ):
+                return k
+    return None
+
+
+def polygons_overlap(a: Sequence[Point], b: Sequence[Point]) -> bool:
+    """True if two simple polygons share interior area or cross (touching along an edge counts too)."""
+    na, nb = len(a), len(b)
+    for i in range(na):
+        for j in range(nb):
+            if segments_intersect(a[i], a[(i + 1) % na], b[j], b[(j + 1) % nb]):
+                return True
+    return point_in_polygon(a[0], b) or point_in_polygon(b[0], a)
+
+
 def box_corners(center: Point, size: Point, yaw_deg: float) -> list[Point]:
     c, s = math.cos(math.radians(yaw_deg)), math.sin(math.radians(yaw_deg))
     out = []
@@ -166,13 +232,23 @@ def check_scenario(sc: Scenario) -> list[str]:  # noqa: C901  (a flat list of ch
         problems.append("robots: at least 1 robot is required ([[robots]])")
 
     # duplicate names
-    for field in ("terrain", "buildings", "walls", "debris", "movers", "victims", "places", "robots"):
+    for field in (
+        "terrain",
+        "buildings",
+        "walls",
+        "debris",
+        "movers",
+        "victims",
+        "places",
+        "gps_denied",
+        "robots",
+    ):
         problems += _duplicates(
             ((i, getattr(o, "name", None)) for i, o in enumerate(getattr(sc, field))), field
         )
 
     # polygons
-    for field in ("terrain", "places"):
+    for field in ("terrain", "places", "gps_denied"):
         for i, obj in enumerate(getattr(sc, field)):
             why = polygon_problem(obj.polygon)
             if why:
@@ -183,8 +259,22 @@ def check_scenario(sc: Scenario) -> list[str]:  # noqa: C901  (a flat list of ch
                     break
 
     for i, t in enumerate(sc.terrain):
-        if t.slope_deg > 0 and t.height <= 0:
+        if t.slope_deg > 0 and t.height <= 0 and not t.is_water:
             problems.append(f"terrain[{i}].height: a ramp (slope_deg > 0) needs its top height > 0")
+        if t.is_water:
+            for key in ("slope_deg", "height"):
+                if getattr(t, key) != 0:
+                    problems.append(f'terrain[{i}].{key}: a water patch (kind = "water") is flat; use 0')
+    water = [(i, t) for i, t in enumerate(sc.terrain) if t.is_water]
+    for a in range(len(water)):
+        for b in range(a):
+            (i, ti), (j, tj) = water[a], water[b]
+            if polygons_overlap(ti.polygon, tj.polygon):
+                problems.append(
+                    f"terrain[{i}].polygon: water patch {ti.name!r} overlaps or touches water patch "
+                    f"terrain[{j}] {tj.name!r} (a quay wall would stand in the water; merge them into one "
+                    "polygon, or leave a gap of dry land as a bridge)"
+                )
 
     # objects inside the site
     for field, attr in (
@@ -251,6 +341,16 @@ def check_scenario(sc: Scenario) -> list[str]:  # noqa: C901  (a flat list of ch
         for k, t in enumerate(sc.trees):
             if below(t.height) and math.dist(p, t.position) < t.trunk_radius + rad:
                 problems.append(f"robots[{i}].start: ({p[0]:g}, {p[1]:g}) is inside trees[{k}] (trunk)")
+        for k, t in enumerate(sc.terrain):
+            if not t.is_water or not below(t.bank_height):
+                continue
+            if point_in_polygon(p, t.polygon) or any(
+                circle_hits_box(p, rad, c, s, yaw) for c, s, yaw in bank_walls(t.polygon, t.bank_thickness)
+            ):
+                problems.append(
+                    f"robots[{i}].start: ({p[0]:g}, {p[1]:g}) is in the water or on the bank of "
+                    f"terrain[{k}] {t.name!r}"
+                )
         for k, v in enumerate(sc.victims):
             if v.covered and below(COVER_HEIGHT) and circle_hits_box(p, rad, v.position, COVER_SIZE, 0.0):
                 problems.append(
@@ -280,6 +380,39 @@ def check_scenario(sc: Scenario) -> list[str]:  # noqa: C901  (a flat list of ch
         for k, w in enumerate(sc.walls):
             if point_segment_distance(p, w.start, w.end) < w.thickness / 2 + 0.3:
                 problems.append(f"victims[{i}].position: {_fmt(p)} is inside walls[{k}]")
+        for k, t in enumerate(sc.terrain):
+            if t.is_water and (
+                point_in_polygon(p, t.polygon)
+                or any(
+                    circle_hits_box(p, 0.3, c, s, yaw)
+                    for c, s, yaw in bank_walls(t.polygon, t.bank_thickness)
+                )
+            ):
+                problems.append(
+                    f"victims[{i}].position: {_fmt(p)} is in the water or on the bank of "
+                    f"terrain[{k}] {t.name!r}"
+                )
+    for i, m in enumerate(sc.movers):
+        for q, wp in enumerate(m.waypoints):
+            k = water_at(wp, sc.terrain)
+            if k is not None:
+                problems.append(
+                    f"movers[{i}].waypoints[{q}]: {_fmt(wp)} is in water patch "
+                    f"terrain[{k}] {sc.terrain[k].name!r}"
+                )
+                continue
+            if q == 0:
+                continue
+            a = m.waypoints[q - 1]
+            for k, t in enumerate(sc.terrain):
+                n = len(t.polygon)
+                if t.is_water and any(
+                    segments_intersect(a, wp, t.polygon[e], t.polygon[(e + 1) % n]) for e in range(n)
+                ):
+                    problems.append(
+                        f"movers[{i}].waypoints[{q}]: the path from {_fmt(a)} to {_fmt(wp)} crosses water "
+                        f"patch terrain[{k}] {t.name!r} (movers walk on dry land; route it over a bridge)"
+                    )
 
     # mission
     ms = sc.mission

@@ -33,6 +33,7 @@ SECTIONS: tuple[tuple[str, type[BaseModel]], ...] = (
     ("[[movers]]", m.Mover),
     ("[[victims]]", m.Victim),
     ("[[places]]", m.Place),
+    ("[[gps_denied]]", m.GpsDenied),
     ("[[robots]]", m.Robot),
     ("[[robots]] start = {...}", m.Start),
     ("[robots.sensors]", m.Sensors),

@@ -39,6 +39,13 @@ Color = tuple[Unit, Unit, Unit]
 Polygon = Annotated[tuple[Vec2, ...], Field(min_length=3, max_length=256)]
 
 Texture = Literal["none", "sand", "concrete", "grass", "gravel", "asphalt"]
+TerrainKind = Literal["ground", "water"]
+
+#: default colour of a water patch (river blue) and of its quay walls (concrete)
+WATER_COLOR: tuple[float, float, float] = (0.16, 0.36, 0.62)
+BANK_COLOR: tuple[float, float, float] = (0.62, 0.60, 0.56)
+#: quay-wall settings a water patch gets when its table leaves them out
+WATER_BANK_DEFAULTS: dict[str, Any] = {"bank_height": 0.45, "bank_thickness": 0.3, "bank_color": BANK_COLOR}
 RobotKind = Literal["atrv_jr", "blimp"]
 
 #: the sensors each robot kind carries, with the per-kind defaults that differ from the model defaults
@@ -99,31 +106,76 @@ class Site(_Model):
     kept, but not rendered (cameras see ground_color)"""
     wind: Wind = Wind()
     """wind acting on the blimp ([site.wind])"""
+    fence_height: Annotated[float, Strict(), Field(ge=0, le=5)] = 0.0
+    """height of a fence around the site (m, 0..5; 0 = no fence). The fence stands just outside the
+    site's edges (0.2 m thick), keeps the ground robot on the site (so it cannot drive round a river
+    or debris beyond the edge) and is seen by its laser and sonar when at least 0.45 m high; the
+    blimp flies over it. Not a GPS sky blocker"""
 
 
 class Terrain(_Model):
     """A ground patch. Flat (``slope_deg = 0, height = 0``): only colour and friction change.
     Platform (``slope_deg = 0, height > 0``): a raised block of that height.
     Ramp (``slope_deg > 0``): the surface rises from 0 at the polygon's lowest extent along
-    ``slope_heading_deg`` at ``slope_deg`` until it reaches ``height``, then stays flat at ``height``."""
+    ``slope_heading_deg`` at ``slope_deg`` until it reaches ``height``, then stays flat at ``height``.
+    Water (``kind = "water"``): a river, canal or pond, flat, drawn in ``color`` (default water blue),
+    impassable for the ground robot: a quay wall ``bank_height`` high stands along every edge of the
+    polygon, just inside it, so the ATRV-Jr is stopped at the bank and its laser and sonar see the
+    bank; the blimp flies over. A bridge is a gap of dry land between two water patches (see
+    "Water and bridges" in docs/scenario-format.md)."""
 
     name: Name
     """unique name among [[terrain]]"""
     polygon: Polygon
     """outline [[x, y], ...] (m): simple (not self-intersecting), 3..256 points, CW or CCW, inside the site"""
+    kind: TerrainKind = "ground"
+    """ground (a drivable patch, ramp or platform) or water (impassable for ground robots, a quay wall
+    on every edge)"""
     color: Color = (0.5, 0.5, 0.5)
-    """surface colour [r, g, b] (0..1)"""
+    """surface colour [r, g, b] (0..1); a water patch without a colour gets [0.16, 0.36, 0.62]"""
     texture: Texture = "none"
     """surface label: none, sand, concrete, grass, gravel or asphalt; validated and kept, but not rendered
     (cameras see color; set friction for the physics)"""
     friction: Annotated[float, Strict(), Field(gt=0, le=5)] = 0.8
     """lateral friction coefficient of the surface (sand ≈ 0.45, concrete ≈ 0.9)"""
     slope_deg: Annotated[float, Strict(), Field(ge=0, lt=60)] = 0.0
-    """ramp inclination (deg, 0 <= s < 60); 0 = flat patch or platform"""
+    """ramp inclination (deg, 0 <= s < 60); 0 = flat patch or platform; water is flat"""
     slope_heading_deg: Angle = 0.0
     """direction in which a ramp rises (deg CCW from east)"""
     height: Annotated[float, Strict(), Field(ge=0, le=50)] = 0.0
-    """top height of a ramp or platform (m, 0..50); a ramp needs height > 0"""
+    """top height of a ramp or platform (m, 0..50); a ramp needs height > 0; water has height 0"""
+    bank_height: Annotated[float, Strict(), Field(ge=0.45, le=3)] | None = None
+    """water only (default 0.45): height of the quay wall along the patch's edges (m, 0.45..3). The
+    ATRV-Jr's sonars are 0.18-0.23 m, its laser 0.39 m and its camera 0.59 m above the ground: a
+    0.45 m wall returns the laser and sonar beams, and the camera, 0.14 m above its top, sees the water
+    beyond it (from about 4x its distance to the wall on); a higher wall hides the water from the
+    ground robot"""
+    bank_thickness: Annotated[float, Strict(), Field(ge=0.1, le=2)] | None = None
+    """water only (default 0.3): thickness of the quay wall (m, 0.1..2), laid inside the polygon along
+    each edge"""
+    bank_color: Color | None = None
+    """water only (default [0.62, 0.6, 0.56], concrete): colour of the quay wall [r, g, b] (0..1)"""
+
+    @model_validator(mode="before")
+    @classmethod
+    def _water_defaults(cls, data: Any) -> Any:
+        if not isinstance(data, dict):
+            return data
+        if data.get("kind") == "water":
+            defaults = {"color": WATER_COLOR, **WATER_BANK_DEFAULTS}
+            return {
+                **{k: v for k, v in defaults.items() if data.get(k) is None},
+                **{k: v for k, v in data.items() if v is not None},
+            }
+        given = [k for k in WATER_BANK_DEFAULTS if data.get(k) is not None]
+        if given:
+            raise ValueError("\n".join(f'{k}: only a water patch (kind = "water") has a bank' for k in given))
+        return data
+
+    @property
+    def is_water(self) -> bool:
+        """True for a water patch (``kind = "water"``)."""
+        return self.kind == "water"
 
 
 # ------------------------------------------------------------------------------------------- obstacles
@@ -244,6 +296,17 @@ class Place(_Model):
     """outline [[x, y], ...] (m): simple, 3..256 points, inside the site"""
 
 
+class GpsDenied(_Model):
+    """A GPS-denied zone: no GPS receiver gets a fix while its antenna is inside the polygon (under a
+    dense tree canopy, beside or inside a collapsed building, a jammed area). Outside, the usual
+    sky-view drop-outs near tall buildings and trees still apply (``sensors.gps.dropout_near_m``)."""
+
+    name: Name
+    """unique name among [[gps_denied]]"""
+    polygon: Polygon
+    """outline [[x, y], ...] (m): simple, 3..256 points, inside the site"""
+
+
 # ---------------------------------------------------------------------------------------------- robots
 
 
@@ -303,6 +366,10 @@ class DownCamera(_Sensor):
 
 
 class Gps(_Sensor):
+    enabled: Bool = True
+    """false removes the GPS receiver for the whole mission (a GPS-denied robot): the robot's
+    observation has no ``gps`` entry and its pose estimate dead-reckons on odometry, compass and gyros;
+    for GPS-denied areas see [[gps_denied]]"""
     sigma: NonNegFloat = 2.0
     """position noise per horizontal axis (m)"""
     rate_hz: Annotated[float, Strict(), Field(gt=0, le=20)] = 1.0
@@ -460,6 +527,9 @@ class Mission(_Model):
     "cam" = every camera group); None = every group the robots produce"""
     found_radius_m: PosFloat = 5.0
     """a victim counts as found when reported within this distance of its true position"""
+    reach_radius_m: PosFloat = 3.0
+    """a victim counts as reached (aid delivered) when a ground robot's true position comes within
+    this distance of it (m, > 0)"""
 
 
 # ------------------------------------------------------------------------------------------ scenario
@@ -493,6 +563,8 @@ class Scenario(_Model):
     """victims to find ([[victims]])"""
     places: tuple[Place, ...] = ()
     """ground-truth places, for evaluation only ([[places]])"""
+    gps_denied: tuple[GpsDenied, ...] = ()
+    """GPS-denied zones ([[gps_denied]]): no GPS fix inside them"""
     # min 1 is checked in checks.py (a length error here would repeat every bad robot's error)
     robots: Annotated[tuple[Robot, ...], Field(max_length=64, json_schema_extra={"minItems": 1})]
     """the team ([[robots]]), 1..64 robots; required"""

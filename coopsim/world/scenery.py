@@ -6,9 +6,15 @@ What gets built (one PyBullet client):
 * **Terrain patches**: a triangle-mesh prism per patch (top 1 cm above the ground for flat patches, a
   sloped surface for ramps, a raised block for platforms), merged into **one static body per distinct
   friction value**, so each patch keeps its own friction (contact friction = wheel × terrain).
+* **Water patches** (``kind = "water"``): a flat visual prism in the water colour (no collision: nothing
+  drives on it) and a **quay wall** along every edge, inside the polygon (``bank_height``,
+  ``bank_thickness``, :func:`coopsim.scenario.checks.bank_walls`), which stops the ATRV-Jr and returns its
+  laser and sonar beams; a bridge is a gap of dry land between two water patches.
+* **Site fence** (``site.fence_height > 0``): four walls just outside the site's edges.
 * **Obstacles** (buildings, collapsed rubble, walls, blocking debris, trees, parked cars, the enclosures
-  around covered victims): all collision primitives triangulated into **one** static concave mesh body
-  (PyBullet compounds hold few children; one mesh has no such limit and ray-tests fast).
+  around covered victims, quay walls, the fence): all collision primitives triangulated into **one**
+  static concave mesh body (PyBullet compounds hold few children; one mesh has no such limit and
+  ray-tests fast).
 * Collision bodies are invisible to the cameras (see :meth:`Scenery._collision_body`).
 * **Visuals**: every static primitive is triangulated and merged into **one mesh body per colour**
   (visual only, no collision): rendering cost follows the number of shapes, not their size.
@@ -51,11 +57,15 @@ PERSON_RADIUS = 0.25
 PERSON_HEIGHT = 1.75
 
 OBSTACLE_FRICTION = 0.7
-"""Friction coefficient of buildings, rubble, walls, debris, trees, cars."""
+"""Friction coefficient of buildings, rubble, walls, debris, trees, cars, quay walls, the fence."""
+
+FENCE_THICKNESS = 0.2
+"""Thickness of the site fence (m); it stands outside the site, from the edge outwards."""
+FENCE_COLOR = (0.45, 0.47, 0.45, 1.0)
 
 _MAX_MESH_VERTS = 60000
 
-_BACKGROUND_RANK = {"terrain": 1, "ground": 2}
+_BACKGROUND_RANK = {"terrain": 1, "water": 1, "ground": 2}
 """Visual meshes are created (and drawn) in increasing rank: obstacles, terrain, ground."""
 
 
@@ -69,7 +79,8 @@ class Shape:
     ``shape``: "box" (size = full extents x, y, z), "cylinder" (size = (radius, radius, height)), "sphere"
     (size = (r, r, r)) or "mesh" (size = bounding-box extents, ``vertices``/``indices`` set).
     ``position`` is the centre, ``orientation`` a quaternion (x, y, z, w); ``role`` says what it is part of
-    ("ground", "terrain", "building", "rubble", "wall", "debris", "tree", "car", "cover").
+    ("ground", "terrain", "water", "building", "rubble", "wall", "debris", "tree", "car", "cover", "bank",
+    "fence").
     """
 
     shape: str
@@ -320,6 +331,15 @@ def terrain_mesh(surf: TerrainSurface) -> tuple[np.ndarray, np.ndarray]:
     return np.array(verts, float), np.array(idx, dtype=np.int64)
 
 
+def water_mesh(surf: TerrainSurface) -> tuple[np.ndarray, np.ndarray]:
+    """The flat top face (vertices (m,3), indices (k,)) of a water patch at its lift: no side faces, which
+    would coincide with the quay walls' outer faces and flicker (z-fighting) in camera images."""
+    poly = surf.polygon
+    z = float(surf.top(poly[:1])[0])
+    verts = np.column_stack([poly, np.full(len(poly), z)])
+    return verts, np.array(triangulate_polygon(poly), dtype=np.int64).reshape(-1)
+
+
 def _face_normals(verts: np.ndarray, idx: np.ndarray) -> np.ndarray:
     """Per-vertex normals for a mesh whose faces do not share vertices across creases."""
     tri = idx.reshape(-1, 3)
@@ -346,6 +366,7 @@ class Scenery:
         self.scenario = scenario
         self.static_geometry: list[Shape] = []
         self.terrain_surfaces: list[TerrainSurface] = []
+        self.water_polygons: list[np.ndarray] = []
         self.terrain_bodies: list[int] = []
         self.obstacle_bodies: list[int] = []
         self.visual_bodies: list[int] = []
@@ -367,6 +388,12 @@ class Scenery:
             if s.contains(x, y):
                 h = max(h, float(s.top(np.array([x, y]))[0]))
         return h
+
+    def in_water(self, x: float, y: float) -> bool:
+        """True if (x, y) is inside a water patch (its quay wall included)."""
+        from coopsim.scenario.checks import point_in_polygon
+
+        return any(point_in_polygon((x, y), [tuple(q) for q in w]) for w in self.water_polygons)
 
     def update_movers(self, t: float) -> None:
         """Put every mover at its pose for time t (kinematic)."""
@@ -459,9 +486,13 @@ class Scenery:
                 t.height,
                 TERRAIN_LIFT + 0.001 * i,
             )
-            self.terrain_surfaces.append(surf)
-            v, idx = terrain_mesh(surf)
-            groups[float(t.friction)].append((v, idx))
+            if t.is_water:  # visual only, the top face: the quay walls (obstacles) keep ground robots out
+                v, idx = water_mesh(surf)
+                self.water_polygons.append(poly)
+            else:
+                v, idx = terrain_mesh(surf)
+                self.terrain_surfaces.append(surf)
+                groups[float(t.friction)].append((v, idx))
             lo, hi = v.min(axis=0), v.max(axis=0)
             self._add(
                 Shape(
@@ -470,8 +501,9 @@ class Scenery:
                     (0, 0, 0, 1),
                     tuple(hi - lo),
                     _rgba(t.color),
-                    "terrain",
+                    "water" if t.is_water else "terrain",
                     t.name,
+                    collides=not t.is_water,
                     vertices=v,
                     indices=idx,
                 )
@@ -584,6 +616,11 @@ class Scenery:
         for v in sc.victims:
             if v.covered:
                 out += _cover(v)
+        for t in sc.terrain:
+            if t.is_water:
+                out += _banks(t)
+        if sc.site.fence_height > 0:
+            out += _fence(sc.site.size, sc.site.fence_height)
         return out
 
     def _build_obstacles(self) -> None:
@@ -803,4 +840,36 @@ def _cover(v: object) -> list[Shape]:
         Shape("box", (x, y - hy - t / 2, h / 2), q, (2 * hx + 2 * t, t, h), col, "cover", name),
         Shape("box", (x + hx + t / 2, y, h / 2), q, (t, 2 * hy, h), col, "cover", name),
         Shape("box", (x - hx - t / 2, y, h / 2), q, (t, 2 * hy, h), col, "cover", name),
+    ]
+
+
+def _banks(t: object) -> list[Shape]:
+    """The quay walls of a water patch (one box per edge, inside the polygon)."""
+    from coopsim.scenario.checks import bank_walls
+
+    h = t.bank_height
+    return [
+        Shape(
+            "box",
+            (c[0], c[1], h / 2),
+            _quat_yaw(math.radians(yaw)),
+            (size[0], size[1], h),
+            _rgba(t.bank_color),
+            "bank",
+            t.name,
+        )
+        for c, size, yaw in bank_walls(t.polygon, t.bank_thickness)
+    ]
+
+
+def _fence(size: Sequence[float], h: float) -> list[Shape]:
+    """Four walls just outside the site rectangle [0, sx] x [0, sy]."""
+    sx, sy = size
+    t = FENCE_THICKNESS
+    q = (0.0, 0.0, 0.0, 1.0)
+    return [
+        Shape("box", (sx / 2, -t / 2, h / 2), q, (sx + 2 * t, t, h), FENCE_COLOR, "fence", "fence_south"),
+        Shape("box", (sx / 2, sy + t / 2, h / 2), q, (sx + 2 * t, t, h), FENCE_COLOR, "fence", "fence_north"),
+        Shape("box", (-t / 2, sy / 2, h / 2), q, (t, sy, h), FENCE_COLOR, "fence", "fence_west"),
+        Shape("box", (sx + t / 2, sy / 2, h / 2), q, (t, sy, h), FENCE_COLOR, "fence", "fence_east"),
     ]

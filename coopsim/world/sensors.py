@@ -26,9 +26,11 @@ Noise models (all draws from the ``numpy.random.Generator`` each sensor is given
   camera has pan/tilt (pan positive to the left, tilt positive up) relative to its mount.
 - GPS: antenna position (ENU metres, site frame) + Gaussian σ per horizontal axis (2σ vertical). No fix
   (``valid = 0``, position zeros) when the antenna is within ``dropout_near_m`` of tall scenery
-  (a building footprint or a tree crown higher than the antenna) and with probability ``dropout_prob``
+  (a building footprint or a tree crown higher than the antenna), inside a GPS-denied zone (a
+  scenario's ``[[gps_denied]]`` polygon: ``satellites = 0``), and with probability ``dropout_prob``
   anywhere; between ``dropout_near_m`` and twice that the noise grows to 3σ (multipath).
-  ``satellites`` (0..12) reports how open the sky is.
+  ``satellites`` (0..12) reports how open the sky is. :func:`sky_blockers` builds the blockers and
+  zones of a scenario. A robot whose ``sensors.gps.enabled = false`` has no GPS at all.
 - compass: yaw (rad, REP 103: counter-clockwise from east, wrapped to [-π, π)) + Gaussian σ, delayed
   by ``delay_s`` (the reading at t is the heading at t − delay_s, to the control-tick resolution).
 - IMU (DMU): roll, pitch, yaw (rad; ZYX Euler angles of the body, REP 103: pitch is positive nose
@@ -560,13 +562,28 @@ def render(client: int, width: int, height: int, view: Sequence[float], proj: Se
 
 @dataclass(frozen=True)
 class SkyBlocker:
-    """Tall scenery that hides the sky from a GPS antenna: a rotated rectangle or (size = None) a disc."""
+    """What hides the sky from a GPS antenna. Tall scenery: a rotated rectangle or (size = None) a disc,
+    ``height`` high — no fix within ``dropout_near_m`` of it, multipath up to twice that. A GPS-denied
+    zone (``polygon`` set; center, height and size unused): no fix inside the polygon, no effect
+    outside."""
 
-    center: tuple[float, float]
-    height: float
+    center: tuple[float, float] = (0.0, 0.0)
+    height: float = math.inf
     size: tuple[float, float] | None = None
     yaw: float = 0.0
     radius: float = 0.0
+    polygon: tuple[tuple[float, float], ...] | None = None
+    name: str = ""
+
+    @property
+    def is_zone(self) -> bool:
+        return self.polygon is not None
+
+    def contains(self, x: float, y: float) -> bool:
+        """Zone only: True if (x, y) is inside the polygon (even-odd rule)."""
+        from coopsim.scenario.checks import point_in_polygon
+
+        return self.polygon is not None and point_in_polygon((x, y), self.polygon)
 
     def distance(self, x: float, y: float) -> float:
         dx, dy = x - self.center[0], y - self.center[1]
@@ -579,8 +596,37 @@ class SkyBlocker:
         return math.hypot(ex, ey)
 
 
+def sky_blockers(sc: Any) -> list[SkyBlocker]:
+    """The GPS sky blockers of a scenario: buildings (footprint, roof height), trees (crown disc, total
+    height), walls (footprint, height), then the ``[[gps_denied]]`` zones. Low scenery (quay walls,
+    the site fence, debris, cars, covers) does not block the sky."""
+    out = []
+    for b in sc.buildings:
+        out.append(
+            SkyBlocker(
+                center=tuple(b.center), height=b.height, size=tuple(b.size), yaw=math.radians(b.yaw_deg)
+            )
+        )
+    for t in sc.trees:
+        out.append(SkyBlocker(center=tuple(t.position), height=t.height, radius=t.crown_radius))
+    for wl in sc.walls:
+        (x0, y0), (x1, y1) = wl.start, wl.end
+        length = math.hypot(x1 - x0, y1 - y0)
+        out.append(
+            SkyBlocker(
+                center=((x0 + x1) / 2, (y0 + y1) / 2),
+                height=wl.height,
+                size=(max(length, 1e-3), wl.thickness),
+                yaw=math.atan2(y1 - y0, x1 - x0),
+            )
+        )
+    for z in getattr(sc, "gps_denied", ()):
+        out.append(SkyBlocker(polygon=tuple(tuple(map(float, q)) for q in z.polygon), name=z.name))
+    return out
+
+
 class Gps(Sensor):
-    """12-channel GPS (Garmin GPS-35): metres of noise, no fix near tall scenery."""
+    """12-channel GPS (Garmin GPS-35): metres of noise, no fix near tall scenery or in GPS-denied zones."""
 
     key = "gps"
     CHANNELS = 12
@@ -596,7 +642,8 @@ class Gps(Sensor):
         super().__init__(cfg, rng)
         self.cfg: GpsConfig = cfg
         self.mount = mount
-        self.blockers = list(blockers)
+        self.blockers = [b for b in blockers if not b.is_zone]
+        self.zones = [b for b in blockers if b.is_zone]
         self.bounds = float(bounds)
 
     def _data_space(self) -> dict[str, spaces.Space]:
@@ -615,9 +662,15 @@ class Gps(Sensor):
                 best = min(best, b.distance(float(pos[0]), float(pos[1])))
         return best
 
+    def denied_at(self, pos: np.ndarray) -> bool:
+        """True if the antenna at ``pos`` is inside a GPS-denied zone."""
+        return any(z.contains(float(pos[0]), float(pos[1])) for z in self.zones)
+
     def _measure(self, t: float, frames: FrameCache) -> dict[str, Any]:
         c = self.cfg
         pos, _ = frames.mount_frame(self.mount)
+        if self.zones and self.denied_at(pos):
+            return {"position": np.zeros(3), "valid": np.int64(0), "satellites": np.int64(0)}
         d = self.sky_distance(pos)
         near = c.dropout_near_m
         if near > 0 and d < near:
