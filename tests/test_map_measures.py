@@ -196,6 +196,26 @@ def test_localization_measures_nulls_on_the_same_ticks() -> None:
         localization_measures(states, places, ekf[:-1], t)
 
 
+def test_heldout_scores_only_places_the_first_half_saw() -> None:
+    # first half at places 0 and 1, second half back at 0 then on to the new place 2
+    places = np.repeat([0, 1, 0, 2], 10)
+    xy = np.c_[places * 10.0 + 5.0, np.full(40, 5.0)]
+    t = np.arange(40.0)
+    m = localization_measures(places + 7, places, xy, t)
+    assert m["loc_ticks"] == 40 and m["loc_ticks_heldout"] == 10  # the 10 ticks back at place 0
+    assert m["localization_accuracy_heldout"] == 1.0 and m["loc_null_grid10_heldout"] == 1.0
+    assert m["loc_null_one_state_heldout"] == 1.0  # first half: place 0 wins the tie, and 0 is scored
+    # a one-way trip leaves nothing to score held out
+    one_way = np.repeat([0, 1, 2, 3], 10)
+    m = localization_measures(one_way, one_way, np.c_[one_way * 10.0 + 5.0, np.full(40, 5.0)], t)
+    assert m["loc_ticks_heldout"] == 0 and math.isnan(m["localization_accuracy_heldout"])
+    # two robots: each robot's own first half is fitted
+    m = localization_measures(
+        np.r_[places, places], np.r_[places, places], np.r_[xy, xy], np.r_[t, t], groups=np.repeat([0, 1], 40)
+    )
+    assert m["loc_ticks_heldout"] == 20
+
+
 # ------------------------------------------------------------------------------- a real mission
 
 

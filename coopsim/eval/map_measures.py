@@ -18,7 +18,8 @@ place, with every state mapped to the place it co-occurs with most (:func:`mappe
 majority rule scores the null baselines on the **same ticks**: a fixed grid of 10 m and of 20 m cells
 laid on the robot's EKF pose, and one state for everything. Mapping and scoring on the same ticks
 favours fine partitions (a partition with one label per tick scores 1), so a held-out variant fits the
-mapping on the first half of each robot's ticks and scores the second half.
+mapping on the first half of each robot's ticks and scores the second half (at the places the first
+half saw).
 """
 
 from __future__ import annotations
@@ -86,8 +87,9 @@ MAP_MEASURES: dict[str, str] = {
     "same ticks",
     "loc_null_grid20": "the same for a 20 m grid on the EKF pose",
     "loc_null_one_state": "the same for one state for everything (the largest place's share of the ticks)",
+    "loc_ticks_heldout": "second-half ticks the held-out measures score (at places seen in the first half)",
     "localization_accuracy_heldout": "localization_accuracy with the mapping fitted on the first half of "
-    "each robot's ticks, scored on the second half (unmapped labels count as wrong)",
+    "each robot's ticks, scored on the second half at places seen in the first (unmapped labels: wrong)",
     "loc_null_grid10_heldout": "loc_null_grid10, held out the same way",
     "loc_null_grid20_heldout": "loc_null_grid20, held out the same way",
     "loc_null_one_state_heldout": "loc_null_one_state, held out the same way",
@@ -309,10 +311,13 @@ def localization_measures(
     if inside.any():
         f_in, _ = heldout_split(g[inside])
         fit[np.flatnonzero(inside)[f_in]] = True
-    out: dict[str, float | int] = {"loc_ticks": int(inside.sum())}
+    # held-out scoring leaves out the places first reached in the second half: no partition fitted on
+    # the first half can name them, so they would only pull the method and the nulls down alike
+    held = inside & ~fit & np.isin(p, p[fit])
+    out: dict[str, float | int] = {"loc_ticks": int(inside.sum()), "loc_ticks_heldout": int(held.sum())}
     for key, lab in labels.items():
         out[key] = mapped_accuracy(lab, p)
-        out[f"{key}_heldout"] = mapped_accuracy(lab, p, fit=fit, score=inside & ~fit)
+        out[f"{key}_heldout"] = mapped_accuracy(lab, p, fit=fit, score=held)
     grid20 = labels.get("loc_null_grid20")
     if denied is None:
         out["loc_gps_denied_ticks"] = math.nan
@@ -340,7 +345,7 @@ def localization_measures(
 
 def _nan_measures() -> dict[str, float | int]:
     out: dict[str, float | int] = {k: math.nan for k in MAP_MEASURES}
-    out["map_cross_kind_states"] = out["loc_ticks"] = 0
+    out["map_cross_kind_states"] = out["loc_ticks"] = out["loc_ticks_heldout"] = 0
     return out
 
 
