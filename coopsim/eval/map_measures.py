@@ -109,9 +109,9 @@ def _labels(x: Any, name: str) -> np.ndarray:
     if a.ndim != 1:
         raise ValueError(f"{name} must be 1-D, got shape {a.shape}")
     if a.size and not np.issubdtype(a.dtype, np.integer):
-        if not np.all(np.isfinite(a.astype(float))) or np.any(a.astype(float) != np.round(a.astype(float))):
+        f = a.astype(float)
+        if not np.all(np.isfinite(f)) or np.any(f != np.round(f)):
             raise ValueError(f"{name} must hold integer labels")
-        a = a.astype(np.int64)
     return a.astype(np.int64)
 
 
