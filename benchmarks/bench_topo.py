@@ -1,6 +1,6 @@
 """Benchmarks of the topological core: localization (ch. 3) and navigation (ch. 4).
 
-    python benchmarks/bench_topo.py [--quick]
+    python benchmarks/bench_topo.py [--quick] [--only-navigation] [--map MAP --robot R --kind K]
 
 1. ``forward_backward`` vs hmmlearn's log implementation (``implementation="log"``, compiled C++)
    on the same log_b, A, pi: time ratio (hmmlearn / ours, > 1 = we are faster) and the max
@@ -10,6 +10,14 @@
 3. ``best_sequence`` (max-product DP, O(Delta N^2)) vs ``best_sequence_bruteforce`` (the
    enumeration, O(N^Delta)): speed-up at N = 8, Delta = 6 (and smaller cases).
 4. DP time at N = 1000, Delta = 20.
+5. ``Navigator`` on experienced links vs N (issue 11.2): states on a square grid, the kind's counts on
+   grid neighbours, learned A with the (3.4) prior everywhere; time of ``plan`` (mask + renormalise +
+   variable-Delta DP, L = 20) and of ``frontier_detail``, the plan's distinct states, and the raw-A
+   plan (the old planner) for comparison.
+6. With ``--map``: every ordered pair of states of a saved map planned by the old planner (raw A of
+   the robot's links) and by the ``Navigator`` (experienced transitions of its kind): share of
+   one-hop plans, mean distinct states, share unreachable, and the old plans' transitions that the
+   kind never made (count < min_count).
 
 Targets (issue 4): forward_backward no slower than hmmlearn for N >= 100; DP >= 1000x faster than the
 enumeration at N = 8, Delta = 6; DP at N = 1000, Delta = 20 under 1 s.  Timings are the best of a few
@@ -30,13 +38,21 @@ from hmmlearn.base import BaseHMM
 from threadpoolctl import threadpool_limits
 
 from coopsim.topo import (
+    Links,
     Localizer,
     LocalizerConfig,
+    Navigator,
+    NavigatorConfig,
     TopologicalMap,
     best_sequence,
     best_sequence_bruteforce,
+    best_sequence_variable,
+    collapse,
     forward_backward,
+    initial_transition_matrix,
+    kind_counts,
 )
+from coopsim.topo.links import transition_matrix
 
 
 class _LogEmissionHMM(BaseHMM):
@@ -156,14 +172,139 @@ def bench_navigation() -> tuple[float, float]:
     return speedup, t_big
 
 
+def grid_map(side: int) -> TopologicalMap:
+    """side x side places 3 m apart; the kind "g" made the grid-neighbour transitions (5 each way)."""
+    m = TopologicalMap(["x", "y"])
+    for r in range(side):
+        for c in range(side):
+            m.add_state([c * 3.0, r * 3.0], np.eye(2) * 0.3)
+    N = side * side
+    counts = np.zeros((N, N))
+    np.fill_diagonal(counts, 90.0)
+    for i in range(N):
+        r, c = divmod(i, side)
+        if c + 1 < side:
+            counts[i, i + 1] = counts[i + 1, i] = 5.0
+        if r + 1 < side:
+            counts[i, i + side] = counts[i + side, i] = 5.0
+    A0 = initial_transition_matrix(m.state_means(), m.init_links.c)
+    m.set_links("kind:g", Links(transition_matrix(counts, A0, 10.0), np.full((N, N), np.nan), counts, counts))
+    return m
+
+
+def bench_navigator(quick: bool) -> list[tuple]:
+    print("\n5. Navigator.plan over experienced links (L = 20), grid maps, corner to a state 10+10 hops away")
+    print(f"{'N':>6}{'plan s':>10}{'frontier s':>12}{'states':>8}{'raw-A plan states':>19}")
+    rows = []
+    for side in (4, 10, 20) if quick else (4, 10, 20, 32):
+        m = grid_map(side)
+        N = side * side
+        k = min(side - 1, 10)
+        goal = k * side + k
+        nav = Navigator(m, "g_0", "g", NavigatorConfig(L=20))
+        t_plan, (seq, _) = best_time(3, nav.plan, 0, goal)
+        t_front, _ = best_time(3, nav.frontier_detail, 0, goal)
+        raw, _ = best_sequence_variable(m.links["kind:g"].A, m.recognisability(), 0, goal, 20)
+        rows.append((N, t_plan, t_front, len(seq), len(collapse(raw))))
+        print(f"{N:>6}{t_plan:>10.4f}{t_front:>12.4f}{len(seq):>8}{len(collapse(raw)):>19}", flush=True)
+    return rows
+
+
+def bench_saved_map(path: str, robot: str, kind: str, L: int, min_count: float) -> None:
+    m = TopologicalMap.load(path)
+    N = m.n_states
+    P = N * (N - 1)
+    A_old = m.get_links(robot, kind).A
+    w = m.recognisability()
+    counts = kind_counts(m, robot, kind)
+    print(f"\n6. {path}: {N} states, {P} ordered pairs, robot {robot}, kind {kind}, L = {L}")
+    print(f"{'planner':>34}{'one-hop':>9}{'mean states':>13}{'unreachable':>13}{'unexperienced':>15}")
+    variants = [("old (raw A)", None, False)]
+    variants += [
+        (f"Navigator min_count={mc:g}", mc, sym) for mc, sym in ((min_count, False), (min_count, True))
+    ]
+    variants += [(f"Navigator min_count={mc:g}", mc, False) for mc in (0.25, 1.0) if mc != min_count]
+    for name, mc, sym in variants:
+        nav = (
+            None
+            if mc is None
+            else Navigator(m, robot, kind, NavigatorConfig(L=L, min_count=mc, symmetric=sym))
+        )
+        floor = min_count if mc is None else mc
+        lengths, one, unreach, unexp, trans = [], 0, 0, 0, 0
+        for i in range(N):
+            for j in range(N):
+                if i == j:
+                    continue
+                if nav is None:
+                    raw, _ = best_sequence_variable(A_old, w, i, j, L)
+                    seq = collapse(raw)
+                else:
+                    ids, _ = nav.plan(m.state_ids[i], m.state_ids[j])
+                    seq = [m.index_of(s) for s in ids]
+                if not seq:
+                    unreach += 1
+                    continue
+                lengths.append(len(seq))
+                one += len(seq) == 2
+                for a, b in zip(seq[:-1], seq[1:], strict=True):
+                    trans += 1
+                    unexp += counts[a, b] < floor
+        label = name + (" symmetric" if sym else "")
+        if nav is not None and mc == min_count and not sym:
+            frontier_stats = _frontier_stats(m, nav)
+        mean = f"{np.mean(lengths):.2f}" if lengths else "-"
+        print(
+            f"{label:>34}{f'{one}/{P - unreach}':>9}{mean:>13}{f'{unreach}/{P}':>13}{f'{unexp}/{trans}':>15}",
+            flush=True,
+        )
+    n, none, other, at_start = frontier_stats
+    print(
+        f"   frontier (min_count={min_count:g}) for the {n} unreachable pairs: none {none}, "
+        f"from another kind's links {other}, from the prior {n - none - other}, "
+        f"at the start itself {at_start}"
+    )
+
+
+def _frontier_stats(m: TopologicalMap, nav: Navigator) -> tuple[int, int, int, int]:
+    """(unreachable pairs, without a frontier, frontier from another kind, frontier = start)."""
+    n = none = other = at_start = 0
+    for i in m.state_ids:
+        for j in m.state_ids:
+            if i == j or nav.plan(i, j)[0]:
+                continue
+            n += 1
+            f = nav.frontier_detail(i, j)
+            none += f.state is None
+            other += f.source == "other-kind"
+            at_start += f.state == i
+    return n, none, other, at_start
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="skip the cases where hmmlearn takes > 10 s")
+    ap.add_argument("--only-navigation", action="store_true", help="run parts 3-6 only")
+    ap.add_argument("--map", help="a saved map (coopsim run writes map.topomap) for part 6")
+    ap.add_argument("--robot", default="atrvjr_0", help="robot id whose plans part 6 evaluates")
+    ap.add_argument("--kind", default="atrv_jr", help="that robot's kind")
+    ap.add_argument("--L", type=int, default=16, help="variable horizon of part 6")
+    ap.add_argument("--min-count", type=float, default=0.5, help="NavigatorConfig.min_count of part 6")
     args = ap.parse_args(argv)
     with threadpool_limits(limits=1):
+        if args.only_navigation:
+            speedup, t_big = bench_navigation()
+            bench_navigator(args.quick)
+            if args.map:
+                bench_saved_map(args.map, args.robot, args.kind, args.L, args.min_count)
+            print(f"\ntargets: DP vs enumeration {speedup:.0f}x (>= 1000), DP N = 1000: {t_big:.3f} s (< 1)")
+            return 0 if speedup >= 1000 and t_big < 1 else 1
         rows = bench_forward_backward(args.quick)
         bench_localizer(args.quick)
         speedup, t_big = bench_navigation()
+        bench_navigator(args.quick)
+        if args.map:
+            bench_saved_map(args.map, args.robot, args.kind, args.L, args.min_count)
     slow = [r for r in rows if r[0] >= 100 and r[5] < 1.0]
     worst = max(r[6] for r in rows)
     print("\ntargets:")

@@ -386,3 +386,20 @@ def test_config_errors_name_the_field() -> None:
         NavigatorConfig(frontier_gamma=0.0)
     with pytest.raises(NavigationError, match="L="):
         NavigatorConfig(L=0)
+
+
+def test_symmetric_opens_the_way_back_and_reports_it_as_unexperienced() -> None:
+    m = line_map(3)
+    c = np.diag([50.0, 50.0, 50.0])
+    c[0, 1] = c[1, 2] = 4.0  # driven 0 -> 1 -> 2 only
+    links_of(m, f"kind:{GROUND}", c)
+    one_way = Navigator(m, "atrvjr_0", GROUND, NavigatorConfig(L=4))
+    assert one_way.plan(2, 0) == ([], 0.0) and one_way.plan(0, 2)[0] == [0, 1, 2]
+    both = Navigator(m, "atrvjr_0", GROUND, NavigatorConfig(L=4, symmetric=True))
+    both.set_goal(0)
+    cmd = both.step(2)
+    assert cmd.sequence == [2, 1, 0] and cmd.unexperienced == 2 and cmd.n_states == 3
+    assert np.array_equal(
+        experienced_mask(m, "atrvjr_0", GROUND, symmetric=True),
+        experienced_mask(m, "atrvjr_0", GROUND) | experienced_mask(m, "atrvjr_0", GROUND).T,
+    )

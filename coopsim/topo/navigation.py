@@ -199,16 +199,20 @@ def kind_counts(topo_map: Any, robot: str, kind: str | None = None) -> np.ndarra
 
 
 def experienced_mask(
-    topo_map: Any, robot: str, kind: str | None = None, min_count: float = 0.5
+    topo_map: Any, robot: str, kind: str | None = None, min_count: float = 0.5, symmetric: bool = False
 ) -> np.ndarray:
     """(N, N) bool: transitions the robot's kind has experienced, c_ij >= ``min_count``, plus i -> i.
 
     c_ij from :func:`kind_counts`.  The diagonal is always True (staying is always possible); this is
-    the mask :class:`Navigator` plans with (before excluding its failed transitions).
+    the mask :class:`Navigator` plans with (before excluding its failed transitions).  ``symmetric``
+    also opens j -> i wherever i -> j was experienced (a ground robot can usually drive back the way
+    it came; not down a one-way drop).
     """
     if not (isinstance(min_count, (int, float)) and math.isfinite(min_count) and min_count >= 0):
         raise NavigationError(f"min_count must be a finite number >= 0, got {min_count!r}")
     mask = kind_counts(topo_map, robot, kind) >= min_count
+    if symmetric:
+        mask |= mask.T
     np.fill_diagonal(mask, True)
     return mask
 
@@ -250,6 +254,9 @@ class NavigatorConfig:
     min_count: a transition carries plans only when the expected count of the robot's kind is >= this
         (:func:`experienced_mask`); everything else is 0 for planning (the prior still serves
         localization).
+    symmetric: also plan over j -> i where only i -> j was experienced (its a_ji is then mostly the
+        prior's, so plans use it only where no experienced direction exists); such transitions count
+        as ``unexperienced`` in the plan statistics.
     max_steps_on_link: when set, :meth:`Navigator.step` marks the next planned transition failed after
         this many consecutive calls that found the robot still in its start state (the robot pushed
         toward theta_ij but localization never moved to j); None leaves it to the caller
@@ -265,6 +272,7 @@ class NavigatorConfig:
     Delta: int = 4
     L: int | None = None
     min_count: float = 0.5
+    symmetric: bool = False
     max_steps_on_link: int | None = None
     failed_ttl_steps: int | None = 2400
     frontier_k: int = 4
@@ -290,6 +298,8 @@ class NavigatorConfig:
             v = getattr(self, name)
             if not _is_num(v) or not 0.0 < v <= 1.0:
                 bad.append(f"{name}={v!r} (number in (0, 1])")
+        if not isinstance(self.symmetric, bool):
+            bad.append(f"symmetric={self.symmetric!r} (true or false)")
         if bad:
             raise NavigationError("NavigatorConfig: bad " + ", ".join(bad))
 
@@ -395,7 +405,7 @@ class Navigator:
         self._failed_version = 0
         self._link: tuple[int, int] | None = None
         self._map_version = -1
-        self._model_key: tuple[int, int] | None = None
+        self._model_key: tuple | None = None
         self._model_cache: _Model | None = None
         self._plan_key: tuple | None = None
         self._plan_from: int | None = None
@@ -409,7 +419,7 @@ class Navigator:
         return self.map.get_links(self.robot, self.kind)
 
     def _model(self) -> _Model:
-        key = (id(self.map), int(self.map.version))
+        key = (id(self.map), int(self.map.version), self.config.min_count, self.config.symmetric)
         if self._model_cache is None or self._model_key != key:
             ids = self.map.state_ids
             links = self._links()
@@ -420,7 +430,9 @@ class Navigator:
                 theta=links.theta,
                 theta_count=links.theta_count,
                 counts=kind_counts(self.map, self.robot, self.kind),
-                experienced=experienced_mask(self.map, self.robot, self.kind, self.config.min_count),
+                experienced=experienced_mask(
+                    self.map, self.robot, self.kind, self.config.min_count, self.config.symmetric
+                ),
                 w=np.maximum(self.map.recognisability(), _W_FLOOR),
             )
             self._model_key = key
@@ -578,7 +590,8 @@ class Navigator:
 
     def _follow(self, current: int, m: _Model) -> bool:
         """Truncate the plan at ``current`` or re-plan; True when it re-planned."""
-        key = (self._model_key, self._failed_version, self.goal, self.config.min_count)
+        cfg = self.config
+        key = (self._model_key, self._failed_version, self.goal, cfg.min_count, cfg.symmetric)
         if key == self._plan_key and (
             current in self.sequence or (not self.sequence and current == self._plan_from)
         ):
