@@ -403,3 +403,18 @@ def test_symmetric_opens_the_way_back_and_reports_it_as_unexperienced() -> None:
         experienced_mask(m, "atrvjr_0", GROUND, symmetric=True),
         experienced_mask(m, "atrvjr_0", GROUND) | experienced_mask(m, "atrvjr_0", GROUND).T,
     )
+
+
+def test_a_failed_opening_moves_the_frontier_and_link_heading_matches_step() -> None:
+    m = two_components(with_blimp=True)
+    nav = Navigator(m, "atrvjr_0", GROUND, NavigatorConfig(L=8))
+    first = nav.frontier_detail(0, goal=4)
+    assert (first.state, first.toward) == (2, 3)
+    assert nav.frontier_detail(0, goal=4) == first  # cached, same answer
+    nav.mark_failed(2, 3)  # the ground robot tried the blimp's link across and could not
+    f = nav.frontier_detail(0, goal=4)
+    assert f.state is not None and (f.state, f.toward) != (2, 3) and f.source == "prior"
+    assert f.sequence[0] == 0 and f.sequence[-1] == f.state
+    nav.set_goal(2)
+    cmd = nav.step(0)
+    assert nav.link_heading(0, 1) == (cmd.theta_d, cmd.theta_count)

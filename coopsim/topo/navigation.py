@@ -21,6 +21,7 @@ the edge of the robot's own experience to explore from.  See docs/navigation.md.
 
 from __future__ import annotations
 
+import copy
 import itertools
 import logging
 import math
@@ -607,6 +608,13 @@ class Navigator:
         log.debug("%s: re-planned %s", self.robot, self.sequence or "(unreachable)")
         return True
 
+    def link_heading(self, i_id: int, j_id: int) -> tuple[float, float]:
+        """(theta_ij, theta_count_ij) of the planning links (the kind's pool when present), as ``step``
+        reports them; for following a frontier plan with the same headings as a goal plan."""
+        m = self._model()
+        i, j = self._index(m, i_id, "link start"), self._index(m, j_id, "link end")
+        return float(m.theta[i, j]), float(m.theta_count[i, j])
+
     # ---- exploration --------------------------------------------------------------------------------
 
     def _other_kinds(self, m: _Model) -> tuple[np.ndarray, np.ndarray]:
@@ -652,10 +660,19 @@ class Navigator:
         when the goal is not reachable there either.  score(s) = gamma^h(s) * max over openings;
         the best score wins (ties: fewer hops, then map order).
         """
-        cfg = self.config
         m = self._model()
         i = self._index(m, current, "current")
         g = None if goal is None else self._index(m, goal, "goal")
+        key = (self._model_key, self._failed_version, current, goal, tuple(vars(self.config).values()))
+        hit = m.extra.get("frontier")
+        if hit is not None and hit[0] == key:
+            return copy.deepcopy(hit[1])
+        f = self._frontier(m, i, g)
+        m.extra["frontier"] = (key, copy.deepcopy(f))
+        return f
+
+    def _frontier(self, m: _Model, i: int, g: int | None) -> Frontier:
+        cfg = self.config
         N, H, gamma = len(m.ids), cfg.horizon, cfg.frontier_gamma
         plan_mask = self._plan_mask(m)
         failed = self._failed_mask(m)
