@@ -569,7 +569,8 @@ class _Mission:
             v = self.sc.victims[k]
             self._event(
                 "victim_reached",
-                f"{self.rescue.reached_by[k]} reached {v.name} at ({v.position[0]:.1f}, {v.position[1]:.1f})"
+                f"{self.rescue.reached_by[k]} reached victim {v.name} at "
+                f"({v.position[0]:.1f}, {v.position[1]:.1f})"
                 + ("" if self.rescue.reachable[k] else " (not ground-reachable on the grid)"),
             )
 
@@ -662,9 +663,14 @@ class _Mission:
                     )
 
     def _event(self, kind: str, text: str) -> None:
+        """An event of the report (``kind``, text) and of the recording; kinds the recorder does not know
+        (``failure``, ``victim_reached``) are recorded as ``mission`` events with the same text, which
+        ``coopsim review`` reads back."""
+        from coopsim.record import EVENT_KINDS
+
         self._events.append((self.t, kind, text))
         if self.recorder is not None:
-            self.recorder.log_event(kind, f"t={self.t:.1f}s {text}")
+            self.recorder.log_event(kind if kind in EVENT_KINDS else "mission", f"t={self.t:.1f}s {text}")
 
     def _positions(self) -> dict[str, np.ndarray]:
         out = {}

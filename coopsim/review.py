@@ -29,6 +29,9 @@ _AT_XY = re.compile(r"at \((-?\d+(?:\.\d*)?), (-?\d+(?:\.\d*)?)\)")
 _PREFIX = re.compile(r"^\[[^\]]*\] (?:t=-?\d+(?:\.\d*)?s )?")
 #: why the run ended, in the mission's end event: "end at t=300.0s (time_limit): ..."
 _ENDED = re.compile(r"end at t=[-\d.]+s \((\w+)\)")
+#: a victim reached: "atrvjr_0 reached victim v_west_street at (10.0, 32.0)"
+_REACHED = re.compile(r"^\S+ reached victim \S+ at \(")
+_FAILED = "mission failed: "
 
 
 class RecordingError(CoopsimError):
@@ -82,15 +85,20 @@ class RunRecording:
                 out.append((t, float(m.group(1)), float(m.group(2))))
         return out
 
+    def _texts(self, *kinds: str) -> list[tuple[float, str]]:
+        out = [(t, _PREFIX.sub("", txt)) for k in kinds for t, txt in self.events_of(k)]
+        return sorted(out, key=lambda e: e[0])
+
     def failures(self) -> list[tuple[float, str]]:
-        """``(t, reason)`` of the mission's ``failure`` events (a robot flipped or crashed)."""
-        return [
-            (t, _PREFIX.sub("", txt).removeprefix("mission failed: ")) for t, txt in self.events_of("failure")
-        ]
+        """``(t, reason)`` of the mission's failure events ("mission failed: atrvjr_0 flipped at 50.1 s",
+        logged as ``failure`` or ``mission`` events)."""
+        texts = self._texts("failure", "mission")
+        return [(t, x.removeprefix(_FAILED)) for t, x in texts if x.startswith(_FAILED)]
 
     def victims_reached(self) -> list[tuple[float, str]]:
-        """``(t, text)`` of the ``victim_reached`` events ("atrvjr_0 reached v_x at (x, y)")."""
-        return [(t, _PREFIX.sub("", txt)) for t, txt in self.events_of("victim_reached")]
+        """``(t, text)`` of the victims the ground robots reached ("atrvjr_0 reached victim v_x at (x, y)",
+        logged as ``victim_reached`` or ``mission`` events)."""
+        return [(t, x) for t, x in self._texts("victim_reached", "mission") if _REACHED.match(x)]
 
     @property
     def ended(self) -> str | None:

@@ -203,3 +203,43 @@ def test_horizon_variants_configure_the_topological_policy(tmp_path, monkeypatch
 def test_bad_policy_config(tmp_path, body, where):
     with pytest.raises(ConfigError, match=re.escape(where)):
         load_config(_write(tmp_path, 'scenarios = ["earthquake"]\n[variants.a]\n' + body))
+
+
+def test_ground_policy_variants_fly_the_same_blimp(tmp_path, monkeypatch):
+    """ground_policy (and its config) reach MissionOptions; the navigation config's four variants all fly
+    the topological blimp."""
+    import coopsim.mission
+    from coopsim.eval import runs
+
+    text = (
+        'scenarios = ["earthquake"]\n[variants.o]\npolicy = "topological"\nground_policy = "oracle"\n'
+        "ground_policy_config = { arrive_m = 2.0 }\npolicy_config = { learn_s = 20.0 }\n"
+    )
+    spec = load_config(_write(tmp_path, text)).specs()[0]
+    assert spec.overrides["ground_policy"] == "oracle"
+    assert spec.overrides["ground_policy_config"] == {"arrive_m": 2.0}
+    seen = {}
+
+    def fake_run(scenario, options):
+        seen["options"] = options
+        return coopsim.mission.MissionResult(metrics={})
+
+    monkeypatch.setattr(coopsim.mission, "run_mission", fake_run)
+    runs.run_spec(spec)
+    o = seen["options"]
+    assert o.policy == "topological" and o.policy_kwargs["config"].learn_s == 20.0
+    name, kw = o.policy_for("atrv_jr")
+    assert name == "oracle" and kw["config"].arrive_m == 2.0
+    assert o.policy_for("blimp")[1]["config"].learn_s == 20.0
+    nav = load_config(CONFIGS / "navigation.toml")
+    assert set(nav.config.variants) == {"topological", "bearing", "random_walk", "oracle"}
+    for v in nav.config.variants.values():
+        assert v.policy == "topological" and v.ground_policy is not None
+    assert len(nav.config.seeds) == 16
+    for body, where in (
+        ("ground_policy_config = { arrive_m = 2.0 }\n", "needs ground_policy"),
+        ('ground_policy = "nosuch"\n', "variants.a.ground_policy"),
+        ('ground_policy = "oracle"\nground_policy_config = { nope = 1 }\n', "no field 'nope'"),
+    ):
+        with pytest.raises(ConfigError, match=re.escape(where)):
+            load_config(_write(tmp_path, 'scenarios = ["earthquake"]\n[variants.a]\n' + body))
