@@ -31,7 +31,7 @@ from coopsim.scenario import docs as scenario_docs
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = resources.shipped_scenarios()
-REQUIRED = {"indoor_lab", "campus_loop", "garden_ramp", "earthquake"}
+REQUIRED = {"indoor_lab", "campus_loop", "garden_ramp", "earthquake", "river"}
 
 MINIMAL = """
 name = "tiny"
@@ -127,6 +127,57 @@ def test_earthquake_content_matches_the_issue():
     # places tile the site: every victim is in exactly one place
     for v in sc.victims:
         assert sum(geo.point_in_polygon(v.position, p.polygon) for p in sc.places) == 1, v.name
+
+
+def _segment_crosses(a, b, poly) -> bool:
+    n = len(poly)
+    return any(geo.segments_intersect(a, b, poly[i], poly[(i + 1) % n]) for i in range(n))
+
+
+def test_river_content_matches_the_issue():
+    """Issue 11 point 4: a river with one bridge off the straight lines, victims on both banks (some
+    air-only), base and team on one bank, GPS-denied zones, places tiling the site. Reachability over
+    the bridge is checked on the oracle's grid in tests/test_water.py."""
+    sc = load("river")
+    w, h = sc.site.size
+    assert 100 <= w <= 140 and 75 <= h <= 105
+    water = [t for t in sc.terrain if t.is_water]
+    assert len(water) == 2
+    bridge = next(p for p in sc.places if p.name == "bridge")
+    xs = [q[0] for q in bridge.polygon]
+    ys = [q[1] for q in bridge.polygon]
+    assert 6.0 <= max(xs) - min(xs) <= 8.0 and 10.0 <= max(ys) - min(ys) <= 12.0  # span x river width
+
+    def bank(p):  # +1 north bank (the water lies between it and the south edge), -1 south bank
+        return 1 if any(_segment_crosses(p, (p[0], 0.0), t.polygon) for t in water) else -1
+
+    ground = sc.robots_of_kind("atrv_jr")[0].start
+    blimp = sc.robots_of_kind("blimp")[0].start
+    base = sc.comms.base_station
+    assert bank((ground.x, ground.y)) == bank((blimp.x, blimp.y)) == bank(base[:2]) == -1
+    victims = list(sc.victims)
+    assert 6 <= len(victims) <= 8 and sum(v.covered for v in victims) >= 2
+    banks = [bank(v.position) for v in victims]
+    assert banks.count(1) >= 3 and banks.count(-1) >= 2
+    far = [v for v, b in zip(victims, banks, strict=True) if b == 1]
+    assert any(v.covered for v in far)
+    # the straight line from the start to most far-bank victims meets the water, not the bridge
+    start = (ground.x, ground.y)
+    blocked = [any(_segment_crosses(start, v.position, t.polygon) for t in water) for v in far]
+    assert sum(blocked) > len(far) / 2
+    # the base's ground link does not reach most of the far bank (the blimp relays)
+    assert sum(math.dist(base[:2], v.position) > sc.comms.range_ground for v in far) > len(far) / 2
+    assert len(sc.gps_denied) >= 1 and sc.mission.reach_radius_m == 3.0
+    assert sc.buildings and sc.trees and sc.cars and any(m.kind == "person" for m in sc.movers)
+    assert {"grass", "gravel", "asphalt", "concrete"} <= {t.texture for t in sc.terrain} | {
+        sc.site.ground_texture
+    }
+    # places tile the site: areas add up and every victim / robot start is in exactly one place
+    assert sum(abs(geo.polygon_area(p.polygon)) for p in sc.places) == pytest.approx(w * h)
+    for p in [v.position for v in victims] + [start, (blimp.x, blimp.y)]:
+        assert sum(geo.point_in_polygon(p, pl.polygon) for pl in sc.places) == 1, p
+    for t in water:
+        assert any(pl.polygon == t.polygon for pl in sc.places)  # the river is a place of its own
 
 
 def test_other_scenarios_match_the_thesis_setups():
