@@ -76,9 +76,38 @@ def test_truncated_message():
 
 def test_foreign_version():
     w = _wire(_batch())
-    w["v"] = 2
-    err = _expect(json.dumps(w).encode(), "version")
-    assert "2" in err.detail
+    for v in (M.PROTOCOL_VERSION + 97, 1):  # a future version, and version 1 (batches without positions)
+        w["v"] = v
+        err = _expect(json.dumps(w).encode(), "version")
+        assert str(v) in err.detail and str(M.PROTOCOL_VERSION) in err.detail
+    assert M.PROTOCOL_VERSION == 2
+
+
+def test_positions_round_trip_and_validation():
+    pos = np.array([[1.0, 2.0], [np.nan, np.nan], [-3.5, 4.25], [0.0, 0.0]])
+    b = M.decode(M.encode(_batch(positions=pos)))
+    np.testing.assert_array_equal(b.xy, pos)
+    assert b == _batch(positions=pos) and b != _batch()
+    assert np.isnan(M.decode(M.encode(_batch())).xy).all()  # no positions given: all unknown
+    w = _wire(_batch(positions=pos))
+    del w["positions"]
+    err = _expect(json.dumps(w).encode(), "malformed")  # the field is required in version 2
+    assert "positions" in err.detail
+    for bad, code, what in (
+        (np.array([[1.0, np.nan], [0, 0], [0, 0], [0, 0]]), "bad_value", "both or neither"),
+        (np.array([[1.0, np.inf], [0, 0], [0, 0], [0, 0]]), "non_finite", "inf"),
+        (np.zeros((3, 2)), "shape", "(4, 2)"),
+        (np.zeros((4, 3)), "shape", "(4, 2)"),
+    ):
+        w = _wire(_batch())
+        w["positions"] = M.encode_array(bad)
+        err = _expect(json.dumps(w).encode(), code)
+        assert "obs.positions" in err.detail and what in err.detail
+        if code == "bad_value":
+            assert err.seqs == (0,)
+    w = _wire(_batch())
+    w["positions"] = M.encode_array(np.zeros((4, 2), dtype=np.int64))
+    _expect(json.dumps(w).encode(), "bad_type")
 
 
 def test_wrong_types():
@@ -149,7 +178,7 @@ def test_other_malformed_inputs():
     _expect(b"\xff\xfe\x00", "malformed")
     _expect(b"[1, 2, 3]", "malformed")
     _expect(b'{"type": "obs"}', "malformed")
-    _expect(b'{"type": "teleport", "v": 1}', "unknown_type")
+    _expect(b'{"type": "teleport", "v": 2}', "unknown_type")
     w = _wire(M.Hello("atrvjr_0", "atrv_jr", NAMES))
     w["robot_id"] = "robot/../*"
     _expect(json.dumps(w).encode(), "bad_value")

@@ -78,7 +78,9 @@ def test_ground_links_across_debris_near_zero_where_blimp_has_them(links_map) ->
     # the ATRV-Jr never made those transitions: its expected counts there are soft-assignment residue
     assert a["counts"] > 5.0 and g["counts"] < 0.2 * a["counts"]
     assert g["max"] < 0.02
-    assert a["max"] > 0.05 and a["max"] > 10 * g["max"]
+    # (the temporal model keeps the blimp's a_ij at its real crossing rate: ~4 crossings per pair
+    # against ~90 steps in each state, a ~ 0.04)
+    assert a["max"] > 0.02 and a["max"] > 10 * g["max"]
     assert math.isfinite(g["mean"]) and a["mean"] > 5 * g["mean"]
     # where the blimp's A opens a link across the block, the ATRV-Jr's is near zero
     assert dl["air_open"] >= 2 and dl["air_open_ground_near_zero"] == dl["air_open"]

@@ -36,6 +36,7 @@ class _Pending:
     present: np.ndarray
     heading: float
     sightings: tuple[M.VictimSighting, ...]
+    position: tuple[float, float]
     last_sent: float | None = None
 
 
@@ -100,11 +101,26 @@ class RobotClient:
         present: np.ndarray | None = None,
         heading: float = float("nan"),
         sightings: Sequence[M.VictimSighting] = (),
+        position: Sequence[float] | np.ndarray | None = None,
     ) -> int:
-        """Queue one observation (features in this robot's ``feature_names`` order); returns its seq."""
+        """Queue one observation (features in this robot's ``feature_names`` order); returns its seq.
+
+        ``position``: the robot's own world (x, y) estimate (EKF/GPS) at this observation, or None when
+        it has none. It is metadata, never a state feature: the server uses it only to join the
+        observations of a ground robot and a blimp over it at the same instant (co-observation rows).
+        """
         f = np.asarray(features, dtype=np.float64).reshape(-1)
         if f.shape[0] != len(self.feature_names):
             raise M.MessageError("shape", f"{f.shape[0]} features, expected {len(self.feature_names)}")
+        if position is None:
+            xy = (float("nan"), float("nan"))
+        else:
+            arr = np.asarray(position, dtype=np.float64).reshape(-1)
+            if arr.shape != (2,) or not np.isfinite(arr).all():
+                raise M.MessageError(
+                    "bad_value", f"position must be None or two finite numbers (x, y), got {position!r}"
+                )
+            xy = (float(arr[0]), float(arr[1]))
         p = np.isfinite(f) if present is None else np.asarray(present, dtype=bool).reshape(-1)
         if len(self.pending) >= self.max_pending:
             old, _ = self.pending.popitem(last=False)
@@ -116,7 +132,7 @@ class RobotClient:
             )
         seq = self.next_seq
         self.next_seq += 1
-        self.pending[seq] = _Pending(float(time), f, p, float(heading), tuple(sightings))
+        self.pending[seq] = _Pending(float(time), f, p, float(heading), tuple(sightings), xy)
         self.stats.observations += 1
         return seq
 
@@ -162,6 +178,7 @@ class RobotClient:
                 present=np.stack([p.present for p in ps]),
                 headings=np.array([p.heading for p in ps]),
                 victim_sightings=tuple(s for p in ps for s in p.sightings),
+                positions=np.array([p.position for p in ps], dtype=np.float64),
             )
             self.endpoint.send(M.encode(batch))
             for p in ps:

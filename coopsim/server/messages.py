@@ -25,7 +25,8 @@ import numpy as np
 
 from coopsim.errors import CoopsimError
 
-PROTOCOL_VERSION = 1
+#: 2: ObservationBatch carries ``positions`` (the robot's own (x, y) estimate, metadata for co-observations)
+PROTOCOL_VERSION = 2
 
 #: hard limits checked by :func:`decode` before anything is allocated
 MAX_MESSAGE_BYTES = 64 * 1024 * 1024
@@ -117,7 +118,10 @@ class Welcome:
 class ObservationBatch:
     """n observations of one robot: seqs (strictly increasing), sim times (non-decreasing), features
     (n, D) in the robot's Hello order, present (n, D) mask (False = dimension missing, value ignored),
-    headings (n,) in rad (NaN = unknown), and victim sightings made during these observations."""
+    headings (n,) in rad (NaN = unknown), victim sightings made during these observations, and
+    positions (n, 2): the robot's own world (x, y) estimate (EKF/GPS) at each observation, NaN rows =
+    unknown (None = all unknown). Positions are metadata, never a state feature: the server uses them
+    only to tell which observations of two robots are of the same place at the same instant."""
 
     TYPE: ClassVar[str] = "obs"
     robot_id: str
@@ -129,10 +133,18 @@ class ObservationBatch:
     present: np.ndarray
     headings: np.ndarray
     victim_sightings: tuple[VictimSighting, ...] = ()
+    positions: np.ndarray | None = None
     version: int = PROTOCOL_VERSION
 
     def __len__(self) -> int:
         return int(self.seqs.shape[0])
+
+    @property
+    def xy(self) -> np.ndarray:
+        """positions as an (n, 2) float64 array (NaN rows where unknown)."""
+        if self.positions is None:
+            return np.full((len(self), 2), np.nan)
+        return np.asarray(self.positions, dtype=np.float64).reshape(len(self), 2)
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, ObservationBatch):
@@ -149,6 +161,7 @@ class ObservationBatch:
             )
             and np.array_equal(self.present, other.present)
             and np.array_equal(self.headings, other.headings, equal_nan=True)
+            and np.array_equal(self.xy, other.xy, equal_nan=True)
         )
 
     __hash__ = None  # type: ignore[assignment]
@@ -227,8 +240,10 @@ def make_batch(
     present: np.ndarray | None = None,
     headings: Sequence[float] | np.ndarray | None = None,
     victim_sightings: Sequence[VictimSighting] = (),
+    positions: np.ndarray | None = None,
 ) -> ObservationBatch:
-    """Build an ObservationBatch with the right dtypes; ``present`` defaults to ``isfinite(features)``."""
+    """Build an ObservationBatch with the right dtypes; ``present`` defaults to ``isfinite(features)``,
+    ``positions`` ((n, 2), NaN = unknown) to all unknown."""
     feats = np.asarray(features, dtype=np.float64)
     if feats.ndim == 1:
         feats = feats[None, :]
@@ -245,6 +260,7 @@ def make_batch(
         present=pres,
         headings=heads.reshape(-1),
         victim_sightings=tuple(victim_sightings),
+        positions=np.full((n, 2), np.nan) if positions is None else np.asarray(positions, dtype=np.float64),
     )
 
 
@@ -355,6 +371,7 @@ def _wire(msg: Message) -> dict[str, Any]:
             "features": encode_array(np.asarray(msg.features, dtype=np.float64)),
             "present": encode_array(np.asarray(msg.present, dtype=bool)),
             "headings": encode_array(np.asarray(msg.headings, dtype=np.float64)),
+            "positions": encode_array(msg.xy),
             "victim_sightings": [
                 {
                     "time": s.time,
@@ -571,15 +588,17 @@ def _dec_obs(obj: dict[str, Any]) -> ObservationBatch:
         "features",
         "present",
         "headings",
+        "positions",
         "victim_sightings",
     }
     f = _Fields(obj, "obs", keys)
     robot_id, kind, sid = f.name("robot_id"), f.name("kind"), f.text("schema_id")
     seqs, times = f.array("seqs"), f.array("times")
     feats, pres, heads = f.array("features"), f.array("present"), f.array("headings")
+    pos = f.array("positions")
     if seqs.dtype.kind != "i":
         raise MessageError("bad_type", f"obs.seqs: integer array expected, got {seqs.dtype}")
-    for name, a in (("times", times), ("features", feats), ("headings", heads)):
+    for name, a in (("times", times), ("features", feats), ("headings", heads), ("positions", pos)):
         if a.dtype.kind != "f":
             raise MessageError("bad_type", f"obs.{name}: float array expected, got {a.dtype}")
     if pres.dtype != np.bool_:
@@ -601,6 +620,8 @@ def _dec_obs(obj: dict[str, Any]) -> ObservationBatch:
         raise MessageError("shape", f"obs.features: D = {feats.shape[1]} not in 1..{MAX_FEATURES}")
     if pres.shape != feats.shape:
         raise MessageError("shape", f"obs.present: shape {pres.shape} != features {feats.shape}")
+    if pos.shape != (n, 2):
+        raise MessageError("shape", f"obs.positions: shape {pos.shape}, expected ({n}, 2) (NaN = unknown)")
     seqs = seqs.astype(np.int64)
     if (seqs < 0).any():
         raise MessageError("bad_value", "obs.seqs: negative seq", seqs=seqs[seqs < 0].tolist())
@@ -627,6 +648,17 @@ def _dec_obs(obj: dict[str, Any]) -> ObservationBatch:
         raise MessageError(
             "non_finite", "obs.headings: inf (use NaN for unknown)", seqs=seqs[np.isinf(heads)].tolist()
         )
+    pos = pos.astype(np.float64)
+    if np.isinf(pos).any():
+        bad = np.isinf(pos).any(axis=1)
+        raise MessageError("non_finite", "obs.positions: inf (use NaN for unknown)", seqs=seqs[bad].tolist())
+    half = np.isnan(pos).any(axis=1) & ~np.isnan(pos).all(axis=1)
+    if half.any():
+        raise MessageError(
+            "bad_value",
+            f"obs.positions: x or y alone is NaN (seq {int(seqs[half][0])}); give both or neither",
+            seqs=seqs[half].tolist(),
+        )
     sightings = f._get("victim_sightings")
     if not isinstance(sightings, list):
         raise MessageError("bad_type", "obs.victim_sightings: expected a list")
@@ -642,6 +674,7 @@ def _dec_obs(obj: dict[str, Any]) -> ObservationBatch:
         present=pres,
         headings=heads.astype(np.float64),
         victim_sightings=tuple(_dec_sighting(s, i) for i, s in enumerate(sightings)),
+        positions=pos,
     )
 
 

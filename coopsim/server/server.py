@@ -14,10 +14,19 @@ Message handling (see ``docs/protocol.md``):
 
 Mapping runs at a low rate (figure 2.3): when ``map_every`` new observations arrived or
 ``map_period_s`` of sim time passed since the last map (and at least ``min_observations`` exist). It
-feeds the map builder (dynamic EM on a bounded buffer), then re-learns each robot's links A, theta from
-its own seq-ordered stream in the buffer and pools them per kind (``"kind:<kind>"``), annotates states
-with victim sightings (the state of the robot's observation nearest in time to the sighting) and with
-visits per robot kind (traversability), stores the new map version and returns it for broadcast.
+builds the rows the EM fits from the bounded buffer -- a blimp's observation and the ground robot's of
+the same instant (``coobs_dt_s``) within ``coobs_radius_m`` of each other (their own position
+estimates, metadata only) are joined into one **co-observation row** with both kinds' feature blocks,
+replacing the two single rows -- and feeds the new ones to the map builder (dynamic EM on a bounded
+buffer with sufficient statistics of the rows that left it). Then it learns each robot's links A,
+theta with the temporal model (:func:`coopsim.topo.links.learn_stream_links`: Baum-Welch expected
+transition counts of a forward-backward over the robot's own seq-ordered stream, marginal over its
+own dims, with the (3.4) prior of weight ``link_prior_weight``), counting only the transitions not
+counted before and adding them to the robot's counts carried over from the previous map (by state
+id), so the counts cover the robot's whole history; pools them per kind (``"kind:<kind>"``);
+annotates states with victim sightings (the state of the robot's observation nearest in time to the
+sighting) and with visits per robot kind (a co-observation row counts for both kinds); stores the new
+map version and returns it for broadcast. See ``docs/mapping.md``.
 
 Everything is deterministic given the sequence of messages (no wall clock, seeded builder), so the
 in-process transport gives reproducible runs. ``coopsim serve`` sets ``background_mapping``: the fit
@@ -39,9 +48,16 @@ import numpy as np
 
 from coopsim.errors import CoopsimError
 from coopsim.server import messages as M
-from coopsim.server.builder import DynamicEMBuilder, MapBuilder, assign_states, learn_links, links_from_counts
+from coopsim.server.builder import DynamicEMBuilder, MapBuilder, assign_states
 from coopsim.server.store import RobotRecord, Store
 from coopsim.server.transport import ServerEndpoint
+from coopsim.topo.links import (
+    LinkLearnerConfig,
+    LinkSegment,
+    aggregate_links,
+    learn_stream_links,
+    remap_links,
+)
 from coopsim.topo.map import TopologicalMap
 
 log = logging.getLogger(__name__)
@@ -54,8 +70,20 @@ class ServerConfig:
     map_period_s: sim seconds between map updates (figure 2.3: mapping is the slowest loop).
     map_every: or after this many new observations, whichever comes first.
     min_observations: no map before this many observations are stored.
-    buffer_size: bounded buffer of recent observations used for links and visits (and the EM refill).
-    link_prior_weight: weight of the (3.4) initial model added to the expected transition counts.
+    buffer_size: bounded buffer of recent observations (the EM's rows, links, visits).
+    link_prior_weight: strength kappa of the (3.4) initial model, a Dirichlet prior of that many
+        pseudo-transitions per row added to the expected transition counts.
+    link_iterations: Baum-Welch iterations per map update at most (E-step with the current A, A
+        update); fewer once no a_ij moves by more than ``link_tol``. From the (3.4) start (a_ii = c =
+        0.5) one iteration is little better than products of posteriors; ~10 converge.
+    link_overlap: already-counted observations before the first new one that the forward-backward
+        runs over (context for alpha; their transitions are not counted again).
+    coobs_radius_m: join a blimp's observation and another kind's (the ATRV-Jr's) of the same instant
+        into one row when their own position estimates are at most this far apart horizontally;
+        default 8 m, the half-width of the blimp's down-camera footprint at the formation altitude
+        (the ATRV-Jr is in the image). 0 disables co-observation rows.
+    coobs_dt_s: "the same instant": at most this many seconds apart (in-process runs tick in
+        lock-step, so times match exactly; 0.3 s allows one 8 Hz tick of skew).
     synchronous: SQLite synchronous mode, FULL (default) or NORMAL (WAL: still safe against a crash
         of the server process, not against power loss).
     random_state: seed of the map builder.
@@ -69,6 +97,11 @@ class ServerConfig:
     min_observations: int = 30
     buffer_size: int = 2000
     link_prior_weight: float = 1.0
+    link_iterations: int = 20
+    link_tol: float = 1e-3
+    link_overlap: int = 20
+    coobs_radius_m: float = 8.0
+    coobs_dt_s: float = 0.3
     synchronous: str = "FULL"
     random_state: int = 0
     keep_maps: int = 20
@@ -82,6 +115,12 @@ class ServerConfig:
                 ("map_every", self.map_every, self.map_every >= 1, ">= 1"),
                 ("buffer_size", self.buffer_size, self.buffer_size >= 2, ">= 2"),
                 ("min_observations", self.min_observations, self.min_observations >= 1, ">= 1"),
+                ("link_prior_weight", self.link_prior_weight, self.link_prior_weight >= 0, ">= 0"),
+                ("link_iterations", self.link_iterations, self.link_iterations >= 1, ">= 1"),
+                ("link_overlap", self.link_overlap, self.link_overlap >= 0, ">= 0"),
+                ("link_tol", self.link_tol, self.link_tol >= 0, ">= 0"),
+                ("coobs_radius_m", self.coobs_radius_m, self.coobs_radius_m >= 0, ">= 0"),
+                ("coobs_dt_s", self.coobs_dt_s, self.coobs_dt_s >= 0, ">= 0"),
             )
             if not ok
         ]
@@ -100,14 +139,35 @@ class ServerStats:
     last_map_seconds: float = 0.0
 
 
-@dataclass
+@dataclass(eq=False)
 class _Recent:
+    """One stored observation in the server's buffer (row in the global feature space)."""
+
     robot_id: str
     kind: str
     seq: int
     time: float
     heading: float
     row: np.ndarray
+    position: tuple[float, float] | None = None
+    fed: bool = False  # already given to the map builder (alone or in a co-observation row)
+
+
+@dataclass(eq=False)
+class _EMRow:
+    """A row the EM fits: one observation, or a co-observation (two robots of different kinds at the
+    same instant and place, both feature blocks present)."""
+
+    row: np.ndarray
+    members: tuple[_Recent, ...]
+
+    @property
+    def new(self) -> bool:
+        return any(not r.fed for r in self.members)
+
+
+def _position(p: np.ndarray) -> tuple[float, float] | None:
+    return None if np.isnan(p).any() else (float(p[0]), float(p[1]))
 
 
 class MappingServer:
@@ -145,7 +205,7 @@ class MappingServer:
         }
         self._last: dict[str, tuple[int, float]] = {}
         self._recent: deque[_Recent] = deque(maxlen=self.config.buffer_size)
-        self._new_rows: list[np.ndarray] = []
+        self._counted: dict[str, set[int]] = {}  # seqs s whose transition s-1 -> s is in the counts
         self.map: TopologicalMap | None = None
         self.map_version = -1
         self.map_update: M.MapUpdate | None = None
@@ -175,7 +235,14 @@ class MappingServer:
             kind = self.robots[rid].kind if rid in self.robots else "unknown"
             self._recent.append(
                 _Recent(
-                    rid, kind, int(rows.seqs[k]), float(rows.times[k]), float(rows.headings[k]), rows.X[k]
+                    rid,
+                    kind,
+                    int(rows.seqs[k]),
+                    float(rows.times[k]),
+                    float(rows.headings[k]),
+                    rows.X[k],
+                    _position(rows.positions[k]),
+                    fed=True,  # the builder refills from the whole buffer after a restart
                 )
             )
         if len(rows):
@@ -187,7 +254,13 @@ class MappingServer:
             if not isinstance(upd, M.MapUpdate) or upd.map is None:
                 raise CoopsimError(f"database {self.store.path}: map version {version} is not a map")
             self.map = TopologicalMap.from_dict(upd.map, source=f"{self.store.path} map v{version}")
-            self.builder.warm_start(self.map)
+            # the map stands for every observation it was built from; the buffer refills the recent ones
+            self.builder.warm_start(self.map, memory=max(0, upd.n_observations - len(rows)))
+            marks = upd.annotations.get("link_seqs", {}) if isinstance(upd.annotations, dict) else {}
+            for r in self._recent:
+                mark = marks.get(r.robot_id)
+                if isinstance(mark, int) and r.seq <= mark:
+                    self._counted.setdefault(r.robot_id, set()).add(r.seq)
             self.map_version, self.map_update, self._map_bytes = version, upd, payload
             self._last_map_time = upd.time
             self._new_since_map = max(0, self._n_stored - upd.n_observations)
@@ -305,15 +378,21 @@ class MappingServer:
             X = np.full((idx.size, len(self.feature_names)), np.nan)
             X[:, self._cols[rid]] = np.where(msg.present[idx], msg.features[idx], np.nan)
             sightings = [(s.time, s.position[0], s.position[1], s.confidence) for s in msg.victim_sightings]
-            self.store.add_observations(rid, seqs[idx], msg.times[idx], msg.headings[idx], X, sightings)
+            P = msg.xy[idx]
+            self.store.add_observations(rid, seqs[idx], msg.times[idx], msg.headings[idx], X, sightings, P)
             # committed: now it is safe to ack and to use them
             for j, k in enumerate(idx):
                 self._recent.append(
-                    _Recent(rid, rec.kind, int(seqs[k]), float(msg.times[k]), float(msg.headings[k]), X[j])
+                    _Recent(
+                        rid,
+                        rec.kind,
+                        int(seqs[k]),
+                        float(msg.times[k]),
+                        float(msg.headings[k]),
+                        X[j],
+                        _position(P[j]),
+                    )
                 )
-            self._new_rows.append(X)
-            if len(self._new_rows) > 4 * self.config.buffer_size:
-                self._new_rows = [np.concatenate(self._new_rows)[-self.config.buffer_size :]]
             top = int(seqs[idx[-1]])
             if top > last_seq:
                 self._last[rid] = (top, float(msg.times[idx[-1]]))
@@ -415,9 +494,11 @@ class MappingServer:
         recent = list(self._recent)
         if not recent:
             return
-        X_recent = np.stack([r.row for r in recent])
-        X_new = np.concatenate(self._new_rows) if self._new_rows else X_recent[:0]
-        self._new_rows = []
+        em_rows = self.em_rows(recent)
+        X_recent = np.stack([e.row for e in em_rows])
+        new = [e for e in em_rows if e.new]
+        X_new = np.stack([e.row for e in new]) if new else X_recent[:0]
+        fed = [r for e in new for r in e.members if not r.fed]
         t0 = _time.perf_counter()
         if background:
             if self._executor is None:
@@ -429,12 +510,12 @@ class MappingServer:
                 fut.set_result(self.builder.update(X_new, X_recent))
             except Exception as exc:  # noqa: BLE001 - re-raised by _finish_map_job
                 fut.set_exception(exc)
-        self._job = (fut, recent, X_new, self._new_since_map, t0)
+        self._job = (fut, recent, em_rows, fed, self._new_since_map, t0)
 
     def _finish_map_job(self) -> bytes | None:
         if self._job is None:
             return None
-        fut, recent, X_new, consumed, t0 = self._job
+        fut, recent, em_rows, fed, consumed, t0 = self._job
         self._job = None
         try:
             m = fut.result()
@@ -443,23 +524,182 @@ class MappingServer:
                 log.warning("server: map update skipped: %s", exc)
             else:
                 log.error("server: map update failed", exc_info=exc)
-            self._new_rows.insert(0, X_new)  # not learnt yet: offer them to the next fit
-            return None
+            return None  # the rows stay unfed: the next fit gets them
+        for r in fed:
+            r.fed = True
         if m is None:
             return None
         m = m.copy()
-        annotations = self._links_and_annotations(m, recent)
+        annotations = self._links_and_annotations(m, recent, em_rows)
         data = self._publish_map(m, time=float(self._latest_time), annotations=annotations, consumed=consumed)
         self.stats.last_map_seconds = _time.perf_counter() - t0
         log.info(
-            "server: map v%d: %d states over %d dims from %d observations (%.3f s)",
+            "server: map v%d: %d states over %d dims from %d observations (%d co-observation rows; %.3f s)",
             self.map_version,
             m.n_states,
             m.n_features,
             self._n_stored,
+            sum(len(e.members) > 1 for e in em_rows),
             self.stats.last_map_seconds,
         )
         return data
+
+    # ---- co-observation rows -----------------------------------------------------------------------
+
+    def em_rows(self, recent: Sequence[_Recent]) -> list[_EMRow]:
+        """The rows the EM fits from buffer entries ``recent`` (arrival order).
+
+        Co-observation rows (DESIGN.md 3, "Ground and air views of one place"): for every pair of robots
+        of different kinds, each observation of the one is paired with the other's observation nearest
+        in time, when they are at most ``coobs_dt_s`` apart and their own (x, y) estimates at most
+        ``coobs_radius_m`` apart, each observation in one pair at most (greedy in time order, pairs of
+        robots in id order). A pair becomes one row with both feature blocks (a dimension both observed:
+        the mean of the two values) that replaces the two single rows, placed where the later of the
+        two arrived. Observations without a position, or with no partner, stay single rows.
+        """
+        partner: dict[int, _Recent] = {}
+        cfg = self.config
+        if cfg.coobs_radius_m > 0:
+            by_robot: dict[str, list[_Recent]] = {}
+            for r in recent:
+                if r.position is not None:
+                    by_robot.setdefault(r.robot_id, []).append(r)
+            rids = sorted(by_robot)
+            r2 = cfg.coobs_radius_m**2
+            for i, a in enumerate(rids):
+                for b in rids[i + 1 :]:
+                    if by_robot[a][0].kind == by_robot[b][0].kind:
+                        continue
+                    A = sorted((r for r in by_robot[a] if id(r) not in partner), key=lambda r: r.time)
+                    B = sorted((r for r in by_robot[b] if id(r) not in partner), key=lambda r: r.time)
+                    if not A or not B:
+                        continue
+                    tb = np.array([r.time for r in B])
+                    xb = np.array([r.position for r in B])
+                    taken = np.zeros(len(B), dtype=bool)
+                    for ra in A:
+                        lo = int(np.searchsorted(tb, ra.time - cfg.coobs_dt_s, side="left"))
+                        hi = int(np.searchsorted(tb, ra.time + cfg.coobs_dt_s, side="right"))
+                        if lo >= hi:
+                            continue
+                        cand = np.arange(lo, hi)[~taken[lo:hi]]
+                        if cand.size == 0:
+                            continue
+                        d2 = ((xb[cand] - ra.position) ** 2).sum(axis=1)
+                        cand, d2 = cand[d2 <= r2], d2[d2 <= r2]
+                        if cand.size == 0:
+                            continue
+                        k = int(cand[np.lexsort((d2, np.abs(tb[cand] - ra.time)))[0]])
+                        taken[k] = True
+                        partner[id(ra)], partner[id(B[k])] = B[k], ra
+        out: list[_EMRow] = []
+        done: set[int] = set()
+        for r in recent:
+            p = partner.get(id(r))
+            if p is None:
+                out.append(_EMRow(r.row, (r,)))
+            elif id(p) in done:
+                a, b = r.row, p.row
+                both = ~np.isnan(a) & ~np.isnan(b)
+                row = np.where(np.isnan(a), b, a)
+                row[both] = 0.5 * (a[both] + b[both])
+                out.append(_EMRow(row, (p, r)))
+            else:
+                done.add(id(r))
+        return out
+
+    # ---- links and annotations ---------------------------------------------------------------------
+
+    def _link_config(self) -> LinkLearnerConfig:
+        c = self.config
+        return LinkLearnerConfig(kappa=c.link_prior_weight, n_iter=c.link_iterations, tol=c.link_tol)
+
+    def _learn_links(self, m: TopologicalMap, recent: list[_Recent]) -> dict[str, int]:
+        """Every robot's links on the new map ``m``, with the temporal model; returns per robot the
+        highest seq whose transition is counted (stored with the map for a restart).
+
+        The counts of the previous map carry over by state id (:func:`remap_links`: counts of removed
+        states dropped, new states start at 0). Each robot's seq-ordered buffer rows (marginal over its
+        own dims) are cut into runs of consecutive seqs; a transition s-1 -> s not counted yet is
+        counted now: the forward-backward runs over its run from ``link_overlap`` rows before the first
+        such transition to as many after the last, with ``link_iterations`` Baum-Welch iterations
+        (:func:`learn_stream_links`), and adds those transitions' expected counts xi to the carried-over
+        ones. So counts accumulate over the whole mission at a cost set by the new rows.
+        """
+        cfg = self._link_config()
+        prev = self.map
+        if prev is not None and prev.n_states and m.n_states:
+            for key, L in prev.links.items():  # robots and kinds; kinds with robots here are re-pooled
+                m.set_links(key, remap_links(L, prev.state_ids, m, cfg.kappa))
+        cols = self._columns(m.feature_names)
+        by_robot: dict[str, list[_Recent]] = {}
+        for r in recent:
+            by_robot.setdefault(r.robot_id, []).append(r)
+        ov = self.config.link_overlap
+        for rid in sorted(by_robot):
+            rows = sorted(by_robot[rid], key=lambda r: r.seq)
+            seqs = np.array([r.seq for r in rows])
+            present = set(seqs.tolist())
+            counted = self._counted.get(rid, set()) & present
+            need = np.array([s not in counted and (s - 1) in present for s in seqs.tolist()], dtype=bool)
+            cuts = np.flatnonzero(np.diff(seqs) != 1) + 1
+            segments = []
+            for run in np.split(np.arange(len(rows)), cuts):
+                k = run[need[run]]
+                if k.size == 0:
+                    continue
+                lo, hi = max(int(run[0]), int(k[0]) - 1 - ov), min(int(run[-1]) + 1, int(k[-1]) + 1 + ov)
+                X = np.stack([r.row[cols] for r in rows[lo:hi]])
+                heads = np.array([r.heading for r in rows[lo:hi]])
+                segments.append(LinkSegment(X, heads, count=need[lo + 1 : hi]))
+            if segments:
+                learn_stream_links(m, rid, segments, kind=rows[0].kind, config=cfg)
+            counted |= set(seqs[need].tolist())
+            self._counted[rid] = counted
+        for kind in sorted({rec.kind for rec in self.robots.values()}):
+            keys = [k for k, rec in sorted(self.robots.items()) if rec.kind == kind and k in m.links]
+            if keys:
+                aggregate_links(m, keys, kind, config=cfg)
+        return {rid: int(max(c)) for rid, c in sorted(self._counted.items()) if c}
+
+    def _links_and_annotations(self, m: TopologicalMap, recent: list[_Recent], em_rows: list[_EMRow]) -> dict:
+        ids = m.state_ids
+        if m.n_states == 0:
+            return {}
+        link_seqs = self._learn_links(m, recent)
+        cols = self._columns(m.feature_names)
+        # visits per kind: the state of every EM row (a co-observation row counts for both kinds)
+        visits: dict[int, Counter] = {sid: Counter() for sid in ids}
+        X = np.stack([e.row[cols] for e in em_rows])
+        seen = ~np.isnan(X).all(axis=1)
+        if seen.any():
+            best = assign_states(m, X[seen])[1]
+            for e, k in zip((e for e, s in zip(em_rows, seen, strict=True) if s), best, strict=True):
+                for kind in sorted({r.kind for r in e.members}):
+                    visits[ids[int(k)]][kind] += 1
+        # victims: the state of the robot's observation nearest in time to the sighting
+        victims_by_state: dict[int, list[dict]] = {sid: [] for sid in ids}
+        victims: list[dict] = []
+        for robot_id, t, x, y, conf in self.store.sightings():
+            sid = None
+            near = self.store.nearest_observation(robot_id, t)
+            if near is not None:
+                row = self.store.observations_by_ids([near[0]]).X[0][cols]
+                if not np.isnan(row).all():
+                    sid = ids[int(assign_states(m, row[None])[1][0])]
+            v = {"time": t, "x": x, "y": y, "robot_id": robot_id, "confidence": conf}
+            victims.append({**v, "state_id": sid})
+            if sid is not None:
+                victims_by_state[sid].append(v)
+        for sid in ids:
+            kinds = dict(sorted(visits[sid].items()))
+            ann = {k: v for k, v in m.state(sid).annotations.items() if k not in ("victims", "visits")}
+            m.update_state(sid, annotations={**ann, "victims": victims_by_state[sid], "visits": kinds})
+        return {
+            "victims": victims,
+            "visits": {str(sid): dict(sorted(visits[sid].items())) for sid in ids},
+            "link_seqs": link_seqs,
+        }
 
     def _publish_map(
         self, m: TopologicalMap, time: float, annotations: dict | None = None, consumed: int | None = None
@@ -483,67 +723,6 @@ class MappingServer:
         self._last_map_time = upd.time
         self.stats.map_updates += 1
         return data
-
-    def _links_and_annotations(self, m: TopologicalMap, recent: list[_Recent]) -> dict:
-        cols = self._columns(m.feature_names)
-        ids = m.state_ids
-        if m.n_states == 0:
-            return {}
-        by_robot: dict[str, list[_Recent]] = {}
-        for r in recent:
-            by_robot.setdefault(r.robot_id, []).append(r)
-        pooled: dict[str, list[np.ndarray]] = {}
-        visits: dict[int, Counter] = {sid: Counter() for sid in ids}
-        for rid in sorted(by_robot):
-            rows = sorted(by_robot[rid], key=lambda r: r.seq)
-            X = np.stack([r.row[cols] for r in rows])
-            seen = ~np.isnan(X).all(axis=1)
-            post = np.zeros((len(rows), m.n_states))
-            if seen.any():
-                post[seen] = assign_states(m, X[seen])[0]
-            post[~seen] = 1.0 / m.n_states
-            kind = rows[0].kind
-            for k in np.argmax(post[seen], axis=1) if seen.any() else []:
-                visits[ids[int(k)]][kind] += 1
-            seqs = np.array([r.seq for r in rows])
-            heads = np.array([r.heading for r in rows])
-            cuts = np.flatnonzero(np.diff(seqs) != 1) + 1
-            segs = np.split(np.arange(len(rows)), cuts)
-            links, counts, s_sin, s_cos = learn_links(
-                m, [post[s] for s in segs], [heads[s] for s in segs], self.config.link_prior_weight
-            )
-            m.set_links(rid, links)
-            acc = pooled.setdefault(
-                kind, [np.zeros_like(counts), np.zeros_like(counts), np.zeros_like(counts)]
-            )
-            acc[0] += counts
-            acc[1] += s_sin
-            acc[2] += s_cos
-        for kind in sorted(pooled):
-            c, s, co = pooled[kind]
-            m.set_links(f"kind:{kind}", links_from_counts(m, c, s, co, self.config.link_prior_weight))
-        # victims: the state of the robot's observation nearest in time to the sighting
-        victims_by_state: dict[int, list[dict]] = {sid: [] for sid in ids}
-        victims: list[dict] = []
-        for robot_id, t, x, y, conf in self.store.sightings():
-            sid = None
-            near = self.store.nearest_observation(robot_id, t)
-            if near is not None:
-                row = self.store.observations_by_ids([near[0]]).X[0][cols]
-                if not np.isnan(row).all():
-                    sid = ids[int(assign_states(m, row[None])[1][0])]
-            v = {"time": t, "x": x, "y": y, "robot_id": robot_id, "confidence": conf}
-            victims.append({**v, "state_id": sid})
-            if sid is not None:
-                victims_by_state[sid].append(v)
-        for sid in ids:
-            kinds = dict(sorted(visits[sid].items()))
-            ann = {k: v for k, v in m.state(sid).annotations.items() if k not in ("victims", "visits")}
-            m.update_state(sid, annotations={**ann, "victims": victims_by_state[sid], "visits": kinds})
-        return {
-            "victims": victims,
-            "visits": {str(sid): dict(sorted(visits[sid].items())) for sid in ids},
-        }
 
     # ---- transports --------------------------------------------------------------------------------
 

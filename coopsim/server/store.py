@@ -6,7 +6,8 @@ with FULL, of the machine). The server acks observations only after that call re
 observation is never lost. ``path=":memory:"`` gives a private in-memory store (in-process runs).
 
 Observations are stored in the server's global feature space: one float64 row per observation with NaN
-in the dimensions the robot did not observe.
+in the dimensions the robot did not observe, and the robot's own (x, y) estimate in separate columns
+(metadata for co-observation rows, never a feature).
 """
 
 from __future__ import annotations
@@ -25,7 +26,8 @@ from coopsim.errors import CoopsimError
 
 log = logging.getLogger(__name__)
 
-STORE_SCHEMA_VERSION = 1
+#: 2: observations carry the robot's position estimate (x, y); maps are protocol-2 MapUpdates
+STORE_SCHEMA_VERSION = 2
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -35,7 +37,7 @@ CREATE TABLE IF NOT EXISTS robots (
 CREATE TABLE IF NOT EXISTS observations (
     id INTEGER PRIMARY KEY AUTOINCREMENT,
     robot_id TEXT NOT NULL, seq INTEGER NOT NULL, time REAL NOT NULL, heading REAL,
-    features BLOB NOT NULL,
+    features BLOB NOT NULL, x REAL, y REAL,
     UNIQUE (robot_id, seq)
 );
 CREATE TABLE IF NOT EXISTS sightings (
@@ -69,6 +71,7 @@ class ObservationRows:
     times: np.ndarray  # (n,) float64
     headings: np.ndarray  # (n,) float64, NaN unknown
     X: np.ndarray  # (n, D) float64, NaN missing
+    positions: np.ndarray  # (n, 2) float64, the robot's (x, y) estimate, NaN unknown
 
     def __len__(self) -> int:
         return int(self.seqs.shape[0])
@@ -144,9 +147,16 @@ class Store:
                 f"database {self.path}: not a coopsim server store (format {meta.get('format')!r})"
             )
         if meta.get("schema_version") != str(STORE_SCHEMA_VERSION):
+            old = meta.get("schema_version", "?")
+            why = (
+                " (an older coopsim's store: its observations have no positions and its maps use "
+                "protocol 1; there is no migration)"
+                if old.isdigit() and int(old) < STORE_SCHEMA_VERSION
+                else ""
+            )
             raise StoreError(
-                f"database {self.path}: store schema version {meta.get('schema_version')} "
-                f"(this coopsim uses {STORE_SCHEMA_VERSION})"
+                f"database {self.path}: store schema version {old} (this coopsim uses "
+                f"{STORE_SCHEMA_VERSION}){why}; start the server with a new --db"
             )
         stored = tuple(json.loads(meta.get("feature_names", "[]")))
         if stored != self.feature_names:
@@ -223,11 +233,16 @@ class Store:
         headings: np.ndarray,
         X: np.ndarray,
         sightings: Sequence[tuple[float, float, float, float]] = (),
+        positions: np.ndarray | None = None,
     ) -> np.ndarray:
-        """Insert observations (global-space rows) and sightings (time, x, y, confidence) in one
-        committed transaction; returns the new store ids. Existing (robot, seq) are skipped."""
+        """Insert observations (global-space rows, positions (n, 2) NaN = unknown) and sightings (time,
+        x, y, confidence) in one committed transaction; returns the new store ids. Existing (robot, seq)
+        are skipped."""
         if X.ndim != 2 or X.shape[1] != self.n_features or X.shape[0] != len(seqs):
             raise ValueError(f"X must be ({len(seqs)}, {self.n_features}), got {X.shape}")
+        P = np.full((len(seqs), 2), np.nan) if positions is None else np.asarray(positions, dtype=float)
+        if P.shape != (len(seqs), 2):
+            raise ValueError(f"positions must be ({len(seqs)}, 2), got {P.shape}")
         rows = [
             (
                 robot_id,
@@ -235,14 +250,16 @@ class Store:
                 float(t),
                 None if np.isnan(h) else float(h),
                 np.ascontiguousarray(x, dtype="<f8").tobytes(),
+                None if np.isnan(p).any() else float(p[0]),
+                None if np.isnan(p).any() else float(p[1]),
             )
-            for s, t, h, x in zip(seqs, times, headings, X, strict=True)
+            for s, t, h, x, p in zip(seqs, times, headings, X, P, strict=True)
         ]
         with self._tx():
             before = self.db.execute("SELECT COALESCE(MAX(id), 0) FROM observations").fetchone()[0]
             self.db.executemany(
-                "INSERT OR IGNORE INTO observations (robot_id, seq, time, heading, features) "
-                "VALUES (?, ?, ?, ?, ?)",
+                "INSERT OR IGNORE INTO observations (robot_id, seq, time, heading, features, x, y) "
+                "VALUES (?, ?, ?, ?, ?, ?, ?)",
                 rows,
             )
             self.db.executemany(
@@ -263,15 +280,18 @@ class Store:
         cur = self.db.execute("SELECT seq FROM observations WHERE robot_id=? ORDER BY seq", (robot_id,))
         return [r[0] for r in cur]
 
+    _COLUMNS = "id, robot_id, seq, time, heading, features, x, y"
+
     def _rows(self, cursor: sqlite3.Cursor) -> ObservationRows:
-        ids, robots, seqs, times, heads, feats = [], [], [], [], [], []
-        for i, r, s, t, h, f in cursor:
+        ids, robots, seqs, times, heads, feats, pos = [], [], [], [], [], [], []
+        for i, r, s, t, h, f, x, y in cursor:
             ids.append(i)
             robots.append(r)
             seqs.append(s)
             times.append(t)
             heads.append(np.nan if h is None else h)
             feats.append(f)
+            pos.append((np.nan, np.nan) if x is None or y is None else (x, y))
         X = (
             np.frombuffer(b"".join(feats), dtype="<f8").reshape(len(feats), self.n_features).copy()
             if feats
@@ -284,13 +304,13 @@ class Store:
             times=np.asarray(times, dtype=np.float64),
             headings=np.asarray(heads, dtype=np.float64),
             X=X,
+            positions=np.asarray(pos, dtype=np.float64).reshape(len(pos), 2),
         )
 
     def recent_observations(self, limit: int) -> ObservationRows:
         """The ``limit`` most recently stored observations, in arrival order."""
         cur = self.db.execute(
-            "SELECT id, robot_id, seq, time, heading, features FROM "
-            "(SELECT * FROM observations ORDER BY id DESC LIMIT ?) ORDER BY id",
+            f"SELECT {self._COLUMNS} FROM (SELECT * FROM observations ORDER BY id DESC LIMIT ?) ORDER BY id",
             (int(limit),),
         )
         return self._rows(cur)
@@ -301,7 +321,7 @@ class Store:
         for k in range(0, len(ids), 500):
             part = ids[k : k + 500]
             cur = self.db.execute(
-                "SELECT id, robot_id, seq, time, heading, features FROM observations "
+                f"SELECT {self._COLUMNS} FROM observations "
                 f"WHERE id IN ({','.join('?' * len(part))}) ORDER BY id",
                 part,
             )
@@ -315,6 +335,7 @@ class Store:
             times=np.concatenate([p.times for p in parts]),
             headings=np.concatenate([p.headings for p in parts]),
             X=np.concatenate([p.X for p in parts]),
+            positions=np.concatenate([p.positions for p in parts]),
         )
 
     def iter_observations(self, chunk: int = 10_000) -> Iterator[ObservationRows]:
@@ -322,8 +343,7 @@ class Store:
         last = 0
         while True:
             cur = self.db.execute(
-                "SELECT id, robot_id, seq, time, heading, features FROM observations "
-                "WHERE id>? ORDER BY id LIMIT ?",
+                f"SELECT {self._COLUMNS} FROM observations WHERE id>? ORDER BY id LIMIT ?",
                 (last, chunk),
             )
             rows = self._rows(cur)

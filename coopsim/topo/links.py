@@ -10,13 +10,21 @@ i.e. (3.4) acts as a Dirichlet prior of strength kappa pseudo-transitions per ro
 never takes (a debris field for the ATRV-Jr) gets counts ~ 0 and a_ij -> 0 as its row fills up, while
 the blimp's links over the same place stay open.  The heading theta_ij is the circular mean of the
 robot's heading at its i->j transitions, weighted by xi, with the weight sum as its count.
+
+This is the one implementation of link learning: the mapping server calls :func:`learn_stream_links`
+on each robot's new observations (segments of consecutive seqs, counting only transitions it has not
+counted before) and keeps the counts across map updates with :func:`remap_links`; per-kind links pool
+the robots' counts (:func:`aggregate_links`).  Why the temporal model matters: with ambiguous
+observations (static posteriors 1/2 : 1/2 at every step) the product of independent posteriors
+post_t(i) post_{t+1}(j) puts 1/4 of a transition on every pair at every step, while xi from the
+forward-backward with a sticky A keeps the robot where it was (``tests/test_topo_links.py``).
 """
 
 from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -39,25 +47,29 @@ class LinkLearnerConfig:
     """Parameters of link learning.
 
     kappa: strength of the (3.4) prior in pseudo-transitions per row.
-    n_iter: Baum-Welch iterations per batch (E-step with the current A, then the A update).
+    n_iter: Baum-Welch iterations per batch (E-step with the current A, then the A update), at most.
+    tol: stop earlier when no a_ij changed by more than this in an iteration (0: always n_iter).
     """
 
     kappa: float = 10.0
     n_iter: int = 3
+    tol: float = 0.0
 
     def __post_init__(self) -> None:
-        if self.kappa < 0 or self.n_iter < 1:
-            raise LinkLearningError("LinkLearnerConfig: kappa must be >= 0 and n_iter >= 1")
+        if self.kappa < 0 or self.n_iter < 1 or self.tol < 0:
+            raise LinkLearningError("LinkLearnerConfig: kappa must be >= 0, n_iter >= 1 and tol >= 0")
 
 
 def expected_transitions(
-    log_b: Any, A: Any, pi: Any, headings: Any = None
+    log_b: Any, A: Any, pi: Any, headings: Any = None, count: Any = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Sum over t of xi_t(i, j) = P(q_t=s_i, q_{t+1}=s_j | O) (Baum-Welch E-step).
 
     xi_t(i, j) = alpha_t(i) a_ij b_j(o_{t+1}) beta_{t+1}(j) / P(O), computed in log form.
     With ``headings`` (T,) radians (NaN = unknown), also returns the xi-weighted sums of
     cos and sin of the heading at time t for every (i, j): (xi_sum, cos_sum, sin_sum).
+    ``count`` (T-1,) bool: sum only the transitions t -> t+1 where it is True (the others are
+    context for alpha and beta, e.g. transitions already counted in an earlier batch).
     """
     log_b, A, pi = _check(log_b, A, pi)
     T, N = log_b.shape
@@ -65,22 +77,28 @@ def expected_transitions(
     sn = np.zeros((N, N))
     if T < 2:
         return np.zeros((N, N)), cs, sn
-    la, _ = _forward_log(log_b, A, _log(pi))
-    lbeta = _backward_log(log_b, A)
-    logA = _log(A)
     h = None if headings is None else np.asarray(headings, dtype=float).reshape(-1)
     if h is not None and h.shape != (T,):
         raise LinkLearningError(f"headings must have {T} entries, got {h.shape}")
+    use = np.ones(T - 1, dtype=bool) if count is None else np.asarray(count, dtype=bool).reshape(-1)
+    if use.shape != (T - 1,):
+        raise LinkLearningError(f"count must have {T - 1} entries (one per transition), got {use.shape}")
     xi_sum = np.zeros((N, N))
+    if not use.any():
+        return xi_sum, cs, sn
+    la, _ = _forward_log(log_b, A, _log(pi))
+    lbeta = _backward_log(log_b, A)
+    logA = _log(A)
+    idx = np.flatnonzero(use)
     step = max(1, 2_000_000 // max(N * N, 1))
-    for s0 in range(0, T - 1, step):
-        s1 = min(T - 1, s0 + step)
-        lx = la[s0:s1, :, None] + logA[None] + (log_b[s0 + 1 : s1 + 1] + lbeta[s0 + 1 : s1 + 1])[:, None, :]
-        lx -= logsumexp(lx.reshape(s1 - s0, -1), axis=1)[:, None, None]
+    for s0 in range(0, idx.size, step):
+        t = idx[s0 : s0 + step]
+        lx = la[t, :, None] + logA[None] + (log_b[t + 1] + lbeta[t + 1])[:, None, :]
+        lx -= logsumexp(lx.reshape(t.size, -1), axis=1)[:, None, None]
         xi = np.exp(lx)
         xi_sum += xi.sum(0)
         if h is not None:
-            hh = h[s0:s1]
+            hh = h[t]
             ok = np.isfinite(hh)
             if ok.any():
                 cs += np.einsum("tij,t->ij", xi[ok], np.cos(hh[ok]))
@@ -111,6 +129,84 @@ def merge_headings(
     return new_theta, n
 
 
+@dataclass
+class LinkSegment:
+    """A run of one robot's consecutive observations for link learning.
+
+    X: (T, D) rows in the map's feature space (NaN = missing; the marginal over the robot's dims).
+    headings: (T,) radians, NaN = unknown, or None.
+    count: (T-1,) bool, which transitions t -> t+1 to count (None = all); the others are context.
+    """
+
+    X: Any
+    headings: Any = None
+    count: Any = None
+
+
+def learn_stream_links(
+    topo_map: Any,
+    key: str,
+    segments: Sequence[LinkSegment],
+    kind: str | None = None,
+    config: LinkLearnerConfig | None = None,
+    pi: Any = None,
+    accumulate: bool = True,
+) -> Links:
+    """Update and store the links of ``key`` (a robot) from segments of its observation stream.
+
+    Baum-Welch: the E-step runs the forward-backward of every segment (log form, uniform start unless
+    ``pi``) with the robot's current A -- its own links, else its kind's (``"kind:<kind>"``), else
+    (3.4) -- and sums xi over the transitions each segment counts; then
+    a_ij = (c_ij + kappa a0_ij) / (sum_j c_ij + kappa) with c = the robot's stored counts + xi and a0
+    the (3.4) matrix; ``n_iter`` times at most (fewer when A moved less than ``tol``).  The counts of
+    the last E-step are added to the robot's own stored counts (never to its kind's) and its headings
+    merged (circular mean weighted by the off-diagonal xi).  Segments with fewer than two rows are
+    skipped.  Returns the new Links.
+    """
+    cfg = config if config is not None else LinkLearnerConfig()
+    N = topo_map.n_states
+    if N == 0:
+        raise LinkLearningError("cannot learn links on an empty map")
+    segs = []
+    for seg in segments:
+        X = np.asarray(seg.X, dtype=float)
+        if X.ndim != 2 or X.shape[0] < 2:
+            continue
+        segs.append((topo_map.log_emission(X), seg.headings, seg.count))
+    own = topo_map.links.get(key) if accumulate else None
+    A0 = initial_transition_matrix(topo_map.state_means(), topo_map.init_links.c)
+    p0 = np.full(N, 1.0 / N) if pi is None else np.asarray(pi, dtype=float)
+    base_counts = own.counts if own is not None else np.zeros((N, N))
+    A = topo_map.get_links(key, kind).A
+    xi = np.zeros((N, N))
+    cs = np.zeros((N, N))
+    sn = np.zeros((N, N))
+    has_heading = any(h is not None for _, h, _ in segs)
+    for _ in range(cfg.n_iter if segs else 0):
+        xi, cs, sn = np.zeros((N, N)), np.zeros((N, N)), np.zeros((N, N))
+        for lb, h, c in segs:
+            x, a, b = expected_transitions(lb, A, p0, h, c)
+            xi += x
+            cs += a
+            sn += b
+        A_new = transition_matrix(base_counts + xi, A0, cfg.kappa)
+        done = np.abs(A_new - A).max() < cfg.tol
+        A = A_new
+        if done:
+            break
+    off = xi.copy()
+    np.fill_diagonal(off, 0.0)
+    theta0 = own.theta if own is not None else np.full((N, N), np.nan)
+    count0 = own.theta_count if own is not None else np.zeros((N, N))
+    if has_heading:
+        theta, tc = merge_headings(theta0, count0, cs, sn, off)
+    else:
+        theta, tc = theta0.copy(), count0.copy()
+    links = Links(A=A, theta=theta, theta_count=tc, counts=base_counts + xi)
+    topo_map.set_links(key, links)
+    return links
+
+
 def learn_links(
     topo_map: Any,
     key: str,
@@ -121,42 +217,36 @@ def learn_links(
     pi: Any = None,
     accumulate: bool = True,
 ) -> Links:
-    """Update and store the links of ``key`` (a robot) from its observation stream X (T, D).
-
-    E-step with the robot's current A (falling back to its kind's or the (3.4) links), then
-    a_ij from the accumulated expected counts with (3.4) as prior; repeated ``n_iter`` times on the
-    batch, the counts of the last E-step being added to the stored ones.  Returns the new Links.
-    """
-    cfg = config if config is not None else LinkLearnerConfig()
-    N = topo_map.n_states
-    if N == 0:
-        raise LinkLearningError("cannot learn links on an empty map")
-    log_b = topo_map.log_emission(X)
-    if log_b.shape[0] < 2:
+    """:func:`learn_stream_links` on one segment: the robot's observations X (T, D) in order, every
+    transition counted. Raises :class:`LinkLearningError` on fewer than two observations."""
+    if np.asarray(X).shape[0] < 2:
         raise LinkLearningError("need at least two observations to learn transitions")
-    prev = topo_map.get_links(key, kind).copy()
+    return learn_stream_links(topo_map, key, [LinkSegment(X, headings)], kind, config, pi, accumulate)
+
+
+def remap_links(links: Links, old_ids: Sequence[int], topo_map: Any, kappa: float) -> Links:
+    """Links learned on a map with states ``old_ids``, carried over to ``topo_map``'s states by id.
+
+    Counts, headings and heading counts of states in both maps are kept; rows/columns of removed
+    states are dropped, new states start with zero counts and no heading; A is rebuilt from the
+    counts with the (3.4) prior of ``topo_map`` (strength ``kappa``).
+    """
+    ids = topo_map.state_ids
+    N = len(ids)
+    pos = {int(s): k for k, s in enumerate(old_ids)}
+    src = np.array([pos.get(int(s), -1) for s in ids], dtype=int)
+    ok = src >= 0
+    counts = np.zeros((N, N))
+    theta = np.full((N, N), np.nan)
+    tc = np.zeros((N, N))
+    if ok.any() and links.n_states:
+        ii = np.ix_(np.flatnonzero(ok), np.flatnonzero(ok))
+        jj = np.ix_(src[ok], src[ok])
+        counts[ii] = links.counts[jj]
+        theta[ii] = links.theta[jj]
+        tc[ii] = links.theta_count[jj]
     A0 = initial_transition_matrix(topo_map.state_means(), topo_map.init_links.c)
-    p0 = np.full(N, 1.0 / N) if pi is None else np.asarray(pi, dtype=float)
-    base_counts = prev.counts if accumulate else np.zeros((N, N))
-    A = prev.A
-    for _ in range(cfg.n_iter):
-        xi, cs, sn = expected_transitions(log_b, A, p0, headings)
-        A = transition_matrix(base_counts + xi, A0, cfg.kappa)
-    off = xi.copy()
-    np.fill_diagonal(off, 0.0)
-    if headings is not None:
-        theta, tc = merge_headings(
-            prev.theta if accumulate else np.full((N, N), np.nan),
-            prev.theta_count if accumulate else np.zeros((N, N)),
-            cs,
-            sn,
-            off,
-        )
-    else:
-        theta, tc = prev.theta, prev.theta_count
-    links = Links(A=A, theta=theta, theta_count=tc, counts=base_counts + xi)
-    topo_map.set_links(key, links)
-    return links
+    return Links(A=transition_matrix(counts, A0, kappa), theta=theta, theta_count=tc, counts=counts)
 
 
 def aggregate_links(
