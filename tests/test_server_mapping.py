@@ -234,3 +234,25 @@ def test_positions_are_stored_and_reloaded_and_an_old_store_is_refused(tmp_path)
     again.close()
     with pytest.raises(StoreError, match=r"schema version 1 .*no migration.*new --db"):
         Store(db, NAMES)
+
+
+def test_client_sends_positions_and_refuses_bad_ones():
+    from coopsim.server import InProcessHub, RobotClient
+
+    hub = InProcessHub()
+    srv = MappingServer(NAMES, ServerConfig())
+    ep = hub.server_endpoint()
+    c = RobotClient(hub.client_endpoint("atrvjr_0"), "atrvjr_0", "atrv_jr", GROUND)
+    c.add_observation(0.0, np.zeros(2), heading=0.1, position=(3.0, 4.0))
+    c.add_observation(0.125, np.zeros(2), position=None)
+    c.add_observation(0.25, np.zeros(2), position=np.array([-1.0, 2.5]))
+    for bad in ((1.0,), (1.0, float("nan")), (1.0, float("inf")), "ab", (1, 2, 3)):
+        with pytest.raises(M.MessageError, match="position"):
+            c.add_observation(0.5, np.zeros(2), position=bad)
+    for t in (0.0, 0.25, 0.5):
+        c.step(now=t)
+        srv.pump(ep)
+    c.poll()
+    assert c.unacked == 0
+    rows = srv.store.recent_observations(10)
+    np.testing.assert_array_equal(rows.positions, [[3.0, 4.0], [np.nan, np.nan], [-1.0, 2.5]])

@@ -115,7 +115,10 @@ class RobotClient:
         if position is None:
             xy = (float("nan"), float("nan"))
         else:
-            arr = np.asarray(position, dtype=np.float64).reshape(-1)
+            try:
+                arr = np.asarray(position, dtype=np.float64).reshape(-1)
+            except (TypeError, ValueError):
+                arr = np.full(0, np.nan)
             if arr.shape != (2,) or not np.isfinite(arr).all():
                 raise M.MessageError(
                     "bad_value", f"position must be None or two finite numbers (x, y), got {position!r}"
