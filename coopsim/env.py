@@ -196,7 +196,7 @@ class CoopsimEnv(ParallelEnv):
         self.suites: dict[str, S.SensorSuite] = {}
         self.frames: S.FrameCache | None = None
         self.agents: list[str] = []
-        self._blockers = _sky_blockers(self.scenario)
+        self._blockers = S.sky_blockers(self.scenario)
         # spaces from configs only (no world needed); the same objects for the env's lifetime
         self._obs_spaces = {a: self._dry_suite(a).space() for a in self.possible_agents}
         self._act_spaces = {
@@ -498,30 +498,6 @@ class CoopsimEnv(ParallelEnv):
     def sensor_costs(self) -> dict[str, dict[str, tuple[float, int]]]:
         """Per agent, per sensor: (cumulated measuring wall time s, measurements) since reset."""
         return {a: s.costs() for a, s in self.suites.items()}
-
-
-def _sky_blockers(sc: Scenario) -> list[S.SkyBlocker]:
-    out = []
-    for b in sc.buildings:
-        out.append(
-            S.SkyBlocker(
-                center=tuple(b.center), height=b.height, size=tuple(b.size), yaw=math.radians(b.yaw_deg)
-            )
-        )
-    for t in sc.trees:
-        out.append(S.SkyBlocker(center=tuple(t.position), height=t.height, radius=t.crown_radius))
-    for wl in sc.walls:
-        (x0, y0), (x1, y1) = wl.start, wl.end
-        length = math.hypot(x1 - x0, y1 - y0)
-        out.append(
-            S.SkyBlocker(
-                center=((x0 + x1) / 2, (y0 + y1) / 2),
-                height=wl.height,
-                size=(max(length, 1e-3), wl.thickness),
-                yaw=math.atan2(y1 - y0, x1 - x0),
-            )
-        )
-    return out
 
 
 def parallel_env(

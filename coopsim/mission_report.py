@@ -171,11 +171,14 @@ def rescue_score(run: Any) -> Any:
     grid, tracker = getattr(run, "rescue_grid", None), getattr(run, "rescue", None)
     if grid is None or tracker is None:
         return None
+    cached = getattr(run, "_rescue_score", None)
+    if cached is not None and cached[0] == (len(run.truth_t), len(run.reports)):
+        return cached[1]
     sc = run.sc
     victims = np.array([v.position for v in sc.victims], dtype=float).reshape(-1, 2)
     score = score_victims([r[:3] for r in run.reports], victims, sc.mission.found_radius_m)
     ground = _ground(run)
-    return score_rescue(
+    out = score_rescue(
         grid,
         np.asarray(run.truth_t, dtype=float),
         {a: np.asarray(run.truth_xy[a], dtype=float).reshape(-1, 2) for a in ground},
@@ -184,6 +187,8 @@ def rescue_score(run: Any) -> Any:
         sc.mission.found_radius_m,
         reachable=tracker.reachable,
     )
+    run._rescue_score = ((len(run.truth_t), len(run.reports)), out)  # write_report asks again
+    return out
 
 
 def collect_metrics(run: Any) -> dict[str, Any]:
@@ -338,6 +343,11 @@ def _plot_site(ax: Any, sc: Any) -> None:
 
     sx, sy = sc.site.size
     ax.add_patch(mp.Rectangle((0, 0), sx, sy, fill=False, color="0.5"))
+    for t in sc.terrain:
+        if getattr(t, "is_water", False):
+            ax.add_patch(mp.Polygon(t.polygon, color=t.color, alpha=0.8, zorder=0))
+    for z in getattr(sc, "gps_denied", ()):
+        ax.add_patch(mp.Polygon(z.polygon, fill=False, hatch="//", color="0.6", lw=0.5, zorder=0))
     for b in sc.buildings:
         _footprint(ax, b, color="0.55" if b.state == "intact" else "0.75")
     for d in sc.debris:

@@ -81,7 +81,7 @@ class GroundConfig:
     exploration_hold_s: tuple[float, float] = (8.0, 25.0)
     theta_min_count: float = 1.0
     final_radius_m: float = 6.0
-    arrive_m: float = 1.5
+    arrive_m: float = 2.5
     confirm_radius_m: float = 5.0
     goal_timeout_s: float = 240.0
     progress_m: float = 2.0
@@ -89,6 +89,7 @@ class GroundConfig:
     max_stalls: int = 3
     retry_s: float = 90.0
     unstick_m: float = 0.4
+    unstick_scan_m: float = 0.08
     unstick_s: float = 6.0
     reverse_s: float = 2.5
     reverse_speed: float = 0.3
@@ -135,13 +136,14 @@ class GroundNavigation:
         self.goal_log: list[dict[str, Any]] = []
         self.plan_log: list[dict[str, Any]] = []
         self._visited: set[tuple[int, int]] = set()
-        self._motion_ref: tuple[float, np.ndarray] | None = None
+        self._motion_ref: tuple[float, np.ndarray, np.ndarray | None] | None = None
         self._reverse_until = -1.0
         self._reverse_turn = 0.0
         self._last_link: np.ndarray | None = None
         self._last_unacked = 0
         self._tick = -1
         self._nav_map_version = -1
+        self._frontier_opening: tuple[int, int | None] | None = None
 
     def reset(self, view: RobotView, rng: np.random.Generator) -> None:
         c = self.config
@@ -190,7 +192,7 @@ class GroundNavigation:
         self._tick += 1
         self._visited.add(self._cell(view.pose[:2]))
         ranges, angles = laser_scan(obs)
-        back = self._unstick(view)
+        back = self._unstick(view, obs)
         if back is not None:
             self._count("unstick")
             return back
@@ -349,6 +351,10 @@ class GroundNavigation:
     def _on_stall(self, view: RobotView, mapc: MapClient) -> None:
         nav, cur = self.navigator, mapc.current_state()
         msg = f"{self.name}: no progress toward the goal"
+        opening, self._frontier_opening = self._frontier_opening, None
+        if nav is not None and opening is not None and opening[1] is not None:
+            nav.mark_failed(*opening)  # the other kind's link from the frontier did not take us there
+            msg += f"; frontier opening {opening[0]}->{opening[1]} marked failed"
         if nav is not None and cur is not None and nav.sequence and cur in nav.sequence:
             k = nav.sequence.index(cur)
             if k + 1 < len(nav.sequence):
@@ -436,19 +442,10 @@ class GroundNavigation:
                 if f.state != cur and len(seq) > 1:
                     k = seq.index(cur) if cur in seq else 0
                     nxt = seq[min(k + 1, len(seq) - 1)]
-                    links = mapc.map.get_links(self.name, "atrv_jr")
-                    ids = mapc.map.state_ids
-                    i, j = ids.index(cur), ids.index(nxt)
-                    return self._follow_link(
-                        obs,
-                        view,
-                        mapc,
-                        nxt,
-                        float(links.theta[i, j]),
-                        float(links.theta_count[i, j]),
-                        "frontier_plan",
-                    )
+                    theta, count = nav.link_heading(cur, nxt)
+                    return self._follow_link(obs, view, mapc, nxt, theta, count, "frontier_plan")
                 if math.isfinite(f.theta):
+                    self._frontier_opening = (f.state, f.toward)
                     return self._steer("frontier_heading", f.theta, obs, view)
         # nothing on the map to go by: explore the site cells toward the goal (learning more map)
         cell = self._cell(target)
@@ -475,20 +472,30 @@ class GroundNavigation:
         return centres[pick]
 
     # ------------------------------------------------------------------------- safety behaviours
-    def _unstick(self, view: RobotView) -> np.ndarray | None:
-        """Back out of a wedge: when the robot has not moved ``unstick_m`` in ``unstick_s`` (a slot too
-        narrow to turn in, where the behaviour law stops at d_stop and neither it nor the detour
-        reverses), reverse with a turn for ``reverse_s``. Returns the action while reversing."""
+    def _unstick(self, view: RobotView, obs: Mapping[str, Any]) -> np.ndarray | None:
+        """Back out of a wedge: when the laser scan has not changed by ``unstick_scan_m`` (median
+        absolute range change: a passer-by moves few beams) in ``unstick_s`` — a slot too narrow to
+        turn in, or wheels spinning on something the horizontal laser cannot see (the odometry
+        then drifts on, so the pose estimate cannot tell; it is the witness only without a laser,
+        ``unstick_m``) — reverse with a turn for ``reverse_s``. Returns the action while reversing."""
         c, t, xy = self.config, view.t, np.asarray(view.pose[:2], dtype=float)
         if t < self._reverse_until:
             return ground_action(-c.reverse_speed, self._reverse_turn)
-        if self._motion_ref is None or np.linalg.norm(xy - self._motion_ref[1]) > c.unstick_m:
-            self._motion_ref = (t, xy)
+        ranges, _ = laser_scan(obs)
+        scan = None if ranges is None else np.minimum(np.asarray(ranges, dtype=float), 30.0)
+        ref = self._motion_ref
+        moved = ref is None or np.linalg.norm(xy - ref[1]) > c.unstick_m
+        if scan is not None and ref is not None and ref[2] is not None and len(ref[2]) == len(scan):
+            changed = float(np.median(np.abs(scan - ref[2]))) > c.unstick_scan_m
+            moved = changed  # the scan is the honest witness: odometry spins on with the wheels
+        if moved:
+            self._motion_ref = (t, xy, scan)
             return None
-        if t - self._motion_ref[0] > c.unstick_s:
+        assert ref is not None
+        if t - ref[0] > c.unstick_s:
             self._reverse_until = t + c.reverse_s
             self._reverse_turn = float(self.rng.choice([-0.6, 0.6]))
-            self._motion_ref = (t + c.reverse_s, xy)
+            self._motion_ref = (t + c.reverse_s, xy, scan)
             self.controller.reset()
             self.events.append((t, "replan", f"{self.name}: wedged, backing out"))
             return ground_action(-c.reverse_speed, self._reverse_turn)

@@ -57,7 +57,7 @@ class MapClient:
         self._map_cols: np.ndarray | None = None
         self._pos_sum: dict[int, np.ndarray] = {}
         self._with_position = False
-        self.on_new_localizer = None  # callback(map) when the localizer starts afresh
+        self.min_kind_rows = 3
 
     # ------------------------------------------------------------------------------ connection
     def connect(self, model: FeatureModel) -> None:
@@ -110,14 +110,33 @@ class MapClient:
         self._map_cols = np.array([pos.get(n, -1) for n in m.feature_names], dtype=np.intp)
         if not (self._map_cols >= 0).any():
             return True
+        view = self.own_view(m)
         if self.localizer is None or tuple(self.localizer.map.feature_names) != tuple(m.feature_names):
             # first map, or the map's feature dims changed (a robot of another kind joined): start afresh
-            self.localizer = Localizer(m, self.robot, self.kind, self.localizer_config)
+            self.localizer = Localizer(view, self.robot, self.kind, self.localizer_config)
             self.estimate = None
         else:
-            self.localizer.on_map_update(m)
+            self.localizer.on_map_update(view)
         self._pos_sum = {s: v for s, v in self._pos_sum.items() if s in m}
         return True
+
+    def own_view(self, m: TopologicalMap) -> TopologicalMap:
+        """The states this robot's kind has observations in (the server's ``visits`` annotation, at
+        least ``min_kind_rows``): a state learned from the other kind's rows only has no statistics of
+        this robot's dims to recognise it by (the missing-data EM leaves them at their initial values),
+        so it takes no part in this robot's localization. The whole map when none is annotated yet."""
+        own = [
+            sid
+            for sid in m.state_ids
+            if float((m.state(sid).annotations.get("visits") or {}).get(self.kind, 0)) >= self.min_kind_rows
+        ]
+        if not own or len(own) == m.n_states:
+            return m
+        view = m.copy()
+        for sid in m.state_ids:
+            if sid not in own:
+                view.remove_state(sid)
+        return view
 
     @property
     def map_update(self):
