@@ -81,7 +81,8 @@ class ServerConfig:
     coobs_radius_m: join a blimp's observation and another kind's (the ATRV-Jr's) of the same instant
         into one row when their own position estimates are at most this far apart horizontally;
         default 8 m, the half-width of the blimp's down-camera footprint at the formation altitude
-        (the ATRV-Jr is in the image). 0 disables co-observation rows.
+        (15 m above the ATRV-Jr with a 60 deg camera: 15 tan 30 deg = 8.7 m, so the ATRV-Jr is in the
+        image). 0 disables co-observation rows.
     coobs_dt_s: "the same instant": at most this many seconds apart (in-process runs tick in
         lock-step, so times match exactly; 0.3 s allows one 8 Hz tick of skew).
     synchronous: SQLite synchronous mode, FULL (default) or NORMAL (WAL: still safe against a crash
