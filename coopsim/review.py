@@ -284,8 +284,8 @@ def summary(run: RunRecording) -> str:
             f"last at {reached[-1][0]:.1f} s"
         )
     lines.append(f"ended: {run.ended or 'unknown (no end event)'}")
-    for t, reason in run.failures():
-        lines.append(f"mission FAILED: {reason} (event at {t:.1f} s)")
+    for _t, reason in run.failures():
+        lines.append(f"mission FAILED: {reason}")
     lines.append(f"camera frames: {run.n_images}")
     counts: dict[str, int] = defaultdict(int)
     for _t, txt in run.events:

@@ -25,6 +25,7 @@ from coopsim.eval.runner import RunSpec
 #: the config dataclass of each policy (its module registers the policy on import)
 POLICY_CONFIGS: dict[str, str] = {
     "topological": "coopsim.agents.topological:TopologicalConfig",
+    "bearing": "coopsim.agents.topological:TopologicalConfig",
     "random_walk": "coopsim.baselines:RandomWalkConfig",
     "oracle": "coopsim.baselines:OracleConfig",
 }
