@@ -7,15 +7,19 @@ from coopsim.control.blimp_guidance import (
     AltitudeHoldConfig,
     BlimpGuidance,
     BlimpGuidanceConfig,
+    CoverageConfig,
+    CoverageFlight,
     CoveragePlanner,
     FormationConfig,
     camera_swath,
+    coverage_lanes,
     formation_target,
     lawnmower,
 )
 from coopsim.control.ekf import AltitudeFilter, AltitudeFilterConfig, PoseEKF, PoseEKFConfig, SmoothedTrack
 from coopsim.control.exploration import ExplorationConfig, RandomExplorer
 from coopsim.control.geometry import bearing, body_velocity, ground_action, wheel_speeds, wrap_angle
+from coopsim.control.tilt import TiltGuard, TiltGuardConfig
 
 __all__ = [
     "AltitudeFilter",
@@ -26,6 +30,8 @@ __all__ = [
     "BehaviorTerms",
     "BlimpGuidance",
     "BlimpGuidanceConfig",
+    "CoverageConfig",
+    "CoverageFlight",
     "CoveragePlanner",
     "ExplorationConfig",
     "FormationConfig",
@@ -33,11 +39,14 @@ __all__ = [
     "PoseEKFConfig",
     "RandomExplorer",
     "SmoothedTrack",
+    "TiltGuard",
+    "TiltGuardConfig",
     "bearing",
     "behavior_command",
     "behavior_terms",
     "body_velocity",
     "camera_swath",
+    "coverage_lanes",
     "formation_target",
     "ground_action",
     "lawnmower",

@@ -43,6 +43,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from coopsim.control.geometry import wrap_angle
+from coopsim.control.tilt import TiltGuard
 
 log = logging.getLogger(__name__)
 
@@ -254,11 +255,21 @@ class BehaviorController:
     When that lasts ``stall_time_s``, the controller follows the obstacle's boundary (heading error
     θ_o ± 90°, on the freer side, kept for the whole detour and flipped on the next stall after a
     timeout) until the goal direction is clear, then hands back to the plain law.
+
+    With the IMU roll/pitch and the heading (``step(..., rpy=, heading=)``) a
+    :class:`~coopsim.control.tilt.TiltGuard` (``tilt``, shared with the robot's explorer, or a default
+    one) keeps θ_d near the fall line on slopes and raised ground and backs away from side edges.
     """
 
-    def __init__(self, config: BehaviorConfig | None = None, detour: DetourConfig | None = None) -> None:
+    def __init__(
+        self,
+        config: BehaviorConfig | None = None,
+        detour: DetourConfig | None = None,
+        tilt: TiltGuard | None = None,
+    ) -> None:
         self.config = config if config is not None else BehaviorConfig()
         self.detour = detour if detour is not None else DetourConfig()
+        self.tilt = tilt if tilt is not None else TiltGuard()
         self.mode = "law"
         self._stalled = 0.0
         self._t_detour = 0.0
@@ -279,9 +290,35 @@ class BehaviorController:
         return bool(np.all(~hit[near] | (r[near] > self.detour.clear_distance)))
 
     def step(
+        self,
+        theta_e: float,
+        ranges: ArrayLike | None,
+        angles: ArrayLike | None,
+        dt: float,
+        rpy: ArrayLike | None = None,
+        heading: float | None = None,
+    ) -> tuple[float, float]:
+        """(V, Ω) like :func:`behavior_command`, with the stall escape; ``dt`` is the tick (s).
+
+        rpy: IMU (roll, pitch[, yaw]) in rad and heading: the world heading estimate θ (rad), both for
+        the tilt guard (θ_d = θ + θ_e is what it constrains); without rpy there is no guard.
+        """
+        if rpy is None:
+            return self._law(theta_e, ranges, angles, dt)
+        if heading is None:
+            raise ValueError("BehaviorController.step: the tilt guard needs heading= with rpy=")
+        th = float(heading)
+        return self.tilt.apply(
+            rpy,
+            th,
+            th + float(theta_e),
+            dt,
+            lambda theta_d: self._law(float(wrap_angle(theta_d - th)), ranges, angles, dt),
+        )
+
+    def _law(
         self, theta_e: float, ranges: ArrayLike | None, angles: ArrayLike | None, dt: float
     ) -> tuple[float, float]:
-        """(V, Ω) like :func:`behavior_command`, with the stall escape; ``dt`` is the tick (s)."""
         c, dc = self.config, self.detour
         th_e = float(wrap_angle(theta_e))
         if self.mode == "detour" and ranges is not None and angles is not None:

@@ -24,6 +24,7 @@ heaviness (the integral learns what the trim misses).
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -42,6 +43,9 @@ __all__ = [
     "camera_swath",
     "lawnmower",
     "CoveragePlanner",
+    "CoverageConfig",
+    "CoverageFlight",
+    "coverage_lanes",
 ]
 
 
@@ -287,3 +291,259 @@ class CoveragePlanner:
         while not self.done and np.linalg.norm(self.waypoints[self.index] - p) <= self.accept_radius:
             self.index += 1
         return None if self.done else self.waypoints[self.index].copy()
+
+
+# ------------------------------------------------------------------------- footprint-aware coverage
+@dataclass(frozen=True)
+class CoverageConfig:
+    """Footprint-aware coverage flight (:class:`CoverageFlight`). SI units, radians.
+
+    altitude: flown altitude above the ground (m). fov: the down camera's full horizontal field of view
+    (its image width lies across the blimp, along body y, so this is the *across-track* footprint:
+    width 2·altitude·tan(fov/2)). overlap: side overlap of adjacent lanes' footprints, 0..1 (lane
+    spacing ≤ width·(1 − overlap)). along: lanes along "x", "y" or "auto" (the longer side: fewer turns).
+    end_inset: the lane ends (and the legs between lanes) lie this far inside the site's end edges (m);
+    the first and last lanes lie half a lane spacing inside the side edges.
+    lookahead: Δ of the line-of-sight law (m). integral_gain: σ of the integral LOS term (m/s);
+    integral_band: the integral is frozen while |cross-track error| exceeds this (m) or the heading is
+    more than 60° off the leg; integral_max: clamp of the integral's lateral offset (m).
+    brake_accel: the ground speed along a leg is held under the braking curve
+    v_ref = sqrt(turn_speed² + 2·brake_accel·d) at the distance d left to the leg end (m/s²), so the
+    blimp arrives at the turn at ``turn_speed`` (m/s); brake_kd: forward action per m/s above v_ref
+    (negative thrust brakes); speed_window_s: the ground velocity is the displacement of the pose
+    estimate over this window (s). pass_distance: a leg's end is reached when the along-track
+    distance left is below this (m): waypoints are accepted when passed along the leg,
+    not when the blimp comes within a radius of them.
+    """
+
+    altitude: float = 20.0
+    fov: float = math.radians(60.0)
+    overlap: float = 0.15
+    along: str = "auto"
+    end_inset: float = 5.0
+    lookahead: float = 15.0
+    integral_gain: float = 0.3
+    integral_band: float = 6.0
+    integral_max: float = 8.0
+    brake_accel: float = 0.2
+    turn_speed: float = 0.5
+    brake_kd: float = 2.0
+    speed_window_s: float = 2.0
+    pass_distance: float = 0.5
+
+    def __post_init__(self) -> None:
+        if self.altitude <= 0 or not 0 < self.fov < math.pi or not 0 <= self.overlap < 1:
+            raise ValueError("CoverageConfig: need altitude > 0, 0 < fov < π, 0 <= overlap < 1")
+        if self.along not in ("x", "y", "auto"):
+            raise ValueError(f"CoverageConfig.along must be 'x', 'y' or 'auto', got {self.along!r}")
+        if self.end_inset < 0 or self.lookahead <= 0 or self.brake_accel <= 0 or self.speed_window_s <= 0:
+            raise ValueError(
+                "CoverageConfig: need end_inset >= 0, lookahead, brake_accel, speed_window_s > 0"
+            )
+        if self.integral_gain < 0 or self.integral_max < 0 or self.turn_speed < 0 or self.brake_kd < 0:
+            raise ValueError("CoverageConfig: integral_gain, integral_max, turn_speed, brake_kd >= 0")
+
+    @property
+    def footprint_width(self) -> float:
+        """Across-track width (m) of the camera footprint at ``altitude`` on flat ground."""
+        return 2.0 * self.altitude * math.tan(0.5 * self.fov)
+
+    @property
+    def spacing(self) -> float:
+        """Largest lane spacing (m): the footprint width less the overlap (:func:`camera_swath`)."""
+        return camera_swath(self.altitude, self.fov, self.overlap)
+
+
+def coverage_lanes(
+    bounds: tuple[float, float, float, float],
+    spacing: float,
+    end_inset: float = 0.0,
+    along: str = "auto",
+    start_xy: ArrayLike | None = None,
+) -> NDArray[np.float64]:
+    """Boustrophedon waypoints (N, 2) over the rectangle ``bounds`` = (xmin, ymin, xmax, ymax).
+
+    n = ceil(width / spacing) lanes at the equal spacing s = width/n ≤ ``spacing``, the first and last
+    half a spacing inside the side edges (every point is within s/2 across-track of a lane); each lane
+    runs between ``end_inset`` from the two end edges, so the whole pattern, turns included, lies
+    inside the rectangle. Of the four ways to fly it (first lane at either side, either direction) the
+    one starting nearest ``start_xy`` is returned.
+    """
+    x0, y0, x1, y1 = (float(v) for v in bounds)
+    if spacing <= 0:
+        raise ValueError("coverage_lanes: spacing must be > 0")
+    if along == "auto":
+        along = "x" if (x1 - x0) >= (y1 - y0) else "y"
+    if along not in ("x", "y"):
+        raise ValueError(f"coverage_lanes: along must be 'x', 'y' or 'auto', got {along!r}")
+    lo, hi, a0, a1 = (y0, y1, x0, x1) if along == "x" else (x0, x1, y0, y1)
+    if hi <= lo or a1 - a0 <= 2.0 * end_inset:
+        raise ValueError(
+            f"coverage_lanes: site {x1 - x0:g} x {y1 - y0:g} m too small for end_inset {end_inset:g} m"
+        )
+    n = max(1, math.ceil((hi - lo) / spacing - 1e-9))
+    s = (hi - lo) / n
+    e0, e1 = a0 + end_inset, a1 - end_inset
+    best: NDArray[np.float64] | None = None
+    for reverse_lanes in (False, True):
+        for flip in (False, True):
+            pts = []
+            for k, i in enumerate(reversed(range(n)) if reverse_lanes else range(n)):
+                c = lo + (i + 0.5) * s
+                ends = (e0, e1) if (k % 2 == 0) != flip else (e1, e0)
+                for a in ends:
+                    pts.append((a, c) if along == "x" else (c, a))
+            arr = np.array(pts, dtype=float)
+            if best is None or (
+                start_xy is not None
+                and np.linalg.norm(arr[0] - np.asarray(start_xy, float)[:2])
+                < np.linalg.norm(best[0] - np.asarray(start_xy, float)[:2]) - 1e-9
+            ):
+                best = arr
+    assert best is not None
+    return best
+
+
+class CoverageFlight:
+    """Flies :func:`coverage_lanes` over a site with the down camera's footprint, tracking each leg's
+    LINE rather than chasing its end point.
+
+    Legs: from the blimp's position at the first :meth:`step` to the first waypoint, then waypoint to
+    waypoint. On a leg from P0 to P1 (unit direction t, left normal n) the blimp at p has along-track
+    s = (p − P0)·t and cross-track error y_e = (p − P0)·n. Heading law: integral line-of-sight (ILOS,
+    Børhaug, Pavlov & Pettersen 2008), θ_d = γ − atan((y_e + y_i)/Δ) with γ the leg's direction,
+    Δ = ``lookahead`` and ẏ_i = σ·Δ·y_e / ((y_e + y_i)² + Δ²): the integral y_i learns the side-slip
+    that a cross wind causes, so the blimp crabs into the wind and the track stays on the lane. It is
+    given to :meth:`BlimpGuidance.go_to` as the point at s + Δ along the leg, −y_i across it (the
+    bearing to that point is θ_d), so the same behaviour law (4.28)-(4.34) and altitude hold fly it.
+    The integral is kept as a world-frame vector (its component across each leg is y_i), so what one
+    lane learned about the wind serves the next lane flown the other way.
+    A leg is done when the blimp has passed its end along the leg (s ≥ L − ``pass_distance``). Before
+    each leg end the blimp brakes along a constant-deceleration curve to ``turn_speed`` (reverse
+    thrust when needed: it coasts far on its low drag, and a tail wind adds to that), so the turn to
+    the next leg is tight and stays inside the site.
+    """
+
+    def __init__(
+        self,
+        bounds: tuple[float, float, float, float],
+        config: CoverageConfig | None = None,
+        start_xy: ArrayLike | None = None,
+        guidance: BlimpGuidance | BlimpGuidanceConfig | None = None,
+    ) -> None:
+        """``bounds``: the site rectangle (xmin, ymin, xmax, ymax); ``start_xy``: where the blimp starts
+        (the pattern starts at the lane end nearest to it); ``guidance``: the blimp's guidance (its
+        altitude integral is shared) or its config."""
+        self.config = c = config if config is not None else CoverageConfig()
+        self.bounds = tuple(float(v) for v in bounds)
+        self.waypoints = coverage_lanes(self.bounds, c.spacing, c.end_inset, c.along, start_xy)
+        if isinstance(guidance, BlimpGuidance):
+            self.guidance = guidance
+        else:
+            self.guidance = BlimpGuidance(guidance)
+        self.leg = -1  # -1: not started; k: flying to waypoints[k]
+        self._p0: NDArray[np.float64] | None = None
+        self.integral = np.zeros(2)  # world-frame ILOS integral (m)
+        self.cross_track = 0.0
+        self.along_track = 0.0
+        self.velocity = np.zeros(2)  # ground velocity estimate (m/s)
+        self._track: deque[tuple[float, NDArray[np.float64]]] = deque()
+        self._t = 0.0
+
+    @property
+    def done(self) -> bool:
+        return self.leg >= len(self.waypoints)
+
+    @property
+    def progress(self) -> float:
+        """Fraction of legs flown, in [0, 1]."""
+        return max(0, self.leg) / len(self.waypoints)
+
+    @property
+    def lane_spacing(self) -> float:
+        """The pattern's actual lane spacing (m)."""
+        w = self.waypoints
+        if len(w) < 4:
+            return self.config.spacing
+        return float(np.linalg.norm(w[2] - w[0]))
+
+    def leg_points(self) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+        """(P0, P1) of the current leg, None before the start or when done."""
+        if self.leg < 0 or self.done or self._p0 is None:
+            return None
+        p0 = self._p0 if self.leg == 0 else self.waypoints[self.leg - 1]
+        return p0, self.waypoints[self.leg]
+
+    def step(
+        self,
+        pose: ArrayLike,
+        z: float,
+        vz: float,
+        dt: float,
+        yaw_rate: float | None = None,
+        velocity: ArrayLike | None = None,
+    ) -> NDArray[np.float64] | None:
+        """Action [forward, yaw, vertical] for this tick, or None once the pattern is finished.
+
+        pose: estimated (x, y, θ); z, vz: estimated altitude (m) and vertical speed (m/s); dt: tick (s);
+        yaw_rate: gyro yaw rate (rad/s) for the guidance's rate loop; velocity: the estimated ground
+        velocity (vx, vy) in m/s (e.g. the pose tracker's GPS filter), else the displacement of the
+        pose over ``speed_window_s``.
+        """
+        c = self.config
+        x, y, th = (float(v) for v in np.asarray(pose, dtype=float).reshape(3))
+        p = np.array([x, y])
+        self._t += dt
+        self._track.append((self._t, p))
+        while self._t - self._track[0][0] > c.speed_window_s:
+            self._track.popleft()
+        t0, q0 = self._track[0]
+        if velocity is not None:
+            self.velocity = np.asarray(velocity, dtype=float).reshape(2)
+        elif self._t - t0 > 0.25 * c.speed_window_s:
+            self.velocity = (p - q0) / (self._t - t0)
+        if self.leg < 0:
+            self.leg, self._p0 = 0, p.copy()
+        while not self.done:
+            p0, p1 = self.leg_points()  # type: ignore[misc]
+            L = float(np.linalg.norm(p1 - p0))
+            if L < 1e-6 or float((p - p0) @ ((p1 - p0) / L)) >= L - c.pass_distance:
+                self.leg += 1
+                continue
+            break
+        if self.done:
+            return None
+        p0, p1 = self.leg_points()  # type: ignore[misc]
+        L = float(np.linalg.norm(p1 - p0))
+        t = (p1 - p0) / L
+        n = np.array([-t[1], t[0]])
+        s = float((p - p0) @ t)
+        ye = float((p - p0) @ n)
+        self.along_track, self.cross_track = s, ye
+        gamma = math.atan2(t[1], t[0])
+        yi = float(self.integral @ n)
+        if abs(ye) < c.integral_band and abs(float(wrap_angle(th - gamma))) < math.radians(60.0):
+            yi_new = yi + dt * c.integral_gain * c.lookahead * ye / ((ye + yi) ** 2 + c.lookahead**2)
+            self.integral += (yi_new - yi) * n
+            norm = float(np.linalg.norm(self.integral))
+            if norm > c.integral_max:
+                self.integral *= c.integral_max / norm
+            yi = float(self.integral @ n)
+        carrot = p0 + (s + c.lookahead) * t - yi * n
+        act = self.guidance.go_to(pose, z, vz, carrot, c.altitude, dt, yaw_rate=yaw_rate)
+        # brake along the body axis (the only axis with thrust): to the braking curve before the leg
+        # end; after a switch to a new leg, while the old momentum is still along the body, brake to
+        # turn_speed before turning (a full-yaw turn leaves no thrust to brake with)
+        v_body = float(self.velocity @ np.array([math.cos(th), math.sin(th)]))
+        heading_err = abs(float(wrap_angle(gamma - th)))
+        if heading_err > math.radians(45.0) and v_body > c.turn_speed:
+            brake = min(1.0, c.brake_kd * (v_body - c.turn_speed))
+            yaw_lim = max(0.0, 1.0 - brake)
+            act[1] = float(np.clip(act[1], -yaw_lim, yaw_lim))
+            act[0] = -brake
+        else:
+            v_ref = math.sqrt(c.turn_speed**2 + 2.0 * c.brake_accel * max(0.0, L - s))
+            if v_body > v_ref:
+                lim = 1.0 - abs(float(act[1]))
+                act[0] = float(np.clip(act[0] - c.brake_kd * (v_body - v_ref), -lim, lim))
+        return act

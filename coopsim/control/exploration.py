@@ -7,7 +7,11 @@ behaviour law (4.28)-(4.34) follows θ_d and avoids obstacles on the way. Two es
   the attractive and repulsive terms cancel — a local minimum of the behaviour law) for
   ``stuck_time_s``, a new heading is drawn in the half-plane away from the nearest obstacle;
 * **bounds**: when the robot leaves the site rectangle shrunk by ``bounds_margin``, and θ_d points
-  outward, a new heading is drawn toward the site centre (± ``return_spread``).
+  outward, a new heading is drawn toward the site centre (± ``return_spread``);
+* **tilt** (when :meth:`RandomExplorer.step` is given the IMU roll/pitch): the
+  :class:`~coopsim.control.tilt.TiltGuard` keeps θ_d near the fall line on slopes and raised ground and
+  backs the robot away from a side edge it starts to go over; after such an escape θ_d is the heading
+  the robot turned to.
 
 Every draw comes from the ``numpy.random.Generator`` given at construction, so a seed fixes the run.
 """
@@ -23,6 +27,7 @@ from numpy.typing import ArrayLike
 
 from coopsim.control.behaviors import BehaviorConfig, behavior_terms
 from coopsim.control.geometry import bearing, wrap_angle
+from coopsim.control.tilt import TiltGuard, TiltGuardConfig
 
 __all__ = ["ExplorationConfig", "RandomExplorer"]
 
@@ -36,7 +41,7 @@ class ExplorationConfig:
     stuck_time_s: blocked time before an escape heading; stuck_speed_frac: "blocked" = V below this
     fraction of the behaviour's V. bounds: (xmin, ymin, xmax, ymax) of the site
     or None; bounds_margin (m); return_spread: half-width (rad) of the return-to-centre draw.
-    behavior: the behaviour law used to follow θ_d."""
+    behavior: the behaviour law used to follow θ_d. tilt: the tilt guard (used when step gets rpy)."""
 
     hold_min_s: float = 5.0
     hold_max_s: float = 20.0
@@ -47,6 +52,7 @@ class ExplorationConfig:
     bounds_margin: float = 3.0
     return_spread: float = math.radians(45.0)
     behavior: BehaviorConfig = field(default_factory=BehaviorConfig)
+    tilt: TiltGuardConfig = field(default_factory=TiltGuardConfig)
 
     def __post_init__(self) -> None:
         if not 0 < self.hold_min_s <= self.hold_max_s:
@@ -61,11 +67,19 @@ class RandomExplorer:
     """Random-heading exploration policy; :meth:`step` returns (V, Ω) like the behaviour law."""
 
     def __init__(
-        self, config: ExplorationConfig | None, rng: np.random.Generator, theta0: float = 0.0
+        self,
+        config: ExplorationConfig | None,
+        rng: np.random.Generator,
+        theta0: float = 0.0,
+        tilt: TiltGuard | None = None,
     ) -> None:
+        """``tilt``: a guard shared with the robot's other behaviours (it integrates the height gained),
+        else one of ``config.tilt``."""
         if not isinstance(rng, np.random.Generator):
             raise TypeError("RandomExplorer needs a numpy.random.Generator")
         self.config = config if config is not None else ExplorationConfig()
+        self.tilt = tilt if tilt is not None else TiltGuard(self.config.tilt)
+        self._escaping = False
         self.rng = rng
         self.theta_d = float(wrap_angle(theta0))
         self._t_left = 0.0  # draw a heading on the first step
@@ -87,11 +101,20 @@ class RandomExplorer:
         self.n_headings += 1
 
     def step(
-        self, pose: ArrayLike, ranges: ArrayLike | None, angles: ArrayLike | None, dt: float
+        self,
+        pose: ArrayLike,
+        ranges: ArrayLike | None,
+        angles: ArrayLike | None,
+        dt: float,
+        rpy: ArrayLike | None = None,
     ) -> tuple[float, float]:
-        """One control tick: ``pose`` = (x, y, θ) estimate, range returns in the robot frame, dt (s)."""
+        """One control tick: ``pose`` = (x, y, θ) estimate, range returns in the robot frame, dt (s);
+        ``rpy``: the IMU (roll, pitch, yaw) in rad, for the tilt guard (None: no guard)."""
         c = self.config
         x, y, th = (float(v) for v in np.asarray(pose, dtype=float).reshape(3))
+        if self._escaping and self.tilt.mode == "drive":  # the guard turned the robot away from a drop
+            self.theta_d, self._t_left = th, self._hold()
+            self.n_headings += 1
         self._t_left -= dt
         if self._t_left <= 0.0:
             self._new_heading()
@@ -105,7 +128,18 @@ class RandomExplorer:
                 self.theta_d = float(wrap_angle(to_centre + self.rng.uniform(-spread, spread)))
                 self._t_left = self._hold()
                 self.n_headings += 1
-        terms = behavior_terms(wrap_angle(self.theta_d - th), ranges, angles, c.behavior)
+        terms = None
+
+        def law(theta_d: float) -> tuple[float, float]:
+            nonlocal terms
+            terms = behavior_terms(wrap_angle(theta_d - th), ranges, angles, c.behavior)
+            return terms.v, terms.omega
+
+        v, w = self.tilt.apply(rpy, th, self.theta_d, dt, law)
+        self._escaping = self.tilt.mode != "drive"
+        if terms is None:  # the guard's escape manoeuvre
+            self._blocked = 0.0
+            return v, w
         if terms.v < c.stuck_speed_frac * c.behavior.V and math.isfinite(terms.d_o):
             self._blocked += dt
             if self._blocked >= c.stuck_time_s:
@@ -116,7 +150,7 @@ class RandomExplorer:
                 self._blocked = 0.0
                 self.n_escapes += 1
                 log.debug("RandomExplorer: blocked, escape heading %.2f rad", self.theta_d)
-                terms = behavior_terms(wrap_angle(self.theta_d - th), ranges, angles, c.behavior)
+                v, w = self.tilt.apply_law(th, self.theta_d, law)
         else:
             self._blocked = 0.0
-        return terms.v, terms.omega
+        return v, w
