@@ -671,6 +671,9 @@ class MappingServer:
         cols = self._columns(m.feature_names)
         # visits per kind: the state of every EM row (a co-observation row counts for both kinds)
         visits: dict[int, Counter] = {sid: Counter() for sid in ids}
+        # where each state's observations were taken (position metadata): for plots and evaluation
+        # only, never read by localization or planning
+        where = {sid: np.zeros(3) for sid in ids}
         X = np.stack([e.row[cols] for e in em_rows])
         seen = ~np.isnan(X).all(axis=1)
         if seen.any():
@@ -678,6 +681,9 @@ class MappingServer:
             for e, k in zip((e for e, s in zip(em_rows, seen, strict=True) if s), best, strict=True):
                 for kind in sorted({r.kind for r in e.members}):
                     visits[ids[int(k)]][kind] += 1
+                for r in e.members:
+                    if r.position is not None:
+                        where[ids[int(k)]] += (r.position[0], r.position[1], 1.0)
         # victims: the state of the robot's observation nearest in time to the sighting
         victims_by_state: dict[int, list[dict]] = {sid: [] for sid in ids}
         victims: list[dict] = []
@@ -694,8 +700,16 @@ class MappingServer:
                 victims_by_state[sid].append(v)
         for sid in ids:
             kinds = dict(sorted(visits[sid].items()))
-            ann = {k: v for k, v in m.state(sid).annotations.items() if k not in ("victims", "visits")}
-            m.update_state(sid, annotations={**ann, "victims": victims_by_state[sid], "visits": kinds})
+            ann = {
+                k: v
+                for k, v in m.state(sid).annotations.items()
+                if k not in ("victims", "visits", "position")
+            }
+            ann.update(victims=victims_by_state[sid], visits=kinds)
+            w = where[sid]
+            if w[2] > 0:
+                ann["position"] = [round(float(w[0] / w[2]), 2), round(float(w[1] / w[2]), 2)]
+            m.update_state(sid, annotations=ann)
         return {
             "victims": victims,
             "visits": {str(sid): dict(sorted(visits[sid].items())) for sid in ids},
