@@ -256,3 +256,35 @@ def test_client_sends_positions_and_refuses_bad_ones():
     assert c.unacked == 0
     rows = srv.store.recent_observations(10)
     np.testing.assert_array_equal(rows.positions, [[3.0, 4.0], [np.nan, np.nan], [-1.0, 2.5]])
+
+
+def test_warm_start_and_long_stretch_keep_every_place():
+    """A map of 6 places given at start (5.5 warm start), then 6 buffers' worth of observations of 2 of
+    them: the server's map keeps all 6 states with their ids (the map stands for buffer_size / 2 past
+    rows, kept as sufficient statistics; the rows that leave the buffer join them)."""
+    rng = np.random.default_rng(2)
+    centres = np.array([[0.0, 0.0], [5.0, 0.0], [0.0, 5.0], [5.0, 5.0], [10.0, 0.0], [0.0, 10.0]])
+    place = np.repeat(np.arange(6), 60)
+    X = centres[place] + rng.normal(0.0, 0.4, (len(place), 2))
+    src = MappingServer(TWO, ServerConfig(min_observations=60, map_every=10**6, map_period_s=1e9))
+    _feed(src, "atrvjr_0", "atrv_jr", TWO, X, 0.125 * np.arange(len(X)))
+    src.update_map()
+    warm = src.map
+    assert warm.n_states == 6
+    cfg = ServerConfig(min_observations=60, map_every=100, map_period_s=1e9, buffer_size=300)
+    srv = MappingServer(TWO, cfg, initial_map=warm)
+    near = np.repeat([0, 3], 50)
+    Y = centres[np.tile(near, 18)] + rng.normal(0.0, 0.4, (1800, 2))
+    srv.handle(M.encode(M.Hello("atrvjr_1", "atrv_jr", TWO)))
+    for a in range(0, 1800, 100):
+        seqs = np.arange(a, a + 100)
+        srv.handle(M.encode(M.make_batch("atrvjr_1", "atrv_jr", TWO, seqs, 0.125 * seqs, Y[seqs])))
+        srv.maybe_update_map()
+        assert srv.map.state_ids == warm.state_ids, srv.map_version
+    assert srv.map_version >= 15
+    for sid in warm.state_ids:
+        np.testing.assert_allclose(srv.map.state(sid).means[0], warm.state(sid).means[0], atol=0.15)
+    # the robot's links: its own transitions only, between the two places it drove
+    C = srv.map.links["atrvjr_1"].counts
+    assert C.sum() == pytest.approx(1799, abs=1e-6)
+    assert int((C.sum(axis=1) > 1).sum()) == 2
