@@ -535,7 +535,7 @@ class MappingServer:
         data = self._publish_map(m, time=float(self._latest_time), annotations=annotations, consumed=consumed)
         self.stats.last_map_seconds = _time.perf_counter() - t0
         log.info(
-            "server: map v%d: %d states over %d dims from %d observations (%d co-observation rows; %.3f s)",
+            "server: map v%d: %d states over %d dims from %d observations, %d co-observation rows (%.3f s)",
             self.map_version,
             m.n_states,
             m.n_features,
