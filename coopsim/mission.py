@@ -663,14 +663,11 @@ class _Mission:
                     )
 
     def _event(self, kind: str, text: str) -> None:
-        """An event of the report (``kind``, text) and of the recording; kinds the recorder does not know
-        (``failure``, ``victim_reached``) are recorded as ``mission`` events with the same text, which
-        ``coopsim review`` reads back."""
-        from coopsim.record import EVENT_KINDS
-
+        """An event of the report (``kind``, text) and of the recording (a ``failure`` at level WARN)."""
         self._events.append((self.t, kind, text))
         if self.recorder is not None:
-            self.recorder.log_event(kind if kind in EVENT_KINDS else "mission", f"t={self.t:.1f}s {text}")
+            level = "WARN" if kind == "failure" else "INFO"
+            self.recorder.log_event(kind, f"t={self.t:.1f}s {text}", level=level)
 
     def _positions(self) -> dict[str, np.ndarray]:
         out = {}

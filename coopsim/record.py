@@ -57,6 +57,8 @@ EVENT_KINDS = (
     "link_restored",
     "phase",
     "mission",
+    "victim_reached",
+    "failure",
 )
 _LINK_MIN = 0.02  # links with a_ij below this are not drawn
 

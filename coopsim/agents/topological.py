@@ -2,7 +2,8 @@
 appendix A), composed of one object per role:
 
 * the **learning phase** (:mod:`coopsim.agents.learning`, 5.5): a cold-started robot keeps its first
-  raw data (``learn_s`` seconds on the ground; the whole coverage flight in the air) and then fixes
+  ``learn_s`` seconds of raw data (random exploration on the ground, the start of the coverage
+  flight in the air: its victim sightings must not wait for the whole flight) and then fixes
   its feature model — appearance groups by default, GPS only in the documented ``hybrid`` map;
   a warm-started robot takes the model stored with the map;
 * the **map client** (:mod:`coopsim.agents.map_client`): every ``obs_every`` ticks (2 Hz at the default
@@ -234,9 +235,7 @@ class TopologicalAgent:
             if self.phase == "learn":
                 self.samples.append(raw)
                 self._sample_meta.append((t, float(view.pose[2]), xy))
-                ready = self.kind == "blimp" and not getattr(self.role, "covering", True)
-                ready = ready or (self.kind != "blimp" and t >= c.learn_s)
-                if ready and len(self.samples) >= 30:
+                if t >= c.learn_s and len(self.samples) >= 30:
                     self._learn(t)
             else:
                 self._observe(t, raw, view, xy)
