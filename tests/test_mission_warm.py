@@ -70,10 +70,23 @@ def test_cold_run_exports_its_map_with_feature_models(cold_run) -> None:
     fm = m.metadata["feature_models"]
     assert {e["kind"] for e in fm.values()} == {"atrv_jr", "blimp"}
     sc = load(EARTHQUAKE)
-    # the stored model extracts exactly like the robot's: the site-wide GPS scale
+    # the stored model is the robot's appearance model (no GPS dim), with its learned bases: it
+    # extracts the map's dims from raw data, and identically after a JSON round trip
     model = warm_feature_model(m, "atrvjr_0", "atrv_jr", sc)
-    z = model({"gps": np.array([50.0 + 100 / 12**0.5, 40.0])})
-    assert np.allclose(z, [1.0, 0.0])
+    assert model.names and not any(n.startswith("gps.") for n in model.names)
+    assert set(model.names) <= set(m.feature_names)
+    rng = np.random.default_rng(0)
+    ang = np.linspace(-np.pi / 2, np.pi / 2, 181)
+    raw = {
+        "laser": (rng.uniform(2, 20, 181), ang),
+        "sonar": (rng.uniform(0.5, 5, 17), np.linspace(-np.pi, np.pi, 17)),
+        "cam": rng.integers(0, 255, (60, 80, 3), dtype=np.uint8),
+        "imu": np.zeros(3),
+    }
+    z = model(raw)
+    assert np.isfinite(z).all()
+    again = type(model).from_dict(json.loads(json.dumps(model.to_dict())))
+    np.testing.assert_allclose(again(raw), z)
 
 
 def test_warm_mission_starts_from_the_exported_map(cold_run, tmp_path) -> None:
