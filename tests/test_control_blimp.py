@@ -168,3 +168,91 @@ def test_coverage_planner_advances_and_finishes() -> None:
         seen.append(None if t is None else tuple(t))
     assert cp.done and cp.progress == 1.0 and seen[-1] is None
     assert seen[0] == tuple(wp[1])
+
+
+# ------------------------------------------------------------------ footprint-aware coverage flight
+from coopsim.control.blimp_guidance import CoverageConfig, CoverageFlight, coverage_lanes  # noqa: E402
+
+
+@pytest.mark.parametrize("start", [(2.0, 2.0), (58.0, 38.0), (3.0, 39.0)])
+def test_coverage_lanes_inside_with_half_spacing_at_the_edges(start) -> None:
+    wp = coverage_lanes((0.0, 0.0, 60.0, 40.0), 9.0, end_inset=4.0, start_xy=start)
+    lanes = wp.reshape(-1, 2, 2)
+    ys = np.sort(lanes[:, 0, 1])
+    n = math.ceil(40.0 / 9.0)
+    assert len(lanes) == n
+    np.testing.assert_allclose(ys, (np.arange(n) + 0.5) * 40.0 / n)  # half a spacing from each side
+    assert np.all(np.isin(np.round(wp[:, 0], 9), [4.0, 56.0]))  # lane ends end_inset from the ends
+    corners = [(4.0, ys[0]), (4.0, ys[-1]), (56.0, ys[0]), (56.0, ys[-1])]
+    nearest = min(corners, key=lambda c: math.dist(c, start))
+    np.testing.assert_allclose(wp[0], nearest)
+    # every site point within half a spacing across-track of a lane
+    assert np.max(np.abs(np.linspace(0, 40, 81)[:, None] - ys[None, :]).min(axis=1)) <= 20.0 / n + 1e-9
+
+
+def _fly(wind, track_line: bool = True, seconds: float = 900.0):
+    site = (0.0, 0.0, 100.0, 80.0)  # the earthquake site, flown at its 20 m
+    cfg = CoverageConfig(altitude=20.0, fov=math.radians(60.0), overlap=0.15)
+    if not track_line:  # line of sight without the integral
+        cfg = CoverageConfig(altitude=20.0, fov=math.radians(60.0), overlap=0.15, integral_gain=0.0)
+    b = PointBlimp(x=6.0, y=30.0, th=0.0, z=20.0, wind=wind)
+    f = CoverageFlight(site, cfg, start_xy=b.p)
+    path, xte = [], []
+    for _ in range(int(seconds / DT)):
+        a = f.step(b.pose, b.z, b.vz, DT, yaw_rate=b.r)
+        if a is None:
+            break
+        assert np.all(np.abs(a) <= 1.0) and abs(a[0]) + abs(a[1]) <= 1.0 + 1e-9
+        b.step(a)
+        path.append(b.p.copy())
+        legs = f.leg_points()
+        # the steady part of each lane (lookahead from its ends); lanes run along x: + = north of it
+        if legs is not None and np.linalg.norm(legs[1] - legs[0]) > 40 and 15 < f.along_track < 75:
+            xte.append(b.p[1] - legs[0][1])
+    return f, np.array(path), np.array(xte)
+
+
+def test_coverage_flight_tracks_the_lanes_in_a_cross_wind_and_stays_inside() -> None:
+    f, path, xte = _fly(wind=(0.25, 0.3))
+    assert f.done
+    # inside the site, turns included (the lee-side turns graze the edge by less than a metre)
+    assert path[:, 0].min() > -1.0 and path[:, 0].max() < 101.0
+    assert path[:, 1].min() > -1.0 and path[:, 1].max() < 81.0
+    assert np.sqrt(np.mean(xte**2)) < 1.5  # on the lane line
+    assert abs(np.mean(xte)) < 0.5  # crabs into the 0.3 m/s north wind: no drift to the lee side
+    # every site point within the footprint's half-width (11.5 m at 20 m) of the true track
+    gx, gy = np.meshgrid(np.arange(0, 101, 2.0), np.arange(0, 81, 2.0))
+    g = np.column_stack([gx.ravel(), gy.ravel()])
+    d = np.min(np.linalg.norm(g[:, None, :] - path[None, ::4, :], axis=2), axis=1)
+    assert d.max() <= 20.0 * math.tan(math.radians(30.0))
+
+
+def test_coverage_flight_without_the_integral_drifts_to_the_lee_side() -> None:
+    # plain line of sight leaves a steady offset downwind (Δ·tan of the crab angle it needs); the
+    # integral removes it
+    _, _, xte_ilos = _fly(wind=(0.0, 0.3), seconds=250.0)
+    _, _, xte_los = _fly(wind=(0.0, 0.3), track_line=False, seconds=250.0)
+    assert np.mean(xte_los) > 1.0 and abs(np.mean(xte_ilos)) < 0.4 * np.mean(xte_los)
+
+
+def test_coverage_flight_accepts_a_waypoint_when_passed_along_the_lane() -> None:
+    f = CoverageFlight(
+        (0.0, 0.0, 60.0, 40.0), CoverageConfig(altitude=10.0, overlap=0.0), start_xy=(5.0, 5.0)
+    )
+    p0 = f.waypoints[0].copy()
+    f.step((p0[0] - 3.0, p0[1] - 3.0, 0.0), 10.0, 0.0, DT)  # leg 0: from here to the first waypoint
+    assert f.leg == 0
+    f.step((p0[0] + 0.1, p0[1] + 0.1, 0.0), 10.0, 0.0, DT)  # passed it: leg 1 is the first lane
+    assert f.leg == 1
+    p1 = f.waypoints[1]
+    side = p1 + np.array([0.0, 5.0])  # 5 m off the lane, past its end along the lane
+    f.step((side[0] + 0.6 * np.sign(p1[0] - p0[0]), side[1], 0.0), 10.0, 0.0, DT)
+    assert f.leg == 2
+    mid = 0.5 * (p0 + p1)  # in the middle of lane 1 (a radius acceptance would be far from it)
+    g = CoverageFlight(
+        (0.0, 0.0, 60.0, 40.0), CoverageConfig(altitude=10.0, overlap=0.0), start_xy=(5.0, 5.0)
+    )
+    g.step((p0[0] - 3.0, p0[1] - 3.0, 0.0), 10.0, 0.0, DT)
+    g.step((p0[0] + 0.1, p0[1] + 0.1, 0.0), 10.0, 0.0, DT)
+    g.step((mid[0], mid[1] + 8.0, 0.0), 10.0, 0.0, DT)
+    assert g.leg == 1 and g.progress < 1.0

@@ -302,41 +302,57 @@ class CoverageConfig:
     (its image width lies across the blimp, along body y, so this is the *across-track* footprint:
     width 2·altitude·tan(fov/2)). overlap: side overlap of adjacent lanes' footprints, 0..1 (lane
     spacing ≤ width·(1 − overlap)). along: lanes along "x", "y" or "auto" (the longer side: fewer turns).
-    end_inset: the lane ends (and the legs between lanes) lie this far inside the site's end edges (m);
-    the first and last lanes lie half a lane spacing inside the side edges.
+    end_inset: the turns between lanes lie this far inside the site's end edges (m); the first and
+    last lanes lie half a lane spacing inside the side edges. None: the largest inset, at most 5 m and
+    at least 2 m, that keeps the site's corners within the footprint's half-width h of the pattern's
+    corners with 1 m to spare, sqrt(h² − (spacing/2)²) − 1 (5 m at 20 m up with a 60° camera).
+    arc_points: the turn between two lanes is a half circle of diameter one lane spacing through
+    this many waypoints (0: a straight leg from lane end to lane end, a stop-and-turn at both ends).
+    sharp_turn: the blimp brakes to ``turn_speed`` only before a waypoint where the path turns by more
+    than this.
     lookahead: Δ of the line-of-sight law (m). integral_gain: σ of the integral LOS term (m/s);
-    integral_band: the integral is frozen while |cross-track error| exceeds this (m) or the heading is
-    more than 60° off the leg; integral_max: clamp of the integral's lateral offset (m).
+    integral_band: the integral runs only on the steady part of a leg — farther than ``lookahead``
+    from both ends, heading within 45° of the leg, |cross-track error| below this (m) — so the
+    transients of the turns do not wind it up; integral_max: clamp of its lateral offset (m).
     brake_accel: the ground speed along a leg is held under the braking curve
     v_ref = sqrt(turn_speed² + 2·brake_accel·d) at the distance d left to the leg end (m/s²), so the
     blimp arrives at the turn at ``turn_speed`` (m/s); brake_kd: forward action per m/s above v_ref
     (negative thrust brakes); speed_window_s: the ground velocity is the displacement of the pose
     estimate over this window (s). pass_distance: a leg's end is reached when the along-track
     distance left is below this (m): waypoints are accepted when passed along the leg,
-    not when the blimp comes within a radius of them.
+    not when the blimp comes within a radius of them; pass_radius: a waypoint is also reached within
+    this distance (m) of it (a short leg, such as the first, flown slowly in a cross wind).
     """
 
     altitude: float = 20.0
     fov: float = math.radians(60.0)
     overlap: float = 0.15
     along: str = "auto"
-    end_inset: float = 5.0
+    end_inset: float | None = None
+    arc_points: int = 0
+    sharp_turn: float = math.radians(50.0)
     lookahead: float = 15.0
-    integral_gain: float = 0.3
-    integral_band: float = 6.0
+    integral_gain: float = 1.0
+    integral_band: float = 3.0
     integral_max: float = 8.0
     brake_accel: float = 0.2
     turn_speed: float = 0.5
     brake_kd: float = 2.0
     speed_window_s: float = 2.0
     pass_distance: float = 0.5
+    pass_radius: float = 2.0
 
     def __post_init__(self) -> None:
         if self.altitude <= 0 or not 0 < self.fov < math.pi or not 0 <= self.overlap < 1:
             raise ValueError("CoverageConfig: need altitude > 0, 0 < fov < π, 0 <= overlap < 1")
         if self.along not in ("x", "y", "auto"):
             raise ValueError(f"CoverageConfig.along must be 'x', 'y' or 'auto', got {self.along!r}")
-        if self.end_inset < 0 or self.lookahead <= 0 or self.brake_accel <= 0 or self.speed_window_s <= 0:
+        if (
+            (self.end_inset is not None and self.end_inset < 0)
+            or self.lookahead <= 0
+            or self.brake_accel <= 0
+            or self.speed_window_s <= 0
+        ):
             raise ValueError(
                 "CoverageConfig: need end_inset >= 0, lookahead, brake_accel, speed_window_s > 0"
             )
@@ -347,6 +363,14 @@ class CoverageConfig:
     def footprint_width(self) -> float:
         """Across-track width (m) of the camera footprint at ``altitude`` on flat ground."""
         return 2.0 * self.altitude * math.tan(0.5 * self.fov)
+
+    @property
+    def inset(self) -> float:
+        """The lane ends' distance from the site's end edges (m): ``end_inset`` or its default."""
+        if self.end_inset is not None:
+            return self.end_inset
+        h, s = 0.5 * self.footprint_width, 0.5 * self.spacing
+        return float(np.clip(math.sqrt(max(0.0, h * h - s * s)) - 1.0, 2.0, 5.0))
 
     @property
     def spacing(self) -> float:
@@ -360,6 +384,7 @@ def coverage_lanes(
     end_inset: float = 0.0,
     along: str = "auto",
     start_xy: ArrayLike | None = None,
+    arc_points: int = 0,
 ) -> NDArray[np.float64]:
     """Boustrophedon waypoints (N, 2) over the rectangle ``bounds`` = (xmin, ymin, xmax, ymax).
 
@@ -367,7 +392,9 @@ def coverage_lanes(
     half a spacing inside the side edges (every point is within s/2 across-track of a lane); each lane
     runs between ``end_inset`` from the two end edges, so the whole pattern, turns included, lies
     inside the rectangle. Of the four ways to fly it (first lane at either side, either direction) the
-    one starting nearest ``start_xy`` is returned.
+    one starting nearest ``start_xy`` is returned. With ``arc_points`` > 0 two consecutive lanes are
+    joined by a half circle of diameter s (``arc_points`` points between the lane ends) bulging
+    outward: the lanes then end ``end_inset`` + s/2 from the end edges, the arcs ``end_inset`` from them.
     """
     x0, y0, x1, y1 = (float(v) for v in bounds)
     if spacing <= 0:
@@ -383,16 +410,29 @@ def coverage_lanes(
         )
     n = max(1, math.ceil((hi - lo) / spacing - 1e-9))
     s = (hi - lo) / n
-    e0, e1 = a0 + end_inset, a1 - end_inset
+    inset = end_inset + (0.5 * s if arc_points > 0 and n > 1 else 0.0)
+    if a1 - a0 <= 2.0 * inset:
+        raise ValueError(f"coverage_lanes: site too short for lane ends {inset:g} m inside its edges")
+    e0, e1 = a0 + inset, a1 - inset
     best: NDArray[np.float64] | None = None
     for reverse_lanes in (False, True):
         for flip in (False, True):
             pts = []
-            for k, i in enumerate(reversed(range(n)) if reverse_lanes else range(n)):
+            order = list(reversed(range(n)) if reverse_lanes else range(n))
+            for k, i in enumerate(order):
                 c = lo + (i + 0.5) * s
                 ends = (e0, e1) if (k % 2 == 0) != flip else (e1, e0)
                 for a in ends:
                     pts.append((a, c) if along == "x" else (c, a))
+                if arc_points > 0 and k + 1 < len(order):
+                    # half circle from this lane's end to the next lane's start, outward
+                    c_next = lo + (order[k + 1] + 0.5) * s
+                    mid, out = 0.5 * (c + c_next), 1.0 if ends[1] > ends[0] else -1.0
+                    for j in range(1, arc_points + 1):
+                        phi = math.pi * j / (arc_points + 1)
+                        a = ends[1] + out * 0.5 * s * math.sin(phi)
+                        cc = mid + (c - mid) * math.cos(phi)
+                        pts.append((a, cc) if along == "x" else (cc, a))
             arr = np.array(pts, dtype=float)
             if best is None or (
                 start_xy is not None
@@ -402,6 +442,18 @@ def coverage_lanes(
                 best = arr
     assert best is not None
     return best
+
+
+def _lane_starts(w: NDArray[np.float64]) -> list[int]:
+    """Indices of the waypoints that start a lane (a segment parallel to the first one)."""
+    u = (w[1] - w[0]) / np.linalg.norm(w[1] - w[0])
+    out = []
+    for i in range(len(w) - 1):
+        d = w[i + 1] - w[i]
+        n = float(np.linalg.norm(d))
+        if n > 1e-9 and abs(float(np.cross(u, d / n))) < 1e-6:
+            out.append(i)
+    return out
 
 
 class CoverageFlight:
@@ -436,7 +488,9 @@ class CoverageFlight:
         altitude integral is shared) or its config."""
         self.config = c = config if config is not None else CoverageConfig()
         self.bounds = tuple(float(v) for v in bounds)
-        self.waypoints = coverage_lanes(self.bounds, c.spacing, c.end_inset, c.along, start_xy)
+        self.waypoints = coverage_lanes(
+            self.bounds, c.spacing, c.inset, c.along, start_xy, arc_points=c.arc_points
+        )
         if isinstance(guidance, BlimpGuidance):
             self.guidance = guidance
         else:
@@ -449,6 +503,7 @@ class CoverageFlight:
         self.velocity = np.zeros(2)  # ground velocity estimate (m/s)
         self._track: deque[tuple[float, NDArray[np.float64]]] = deque()
         self._t = 0.0
+        self._turning = False
 
     @property
     def done(self) -> bool:
@@ -465,7 +520,8 @@ class CoverageFlight:
         w = self.waypoints
         if len(w) < 4:
             return self.config.spacing
-        return float(np.linalg.norm(w[2] - w[0]))
+        u = (w[1] - w[0]) / np.linalg.norm(w[1] - w[0])
+        return float(abs(np.cross(u, w[-1] - w[0]))) / max(1, len(_lane_starts(w)) - 1)
 
     def leg_points(self) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
         """(P0, P1) of the current leg, None before the start or when done."""
@@ -507,8 +563,10 @@ class CoverageFlight:
         while not self.done:
             p0, p1 = self.leg_points()  # type: ignore[misc]
             L = float(np.linalg.norm(p1 - p0))
-            if L < 1e-6 or float((p - p0) @ ((p1 - p0) / L)) >= L - c.pass_distance:
+            passed = L < 1e-6 or float((p - p0) @ ((p1 - p0) / L)) >= L - c.pass_distance
+            if passed or float(np.linalg.norm(p1 - p)) <= c.pass_radius:
                 self.leg += 1
+                self._turning = True
                 continue
             break
         if self.done:
@@ -522,7 +580,8 @@ class CoverageFlight:
         self.along_track, self.cross_track = s, ye
         gamma = math.atan2(t[1], t[0])
         yi = float(self.integral @ n)
-        if abs(ye) < c.integral_band and abs(float(wrap_angle(th - gamma))) < math.radians(60.0):
+        steady = c.lookahead < s < L - c.lookahead and abs(float(wrap_angle(th - gamma))) < math.radians(45.0)
+        if steady and abs(ye) < c.integral_band:
             yi_new = yi + dt * c.integral_gain * c.lookahead * ye / ((ye + yi) ** 2 + c.lookahead**2)
             self.integral += (yi_new - yi) * n
             norm = float(np.linalg.norm(self.integral))
@@ -536,13 +595,20 @@ class CoverageFlight:
         # turn_speed before turning (a full-yaw turn leaves no thrust to brake with)
         v_body = float(self.velocity @ np.array([math.cos(th), math.sin(th)]))
         heading_err = abs(float(wrap_angle(gamma - th)))
-        if heading_err > math.radians(45.0) and v_body > c.turn_speed:
+        if heading_err <= math.radians(45.0):
+            self._turning = False  # the turn onto this leg is done
+        if self._turning and v_body > c.turn_speed:
             brake = min(1.0, c.brake_kd * (v_body - c.turn_speed))
             yaw_lim = max(0.0, 1.0 - brake)
             act[1] = float(np.clip(act[1], -yaw_lim, yaw_lim))
             act[0] = -brake
         else:
             v_ref = math.sqrt(c.turn_speed**2 + 2.0 * c.brake_accel * max(0.0, L - s))
+            if self.leg + 1 < len(self.waypoints):
+                t2 = self.waypoints[self.leg + 1] - p1
+                turn = abs(math.atan2(float(t[0] * t2[1] - t[1] * t2[0]), float(t @ t2)))
+                if turn <= c.sharp_turn:
+                    v_ref = math.inf  # a gentle bend (on an arc): no stop
             if v_body > v_ref:
                 lim = 1.0 - abs(float(act[1]))
                 act[0] = float(np.clip(act[0] - c.brake_kd * (v_body - v_ref), -lim, lim))

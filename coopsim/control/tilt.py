@@ -71,7 +71,7 @@ class TiltGuardConfig:
     enabled: bool = True
     slope_min: float = math.radians(2.0)
     roll_drive: float = math.radians(3.0)
-    cone: float = math.radians(15.0)
+    cone: float = math.radians(5.0)
     elevated_h: float = 0.25
     roll_escape: float = math.radians(4.0)
     window_s: float = 1.5
@@ -199,18 +199,24 @@ class TiltGuard:
                 math.degrees(drop),
             )
 
-    def allowed(self, theta: float) -> bool:
-        """Whether the guard lets the robot drive with world heading ``theta``."""
+    def _allowed_mask(self, theta: np.ndarray) -> np.ndarray:
         c = self.config
+        ok = np.ones(theta.shape, dtype=bool)
         if self.constrained:
             assert self.axis is not None
             beta = c.cone
             if self.tilt >= c.slope_min:
                 beta = min(beta, math.asin(min(1.0, math.tan(c.roll_drive) / math.tan(self.tilt))))
-            if _axis_dev(theta, self.axis) > beta + 1e-9:
-                return False
+            d = np.abs(np.asarray(wrap_angle(theta - self.axis), dtype=float))
+            ok &= np.minimum(d, math.pi - d) <= beta + 1e-9
         lim = 0.5 * math.pi + c.drop_margin
-        return all(abs(float(wrap_angle(theta - d))) >= lim - 1e-9 for d in self.drops)
+        for drop in self.drops:
+            ok &= np.abs(np.asarray(wrap_angle(theta - drop), dtype=float)) >= lim - 1e-9
+        return ok
+
+    def allowed(self, theta: float) -> bool:
+        """Whether the guard lets the robot drive with world heading ``theta``."""
+        return bool(self._allowed_mask(np.array([float(theta)]))[0])
 
     def nearest_allowed(self, theta: float, heading: float | None = None) -> float | None:
         """The allowed heading nearest to ``theta`` (1° grid), or None when none is. With ``heading``,
@@ -219,17 +225,16 @@ class TiltGuard:
         robot swing between them."""
         if self.allowed(theta):
             return float(wrap_angle(theta))
-        best, best_cost = None, math.inf
-        for k in range(-180, 180):
-            cand = float(wrap_angle(theta + math.radians(k)))
-            if not self.allowed(cand):
-                continue
-            cost = abs(k) * math.pi / 180.0
-            if heading is not None:
-                cost += 0.5 * abs(float(wrap_angle(cand - heading)))
-            if cost < best_cost - 1e-12:
-                best, best_cost = cand, cost
-        return best
+        k = np.arange(-180, 180)
+        cand = np.asarray(wrap_angle(theta + np.radians(k)), dtype=float)
+        ok = self._allowed_mask(cand)
+        if not ok.any():
+            return None
+        cost = np.abs(k) * math.pi / 180.0
+        if heading is not None:
+            cost = cost + 0.5 * np.abs(np.asarray(wrap_angle(cand - heading), dtype=float))
+        cost[~ok] = np.inf
+        return float(cand[int(np.argmin(cost))])
 
     def _fallback(self, theta: float) -> float:
         """No heading allowed (drops met on both sides): the fall line direction nearest ``theta``."""

@@ -101,11 +101,27 @@ class CoverageRun:
 
 
 def blimp_only(sc: Scenario) -> Scenario:
-    """The scenario with its blimps only (ValueError naming the scenario when it has none)."""
+    """The scenario with its blimps only. A scenario without one (campus_loop) gets the earthquake
+    blimp (160x120 down camera, 60° field of view), starting 12 m up beside the base station (or 6 m
+    inside the south-west corner)."""
     d = to_dict(sc)
     d["robots"] = [r for r in d["robots"] if r["kind"] == "blimp"]
     if not d["robots"]:
-        raise ValueError(f"scenario {sc.name!r}: no blimp in [[robots]]")
+        sx, sy = (float(v) for v in sc.site.size)
+        bx, by = (
+            (6.0, 6.0)
+            if sc.comms is None
+            else (float(sc.comms.base_station[0]), float(sc.comms.base_station[1]))
+        )
+        bx, by = min(max(bx, 6.0), sx - 6.0), min(max(by, 6.0), sy - 6.0)
+        d["robots"] = [
+            {
+                "kind": "blimp",
+                "name": "air",
+                "start": {"x": bx, "y": by, "yaw_deg": 0.0, "z": 12.0},
+                "sensors": {"down_camera": {"width": 160, "height": 120, "fov_deg": 60.0}},
+            }
+        ]
     return from_dict(d)
 
 
@@ -142,7 +158,8 @@ def _controller(variant: str, sc: Scenario, fov: float, start_xy: np.ndarray) ->
             return guidance.go_to(pose, z, vz, tgt, ALTITUDE, dt, yaw_rate=rate)
 
         step.lanes = pts  # type: ignore[attr-defined]
-        step.spacing = float(np.linalg.norm(pts[2] - pts[0])) if len(pts) >= 4 else swath  # type: ignore[attr-defined]
+        cross = 1 if pts[0, 1] == pts[1, 1] else 0  # lanes along x: they are spaced in y
+        step.spacing = float(abs(pts[2, cross] - pts[0, cross])) if len(pts) >= 4 else swath  # type: ignore[attr-defined]
         return step
     if variant == "lanes":
         cfg = CoverageConfig(altitude=ALTITUDE, fov=fov, overlap=OVERLAP)
@@ -248,7 +265,10 @@ def fly(
     counts = _footprint_counts(grid, frames, cam)
     inside = (tr_arr[:, 1] >= 0) & (tr_arr[:, 1] <= sx) & (tr_arr[:, 2] >= 0) & (tr_arr[:, 2] <= sy)
     # cross-track error of the true track to the nearest lane line (lane segments only)
-    lanes = np.asarray(ctl.lanes).reshape(-1, 2, 2)
+    w = np.asarray(ctl.lanes)
+    lanes = [
+        (w[i], w[i + 1]) for i in range(len(w) - 1) if np.linalg.norm(w[i + 1] - w[i]) > 2.0 * ctl.spacing
+    ]
     xte = []
     for q in tr_arr[:, 1:3]:
         best = math.inf
