@@ -1,0 +1,139 @@
+"""The ground robot's navigation by the map (coopsim.agents.ground) on a hand-made map, no simulator.
+
+The map is a chain of places 0 -> 1 -> 2 -> 3 the ATRV-Jr has driven (expected counts on the chain
+links, headings north then east: the road to a bridge), and the victim is annotated at place 3,
+straight *east* of the robot. The plan must steer by the learned link heading θ_ij (north, toward the
+bridge), not by the straight bearing to the victim (east, into the river): these tests fail when the
+topological heading is replaced by the bearing, and when plans may use a transition the robot's kind
+never made.
+"""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from coopsim.agents.base import RobotView
+from coopsim.agents.ground import PLAN_SOURCES, GroundConfig, GroundNavigation
+from coopsim.agents.map_client import MapClient
+from coopsim.scenario import load
+from coopsim.topo import LocalizerConfig, TopologicalMap
+from coopsim.topo.map import Links
+
+NORTH, EAST = math.pi / 2, 0.0
+
+
+def _chain_map(blimp_shortcut: bool = False) -> TopologicalMap:
+    m = TopologicalMap(["f.a", "f.b"])
+    for k in range(4):
+        m.add_state(np.array([float(k), 0.0]), np.eye(2) * 0.05)
+    N = 4
+    counts = np.zeros((N, N))
+    theta = np.full((N, N), np.nan)
+    for i, h in ((0, NORTH), (1, NORTH), (2, EAST)):
+        counts[i, i + 1] = counts[i + 1, i] = 4.0
+        theta[i, i + 1], theta[i + 1, i] = h, h + math.pi
+    for i in range(N):
+        counts[i, i] = 20.0
+    prior = m.initial_links().A
+    A = (counts + prior) / (counts + prior).sum(axis=1, keepdims=True)
+    ground = Links(A=A, theta=theta, theta_count=np.where(np.isfinite(theta), 4.0, 0.0), counts=counts)
+    m.set_links("atrvjr_0", ground)
+    m.set_links("kind:atrv_jr", ground.copy())
+    if blimp_shortcut:  # the blimp flies straight over the river 0 -> 3
+        c = np.eye(N) * 20.0
+        c[0, 3] = c[3, 0] = 6.0
+        th = np.full((N, N), np.nan)
+        th[0, 3] = EAST
+        Ab = (c + prior) / (c + prior).sum(axis=1, keepdims=True)
+        m.set_links("kind:blimp", Links(A=Ab, theta=th, theta_count=np.where(np.isfinite(th), 6.0, 0.0), counts=c))
+    return m
+
+
+class _Client(MapClient):
+    """A map client without a server: the test sets the map, the localized state and the annotations."""
+
+    def __init__(self, m: TopologicalMap, state: int | None, victims: list[dict]) -> None:
+        super().__init__("atrvjr_0", "atrv_jr", None, LocalizerConfig(), lambda: 0.0)
+        self.map, self.map_version = m, 1
+        self._state = state
+        self._update = SimpleNamespace(annotations={"victims": victims})
+
+    def current_state(self) -> int | None:
+        return self._state
+
+    @property
+    def map_update(self):
+        return self._update
+
+
+def _view(t: float, xy=(10.0, 10.0), yaw: float = EAST) -> RobotView:
+    sc = load("earthquake")
+    return RobotView("atrvjr_0", "atrv_jr", t, np.array([xy[0], xy[1], yaw]), sc)
+
+
+def _obs(t: float) -> dict:
+    ang = np.linspace(-math.pi / 2, math.pi / 2, 181)
+    rng = np.random.default_rng(int(t * 8))
+    return {"laser": {"ranges": 30.0 + rng.normal(0, 0.5, 181), "angles": ang}}
+
+
+def _drive(navigation: str, m: TopologicalMap, ticks: int = 40) -> GroundNavigation:
+    sc = load("earthquake")
+    nav = GroundNavigation("atrvjr_0", sc, GroundConfig(navigation=navigation), dt=0.125)
+    nav.reset(_view(0.0), np.random.default_rng(0))
+    victim = {"x": 60.0, "y": 10.0, "robot_id": "blimp_0", "state_id": 3, "time": 1.0, "confidence": 1.0}
+    mapc = _Client(m, state=0, victims=[victim])
+    for k in range(ticks):
+        t = 50.0 + k / 8
+        nav.act(_obs(t), _view(t), mapc, learning=False)
+    return nav
+
+
+def test_plan_steers_by_the_learned_link_heading_not_the_bearing() -> None:
+    nav = _drive("topological", _chain_map())
+    g = nav.goal_ticks
+    assert g["link_heading"] > 0.9 * sum(g.values()), dict(g)
+    assert g["bearing"] == 0 and g["final_approach"] == 0
+    assert nav.plan_log and nav.plan_log[0]["sequence"] == [0, 1, 2, 3]
+    assert nav.plan_log[0]["n_states"] == 4 and nav.plan_log[0]["unexperienced"] == 0
+    # the behaviour law turns the robot (facing east) toward θ_01 = north: a left turn, Ω > 0
+    ang = np.linspace(-math.pi / 2, math.pi / 2, 181)
+    act = nav.act({"laser": {"ranges": np.full(181, 30.0), "angles": ang}}, _view(60.0), nav_mapc(nav), False)
+    assert act[1] > 0.3
+
+
+def nav_mapc(nav: GroundNavigation) -> _Client:
+    victim = {"x": 60.0, "y": 10.0, "robot_id": "blimp_0", "state_id": 3, "time": 1.0, "confidence": 1.0}
+    return _Client(nav.navigator.map, state=0, victims=[victim])
+
+
+def test_bearing_ablation_never_plans() -> None:
+    nav = _drive("bearing", _chain_map())
+    assert nav.plan_log == [] and nav.goal_ticks["bearing"] == sum(nav.goal_ticks.values()) > 0
+    assert not any(nav.goal_ticks[s] for s in PLAN_SOURCES)
+
+
+def test_a_transition_only_the_blimp_made_carries_no_ground_plan() -> None:
+    """With the chain cut (no ground counts 1 -> 2), only the blimp's 0 -> 3 link joins the goal: the
+    ground robot must not plan over it — it explores from its frontier instead."""
+    m = _chain_map(blimp_shortcut=True)
+    for key in ("atrvjr_0", "kind:atrv_jr"):
+        L = m.links[key]
+        for i, j in ((1, 2), (2, 1)):
+            L.counts[i, j] = 0.0
+            L.theta[i, j] = np.nan
+            L.theta_count[i, j] = 0.0
+    nav = _drive("topological", m)
+    assert nav.plan_log and all(p["unreachable"] for p in nav.plan_log)
+    assert nav.goal_ticks["link_heading"] == 0
+    assert nav.goal_ticks["frontier_heading"] + nav.goal_ticks["frontier_plan"] + nav.goal_ticks["explore"] > 0
+
+
+@pytest.mark.parametrize("bad", ["straight", ""])
+def test_bad_navigation_mode_is_refused(bad: str) -> None:
+    with pytest.raises(ValueError, match="navigation"):
+        GroundConfig(navigation=bad)
