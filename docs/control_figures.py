@@ -19,6 +19,8 @@ import numpy as np  # noqa: E402
 from coopsim.control import (  # noqa: E402
     BehaviorConfig,
     BlimpGuidance,
+    CoverageConfig,
+    CoverageFlight,
     CoveragePlanner,
     PoseEKF,
     PoseEKFConfig,
@@ -134,31 +136,42 @@ def fig_ekf() -> None:
 
 
 def fig_coverage() -> None:
-    alt = 20.0
-    swath = camera_swath(alt, math.radians(60), overlap=0.2)
-    wp = lawnmower(0, 0, 80, 60, swath, margin=2.0)
-    cp = CoveragePlanner(wp, accept_radius=3.0)
-    b = PointBlimp(x=-5, y=-5, th=0.0, z=5.0, wind=(0.15, 0.05))
-    g = BlimpGuidance()
-    path = []
-    for _ in range(int(900 / 0.125)):
+    """CoverageFlight (footprint lanes, integral line of sight) against the old waypoint chase, same
+    point-mass blimp, same cross wind, earthquake's 100 x 80 m at 20 m."""
+    alt, wind, dt = 20.0, (0.3, 0.3), 0.125
+    runs = {}
+    # before: lawn-mower in the site shrunk by 6 m, waypoints accepted within 4 m, go_to each one
+    swath = camera_swath(alt, math.radians(60), overlap=0.15)
+    wp = lawnmower(0, 0, 100, 80, swath, margin=6.0)
+    cp = CoveragePlanner(wp, accept_radius=4.0)
+    b, g, path = PointBlimp(x=6, y=30, th=0.0, z=12.0, wind=wind), BlimpGuidance(), []
+    for _ in range(int(900 / dt)):
         tgt = cp.target(b.p)
         if tgt is None:
             break
-        b.step(g.go_to(b.pose, b.z, b.vz, tgt, alt, 0.125, yaw_rate=b.r, v_forward=b.u[0]))
+        b.step(g.go_to(b.pose, b.z, b.vz, tgt, alt, dt, yaw_rate=b.r, v_forward=b.u[0]))
         path.append((b.p[0], b.p[1], b.z))
-    p = np.array(path)
-    fig, ax = plt.subplots(1, 2, figsize=(12, 4.5))
-    ax[0].plot(wp[:, 0], wp[:, 1], "k--", lw=0.8, label=f"lawn-mower, swath {swath:.1f} m")
-    ax[0].plot(p[:, 0], p[:, 1], "b", label="point-mass blimp, wind (0.15, 0.05) m/s")
-    ax[0].add_patch(plt.Rectangle((0, 0), 80, 60, fill=False, color="r"))
-    ax[0].set(aspect="equal", title=f"coverage at {alt:.0f} m ({cp.progress:.0%} done)")
-    ax[0].legend(fontsize=7)
-    ax[1].plot(np.arange(len(p)) * 0.125, p[:, 2])
-    ax[1].set(xlabel="t (s)", ylabel="altitude (m)", title="altitude hold (PID, heaviness 0.5 %)")
-    ax[1].grid(alpha=0.3)
+    runs["waypoint chase (before)"] = (wp, np.array(path))
+    f = CoverageFlight((0, 0, 100, 80), CoverageConfig(altitude=alt, overlap=0.15), start_xy=(6, 30))
+    b, path = PointBlimp(x=6, y=30, th=0.0, z=12.0, wind=wind), []
+    for _ in range(int(900 / dt)):
+        a = f.step(b.pose, b.z, b.vz, dt, yaw_rate=b.r)
+        if a is None:
+            break
+        b.step(a)
+        path.append((b.p[0], b.p[1], b.z))
+    runs["CoverageFlight"] = (f.waypoints, np.array(path))
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.8))
+    for ax, (name, (w, p)) in zip(axes, runs.items(), strict=True):
+        ax.plot(w[:, 0], w[:, 1], "k--", lw=0.8, label="pattern")
+        ax.plot(p[:, 0], p[:, 1], "b", lw=1.0, label=f"point-mass blimp, wind {wind} m/s")
+        ax.add_patch(plt.Rectangle((0, 0), 100, 80, fill=False, color="r"))
+        out = np.mean((p[:, 0] < 0) | (p[:, 0] > 100) | (p[:, 1] < 0) | (p[:, 1] > 80))
+        ax.set(aspect="equal", xlim=(-15, 115), ylim=(-10, 90))
+        ax.set_title(f"{name}: {len(p) * dt:.0f} s, {out:.0%} of it outside", fontsize=9)
+        ax.legend(fontsize=7, loc="upper right")
     fig.tight_layout()
-    fig.savefig(OUT / "control_coverage.png", dpi=110)
+    fig.savefig(OUT / "control_coverage.png", dpi=100)
     plt.close(fig)
 
 

@@ -321,7 +321,9 @@ class CoverageConfig:
     estimate over this window (s). pass_distance: a leg's end is reached when the along-track
     distance left is below this (m): waypoints are accepted when passed along the leg,
     not when the blimp comes within a radius of them; pass_radius: a waypoint is also reached within
-    this distance (m) of it (a short leg, such as the first, flown slowly in a cross wind).
+    this distance (m) of it (a short leg, such as the first, flown slowly in a cross wind);
+    turn_drift_s: a leg flown downwind ends earlier by the wind along it times this (s), the drift of
+    the slow turn that follows.
     """
 
     altitude: float = 20.0
@@ -341,6 +343,7 @@ class CoverageConfig:
     speed_window_s: float = 2.0
     pass_distance: float = 0.5
     pass_radius: float = 2.0
+    turn_drift_s: float = 8.0
 
     def __post_init__(self) -> None:
         if self.altitude <= 0 or not 0 < self.fov < math.pi or not 0 <= self.overlap < 1:
@@ -469,7 +472,11 @@ class CoverageFlight:
     given to :meth:`BlimpGuidance.go_to` as the point at s + Δ along the leg, −y_i across it (the
     bearing to that point is θ_d), so the same behaviour law (4.28)-(4.34) and altitude hold fly it.
     The integral is kept as a world-frame vector (its component across each leg is y_i), so what one
-    lane learned about the wind serves the next lane flown the other way.
+    lane learned about the wind serves the next lane flown the other way. The wind ALONG the lanes
+    (which the lanes cannot feel as side-slip, but the short legs between them do) is half the
+    difference of the mean ground speeds of the lanes flown each way, their mean the airspeed u; the
+    short legs lead by the crab angle β = asin(w·n/u) from the start instead of waiting for the
+    integral.
     A leg is done when the blimp has passed its end along the leg (s ≥ L − ``pass_distance``). Before
     each leg end the blimp brakes along a constant-deceleration curve to ``turn_speed`` (reverse
     thrust when needed: it coasts far on its low drag, and a tail wind adds to that), so the turn to
@@ -504,6 +511,9 @@ class CoverageFlight:
         self._track: deque[tuple[float, NDArray[np.float64]]] = deque()
         self._t = 0.0
         self._turning = False
+        d0 = self.waypoints[1] - self.waypoints[0] if len(self.waypoints) > 1 else np.array([1.0, 0.0])
+        self._lane_dir = d0 / max(1e-9, float(np.linalg.norm(d0)))
+        self._speed_sum, self._speed_n = [0.0, 0.0], [0, 0]
 
     @property
     def done(self) -> bool:
@@ -522,6 +532,14 @@ class CoverageFlight:
             return self.config.spacing
         u = (w[1] - w[0]) / np.linalg.norm(w[1] - w[0])
         return float(abs(np.cross(u, w[-1] - w[0]))) / max(1, len(_lane_starts(w)) - 1)
+
+    def _wind_along(self) -> NDArray[np.float64]:
+        """The wind along the lanes (world vector, m/s): half the difference of the mean ground speeds
+        of the lanes flown each way; zero until both ways were flown."""
+        if min(self._speed_n) == 0:
+            return np.zeros(2)
+        fwd, back = (self._speed_sum[k] / self._speed_n[k] for k in (0, 1))
+        return 0.5 * (fwd - back) * self._lane_dir
 
     def leg_points(self) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
         """(P0, P1) of the current leg, None before the start or when done."""
@@ -563,7 +581,9 @@ class CoverageFlight:
         while not self.done:
             p0, p1 = self.leg_points()  # type: ignore[misc]
             L = float(np.linalg.norm(p1 - p0))
-            passed = L < 1e-6 or float((p - p0) @ ((p1 - p0) / L)) >= L - c.pass_distance
+            # downwind, end the leg early by the drift of a turn (the wind carries the slow blimp on)
+            early = max(0.0, float(self._wind_along() @ ((p1 - p0) / max(L, 1e-9)))) * c.turn_drift_s
+            passed = L < 1e-6 or float((p - p0) @ ((p1 - p0) / L)) >= L - c.pass_distance - early
             if passed or float(np.linalg.norm(p1 - p)) <= c.pass_radius:
                 self.leg += 1
                 self._turning = True
@@ -580,7 +600,8 @@ class CoverageFlight:
         self.along_track, self.cross_track = s, ye
         gamma = math.atan2(t[1], t[0])
         yi = float(self.integral @ n)
-        steady = c.lookahead < s < L - c.lookahead and abs(float(wrap_angle(th - gamma))) < math.radians(45.0)
+        edge = min(c.lookahead, 0.25 * L)
+        steady = edge < s < L - edge and abs(float(wrap_angle(th - gamma))) < math.radians(45.0)
         if steady and abs(ye) < c.integral_band:
             yi_new = yi + dt * c.integral_gain * c.lookahead * ye / ((ye + yi) ** 2 + c.lookahead**2)
             self.integral += (yi_new - yi) * n
@@ -588,7 +609,17 @@ class CoverageFlight:
             if norm > c.integral_max:
                 self.integral *= c.integral_max / norm
             yi = float(self.integral @ n)
-        carrot = p0 + (s + c.lookahead) * t - yi * n
+        if steady and L > 2.0 * c.lookahead:  # ground speed along the lanes, per direction
+            k = 0 if float(t @ self._lane_dir) > 0 else 1
+            self._speed_sum[k] += float(self.velocity @ t)
+            self._speed_n[k] += 1
+        beta = 0.0
+        if min(self._speed_n) > 0:
+            fwd, back = (self._speed_sum[k] / self._speed_n[k] for k in (0, 1))
+            u = max(0.5, 0.5 * (fwd + back))  # airspeed at cruise
+            beta = math.asin(float(np.clip((self._wind_along() @ n) / u, -0.6, 0.6)))
+        phi = gamma - beta - math.atan2(ye + yi, c.lookahead)
+        carrot = p + c.lookahead * np.array([math.cos(phi), math.sin(phi)])
         act = self.guidance.go_to(pose, z, vz, carrot, c.altitude, dt, yaw_rate=yaw_rate)
         # brake along the body axis (the only axis with thrust): to the braking curve before the leg
         # end; after a switch to a new leg, while the old momentum is still along the body, brake to
