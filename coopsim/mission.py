@@ -523,6 +523,7 @@ class _Mission:
         self.est_xy: dict[str, list[tuple[float, float]]] = {a: [] for a in self.names}
         self.truth_t: list[float] = []
         self.localization: dict[str, list[tuple[float, int, float, float]]] = {a: [] for a in self.names}
+        self.gps_fixes: dict[str, list[int]] = {a: [] for a in self.names}  # fused GPS fixes so far, per tick
         self.n_states_t: list[tuple[float, int]] = []
         self.map_latencies: list[float] = []
         self.collisions = 0
@@ -796,6 +797,7 @@ class _Mission:
                 self.truth_xy[a].append((float(g[0]), float(g[1])))
                 p = self.robots[a].tracker.pose
                 self.est_xy[a].append((float(p[0]), float(p[1])))
+                self.gps_fixes[a].append(int(self.robots[a].tracker.n_gps))
         for a, r in self.robots.items():
             pol = r.policy
             err = getattr(getattr(pol, "client", None), "last_error", None)

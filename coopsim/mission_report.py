@@ -20,10 +20,7 @@ import numpy as np
 
 from coopsim.eval.metrics import (
     link_difference,
-    localization_accuracy,
-    map_quality,
     path_length,
-    place_labels,
     score_victims,
     steering_metrics,
 )
@@ -105,38 +102,6 @@ def debris_links(
         out["air_open_ground_mean"] = float(np.mean([Ag[i, j] for i, j in air])) if air else float("nan")
         out["air_open_air_mean"] = float(np.mean([Aa[i, j] for i, j in air])) if air else float("nan")
     return out
-
-
-def _map_assignments(run: Any) -> tuple[np.ndarray, np.ndarray] | None:
-    """(state index per stored observation under the final map, true place label of each)."""
-    from coopsim.server.builder import assign_states
-
-    srv, m = run.server, run.server.map if run.server is not None else None
-    if m is None or m.n_states == 0:
-        return None
-    cols = np.array([srv.feature_names.index(n) for n in m.feature_names])
-    t_arr = np.asarray(run.truth_t)
-    places = [p.polygon for p in run.sc.places]
-    states, labels = [], []
-    for rows in srv.store.iter_observations():
-        X = rows.X[:, cols]
-        ok = ~np.isnan(X).all(axis=1)
-        if not ok.any():
-            continue
-        k = assign_states(m, X[ok])[1]
-        xy = []
-        for rid, t in zip(np.asarray(rows.robot_ids)[ok], rows.times[ok], strict=True):
-            traj = np.asarray(run.truth_xy.get(str(rid), []))
-            if len(traj) == 0:
-                xy.append((np.nan, np.nan))
-                continue
-            i = int(np.clip(np.searchsorted(t_arr, t), 0, len(traj) - 1))
-            xy.append(tuple(traj[i]))
-        states.append(k)
-        labels.append(place_labels(np.asarray(xy), places))
-    if not states:
-        return None
-    return np.concatenate(states), np.concatenate(labels)
 
 
 #: a ``goal = "map"`` mission succeeds when its map has at least this many states (more than one place)
@@ -232,24 +197,7 @@ def collect_metrics(run: Any) -> dict[str, Any]:
     for a in run.names:
         own = [r[:3] for r in run.reports if r[3] == a]
         m[f"victims_found_{a}"] = score_victims(own, victims, sc.mission.found_radius_m).n_found if own else 0
-    # localization accuracy of ground robots against the true places
-    places = [p.polygon for p in sc.places]
-    est, lab = [], []
-    for a in run.names:
-        if run.kinds[a] != "atrv_jr" or not run.localization[a]:
-            continue
-        loc = np.asarray(run.localization[a], dtype=float)
-        est.append(loc[:, 1].astype(int))
-        lab.append(place_labels(loc[:, 2:4], places))
-    m["localization_accuracy"] = (
-        localization_accuracy(np.concatenate(est), np.concatenate(lab)) if est and places else float("nan")
-    )
     final = run.server.map if run.server is not None else run._current_map()
-    m["map_ari"] = m["map_nmi"] = float("nan")
-    if run.server is not None and places:
-        asg = _map_assignments(run)
-        if asg is not None:
-            m["map_ari"], m["map_nmi"] = map_quality(*asg)
     # map purity per kind, cross-kind share, localization beside its nulls (coopsim.eval.map_measures)
     from coopsim.eval.map_measures import map_measures
 

@@ -105,6 +105,11 @@ METRICS: dict[str, str] = {
     "plan_unexperienced_share": "share of the plans with a transition the robot's kind never made",
 }
 
+# the map and localization measures (coopsim.eval.map_measures) are metric columns too
+from coopsim.eval.map_measures import MAP_MEASURES  # noqa: E402
+
+METRICS.update({k: v for k, v in MAP_MEASURES.items() if k not in METRICS})
+
 #: the mission's proportions: metric → (numerator column, denominator column; None = one per run).
 #: Summaries pool them over runs (k = Σ numerator, n = Σ denominator) with a Wilson 95 % interval
 #: (:func:`wilson_ci`) instead of the Student-t interval of the other metrics.
