@@ -303,9 +303,8 @@ class CoverageConfig:
     width 2·altitude·tan(fov/2)). overlap: side overlap of adjacent lanes' footprints, 0..1 (lane
     spacing ≤ width·(1 − overlap)). along: lanes along "x", "y" or "auto" (the longer side: fewer turns).
     end_inset: the turns between lanes lie this far inside the site's end edges (m); the first and
-    last lanes lie half a lane spacing inside the side edges. None: the largest inset, at most 5 m and
-    at least 2 m, that keeps the site's corners within the footprint's half-width h of the pattern's
-    corners with 1 m to spare, sqrt(h² − (spacing/2)²) − 1 (5 m at 20 m up with a 60° camera).
+    last lanes lie half a lane spacing inside the side edges. None: :meth:`inset` (7.3 m on
+    earthquake at 20 m with a 60° camera: lanes 16 m apart).
     arc_points: the turn between two lanes is a half circle of diameter one lane spacing through
     this many waypoints (0: a straight leg from lane end to lane end, a stop-and-turn at both ends).
     sharp_turn: the blimp brakes to ``turn_speed`` only before a waypoint where the path turns by more
@@ -367,13 +366,16 @@ class CoverageConfig:
         """Across-track width (m) of the camera footprint at ``altitude`` on flat ground."""
         return 2.0 * self.altitude * math.tan(0.5 * self.fov)
 
-    @property
-    def inset(self) -> float:
-        """The lane ends' distance from the site's end edges (m): ``end_inset`` or its default."""
+    def inset(self, lane_spacing: float | None = None) -> float:
+        """The lane ends' distance from the site's end edges (m): ``end_inset``, or the largest inset
+        that keeps the site's corners within the footprint's half-width h of the pattern's corners
+        with 1 m to spare, sqrt(h² − (s/2)²) − 1 for the lane spacing s (default: ``spacing``),
+        at least 2 m."""
         if self.end_inset is not None:
             return self.end_inset
-        h, s = 0.5 * self.footprint_width, 0.5 * self.spacing
-        return float(np.clip(math.sqrt(max(0.0, h * h - s * s)) - 1.0, 2.0, 5.0))
+        h = 0.5 * self.footprint_width
+        s = 0.5 * (self.spacing if lane_spacing is None else lane_spacing)
+        return float(max(2.0, math.sqrt(max(0.0, h * h - s * s)) - 1.0))
 
     @property
     def spacing(self) -> float:
@@ -495,8 +497,12 @@ class CoverageFlight:
         altitude integral is shared) or its config."""
         self.config = c = config if config is not None else CoverageConfig()
         self.bounds = tuple(float(v) for v in bounds)
+        x0, y0, x1, y1 = self.bounds
+        along = c.along if c.along != "auto" else ("x" if x1 - x0 >= y1 - y0 else "y")
+        width = (y1 - y0) if along == "x" else (x1 - x0)
+        s_lane = width / max(1, math.ceil(width / c.spacing - 1e-9))
         self.waypoints = coverage_lanes(
-            self.bounds, c.spacing, c.inset, c.along, start_xy, arc_points=c.arc_points
+            self.bounds, c.spacing, c.inset(s_lane), along, start_xy, arc_points=c.arc_points
         )
         if isinstance(guidance, BlimpGuidance):
             self.guidance = guidance
@@ -583,8 +589,11 @@ class CoverageFlight:
             L = float(np.linalg.norm(p1 - p0))
             # downwind, end the leg early by the drift of a turn (the wind carries the slow blimp on)
             early = max(0.0, float(self._wind_along() @ ((p1 - p0) / max(L, 1e-9)))) * c.turn_drift_s
+            last = self.leg == len(self.waypoints) - 1  # no turn follows: fly it to its end
+            if last:
+                early = 0.0
             passed = L < 1e-6 or float((p - p0) @ ((p1 - p0) / L)) >= L - c.pass_distance - early
-            if passed or float(np.linalg.norm(p1 - p)) <= c.pass_radius:
+            if passed or (not last and float(np.linalg.norm(p1 - p)) <= c.pass_radius):
                 self.leg += 1
                 self._turning = True
                 continue
