@@ -1,5 +1,6 @@
 """Motion layer (pure numpy/scipy): pose EKF (B.12)-(B.17), behaviours (4.27)-(4.34), blimp guidance
-(appendix A) and the random exploration of the learning phase. See docs/control.md."""
+(appendix A), the random exploration of the learning phase and the tilt guard. See docs/coverage.md
+(the coverage flight) and docs/tilt_guard.md."""
 
 from coopsim.control.behaviors import BehaviorConfig, BehaviorTerms, behavior_command, behavior_terms
 from coopsim.control.blimp_guidance import (
