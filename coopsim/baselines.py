@@ -175,7 +175,8 @@ class RandomWalkPolicy:
             log.debug("%s random walk: wedged at (%.1f, %.1f), backing up", view.name, x, y)
             return ground_action(c.backup_v, self._backup_omega)
         ranges, angles = laser_scan(obs)
-        v, w = self.explorer.step(view.pose, ranges, angles, dt)
+        rpy = obs["imu"]["rpy"] if obs.get("imu") else None
+        v, w = self.explorer.step(view.pose, ranges, angles, dt, rpy=rpy)
         return ground_action(v, w)
 
 

@@ -1,8 +1,9 @@
 """The blimp's role (appendix A): map the site from above first, then follow the ground robot in
 formation as a radio relay.
 
-The coverage flight is a lawn-mower over the site at ``coverage_altitude`` with lanes spaced by the
-down camera's footprint (:func:`~coopsim.control.camera_swath` with ``coverage_overlap``); its down
+The coverage flight (:class:`~coopsim.control.CoverageFlight`, docs/coverage.md) is a lawn-mower over
+the site at ``coverage_altitude`` with lanes spaced by the down camera's footprint with
+``coverage_overlap``, tracking each lane line against the wind and staying inside the site; its down
 camera marks the victims for the team and its observations are the learning phase of its map
 features (5.5). Then it follows the ground robot (:meth:`~coopsim.control.BlimpGuidance.follow`,
 :class:`~coopsim.control.FormationConfig`: behind it and above it, pulled toward the base station by
@@ -24,10 +25,9 @@ from coopsim.agents.base import RobotView
 from coopsim.control import (
     BlimpGuidance,
     BlimpGuidanceConfig,
-    CoveragePlanner,
+    CoverageConfig,
+    CoverageFlight,
     FormationConfig,
-    camera_swath,
-    lawnmower,
 )
 from coopsim.scenario import Scenario
 
@@ -40,7 +40,6 @@ class AirConfig:
 
     coverage_altitude: float = 20.0
     coverage_overlap: float = 0.15
-    coverage_margin: float = 6.0
     blimp: BlimpGuidanceConfig = field(default_factory=lambda: BlimpGuidanceConfig(cruise=0.7))
     formation: FormationConfig = field(
         default_factory=lambda: FormationConfig(offset_xy=(-4.0, 0.0), altitude_above=15.0, relay_weight=0.5)
@@ -64,13 +63,12 @@ class AirRole:
         c = self.config
         sx, sy = (float(v) for v in self.scenario.site.size)
         self.guidance = BlimpGuidance(c.blimp)
-        swath = camera_swath(c.coverage_altitude, math.radians(self._down_fov()), c.coverage_overlap)
-        m = min(c.coverage_margin, 0.25 * min(sx, sy))
-        pts = lawnmower(0.0, 0.0, sx, sy, swath, margin=m)
-        # start with the lane end nearest to the start position
-        if np.linalg.norm(pts[-1] - view.pose[:2]) < np.linalg.norm(pts[0] - view.pose[:2]):
-            pts = pts[::-1]
-        self.coverage = CoveragePlanner(pts, accept_radius=4.0)
+        cov = CoverageConfig(
+            altitude=c.coverage_altitude, fov=math.radians(self._down_fov()), overlap=c.coverage_overlap
+        )
+        self.coverage = CoverageFlight(
+            (0.0, 0.0, sx, sy), cov, start_xy=view.pose[:2], guidance=self.guidance
+        )
         self.covering = True
 
     def act(self, obs: Mapping[str, Any], view: RobotView) -> np.ndarray:

@@ -55,6 +55,7 @@ from coopsim.control import (
     BehaviorConfig,
     ExplorationConfig,
     RandomExplorer,
+    TiltGuard,
     bearing,
     ground_action,
     wrap_angle,
@@ -121,6 +122,11 @@ class Goal:
         return self.kind == "explore"
 
 
+def _rpy(obs: Mapping[str, Any]) -> Any:
+    """The IMU's roll, pitch, yaw for the tilt guard (None without an IMU reading)."""
+    return obs["imu"]["rpy"] if obs.get("imu") else None
+
+
 class GroundNavigation:
     """The ATRV-Jr's role: reach the victims on the shared map (see the module docstring)."""
 
@@ -156,8 +162,9 @@ class GroundNavigation:
             bounds_margin=min(3.0, 0.2 * min(sx, sy)),
             behavior=c.behavior,
         )
-        self.explorer = RandomExplorer(ex, rng, theta0=float(view.pose[2]))
-        self.controller = BehaviorController(c.behavior)
+        self.tilt = TiltGuard()  # one guard for both controllers: the ramp edges of 6.2 (docs/tilt_guard.md)
+        self.explorer = RandomExplorer(ex, rng, theta0=float(view.pose[2]), tilt=self.tilt)
+        self.controller = BehaviorController(c.behavior, tilt=self.tilt)
         self._last_link = np.asarray(view.pose[:2], dtype=float).copy()
 
     # ---------------------------------------------------------------------------------- helpers
@@ -169,7 +176,14 @@ class GroundNavigation:
     def _steer(self, source: str, theta_d: float, obs: Mapping[str, Any], view: RobotView) -> np.ndarray:
         self._count(source)
         ranges, angles = laser_scan(obs)
-        v, w = self.controller.step(float(wrap_angle(theta_d - view.pose[2])), ranges, angles, self.dt)
+        v, w = self.controller.step(
+            float(wrap_angle(theta_d - view.pose[2])),
+            ranges,
+            angles,
+            self.dt,
+            rpy=_rpy(obs),
+            heading=float(view.pose[2]),
+        )
         return ground_action(v, w)
 
     def _cell(self, xy: Any) -> tuple[int, int]:
@@ -192,13 +206,13 @@ class GroundNavigation:
         self._tick += 1
         self._visited.add(self._cell(view.pose[:2]))
         ranges, angles = laser_scan(obs)
-        back = self._unstick(view, obs)
+        back = self._unstick(view, obs) if self.tilt.mode == "drive" else None  # the guard backs out itself
         if back is not None:
             self._count("unstick")
             return back
         if learning:
             self._count("learn")
-            v, w = self.explorer.step(view.pose, ranges, angles, self.dt)
+            v, w = self.explorer.step(view.pose, ranges, angles, self.dt, rpy=_rpy(obs))
             return ground_action(v, w)
         self._sync_navigator(mapc)
         home = self._comms(view, mapc)
@@ -208,7 +222,7 @@ class GroundNavigation:
         g = self.goal
         if g is None:
             self._count("explore")
-            v, w = self.explorer.step(view.pose, ranges, angles, self.dt)
+            v, w = self.explorer.step(view.pose, ranges, angles, self.dt, rpy=_rpy(obs))
             return ground_action(v, w)
         if g.explore:
             return self._steer("explore", bearing(view.pose[:2], g.xy), obs, view)
@@ -338,7 +352,7 @@ class GroundNavigation:
             if g.stalls >= c.max_stalls:
                 self._give_up(view, "no progress")
                 self._count("explore")
-                v, w = self.explorer.step(view.pose, *laser_scan(obs), self.dt)
+                v, w = self.explorer.step(view.pose, *laser_scan(obs), self.dt, rpy=_rpy(obs))
                 return ground_action(v, w)
         if seen is not None and d <= 2.0 * c.final_radius_m:
             return self._steer("victim_camera", bearing(xy, seen), obs, view)
