@@ -222,6 +222,7 @@ def collect_metrics(run: Any) -> dict[str, Any]:
         )
     )
     m["map_updates"] = int(run.server.stats.map_updates) if run.server is not None else 0
+    m["map_last_update_s"] = float(run.n_states_t[-1][0]) if run.n_states_t else float("nan")
     m["link_diff_mean"] = m["links_air_only"] = float("nan")
     m["debris_link_pairs"] = m["debris_air_open"] = m["debris_air_open_ground_near_zero"] = 0
     m["debris_air_open_ground_mean"] = m["debris_air_open_air_mean"] = float("nan")

@@ -51,6 +51,8 @@ METRICS: dict[str, str] = {
     "debris_links_ground_mean": "mean a_ij of the ATRV-Jr kind over those pairs (≈ 0: the debris blocks it)",
     "debris_links_air_mean": "mean a_ij of the blimp kind over the same pairs",
     "map_updates": "map versions the server published",
+    "map_last_update_s": "sim time of the last map version the robots received (s); a map that froze "
+    "(a robot out of radio range, a stalled server) ends well before sim_time_s",
     "comms_delivered": "messages from the robots that reached the server",
     "comms_lost": "message transmissions lost on the way (per try)",
     "comms_relayed": "transmissions that went through the blimp relay",
