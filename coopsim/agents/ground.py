@@ -298,18 +298,25 @@ class GroundNavigation:
         if self.navigator is not None:
             self.navigator.goal = None
 
+    def _unvisited_centres(self, or_all: bool = False) -> np.ndarray | None:
+        """Centres (n, 2) of the ``explore_cell_m`` site cells the robot has not been in (all cells
+        when ``or_all`` and it has been everywhere; else None then)."""
+        k = self.config.explore_cell_m
+        sx, sy = (float(v) for v in self.scenario.site.size)
+        cells = [(i, j) for i in range(int(math.ceil(sx / k))) for j in range(int(math.ceil(sy / k)))]
+        free = [ij for ij in cells if ij not in self._visited] or (cells if or_all else [])
+        if not free:
+            return None
+        return np.array([[(i + 0.5) * k, (j + 0.5) * k] for i, j in free])
+
     def _choose_exploration(self, view: RobotView, toward: np.ndarray | None) -> None:
         """Head for one of the ``explore_choices`` best unvisited site cells: the nearest, or with a
         goal the ones that also bring the robot nearer to it."""
         c = self.config
-        sx, sy = (float(v) for v in self.scenario.site.size)
-        k = c.explore_cell_m
-        cells = [(i, j) for i in range(int(math.ceil(sx / k))) for j in range(int(math.ceil(sy / k)))]
-        free = [ij for ij in cells if ij not in self._visited]
-        if not free:
+        centres = self._unvisited_centres()
+        if centres is None:
             self._visited.clear()
             return
-        centres = np.array([[(i + 0.5) * k, (j + 0.5) * k] for i, j in free])
         cost = np.linalg.norm(centres - view.pose[:2], axis=1)
         if toward is not None:
             cost = cost + np.linalg.norm(centres - toward, axis=1)
@@ -475,11 +482,8 @@ class GroundNavigation:
         if cached is not None and self._cell(cached) not in self._visited:
             return cached
         c = self.config
-        sx, sy = (float(v) for v in self.scenario.site.size)
-        k = c.explore_cell_m
-        cells = [(i, j) for i in range(int(math.ceil(sx / k))) for j in range(int(math.ceil(sy / k)))]
-        free = [ij for ij in cells if ij not in self._visited] or cells
-        centres = np.array([[(i + 0.5) * k, (j + 0.5) * k] for i, j in free])
+        centres = self._unvisited_centres(or_all=True)
+        assert centres is not None
         cost = np.linalg.norm(centres - view.pose[:2], axis=1) + np.linalg.norm(centres - toward, axis=1)
         pick = self.rng.choice(np.argsort(cost)[: c.explore_choices])
         g._cell_target = centres[pick]  # type: ignore[attr-defined]
