@@ -38,7 +38,7 @@ import math
 import sys
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -53,14 +53,20 @@ from coopsim.features import (
     FeatureModel,
     FreeArea,
     FreeAreaConfig,
+    LocalScanMemory,
+    RingConfig,
+    RingFreeArea,
+    ScanMemoryConfig,
     SelectionConfig,
     inertial_extractors,
     learn_feature_model,
 )
+from coopsim.resources import robot_urdf
 from coopsim.scenario import Scenario, load
 from coopsim.topo import LinkLearnerConfig, Localizer, LocalizerConfig, TopologicalMap, learn_links
 from coopsim.topo.dynamic_em import DynamicEM
 from coopsim.world.specs import atrv_sonar_ring
+from coopsim.world.world import urdf_fixed_frames
 
 log = logging.getLogger(__name__)
 
@@ -70,8 +76,12 @@ __all__ = [
     "Drive",
     "drive_route",
     "IndoorConfig",
+    "INDOOR_FEATURES",
+    "add_scan_memory",
+    "atrv_ring_geometry",
     "GardenConfig",
     "run_indoor",
+    "run_indoor_seeds",
     "run_garden",
     "state_to_place",
     "mapped_accuracy",
@@ -129,7 +139,8 @@ class Drive:
     """One drive: per control tick the raw sensor data for the features and the truth for scoring.
 
     raw: per tick a mapping source -> raw input of the extractors (``laser``/``sonar``: (ranges,
-    angles); ``imu``: [roll, pitch, yaw]; ``camera``: the image, on the ticks with a new frame).
+    angles); ``imu``: [roll, pitch, yaw]; ``odom``: the wheel odometry's [x, y, theta]; ``camera``: the
+    image, on the ticks with a new frame; ``ring_memory``: added by :func:`add_scan_memory`).
     leg: index of the via point being driven to (the script's own route, used to split the drive into
     its one-way parts). xy, z, yaw: true pose (scoring, plots).
     """
@@ -185,6 +196,8 @@ def drive_route(
                 sample["sonar"] = (o["sonar"]["ranges"].astype(float), sonar_angles)
             if "imu" in o:
                 sample["imu"] = o["imu"]["rpy"].astype(float)
+            if "odometry" in o:
+                sample["odom"] = np.asarray(o["odometry"]["pose"], dtype=float).copy()
             if "camera" in o and o["camera"]["fresh"]:
                 sample["camera"] = o["camera"]["image"].copy()  # kept for figures, no feature reads it
             raw.append(sample)
@@ -302,8 +315,16 @@ class IndoorConfig:
         corridor. The map uses the eastbound parts (lab -> corridor) only.
     test_route: the figure 6.7 route lab -> entrance -> corridor -> entrance -> lab; legs before
         ``test_reverse_leg`` face east (as in the map), the rest west.
-    em: DynamicEM parameters. ``reg_covar`` is the map's resolution, the thesis's "low accuracy":
-        every state spreads over at least sqrt(reg_covar) of each feature's overall deviation.
+    em: DynamicEM parameters of the free-area map (laser + sonar, 6.1). ``reg_covar`` is the map's
+        resolution, the thesis's "low accuracy": every state spreads over at least sqrt(reg_covar) of
+        each feature's overall deviation.
+    ring_em: DynamicEM parameters of the two ring maps (``ring_scan``, ``ring``): their three features
+        spread less inside a place, and ``reg_covar = 0.1`` gives the three places (``--sweep``).
+    ring: the panoramic ring (``coopsim.features.ring``); None -> ``max_range`` = the sonars' range,
+        laser and sonar positions from ``robots/atrv_jr.urdf`` (:func:`atrv_ring_geometry`).
+    memory: the local scan memory (``coopsim.features.scan_memory``); None -> the laser's range and
+        position, ``max_range`` and ``n_bins`` of the ring.
+    camera: record the camera on the map drive (figure 6.5 only; no feature reads it).
     """
 
     seed: int = 0
@@ -323,6 +344,10 @@ class IndoorConfig:
     test_reverse_leg: int = 3
     drive: DriveConfig = field(default_factory=DriveConfig)
     em: dict[str, Any] = field(default_factory=lambda: {"reg_covar": 0.3, "occupancy_min": 0.1})
+    ring_em: dict[str, Any] = field(default_factory=lambda: {"reg_covar": 0.1, "occupancy_min": 0.1})
+    ring: RingConfig | None = None
+    memory: ScanMemoryConfig | None = None
+    camera: bool = True
     links: LinkLearnerConfig = field(default_factory=LinkLearnerConfig)
     localizer: LocalizerConfig = field(default_factory=LocalizerConfig)
 
@@ -333,9 +358,51 @@ class IndoorConfig:
         return route
 
 
-_INDOOR_SENSORS = ("laser", "sonar")
-_INDOOR_MAP_SENSORS = ("laser", "sonar", "camera")  # the camera only for figure 6.5
+_INDOOR_SENSORS = ("laser", "sonar", "odometry", "imu")  # odometry and IMU yaw: the scan memory
 _EAST_LEGS = 3  # legs 0..2 of every mapping lap (door, hall, corridor end) face east
+
+#: the indoor feature sets, in table order (the ablation of docs/experiments.md); the last one is the
+#: headline map of the figures
+INDOOR_FEATURES: dict[str, str] = {
+    "free_area": "laser + sonar free area (6.1)",
+    "ring_scan": "ring free area, one tick's scans",
+    "ring": "ring free area + local scan memory",
+}
+_HEADLINE = "ring"
+
+
+def atrv_ring_geometry() -> tuple[tuple[float, float], tuple[tuple[float, float], ...]]:
+    """(laser origin, sonar origins) of the ATRV-Jr in its body frame (x forward, y left) [m], from
+    ``robots/atrv_jr.urdf``; the sonars in the order of the sonar readings (``atrv_sonar_ring``)."""
+    frames = urdf_fixed_frames(robot_urdf("atrv_jr"))
+    laser = (float(frames["laser"][0][0]), float(frames["laser"][0][1]))
+    sonars = tuple((float(frames[m.name][0][0]), float(frames[m.name][0][1])) for m in atrv_sonar_ring())
+    return laser, sonars
+
+
+def _ring_configs(sc: Scenario, cfg: IndoorConfig) -> tuple[RingConfig, ScanMemoryConfig]:
+    sensors = sc.robots[0].sensors
+    laser_xy, sonar_xy = atrv_ring_geometry()
+    ring = cfg.ring or RingConfig(
+        max_range=float(sensors.sonar.max_range), laser_origin=laser_xy, sonar_origins=sonar_xy
+    )
+    memory = cfg.memory or ScanMemoryConfig(
+        max_range=ring.max_range,
+        laser_max_range=float(sensors.laser.max_range),
+        laser_origin=ring.laser_origin,
+        n_bins=ring.n_bins,
+    )
+    return ring, memory
+
+
+def add_scan_memory(drive: Drive, config: ScanMemoryConfig, key: str = "ring_memory") -> None:
+    """Run the robot's local scan memory along a drive, tick by tick in time order as the robot would
+    online: ``raw[key] = LocalScanMemory.update(laser, odometry pose, IMU yaw)`` on every tick."""
+    memory = LocalScanMemory(config)
+    for i, r in enumerate(drive.raw):
+        if "odom" not in r or "imu" not in r:
+            raise ExperimentError(f"tick {i}: the scan memory needs the odometry and the IMU on every tick")
+        r[key] = memory.update(r.get("laser"), r["odom"], float(r["imu"][2]))
 
 
 def _indoor_extractors(scenario: Scenario) -> list[FreeArea]:
@@ -347,43 +414,80 @@ def _indoor_extractors(scenario: Scenario) -> list[FreeArea]:
     ]
 
 
+def _feature_sets(sc: Scenario, cfg: IndoorConfig) -> dict[str, tuple[list[Any], dict[str, Any]]]:
+    """Feature set name -> (candidate extractors, DynamicEM parameters)."""
+    ring, _ = _ring_configs(sc, cfg)
+    return {
+        "free_area": (_indoor_extractors(sc), cfg.em),
+        "ring_scan": ([RingFreeArea(replace(ring, memory_source=None))], cfg.ring_em),
+        "ring": ([RingFreeArea(ring)], cfg.ring_em),
+    }
+
+
+def _accuracies(fit: MapFit, ids: np.ndarray, places: np.ndarray, fwd: np.ndarray) -> tuple[float, float]:
+    return mapped_accuracy(ids[fwd], places[fwd], fit.mapping), mapped_accuracy(
+        ids[~fwd], places[~fwd], fit.mapping
+    )
+
+
 def run_indoor(
     cfg: IndoorConfig | None = None, scenario: str | Path | Scenario = "indoor_lab"
 ) -> dict[str, Any]:
-    """Map from eastbound traversals, localize on the figure 6.7 round trip; numbers and plot data."""
+    """Maps from eastbound traversals with each feature set of :data:`INDOOR_FEATURES`, localized on
+    the figure 6.7 round trip; numbers (headline = the ring with memory) and plot data."""
     cfg = cfg if cfg is not None else IndoorConfig()
     sc = _scenario_for(scenario, _INDOOR_SENSORS)
     polys = [p.polygon for p in sc.places]
     t0 = time.perf_counter()
-    mdrive = drive_route(sc, cfg.mapping_route(), cfg.seed, _INDOOR_MAP_SENSORS, cfg.drive)
+    map_sensors = _INDOOR_SENSORS + (("camera",) if cfg.camera else ())
+    mdrive = drive_route(sc, cfg.mapping_route(), cfg.seed, map_sensors, cfg.drive)
     tdrive = drive_route(sc, list(cfg.test_route), cfg.seed + 1, _INDOOR_SENSORS, cfg.drive)
     t_sim = time.perf_counter() - t0
+    _, memory = _ring_configs(sc, cfg)
+    add_scan_memory(mdrive, memory)
+    add_scan_memory(tdrive, memory)
     m_places = place_labels(mdrive.xy, polys)
     t_places = place_labels(tdrive.xy, polys)
     east = (mdrive.leg % 6) < _EAST_LEGS
-    ext = _indoor_extractors(sc)
-    fit = build_map(mdrive.raw, _segments(east), ext, m_places, cfg.em, cfg.links, cfg.seed)
-    both = build_map(mdrive.raw, [slice(0, len(mdrive.raw))], ext, m_places, cfg.em, cfg.links, cfg.seed)
     fwd = tdrive.leg < cfg.test_reverse_leg
-    ids, post = localize(fit, tdrive.raw, cfg.localizer)
+    sets = _feature_sets(sc, cfg)
+    fits, ids, posts, rows = {}, {}, {}, {}
+    for name, (ext, em) in sets.items():
+        fit = build_map(
+            mdrive.raw, _segments(east), ext, m_places, em, cfg.links, cfg.seed, SelectionConfig(lc=len(ext))
+        )
+        fits[name] = fit
+        ids[name], posts[name] = localize(fit, tdrive.raw, cfg.localizer)
+        acc_f, acc_r = _accuracies(fit, ids[name], t_places, fwd)
+        rows[name] = {
+            "n_states": fit.em.n_states_,
+            "ari": fit.ari,
+            "nmi": fit.nmi,
+            "state_place": {str(k): sc.places[v].name for k, v in fit.mapping.items()},
+            "acc_forward": acc_f,
+            "acc_reverse": acc_r,
+            "feature_names": list(fit.model.names),
+            "em": dict(em),
+        }
+    # control: the free-area map from the traversals in both directions
+    ext, em = sets["free_area"]
+    both = build_map(mdrive.raw, [slice(0, len(mdrive.raw))], ext, m_places, em, cfg.links, cfg.seed)
     ids_b, _ = localize(both, tdrive.raw, cfg.localizer)
+    both_f, both_r = _accuracies(both, ids_b, t_places, fwd)
+    fit = fits[_HEADLINE]
     res = {
-        "n_states": fit.em.n_states_,
-        "ari": fit.ari,
-        "nmi": fit.nmi,
+        **{k: v for k, v in rows[_HEADLINE].items() if k != "em"},
+        "headline": _HEADLINE,
+        "features": rows,
         "n_map_ticks": int(east.sum()),
-        "state_place": {str(k): sc.places[v].name for k, v in fit.mapping.items()},
-        "acc_forward": mapped_accuracy(ids[fwd], t_places[fwd], fit.mapping),
-        "acc_reverse": mapped_accuracy(ids[~fwd], t_places[~fwd], fit.mapping),
         "both_n_states": both.em.n_states_,
         "both_ari": both.ari,
-        "both_acc_forward": mapped_accuracy(ids_b[fwd], t_places[fwd], both.mapping),
-        "both_acc_reverse": mapped_accuracy(ids_b[~fwd], t_places[~fwd], both.mapping),
+        "both_acc_forward": both_f,
+        "both_acc_reverse": both_r,
         "n_test_ticks": len(tdrive.raw),
         "sim_seconds": t_sim,
         "A": fit.topo_map.get_links(ROBOT).A.tolist(),
         "state_ids": list(fit.topo_map.state_ids),
-        "feature_names": list(fit.model.names),
         "state_means": fit.model.standardizer.inverse_transform(fit.topo_map.state_means()).tolist(),
     }
     plot = {
@@ -391,46 +495,92 @@ def run_indoor(
         "map_drive": mdrive,
         "east": east,
         "fit": fit,
+        "fits": fits,
         "test_drive": tdrive,
         "fwd": fwd,
-        "test_ids": ids,
-        "test_post": post,
+        "test_ids": ids[_HEADLINE],
+        "test_post": posts[_HEADLINE],
+        "ids": ids,
         "test_places": t_places,
+        "config": cfg,
     }
     return {"numbers": res, "plot": plot}
+
+
+def run_indoor_seeds(seeds: Sequence[int], cfg: IndoorConfig | None = None) -> list[dict[str, Any]]:
+    """The indoor experiment on several seeds (no camera): per seed, each feature set's states, ARI,
+    forward and way-back accuracy, and the both-directions control of the free-area map."""
+    base = cfg if cfg is not None else IndoorConfig()
+    out = []
+    for seed in seeds:
+        n = run_indoor(replace(base, seed=int(seed), camera=False))["numbers"]
+        keep = ("n_states", "ari", "acc_forward", "acc_reverse")
+        out.append(
+            {
+                "seed": int(seed),
+                "features": {k: {f: v[f] for f in keep} for k, v in n["features"].items()},
+                "both_acc_reverse": n["both_acc_reverse"],
+            }
+        )
+        log.info("indoor seed %d done", seed)
+    return out
 
 
 #: map resolutions compared by ``--sweep`` (DynamicEM parameters); the first is the estimator's default
 RESOLUTIONS: tuple[dict[str, Any], ...] = (
     {},
     {"occupancy_min": 0.1},
-    {"reg_covar": 0.1},
+    {"reg_covar": 0.05, "occupancy_min": 0.1},
+    {"reg_covar": 0.1, "occupancy_min": 0.1},
+    {"reg_covar": 0.15, "occupancy_min": 0.1},
     {"reg_covar": 0.3},
     {"reg_covar": 0.3, "occupancy_min": 0.1},
 )
 
 
-def resolution_sweep(result: dict[str, Any], settings: Sequence[dict[str, Any]] = RESOLUTIONS) -> list[dict]:
-    """The indoor map-building data fitted at other resolutions: number of states and ARI per setting."""
+def resolution_sweep(
+    result: dict[str, Any],
+    settings: Sequence[dict[str, Any]] = RESOLUTIONS,
+    feature_sets: Sequence[str] = ("free_area", "ring"),
+) -> list[dict]:
+    """The indoor map-building data of each feature set refitted at other resolutions: number of
+    states, ARI, and the localization accuracy forward / on the way back with that map."""
     P = result["plot"]
-    fit, east = P["fit"], P["east"]
-    md = P["map_drive"]
-    places = place_labels(md.xy, [p.polygon for p in P["scenario"].places])[east]
-    X = np.stack([fit.model(md.raw[i]) for i in np.flatnonzero(east)])
+    md, td, east, fwd, cfg = P["map_drive"], P["test_drive"], P["east"], P["fwd"], P["config"]
+    polys = [p.polygon for p in P["scenario"].places]
+    places = place_labels(md.xy, polys)[east]
+    t_places = P["test_places"]
     rows = []
-    for params in settings:
-        t0 = time.perf_counter()
-        em = DynamicEM(random_state=0, **params).fit(X)
-        ari, nmi = map_quality(em.predict_ids(X), places)
-        rows.append(
-            {
-                "params": dict(params),
-                "n_states": em.n_states_,
-                "ari": ari,
-                "nmi": nmi,
-                "seconds": time.perf_counter() - t0,
-            }
-        )
+    for name in feature_sets:
+        model = P["fits"][name].model
+        X = np.stack([model(md.raw[i]) for i in np.flatnonzero(east)])
+        for params in settings:
+            t0 = time.perf_counter()
+            em = DynamicEM(random_state=cfg.seed, **params).fit(X)
+            topo_map = em.to_map(model.names)
+            states = em.predict_ids(X)
+            ari, nmi = map_quality(states, places)
+            start = 0
+            for seg in _segments(east):
+                n = seg.stop - seg.start
+                if n >= 2:
+                    learn_links(topo_map, ROBOT, X[start : start + n], config=cfg.links)
+                start += n
+            fit = MapFit(model, em, topo_map, states, ari, nmi, state_to_place(states, places))
+            ids, _ = localize(fit, td.raw, cfg.localizer)
+            acc_f, acc_r = _accuracies(fit, ids, t_places, fwd)
+            rows.append(
+                {
+                    "features": name,
+                    "params": dict(params),
+                    "n_states": em.n_states_,
+                    "ari": ari,
+                    "nmi": nmi,
+                    "acc_forward": acc_f,
+                    "acc_reverse": acc_r,
+                    "seconds": time.perf_counter() - t0,
+                }
+            )
     return rows
 
 
@@ -586,43 +736,62 @@ def _scatter_states(
 
 
 def plot_indoor(result: dict[str, Any], out: Path) -> list[Path]:
-    """sim_indoor_map.png, sim_indoor_posteriors.png, sim_indoor_features.png, sim_indoor_images.png."""
+    """sim_indoor_map.png, sim_indoor_posteriors.png, sim_indoor_features.png, sim_indoor_images.png.
+
+    The headline map (ring free area + scan memory) throughout, with the free-area map of 6.1 (laser
+    + sonar) beside it where the comparison shows what the invariance buys."""
     plt = _plt()
     P, n = result["plot"], result["numbers"]
-    sc, fit = P["scenario"], P["fit"]
+    sc, fit, old = P["scenario"], P["fit"], P["fits"]["free_area"]
+    n_old = n["features"]["free_area"]
     names = [pl.name for pl in sc.places]
     colours, labels = _state_style(fit, names)
+    colours_o, labels_o = _state_style(old, names)
     md, td, east, fwd = P["map_drive"], P["test_drive"], P["east"], P["fwd"]
     files = []
 
-    fig, axs = plt.subplots(3, 1, figsize=(9, 12))
+    fig, axs = plt.subplots(4, 1, figsize=(9, 15.5))
     panels = [
         (
             md.xy[east],
             fit.states,
-            f"map building: eastbound traversals, dynamic EM states "
+            colours,
+            labels,
+            f"map building: eastbound traversals, ring free area + scan memory, dynamic EM states "
             f"(N = {n['n_states']}, ARI {n['ari']:.2f})",
         ),
         (
             td.xy[fwd],
             P["test_ids"][fwd],
-            f"localization lab -> corridor (as mapped): accuracy {n['acc_forward']:.2f}",
+            colours,
+            labels,
+            f"ring map, lab -> corridor (as mapped): accuracy {n['acc_forward']:.3f}",
         ),
         (
             td.xy[~fwd],
             P["test_ids"][~fwd],
-            f"localization corridor -> lab (reverse direction): accuracy {n['acc_reverse']:.2f}",
+            colours,
+            labels,
+            f"ring map, corridor -> lab (reverse direction): accuracy {n['acc_reverse']:.3f}",
+        ),
+        (
+            td.xy[~fwd],
+            P["ids"]["free_area"][~fwd],
+            colours_o,
+            labels_o,
+            f"6.1 free-area map (laser + sonar), corridor -> lab: accuracy {n_old['acc_reverse']:.3f}",
         ),
     ]
-    for ax, (xy, st, title) in zip(axs, panels, strict=True):
+    for ax, (xy, st, col, lab, title) in zip(axs, panels, strict=True):
         draw_site(ax, sc)
-        _scatter_states(ax, xy, st, colours, labels)
+        _scatter_states(ax, xy, st, col, lab)
         ax.set_xlim(1, 30)
         ax.set_ylim(2, 18)
         ax.set_title(title, fontsize=10)
         ax.set_xlabel("x (m)")
         ax.set_ylabel("y (m)")
     axs[0].legend(loc="upper right", fontsize=8, markerscale=2)
+    axs[3].legend(loc="upper right", fontsize=8, markerscale=2)
     files.append(_save(fig, out / "sim_indoor_map.png"))
 
     dt = 1.0 / sc.mission.control_hz
@@ -633,43 +802,61 @@ def plot_indoor(result: dict[str, Any], out: Path) -> list[Path]:
         axs[0].plot(t, post[:, k], color=colours[sid], label=labels[sid], lw=1.2)
     t_rev = t[np.flatnonzero(~fwd)[0]] if (~fwd).any() else None
     est = np.array([fit.mapping.get(int(s), -1) for s in P["test_ids"]])
-    axs[1].step(t, P["test_places"], where="post", color="k", lw=2, label="true place")
-    axs[1].step(t, est, where="post", color="tab:red", lw=1, label="estimate (state -> place)")
+    est_o = np.array([old.mapping.get(int(s), -1) for s in P["ids"]["free_area"]])
+    axs[1].step(t, P["test_places"], where="post", color="k", lw=2.5, label="true place")
+    axs[1].step(t, est_o, where="post", color="0.6", lw=1, label="estimate, 6.1 free area (laser + sonar)")
+    axs[1].step(t, est, where="post", color="tab:red", lw=1, label="estimate, ring + scan memory")
     axs[1].set_yticks(range(len(names)), names)
     for ax in axs:
         if t_rev is not None:
             ax.axvline(t_rev, color="0.3", ls=":", lw=1.5)
     axs[0].set_ylabel("P(q_t = s | o_1..t)")
     axs[0].set_title(
-        f"figure 6.8 in simulation: lab -> entrance -> corridor -> entrance -> lab; "
-        f"reversal at the dotted line (forward {n['acc_forward']:.2f}, reverse {n['acc_reverse']:.2f})",
+        f"figure 6.8 in simulation, ring map: lab -> entrance -> corridor -> entrance -> lab; "
+        f"reversal at the dotted line (forward {n['acc_forward']:.3f}, reverse {n['acc_reverse']:.3f})",
         fontsize=9,
     )
     axs[0].legend(fontsize=8, loc="center left")
-    axs[1].legend(fontsize=8, loc="lower left")
+    axs[1].legend(fontsize=7, loc="lower left")
     axs[1].set_xlabel("time (s)")
     files.append(_save(fig, out / "sim_indoor_posteriors.png"))
 
-    space = fit.model.space
-    Xm = np.stack([space.extract(md.raw[i]) for i in np.flatnonzero(east)])
-    Xr = np.stack([space.extract(td.raw[i]) for i in np.flatnonzero(~fwd)])
-    pairs = [
-        ("laser.free_area.mean", "sonar.free_area.mean"),
-        ("laser.free_area.mean", "laser.free_area.var"),
-        ("sonar.free_area.mean", "laser.free_area.var"),
+    rows = [
+        (
+            old,
+            colours_o,
+            labels_o,
+            [
+                ("laser.free_area.mean", "sonar.free_area.mean"),
+                ("laser.free_area.mean", "laser.free_area.var"),
+            ],
+        ),
+        (
+            fit,
+            colours,
+            labels,
+            [("ring.free_area.mean", "ring.free_area.var"), ("ring.free_area.mean", "ring.free_area.area")],
+        ),
     ]
-    fig, axs = plt.subplots(1, 3, figsize=(14, 4.5))
-    for ax, (a, b) in zip(axs, pairs, strict=True):
-        ia, ib = space.index(a), space.index(b)
-        ax.scatter(Xr[:, ia], Xr[:, ib], s=8, marker="x", color="0.6", label="reverse drive", zorder=1)
-        for sid, c in colours.items():
-            m = fit.states == sid
-            ax.scatter(Xm[m, ia], Xm[m, ib], s=5, color=c, label=labels[sid], zorder=2)
-        ax.set_xlabel(a)
-        ax.set_ylabel(b)
-    axs[0].legend(fontsize=8, markerscale=2)
+    fig, axs = plt.subplots(2, 2, figsize=(11, 9))
+    for r, (f, col, lab, pairs) in enumerate(rows):
+        space = f.model.space
+        Xm = np.stack([space.extract(md.raw[i]) for i in np.flatnonzero(east)])
+        Xr = np.stack([space.extract(td.raw[i]) for i in np.flatnonzero(~fwd)])
+        for c, (a, b) in enumerate(pairs):
+            ax = axs[r, c]
+            ia, ib = space.index(a), space.index(b)
+            ax.scatter(Xr[:, ia], Xr[:, ib], s=8, marker="x", color="0.6", label="reverse drive", zorder=1)
+            for sid, cc in col.items():
+                m = f.states == sid
+                ax.scatter(Xm[m, ia], Xm[m, ib], s=5, color=cc, label=lab[sid], zorder=2)
+            ax.set_xlabel(a)
+            ax.set_ylabel(b)
+        axs[r, 0].legend(fontsize=8, markerscale=2)
+    axs[0, 0].set_title("6.1 free area, laser (180 deg front) + sonars", fontsize=10)
+    axs[1, 0].set_title("panoramic ring + scan memory (orientation-invariant)", fontsize=10)
     fig.suptitle(
-        "free-area features (6.1) of the map-building ticks by state (cf. figure 6.4); "
+        "features of the eastbound map-building ticks by state (cf. figure 6.4); "
         "grey: the reverse-direction drive",
         fontsize=10,
     )
@@ -764,16 +951,43 @@ def plot_garden(result: dict[str, Any], out: Path) -> list[Path]:
 
 
 # ------------------------------------------------------------------------------------------ main
+def _seed_list(text: str) -> list[int]:
+    """``"0-4"`` or ``"0,1,2"`` -> list of seeds (argparse type)."""
+    try:
+        if "-" in text and "," not in text:
+            lo, hi = (int(v) for v in text.split("-", 1))
+            seeds = list(range(lo, hi + 1))
+        else:
+            seeds = [int(v) for v in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--seeds: want 'a-b' or 'a,b,c' (integers), got {text!r}") from None
+    if not seeds or min(seeds) < 0:
+        raise argparse.ArgumentTypeError(f"--seeds: want non-negative seeds, got {text!r}")
+    return seeds
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, default=Path("sim_thesis_out"))
     ap.add_argument("--only", choices=("indoor", "garden"), default=None)
     ap.add_argument("--sweep", action="store_true", help="also fit the indoor data at other map resolutions")
+    ap.add_argument(
+        "--seeds",
+        type=_seed_list,
+        default=None,
+        help="run only the indoor experiment, on each of these seeds ('0-4' or '0,1,2'), no figures; "
+        "writes DIR/sim_thesis_seeds.json",
+    )
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
     try:
         args.out.mkdir(parents=True, exist_ok=True)
+        if args.seeds is not None:
+            rows = run_indoor_seeds(args.seeds)
+            _print_seed_table(rows)
+            (args.out / "sim_thesis_seeds.json").write_text(json.dumps(rows, indent=2))
+            return 0
         results = _run_all(args)
     except (CoopsimError, OSError) as exc:
         print(f"sim_thesis: {exc}", file=sys.stderr)
@@ -782,31 +996,56 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
+def _print_seed_table(rows: Sequence[dict[str, Any]]) -> None:
+    """Markdown table: per seed, each feature set's forward / way-back accuracy (states)."""
+    names = list(INDOOR_FEATURES)
+    print(
+        "| seed | " + " | ".join(f"{INDOOR_FEATURES[k]}: forward / way back (states)" for k in names) + " |"
+    )
+    print("|---|" + "---|" * len(names))
+    for row in rows:
+        cells = [
+            f"{f['acc_forward']:.3f} / {f['acc_reverse']:.3f} ({f['n_states']})"
+            for f in (row["features"][k] for k in names)
+        ]
+        print(f"| {row['seed']} | " + " | ".join(cells) + " |")
+    for k in names:
+        fw = [r["features"][k]["acc_forward"] for r in rows]
+        bk = [r["features"][k]["acc_reverse"] for r in rows]
+        print(
+            f"{k}: forward min {min(fw):.3f} mean {np.mean(fw):.3f}; "
+            f"way back min {min(bk):.3f} mean {np.mean(bk):.3f}"
+        )
+
+
 def _run_all(args: argparse.Namespace) -> dict[str, Any]:
     results: dict[str, Any] = {}
     if args.only in (None, "indoor"):
         r = run_indoor(IndoorConfig(seed=args.seed))
         results["indoor"] = r["numbers"]
         n = r["numbers"]
-        print(
-            f"indoor_lab: {n['n_states']} states, ARI {n['ari']:.3f}, NMI {n['nmi']:.3f} vs places "
-            f"(map from {n['n_map_ticks']} eastbound ticks); states -> {n['state_place']}"
-        )
-        print(
-            f"  localization accuracy: forward (as mapped) {n['acc_forward']:.3f}, "
-            f"reverse direction {n['acc_reverse']:.3f}"
-        )
+        print(f"indoor_lab: maps from {n['n_map_ticks']} eastbound ticks, localized on the round trip")
+        for name, f in n["features"].items():
+            print(
+                f"  {INDOOR_FEATURES[name]} ({name}): {f['n_states']} states, ARI {f['ari']:.3f}, "
+                f"NMI {f['nmi']:.3f}; accuracy forward {f['acc_forward']:.3f}, "
+                f"reverse {f['acc_reverse']:.3f}; "
+                f"states -> {f['state_place']}"
+            )
         plot_indoor(r, args.out)
         if args.sweep:
             results["indoor_resolution"] = resolution_sweep(r)
             for row in results["indoor_resolution"]:
                 print(
-                    f"  resolution {row['params'] or 'default'}: {row['n_states']} states, "
-                    f"ARI {row['ari']:.3f}, {row['seconds']:.1f} s"
+                    f"  resolution {row['features']} {row['params'] or 'default'}: {row['n_states']} states, "
+                    f"ARI {row['ari']:.3f}, forward {row['acc_forward']:.3f}, "
+                    f"reverse {row['acc_reverse']:.3f}, "
+                    f"{row['seconds']:.1f} s"
                 )
         print(
-            f"  control map from both directions: {n['both_n_states']} states, ARI {n['both_ari']:.3f}, "
-            f"forward {n['both_acc_forward']:.3f}, reverse {n['both_acc_reverse']:.3f}"
+            f"  control free-area map from both directions: {n['both_n_states']} states, "
+            f"ARI {n['both_ari']:.3f}, forward {n['both_acc_forward']:.3f}, "
+            f"reverse {n['both_acc_reverse']:.3f}"
         )
     if args.only in (None, "garden"):
         r = run_garden(GardenConfig(seed=args.seed))

@@ -28,6 +28,8 @@ from coopsim.features.pipeline import (
     extractor_to_dict,
     learn_feature_model,
 )
+from coopsim.features.ring import RingConfig, RingFreeArea, RingShape, panoramic_profile, ring_bearings
+from coopsim.features.scan_memory import LocalScanMemory, ScanMemoryConfig
 from coopsim.features.selection import (
     SelectionConfig,
     SelectionResult,
@@ -68,6 +70,13 @@ __all__ = [
     "extractor_from_dict",
     "extractor_to_dict",
     "learn_feature_model",
+    "RingConfig",
+    "RingFreeArea",
+    "RingShape",
+    "panoramic_profile",
+    "ring_bearings",
+    "LocalScanMemory",
+    "ScanMemoryConfig",
     "SelectionConfig",
     "SelectionResult",
     "group_correlation",

@@ -117,6 +117,11 @@ class FeatureExtractor:
     def _extract(self, raw: Any) -> np.ndarray:  # pragma: no cover - abstract
         raise NotImplementedError
 
+    def read(self, raw: Mapping[str, Any]) -> Any:
+        """This group's raw input from one tick's mapping source -> raw data: ``raw[source]`` (None when
+        absent). Extractors that combine several sensors (e.g. the panoramic ring) override it."""
+        return raw.get(self.source)
+
     def __call__(self, raw: Any) -> np.ndarray:
         """``o_t^a = FE(r_t)`` for this group. ``raw is None`` -> all-NaN vector (missing)."""
         n = self.dim
@@ -204,8 +209,9 @@ class FeatureSpace:
         return {g: v[..., sl] for g, sl in self._slices.items()}
 
     def extract(self, raw: Mapping[str, Any]) -> np.ndarray:
-        """Run every extractor on ``raw[extractor.source]`` (missing key or None -> NaN group)."""
-        return self.assemble({e.name: e(raw.get(e.source)) for e in self.extractors})
+        """Run every extractor on its input ``extractor.read(raw)`` (by default ``raw[extractor.source]``;
+        missing key or None -> NaN group)."""
+        return self.assemble({e.name: e(e.read(raw)) for e in self.extractors})
 
     def presence(self, vector: np.ndarray) -> np.ndarray:
         """Boolean mask of the dimensions present (finite) in a global vector (or rows of a matrix)."""

@@ -12,8 +12,10 @@ from typing import Any
 import numpy as np
 
 from coopsim.features.base import FeatureError, FeatureExtractor, FeatureSpace
+from coopsim.features.hs_projection import HSHistogramProjection
 from coopsim.features.inertial import AngleConfig, AngleFeature, GPSConfig, GPSPosition, ScalarFeature
 from coopsim.features.laser import FreeArea, FreeAreaConfig
+from coopsim.features.ring import RingConfig, RingFreeArea, RingShape
 from coopsim.features.selection import SelectionConfig, SelectionResult, select_features
 from coopsim.features.standardize import Standardizer
 from coopsim.features.subspace import SubImageProjection
@@ -39,11 +41,21 @@ _SIMPLE: dict[str, tuple[type[FeatureExtractor], type]] = {
     "SaturationHistogram": (SaturationHistogram, HistogramConfig),
     "HSRegions": (HSRegions, HS2DConfig),
     "GPSPosition": (GPSPosition, GPSConfig),
+    "RingFreeArea": (RingFreeArea, RingConfig),
+    "RingShape": (RingShape, RingConfig),
 }
 
 
+def _listify(v: Any) -> Any:
+    return [_listify(x) for x in v] if isinstance(v, (tuple, list)) else v
+
+
+def _tuplify(v: Any) -> Any:
+    return tuple(_tuplify(x) for x in v) if isinstance(v, (tuple, list)) else v
+
+
 def _cfg_dict(cfg: Any) -> dict[str, Any]:
-    return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(cfg).items()}
+    return {k: _listify(v) for k, v in asdict(cfg).items()}
 
 
 def _cfg_from(cls: type, d: Mapping[str, Any]) -> Any:
@@ -51,13 +63,13 @@ def _cfg_from(cls: type, d: Mapping[str, Any]) -> Any:
     unknown = set(d) - set(fields)
     if unknown:
         raise FeatureError(f"{cls.__name__}: unknown config fields {sorted(unknown)}")
-    return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+    return cls(**{k: _tuplify(v) for k, v in d.items()})
 
 
 def extractor_to_dict(ext: FeatureExtractor) -> dict[str, Any]:
     """JSON-able description of an extractor (type, prefix, source, config, learned state)."""
     t = type(ext).__name__
-    if isinstance(ext, SubImageProjection):
+    if isinstance(ext, (SubImageProjection, HSHistogramProjection)):
         return {"type": t, **ext.to_dict()}
     d: dict[str, Any] = {"type": t, "prefix": ext.prefix, "source": ext.source}
     if isinstance(ext, AngleFeature):
@@ -77,6 +89,8 @@ def extractor_from_dict(d: Mapping[str, Any]) -> FeatureExtractor:
     try:
         if t == "SubImageProjection":
             return SubImageProjection.from_dict(d)
+        if t == "HSHistogramProjection":
+            return HSHistogramProjection.from_dict(d)
         if t == "AngleFeature":
             return AngleFeature(d["kind"], _cfg_from(AngleConfig, d["config"]), d["prefix"], d["source"])
         if t == "ScalarFeature":
@@ -158,7 +172,7 @@ def learn_feature_model(
     for ext in extractors:
         fit = getattr(ext, "fit", None)
         if callable(fit):
-            data = [s.get(ext.source) for s in samples if s.get(ext.source) is not None]
+            data = [d for d in (ext.read(s) for s in samples) if d is not None]
             if not data:
                 raise FeatureError(f"{ext.name}: no learning-phase data from source {ext.source!r} to fit on")
             stride = max(1, int(np.ceil(len(data) / max_fit_samples)))
