@@ -24,6 +24,9 @@ that it has not reached yet. Toward a goal it navigates topologically:
    camera cannot see). When the robot cannot localize (lost / outside the map) it heads for the
    reported position (``bearing``) until it can.
 
+The navigation acts on the localized state once the localizer has named it on ``state_hold``
+consecutive observations (hysteresis against the flicker at the boundary of two look-alike states).
+
 Every tick's steering source is counted in :attr:`GroundNavigation.steer_counts` (and, while the goal is
 a victim, in :attr:`goal_ticks`); plans are logged in :attr:`plan_log` and goals in :attr:`goal_log`
 for the mission report. With ``navigation = "bearing"`` (the ablation) the robot has the same goals,
@@ -98,6 +101,7 @@ class GroundConfig:
     explore_choices: int = 3
     comms_backlog: int = 160
     choose_every: int = 8
+    state_hold: int = 3
 
     def __post_init__(self) -> None:
         if self.navigation not in ("topological", "bearing"):
@@ -150,6 +154,9 @@ class GroundNavigation:
         self._tick = -1
         self._nav_map_version = -1
         self._frontier_opening: tuple[int, int | None] | None = None
+        self._held: int | None = None  # the navigation's state (see _nav_state)
+        self._candidate: tuple[int | None, int] = (None, 0)
+        self._seen_obs = -1
 
     def reset(self, view: RobotView, rng: np.random.Generator) -> None:
         c = self.config
@@ -189,6 +196,21 @@ class GroundNavigation:
     def _cell(self, xy: Any) -> tuple[int, int]:
         k = self.config.explore_cell_m
         return int(float(xy[0]) // k), int(float(xy[1]) // k)
+
+    def _nav_state(self, mapc: MapClient) -> int | None:
+        """The state the navigation acts on: the localized state, adopted only once the localizer has
+        named it on ``state_hold`` consecutive observations (at the boundary of two look-alike states
+        the filtered estimate flickers, and every flicker would re-plan and swing θ_d)."""
+        cur = mapc.current_state()
+        n = mapc.n_observations
+        if n != self._seen_obs:
+            self._seen_obs = n
+            self._candidate = (cur, self._candidate[1] + 1) if cur == self._candidate[0] else (cur, 1)
+            if self._candidate[1] >= self.config.state_hold or self._held is None:
+                self._held = self._candidate[0]
+        if self._held is not None and mapc.map is not None and self._held not in mapc.map:
+            self._held = cur
+        return self._held
 
     def _sync_navigator(self, mapc: MapClient) -> None:
         if mapc.map is None:
@@ -267,7 +289,7 @@ class GroundNavigation:
         if (g is None or g.explore) and self._tick % c.choose_every == 0:
             cands = self._victims(view, mapc)
             if cands:
-                cur = mapc.current_state()
+                cur = self._nav_state(mapc)
                 key = [
                     (self._plan_hops(cur, sid), float(np.linalg.norm(xy - view.pose[:2])), k)
                     for k, (xy, sid) in enumerate(cands)
@@ -370,7 +392,7 @@ class GroundNavigation:
         return self._topological_step(obs, view, mapc, target)
 
     def _on_stall(self, view: RobotView, mapc: MapClient) -> None:
-        nav, cur = self.navigator, mapc.current_state()
+        nav, cur = self.navigator, self._nav_state(mapc)
         msg = f"{self.name}: no progress toward the goal"
         opening, self._frontier_opening = self._frontier_opening, None
         if nav is not None and opening is not None and opening[1] is not None:
@@ -388,7 +410,7 @@ class GroundNavigation:
     ) -> np.ndarray:
         g, nav, xy = self.goal, self.navigator, np.asarray(view.pose[:2], dtype=float)
         assert g is not None
-        cur = mapc.current_state()
+        cur = self._nav_state(mapc)
         if nav is None or cur is None or mapc.map is None:
             return self._steer("bearing", bearing(xy, target), obs, view)  # cannot localize yet
         if g.state_id is None or g.state_id not in mapc.map:
