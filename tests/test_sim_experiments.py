@@ -1,5 +1,6 @@
-"""Thesis chapter 6 in simulation (issue 6, point 7): indoor map of 6.1, reverse-direction weakness,
-inertial garden map of 6.2 -- on the real env, features, dynamic EM, links and localizer."""
+"""Thesis chapter 6 in simulation (issue 6, point 7): indoor map of 6.1, reverse-direction weakness
+and its fix by the orientation-invariant ring (issue 10, point 7), inertial garden map of 6.2 -- on
+the real env, features, dynamic EM, links and localizer."""
 
 from __future__ import annotations
 
@@ -7,10 +8,15 @@ import numpy as np
 import pytest
 
 from coopsim.experiments.sim_thesis import (
+    INDOOR_FEATURES,
+    Drive,
     ExperimentError,
     GardenConfig,
     IndoorConfig,
+    _seed_list,
     _segments,
+    add_scan_memory,
+    atrv_ring_geometry,
     drive_route,
     main,
     mapped_accuracy,
@@ -20,6 +26,7 @@ from coopsim.experiments.sim_thesis import (
     run_indoor,
     state_to_place,
 )
+from coopsim.features import ScanMemoryConfig
 from coopsim.scenario import load, override
 
 # ---------------------------------------------------------------------------------------- helpers
@@ -45,14 +52,32 @@ def test_segments() -> None:
 
 def test_drive_route_reaches_via_points_and_rejects_empty_route() -> None:
     sc = load("indoor_lab")  # starts at (7, 10) facing east
-    d = drive_route(sc, [(9.0, 10.0), (9.0, 12.0)], seed=0, sensors=("laser", "sonar"))
+    d = drive_route(sc, [(9.0, 10.0), (9.0, 12.0)], seed=0, sensors=("laser", "sonar", "odometry", "imu"))
     assert d.xy.shape == (len(d.raw), 2) and len(d.raw) > 10
     assert list(np.unique(d.leg)) == [0, 1]
     assert np.hypot(*(d.xy[-1] - [9.0, 12.0])) < 1.0  # stopped within reach of the last via point
     assert d.raw[0]["laser"][0].shape == (181,) and d.raw[0]["sonar"][0].shape == (17,)
-    assert "imu" not in d.raw[0]  # only the sensors asked for
+    assert "camera" not in d.raw[0]  # only the sensors asked for
+    # the scan memory on the drive: dead-reckoned travel matches the true one (odometry + IMU yaw)
+    add_scan_memory(
+        d, ScanMemoryConfig(max_range=5.0, laser_max_range=8.0, laser_origin=atrv_ring_geometry()[0])
+    )
+    ranges, bearings = d.raw[-1]["ring_memory"]
+    assert ranges.shape == bearings.shape == (72,) and np.isfinite(ranges).mean() > 0.9
     with pytest.raises(ValueError, match="no via points"):
         drive_route(sc, [], seed=0, sensors=("laser",))
+
+
+def test_ring_geometry_scan_memory_input_and_seed_lists() -> None:
+    laser, sonars = atrv_ring_geometry()
+    assert laser == pytest.approx((0.33, 0.0)) and len(sonars) == 17
+    assert sonars[10][0] < 0 and sonars[11][0] < 0  # the two rear sonars sit behind the centre
+    no_odom = Drive([{"laser": (np.ones(3), np.zeros(3)), "imu": np.zeros(3)}], *(np.zeros((1, 2)),) * 4)
+    with pytest.raises(ExperimentError, match="tick 0: the scan memory needs the odometry"):
+        add_scan_memory(no_odom, ScanMemoryConfig())
+    assert _seed_list("0-4") == [0, 1, 2, 3, 4] and _seed_list("1,3") == [1, 3]
+    with pytest.raises(SystemExit):
+        main(["--seeds", "a-b"])
 
 
 def test_unfit_scenarios_and_bad_output_are_refused(tmp_path, capsys) -> None:
@@ -84,30 +109,42 @@ def garden() -> dict:
 @pytest.mark.slow
 def test_indoor_three_states_match_lab_corridor_entrance(indoor) -> None:
     n = indoor["numbers"]
-    assert n["n_states"] == 3
-    assert n["ari"] >= 0.7
-    # one state per place
-    assert sorted(n["state_place"].values()) == ["corridor", "entrance", "lab"]
-    # the map saw only eastbound ticks
+    assert list(n["features"]) == list(INDOOR_FEATURES)
+    # the headline map (ring + scan memory) and the 6.1 free-area map: one state per place
+    for f in (n, n["features"]["free_area"]):
+        assert f["n_states"] == 3
+        assert f["ari"] >= 0.7
+        assert sorted(f["state_place"].values()) == ["corridor", "entrance", "lab"]
+    assert n["feature_names"] == ["ring.free_area.area", "ring.free_area.mean", "ring.free_area.var"]
+    # the maps saw only eastbound ticks
     assert 0 < n["n_map_ticks"] < len(indoor["plot"]["map_drive"].raw)
 
 
 @pytest.mark.slow
-def test_reverse_direction_localization_weakness(indoor) -> None:
+def test_reverse_direction_6_1_free_area_fails_the_ring_localizes_the_way_back(indoor) -> None:
     n = indoor["numbers"]
-    assert n["acc_forward"] >= 0.9
-    # driving back (facing west) the laser sees the lab from the entrance: accuracy drops
-    assert n["acc_reverse"] <= n["acc_forward"] - 0.05
-    # ... because of the direction: a map built from both directions localizes the way back better
-    assert n["both_acc_reverse"] >= n["acc_reverse"] + 0.03
+    old, scan, ring = (n["features"][k] for k in ("free_area", "ring_scan", "ring"))
+    # 6.1 free area (laser 180 deg in front + sonars): driving back (facing west) the laser sees the lab
+    # from the entrance, and the accuracy drops ...
+    assert old["acc_forward"] >= 0.9
+    assert old["acc_reverse"] <= old["acc_forward"] - 0.05
+    # ... because of the direction: its map built from both directions localizes the way back better
+    assert n["both_acc_reverse"] >= old["acc_reverse"] + 0.03
     # where it fails: entrance ticks of the way back taken for the lab
     P = indoor["plot"]
     names = [p.name for p in P["scenario"].places]
     back = ~P["fwd"]
-    est = np.array([P["fit"].mapping[int(s)] for s in P["test_ids"][back]])
+    fit_old = P["fits"]["free_area"]
+    est = np.array([fit_old.mapping[int(s)] for s in P["ids"]["free_area"][back]])
     true = P["test_places"][back]
     ent, lab = names.index("entrance"), names.index("lab")
     assert np.mean(est[true == ent] == lab) > 0.3
+    # the orientation-invariant ring, map from one direction only: the way back as well as forward
+    # (issue 10 acceptance: way back >= 0.95, forward not below the 6.1 map's 0.975)
+    assert ring["acc_reverse"] >= 0.95
+    assert ring["acc_forward"] >= 0.975
+    # one tick's ring (interpolated behind the robot) is between the two: the memory's share
+    assert old["acc_reverse"] + 0.03 <= scan["acc_reverse"] <= ring["acc_reverse"] - 0.02
 
 
 @pytest.mark.slow
