@@ -229,3 +229,28 @@ def test_view_defaults() -> None:
     assert v.truth is None and v.detections == [] and v.teammates == {} and v.z == 0.0
     with pytest.raises(TypeError):
         RobotView("atrvjr_0", "atrv_jr")  # type: ignore[call-arg]
+
+
+def test_blimp_role_flies_its_coverage_then_follows() -> None:
+    """The air role's coverage flight gives finite actions in [-1, 1] from the first tick, and once the
+    pattern is over it follows the ground robot (a regression test: the role once called a method the
+    coverage flight does not have)."""
+    from coopsim.agents.air import AirConfig, AirRole
+
+    sc = load("earthquake")
+    role = AirRole(sc, AirConfig(), 0.125)
+    view = RobotView("blimp_0", "blimp", 0.0, np.array([6.0, 30.0, 0.0]), sc, z=12.0)
+    role.reset(view, np.random.default_rng(0))
+    obs = {"imu": {"rates": np.zeros(3), "rpy": np.zeros(3)}}
+    for k in range(20):
+        act = role.act(
+            obs, RobotView("blimp_0", "blimp", k / 8, np.array([6.0 + k * 0.1, 30.0, 0.0]), sc, z=12.0)
+        )
+        assert act.shape == (3,) and np.all(np.isfinite(act)) and np.all(np.abs(act) <= 1.0)
+    assert role.covering
+    role.covering = False
+    mate = {"atrvjr_0": np.array([20.0, 40.0, 0.0])}
+    act = role.act(
+        obs, RobotView("blimp_0", "blimp", 3.0, np.array([8.0, 30.0, 0.0]), sc, z=12.0, teammates=mate)
+    )
+    assert act.shape == (3,) and np.all(np.isfinite(act))

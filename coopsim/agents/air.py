@@ -75,13 +75,11 @@ class AirRole:
         c = self.config
         z = view.z
         rate = float(np.asarray(obs["imu"]["rates"]).reshape(-1)[2]) if obs.get("imu") else None
-        target = self.coverage.target(view.pose[:2])
-        if target is not None:
-            act = self.guidance.go_to(
-                view.pose, z, view.vz, target, c.coverage_altitude, self.dt, yaw_rate=rate
-            )
-            return act.astype(np.float32)
-        self.covering = False
+        if self.covering:
+            act = self.coverage.step(view.pose, z, view.vz, self.dt, yaw_rate=rate)
+            if act is not None:
+                return np.asarray(act, dtype=np.float32)
+            self.covering = False
         ground = sorted(n for n in view.teammates if not n.startswith("blimp"))
         if not ground:  # nobody to follow: hold over the site centre
             sx, sy = self.scenario.site.size
