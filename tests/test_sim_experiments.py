@@ -130,15 +130,9 @@ def test_reverse_direction_6_1_free_area_fails_the_ring_localizes_the_way_back(i
     assert old["acc_reverse"] <= old["acc_forward"] - 0.05
     # ... because of the direction: its map built from both directions localizes the way back better
     assert n["both_acc_reverse"] >= old["acc_reverse"] + 0.03
-    # where it fails: entrance ticks of the way back taken for the lab
-    P = indoor["plot"]
-    names = [p.name for p in P["scenario"].places]
-    back = ~P["fwd"]
-    fit_old = P["fits"]["free_area"]
-    est = np.array([fit_old.mapping[int(s)] for s in P["ids"]["free_area"][back]])
-    true = P["test_places"][back]
-    ent, lab = names.index("entrance"), names.index("lab")
-    assert np.mean(est[true == ent] == lab) > 0.3
+    # where it fails: entrance ticks of the way back taken for the lab; the ring does not do that
+    assert old["back_entrance_as_lab"] > 0.3
+    assert ring["back_entrance_as_lab"] < 0.2
     # the orientation-invariant ring, map from one direction only: the way back as well as forward
     # (issue 10 acceptance: way back >= 0.95, forward not below the 6.1 map's 0.975)
     assert ring["acc_reverse"] >= 0.95

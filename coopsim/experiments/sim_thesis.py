@@ -451,6 +451,7 @@ def run_indoor(
     east = (mdrive.leg % 6) < _EAST_LEGS
     fwd = tdrive.leg < cfg.test_reverse_leg
     sets = _feature_sets(sc, cfg)
+    place_names = [p.name for p in sc.places]
     fits, ids, posts, rows = {}, {}, {}, {}
     for name, (ext, em) in sets.items():
         fit = build_map(
@@ -459,6 +460,8 @@ def run_indoor(
         fits[name] = fit
         ids[name], posts[name] = localize(fit, tdrive.raw, cfg.localizer)
         acc_f, acc_r = _accuracies(fit, ids[name], t_places, fwd)
+        back_est = np.array([fit.mapping.get(int(i), -1) for i in ids[name][~fwd]])
+        back_ent = t_places[~fwd] == place_names.index("entrance") if "entrance" in place_names else None
         rows[name] = {
             "n_states": fit.em.n_states_,
             "ari": fit.ari,
@@ -466,8 +469,17 @@ def run_indoor(
             "state_place": {str(k): sc.places[v].name for k, v in fit.mapping.items()},
             "acc_forward": acc_f,
             "acc_reverse": acc_r,
+            # the thesis's confusion: entrance ticks of the way back localized in the lab's state
+            "back_entrance_as_lab": (
+                float(np.mean(back_est[back_ent] == place_names.index("lab")))
+                if back_ent is not None and back_ent.any() and "lab" in place_names
+                else None
+            ),
             "feature_names": list(fit.model.names),
             "em": dict(em),
+            "state_ids": list(fit.topo_map.state_ids),
+            "state_means": fit.model.standardizer.inverse_transform(fit.topo_map.state_means()).tolist(),
+            "A": fit.topo_map.get_links(ROBOT).A.tolist(),
         }
     # control: the free-area map from the traversals in both directions
     ext, em = sets["free_area"]
@@ -486,9 +498,6 @@ def run_indoor(
         "both_acc_reverse": both_r,
         "n_test_ticks": len(tdrive.raw),
         "sim_seconds": t_sim,
-        "A": fit.topo_map.get_links(ROBOT).A.tolist(),
-        "state_ids": list(fit.topo_map.state_ids),
-        "state_means": fit.model.standardizer.inverse_transform(fit.topo_map.state_means()).tolist(),
     }
     plot = {
         "scenario": sc,
@@ -514,7 +523,7 @@ def run_indoor_seeds(seeds: Sequence[int], cfg: IndoorConfig | None = None) -> l
     out = []
     for seed in seeds:
         n = run_indoor(replace(base, seed=int(seed), camera=False))["numbers"]
-        keep = ("n_states", "ari", "acc_forward", "acc_reverse")
+        keep = ("n_states", "ari", "nmi", "acc_forward", "acc_reverse")
         out.append(
             {
                 "seed": int(seed),
@@ -1026,10 +1035,12 @@ def _run_all(args: argparse.Namespace) -> dict[str, Any]:
         n = r["numbers"]
         print(f"indoor_lab: maps from {n['n_map_ticks']} eastbound ticks, localized on the round trip")
         for name, f in n["features"].items():
+            c = f["back_entrance_as_lab"]
+            confusion = "n/a" if c is None else f"{c:.3f}"
             print(
                 f"  {INDOOR_FEATURES[name]} ({name}): {f['n_states']} states, ARI {f['ari']:.3f}, "
                 f"NMI {f['nmi']:.3f}; accuracy forward {f['acc_forward']:.3f}, "
-                f"reverse {f['acc_reverse']:.3f}; "
+                f"reverse {f['acc_reverse']:.3f} (entrance as lab: {confusion}); "
                 f"states -> {f['state_place']}"
             )
         plot_indoor(r, args.out)
