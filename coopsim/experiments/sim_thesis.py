@@ -13,13 +13,16 @@ behaviour law (4.28)-(4.34) on the laser returns, turn in place when the via poi
 true pose and the scenario's ground-truth places serve the driver and the scoring only; the
 algorithms see nothing but the feature stream ``o_t = FE(r_t)`` of the robot's own sensors.
 
-Indoor (6.1, ``scenarios/indoor_lab.toml``): features are the free area of the laser and of the
-sonar ring (6.1) -- mean, variance and scan area of each.  The map is built from traversals in one
-direction only (lab -> entrance -> corridor, the robot facing east), like the thesis's map; then the
-robot drives lab -> entrance -> corridor -> entrance -> lab (figure 6.7) and localizes on the map.
-On the way back it faces west: the laser (180 deg in front) now looks into the lab from the entrance,
-and the localization accuracy drops (figure 6.8).  A control map built from both directions shows
-that the drop comes from the direction of travel.
+Indoor (6.1, ``scenarios/indoor_lab.toml``): three feature sets (:data:`INDOOR_FEATURES`), each its
+own map: the free area of the laser and of the sonar ring (6.1) -- mean, variance and scan area of
+each; the orientation-invariant panoramic ring of one tick's laser and sonars (``ring.free_area``);
+and the same ring over the robot's local scan memory (odometry + IMU yaw register the last metres of
+laser scans, :func:`add_scan_memory`).  The maps are built from traversals in one direction only
+(lab -> entrance -> corridor, the robot facing east), like the thesis's map; then the robot drives
+lab -> entrance -> corridor -> entrance -> lab (figure 6.7) and localizes on each map.  On the way
+back it faces west: the laser (180 deg in front) now looks into the lab from the entrance, and the
+6.1 map's accuracy drops (figure 6.8); a control map built from both directions shows that the drop
+comes from the direction of travel, and the ring maps show what an orientation-invariant feature buys.
 
 Garden (6.2, ``scenarios/garden_ramp.toml``): features are the IMU roll and pitch as (sin, cos).  The
 robot drives lawn -> long ramp up -> platform -> steep ramp down -> sand -> concrete; the map separates

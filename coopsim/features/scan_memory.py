@@ -212,7 +212,7 @@ class LocalScanMemory:
         ca, sa = np.cos(a + math.atan2(sn, cs)), np.sin(a + math.atan2(sn, cs))
         # free: samples every half cell along each beam, stopping one cell short of its end
         step = 0.5 * c.cell_m
-        t = np.arange(step, c.laser_max_range, step)
+        t = np.arange(step, min(c.laser_max_range, 0.75 * c.window_m), step)  # beyond: outside the window
         along = t[None, :] <= (reach[:, None] - c.cell_m)
         px = ox + ca[:, None] * t[None, :]
         py = oy + sa[:, None] * t[None, :]
