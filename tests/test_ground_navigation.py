@@ -49,7 +49,9 @@ def _chain_map(blimp_shortcut: bool = False) -> TopologicalMap:
         th = np.full((N, N), np.nan)
         th[0, 3] = EAST
         Ab = (c + prior) / (c + prior).sum(axis=1, keepdims=True)
-        m.set_links("kind:blimp", Links(A=Ab, theta=th, theta_count=np.where(np.isfinite(th), 6.0, 0.0), counts=c))
+        m.set_links(
+            "kind:blimp", Links(A=Ab, theta=th, theta_count=np.where(np.isfinite(th), 6.0, 0.0), counts=c)
+        )
     return m
 
 
@@ -130,10 +132,26 @@ def test_a_transition_only_the_blimp_made_carries_no_ground_plan() -> None:
     nav = _drive("topological", m)
     assert nav.plan_log and all(p["unreachable"] for p in nav.plan_log)
     assert nav.goal_ticks["link_heading"] == 0
-    assert nav.goal_ticks["frontier_heading"] + nav.goal_ticks["frontier_plan"] + nav.goal_ticks["explore"] > 0
+    assert (
+        nav.goal_ticks["frontier_heading"] + nav.goal_ticks["frontier_plan"] + nav.goal_ticks["explore"] > 0
+    )
 
 
 @pytest.mark.parametrize("bad", ["straight", ""])
 def test_bad_navigation_mode_is_refused(bad: str) -> None:
     with pytest.raises(ValueError, match="navigation"):
         GroundConfig(navigation=bad)
+
+
+def test_a_stall_on_a_plan_from_an_older_map_does_not_raise() -> None:
+    """A stall while the plan still names a state the latest map update removed: the stale link is
+    skipped (a batch run once died with 'failed transition's end state 5 is not in the map')."""
+    nav = _drive("topological", _chain_map(), ticks=4)
+    mapc = nav_mapc(nav)
+    nav.navigator.sequence = [0, 99]
+    nav._frontier_opening = (0, 98)
+    nav._on_stall(_view(70.0), mapc)
+    assert "no progress" in nav.events[-1][2] and "marked failed" not in nav.events[-1][2]
+    nav.navigator.sequence = [0, 1, 2, 3]
+    nav._on_stall(_view(71.0), mapc)
+    assert "link 0->1 marked failed" in nav.events[-1][2]

@@ -395,14 +395,21 @@ class GroundNavigation:
         nav, cur = self.navigator, self._nav_state(mapc)
         msg = f"{self.name}: no progress toward the goal"
         opening, self._frontier_opening = self._frontier_opening, None
-        if nav is not None and opening is not None and opening[1] is not None:
-            nav.mark_failed(*opening)  # the other kind's link from the frontier did not take us there
-            msg += f"; frontier opening {opening[0]}->{opening[1]} marked failed"
+        failed: list[tuple[int, int]] = []
+        if opening is not None and opening[1] is not None:
+            failed.append((opening[0], opening[1]))  # the other kind's link did not take us there
         if nav is not None and cur is not None and nav.sequence and cur in nav.sequence:
             k = nav.sequence.index(cur)
             if k + 1 < len(nav.sequence):
-                nav.mark_failed(cur, nav.sequence[k + 1])
-                msg += f"; link {cur}->{nav.sequence[k + 1]} marked failed, re-planning"
+                failed.append((cur, nav.sequence[k + 1]))
+        for i, j in failed:
+            # the plan or the opening may predate the latest map update: only states still in the map
+            if nav is not None and mapc.map is not None and i in mapc.map and j in mapc.map:
+                try:
+                    nav.mark_failed(i, j)
+                    msg += f"; link {i}->{j} marked failed"
+                except NavigationError as exc:
+                    log.debug("%s: %s", self.name, exc)
         self.events.append((view.t, "replan", msg))
 
     def _topological_step(
