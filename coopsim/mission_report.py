@@ -351,7 +351,15 @@ def write_report(run: Any, metrics: dict[str, Any], out_dir: Path) -> Path:
     final = run.server.map if run.server is not None else run._current_map()
     if final is not None and final.n_states:
         sp = state_positions(final, sc)
-        ax.plot(sp[:, 0], sp[:, 1], "s", color="gold", ms=5, mec="k", label="map states (mean position of their rows)")
+        ax.plot(
+            sp[:, 0],
+            sp[:, 1],
+            "s",
+            color="gold",
+            ms=5,
+            mec="k",
+            label="map states (mean position of their rows)",
+        )
     if ax.get_legend_handles_labels()[0]:
         ax.legend(loc="upper right", fontsize=7)
     ax.set_title(
