@@ -10,6 +10,7 @@ import pytest
 
 from coopsim.agents.base import RobotView
 from coopsim.agents.estimation import ConstantVelocityFilter, PoseTracker
+from coopsim.agents.learning import place_signal
 from coopsim.agents.topological import (
     GPS_DIMS,
     TopologicalAgent,
@@ -17,7 +18,6 @@ from coopsim.agents.topological import (
     gps_standardization,
     state_positions,
 )
-from coopsim.agents.learning import place_signal
 from coopsim.errors import CoopsimError
 from coopsim.mission import Radio
 from coopsim.scenario import load, override
