@@ -307,3 +307,25 @@ def test_localizer_adopts_new_map_object_and_survives_losing_its_state() -> None
     est = loc.update(X[12])
     assert 1 not in est.posterior and abs(sum(est.posterior.values()) - 1) < 1e-12
     assert est.state_id in (0, 2, new_id) and loc.t == 12
+
+
+def test_tempered_emission_is_the_posterior_to_the_power_beta() -> None:
+    """emission_scale β: one filter step from a uniform start gives p_i ∝ b_i^β; β = 1 is the thesis's
+    filter; β outside (0, 1] is refused."""
+    import numpy as np
+
+    from coopsim.topo import Localizer, LocalizerConfig, TopologicalMap
+    from coopsim.topo.localization import LocalizationError
+
+    m = TopologicalMap(["a"])
+    m.add_state(np.array([0.0]), np.eye(1) * 0.1)
+    m.add_state(np.array([1.0]), np.eye(1) * 0.1)
+    x = np.array([0.7])
+    b = np.exp(m.log_emission(x[None, :])[0])
+    for beta in (1.0, 0.2):
+        post = Localizer(m, "r", None, LocalizerConfig(emission_scale=beta)).update(x).posterior
+        want = b**beta / (b**beta).sum()
+        np.testing.assert_allclose([post[0], post[1]], want, rtol=1e-9)
+    for bad in (0.0, 1.5, -1.0):
+        with pytest.raises(LocalizationError):
+            LocalizerConfig(emission_scale=bad)

@@ -276,6 +276,11 @@ class LocalizerConfig:
     outside_quantile: "outside the map" when no state component explains the observation:
         min_i Mahalanobis^2 > chi2.ppf(outside_quantile, d_observed).
     new_state_mass: total probability given to states that appear in a map update (then renormalised).
+    emission_scale: β in (0, 1]: the filter uses β log b_i(o_t) (a tempered emission). The thesis's
+        HMM takes consecutive observations as independent given the state; a robot's observations 0.5 s
+        apart are strongly correlated, so with β = 1 each one counts as fresh evidence and a
+        high-dimensional emission swamps the transition model (the posterior flips 0/1 between
+        look-alike states). β < 1 discounts each observation; 1 is the thesis's filter.
     """
 
     T: int | None = None
@@ -286,8 +291,11 @@ class LocalizerConfig:
     H_lost: float = 0.9
     outside_quantile: float = 0.999
     new_state_mass: float = 0.05
+    emission_scale: float = 1.0
 
     def __post_init__(self) -> None:
+        if not 0 < self.emission_scale <= 1:
+            raise LocalizationError("LocalizerConfig.emission_scale must be in (0, 1]")
         if self.T is not None and self.T < 1:
             raise LocalizationError(f"LocalizerConfig.T must be >= 1, got {self.T}")
         if not 0 < self.epsilon < 1:
@@ -455,6 +463,8 @@ class Localizer:
             self._X, self._la, self._lb = [], [], []
             self._window_start_t = self.t
         lb_row, maha2, d_obs = self._emission_and_distance(x)
+        if self.config.emission_scale != 1.0:
+            lb_row = self.config.emission_scale * lb_row
         row = self._filter_step(lb_row)
         self._la.append(row)
         self._lb.append(lb_row)
