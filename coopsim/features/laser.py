@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -51,6 +52,30 @@ def scan_area(ranges: np.ndarray, angles: np.ndarray, wrap: bool) -> float:
     return float(0.5 * np.sum(r * r2 * np.sin(da)))
 
 
+def parse_scan(raw: Any, what: str) -> tuple[np.ndarray, np.ndarray]:
+    """Validated (ranges, angles) float arrays of one range sensor's scan, given as a pair or a mapping
+    with ``ranges`` and ``angles`` (NaN readings kept); FeatureError naming ``what`` otherwise."""
+    if isinstance(raw, Mapping):
+        try:
+            ranges, angles = raw["ranges"], raw["angles"]
+        except KeyError as exc:
+            raise FeatureError(f"{what}: scan mapping needs 'ranges' and 'angles' ({exc})") from None
+    else:
+        try:
+            ranges, angles = raw
+        except (TypeError, ValueError):
+            raise FeatureError(f"{what}: want (ranges, angles), not {type(raw).__name__}") from None
+    r = np.asarray(ranges, dtype=np.float64)
+    a = np.asarray(angles, dtype=np.float64)
+    if r.ndim != 1 or a.shape != r.shape:
+        raise FeatureError(f"{what}: ranges {r.shape} and angles {a.shape} must be equal-length 1-D")
+    if not np.all(np.isfinite(a)):
+        raise FeatureError(f"{what}: beam angles must be finite")
+    if np.any(r < 0):
+        raise FeatureError(f"{what}: negative ranges in scan")
+    return r, a
+
+
 class FreeArea(FeatureExtractor):
     """Free area seen by a range sensor, thesis (6.1) plus the polygon area of the scan.
 
@@ -78,26 +103,9 @@ class FreeArea(FeatureExtractor):
 
     def _extract(self, raw: Any) -> np.ndarray:
         cfg: FreeAreaConfig = self.config
-        if isinstance(raw, dict):
-            try:
-                ranges, angles = raw["ranges"], raw["angles"]
-            except KeyError as exc:
-                raise FeatureError(f"{self.name}: scan mapping needs 'ranges' and 'angles' ({exc})") from None
-        else:
-            try:
-                ranges, angles = raw
-            except (TypeError, ValueError):
-                raise FeatureError(f"{self.name}: want (ranges, angles), not {type(raw).__name__}") from None
-        r = np.asarray(ranges, dtype=np.float64)
-        a = np.asarray(angles, dtype=np.float64)
-        if r.ndim != 1 or a.shape != r.shape:
-            raise FeatureError(f"{self.name}: ranges {r.shape} and angles {a.shape} must be equal-length 1-D")
+        r, a = parse_scan(raw, self.name)
         if r.size < 2:
             raise FeatureError(f"{self.name}: a scan needs at least 2 beams, got {r.size}")
-        if not np.all(np.isfinite(a)):
-            raise FeatureError(f"{self.name}: beam angles must be finite")
-        if np.any(r < 0):
-            raise FeatureError(f"{self.name}: negative ranges in scan")
         valid = ~np.isnan(r)
         if valid.mean() < cfg.min_valid_fraction or valid.sum() < 2:
             logger.debug("%s: only %d/%d valid beams, output NaN", self.name, valid.sum(), r.size)

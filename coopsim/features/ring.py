@@ -60,7 +60,7 @@ from typing import Any
 import numpy as np
 
 from coopsim.features.base import FeatureError, FeatureExtractor, nan_vector
-from coopsim.features.laser import scan_area
+from coopsim.features.laser import parse_scan, scan_area
 
 logger = logging.getLogger(__name__)
 
@@ -140,27 +140,7 @@ def ring_bearings(n_bins: int) -> np.ndarray:
 
 def _scan(raw: Any, what: str) -> tuple[np.ndarray, np.ndarray] | None:
     """Validated (ranges, angles) of one sensor, NaN readings kept; None for no data."""
-    if raw is None:
-        return None
-    if isinstance(raw, Mapping):
-        try:
-            ranges, angles = raw["ranges"], raw["angles"]
-        except KeyError as exc:
-            raise FeatureError(f"{what}: scan mapping needs 'ranges' and 'angles' ({exc})") from None
-    else:
-        try:
-            ranges, angles = raw
-        except (TypeError, ValueError):
-            raise FeatureError(f"{what}: want (ranges, angles), not {type(raw).__name__}") from None
-    r = np.asarray(ranges, dtype=np.float64)
-    a = np.asarray(angles, dtype=np.float64)
-    if r.ndim != 1 or a.shape != r.shape:
-        raise FeatureError(f"{what}: ranges {r.shape} and angles {a.shape} must be equal-length 1-D")
-    if not np.all(np.isfinite(a)):
-        raise FeatureError(f"{what}: beam angles must be finite")
-    if np.any(r < 0):
-        raise FeatureError(f"{what}: negative ranges in scan")
-    return r, a
+    return None if raw is None else parse_scan(raw, what)
 
 
 def _bin_medians(r: np.ndarray, a: np.ndarray, n_bins: int) -> np.ndarray:
