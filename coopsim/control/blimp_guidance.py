@@ -228,6 +228,18 @@ def camera_swath(altitude_agl: float, fov: float, overlap: float = 0.2) -> float
     return 2.0 * altitude_agl * math.tan(0.5 * fov) * (1.0 - overlap)
 
 
+def _lane_axes(
+    x0: float, y0: float, x1: float, y1: float, along: str, who: str
+) -> tuple[str, tuple[float, float, float, float]]:
+    """The lane direction (``"auto"``: along the longer side, fewer turns) and the rectangle as (across
+    lo, across hi, along start, along end)."""
+    if along == "auto":
+        along = "x" if (x1 - x0) >= (y1 - y0) else "y"
+    if along not in ("x", "y"):
+        raise ValueError(f"{who}: along must be 'x', 'y' or 'auto', got {along!r}")
+    return along, ((y0, y1, x0, x1) if along == "x" else (x0, x1, y0, y1))
+
+
 def lawnmower(
     xmin: float,
     ymin: float,
@@ -249,11 +261,7 @@ def lawnmower(
     x0, y0, x1, y1 = xmin + margin, ymin + margin, xmax - margin, ymax - margin
     if x1 <= x0 or y1 <= y0:
         raise ValueError("lawnmower: empty rectangle after the margin")
-    if along == "auto":
-        along = "x" if (x1 - x0) >= (y1 - y0) else "y"
-    if along not in ("x", "y"):
-        raise ValueError(f"lawnmower: along must be 'x', 'y' or 'auto', got {along!r}")
-    lo, hi, a0, a1 = (y0, y1, x0, x1) if along == "x" else (x0, x1, y0, y1)
+    along, (lo, hi, a0, a1) = _lane_axes(x0, y0, x1, y1, along, "lawnmower")
     width = hi - lo
     n = max(1, math.ceil(width / swath - 1e-9))
     spacing = width / n
@@ -404,11 +412,7 @@ def coverage_lanes(
     x0, y0, x1, y1 = (float(v) for v in bounds)
     if spacing <= 0:
         raise ValueError("coverage_lanes: spacing must be > 0")
-    if along == "auto":
-        along = "x" if (x1 - x0) >= (y1 - y0) else "y"
-    if along not in ("x", "y"):
-        raise ValueError(f"coverage_lanes: along must be 'x', 'y' or 'auto', got {along!r}")
-    lo, hi, a0, a1 = (y0, y1, x0, x1) if along == "x" else (x0, x1, y0, y1)
+    along, (lo, hi, a0, a1) = _lane_axes(x0, y0, x1, y1, along, "coverage_lanes")
     if hi <= lo or a1 - a0 <= 2.0 * end_inset:
         raise ValueError(
             f"coverage_lanes: site {x1 - x0:g} x {y1 - y0:g} m too small for end_inset {end_inset:g} m"
