@@ -85,6 +85,8 @@ GPS_DIMS = ("gps.x", "gps.y")
 #: fraction of a bin)
 _HIST = HistogramConfig(n_bins=36, refine_iter=0, max_iter=15)
 _HSPCA = HSProjectionConfig(hue_bins=12, sat_bins=4, k_comp=6)
+#: bases (PCA of the H-S histogram, sub-image PCA/ICA) are fitted on at most this many samples, evenly strided
+_MAX_FIT_SAMPLES = 200
 
 
 @dataclass(frozen=True)
@@ -231,8 +233,9 @@ def learn_robot_model(
             fit = getattr(ext, "fit", None)
             if callable(fit):
                 data = [ext.read(s) for s in samples if ext.read(s) is not None]
+                stride = max(1, math.ceil(len(data) / _MAX_FIT_SAMPLES))  # as learn_feature_model does
                 try:
-                    fit(data)
+                    fit(data[::stride])
                 except (ValueError, CoopsimError) as exc:
                     info["groups"][ext.name] = {"dropped": f"basis not learnable: {exc}"}
         pool = [e for e in pool if "dropped" not in info["groups"].get(e.name, {})]
@@ -255,7 +258,7 @@ def learn_robot_model(
         if keep:
             lc = len(keep) if selectors else min(cfg.lc, len(keep))
             try:
-                m, res = learn_feature_model(samples, keep, SelectionConfig(lc=lc))
+                m, res = learn_feature_model(samples, keep, SelectionConfig(lc=lc), fit_bases=False)
                 chosen, st_other = list(m.space.extractors), m.standardizer
                 info["selected"] = list(res.selected)
             except (ValueError, CoopsimError) as exc:  # too few samples, or no group with spread

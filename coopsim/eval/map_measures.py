@@ -30,7 +30,6 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
-from sklearn.metrics import adjusted_rand_score, normalized_mutual_info_score
 
 __all__ = [
     "CROSS_KIND_MIN_ROWS",
@@ -159,10 +158,9 @@ def partition_scores(states: Any, places: Any) -> dict[str, float]:
         return out
     out["purity"] = float(C.max(axis=1).sum() / n)
     out["completeness"] = float(C.max(axis=0).sum() / n)
-    if n >= 2:
-        keep = p >= 0
-        out["ari"] = float(adjusted_rand_score(p[keep], s[keep]))
-        out["nmi"] = float(normalized_mutual_info_score(p[keep], s[keep]))
+    from coopsim.eval.metrics import map_quality  # metrics imports this module: import here
+
+    out["ari"], out["nmi"] = map_quality(s, p)
     return out
 
 

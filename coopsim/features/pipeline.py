@@ -151,6 +151,7 @@ def learn_feature_model(
     config: SelectionConfig | None = None,
     groups: Mapping[str, Sequence[str]] | None = None,
     max_fit_samples: int = 200,
+    fit_bases: bool = True,
 ) -> tuple[FeatureModel, SelectionResult]:
     """Cold-start learning phase (5.5): bases, feature selection (5.22)-(5.26), standardisation.
 
@@ -162,6 +163,7 @@ def learn_feature_model(
         config: selection parameters (lc, method, ...).
         groups: candidate groups for selection (default: one per extractor). With merged groups, an
             extractor is kept when any group containing one of its dimensions is selected.
+        fit_bases: False when the caller has already fitted the extractors' bases.
 
     Returns:
         (model with the selected extractors and a standardiser fitted on their learning-phase data,
@@ -169,7 +171,7 @@ def learn_feature_model(
     """
     if not samples:
         raise FeatureError("learning phase has no samples")
-    for ext in extractors:
+    for ext in extractors if fit_bases else ():
         fit = getattr(ext, "fit", None)
         if callable(fit):
             data = [d for d in (ext.read(s) for s in samples) if d is not None]
