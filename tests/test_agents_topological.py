@@ -10,7 +10,7 @@ import pytest
 
 from coopsim.agents.base import RobotView
 from coopsim.agents.estimation import ConstantVelocityFilter, PoseTracker
-from coopsim.agents.learning import place_signal
+from coopsim.agents.learning import learn_robot_model, place_signal, range_saturation
 from coopsim.agents.topological import (
     GPS_DIMS,
     TopologicalAgent,
@@ -78,6 +78,44 @@ def test_place_signal_separates_noise_from_places() -> None:
     assert place_signal(np.c_[np.sin(t / 15), np.cos(t / 20)] + rng.normal(0, 0.05, (200, 2))) > 0.9
     assert abs(place_signal(rng.normal(0, 1, (200, 3)))) < 0.2
     assert place_signal(np.ones((50, 2))) == 0.0  # no spread at all
+
+
+def test_place_signal_is_the_main_component_not_diluted_by_noise_dims() -> None:
+    """A slow place signal shared by three noisy dims, beside three pure-noise dims (a PCA projection's
+    trailing components): the group's main component is slow; the per-dimension mean is diluted."""
+    rng = np.random.default_rng(4)
+    t = np.arange(300)
+    slow = np.sin(t / 15)[:, None]
+    x = np.c_[slow + rng.normal(0, 0.6, (300, 3)), rng.normal(0, 1, (300, 3))]
+    assert place_signal(x) > 0.65
+    assert np.mean([place_signal(x[:, [k]]) for k in range(6)]) < 0.35
+
+
+def test_saturated_and_variable_length_groups_are_not_mapped() -> None:
+    """Issue 10: the outdoor sonars read "nothing within 5 m" almost always — a group that says nothing
+    about where the robot is, and that the correlation selection would pick because it correlates
+    with nothing; the (5.19) Gaussians change length with the scene. Both are dropped by default, and
+    the learning phase maps with the laser free area and the camera's H-S projection."""
+    sc = load("earthquake")
+    samples = _samples(np.random.default_rng(5))
+    ang = np.linspace(-math.pi / 2, math.pi / 2, 17)
+    for k, s in enumerate(samples):
+        s["laser"] = (s["laser"][0] + 10.0, s["laser"][1])  # open ground: beyond the ring's 5 m
+        r = np.full(17, 5.0)
+        r[k % 17] = 2.0 + 0.01 * k  # one echo now and then: spread, and a slow drift
+        s["sonar"] = (r, ang)
+    model, info = learn_robot_model(samples, "atrv_jr", sc)
+    groups = info["groups"]
+    assert groups["sonar.free_area"]["saturation"] == pytest.approx(16 / 17, abs=1e-3)
+    assert "out of range" in groups["sonar.free_area"]["dropped"]
+    assert "length" in groups["cam.sat"]["dropped"] and "length" in groups["cam.hue"]["dropped"]
+    assert "dropped" in groups["ring.free_area"] and groups["ring.free_area"]["saturation"] > 0.9
+    assert set(info["selected"]) == {"laser.free_area", "cam.hspca"}
+    assert range_saturation(model.space.extractors[0], samples) is not None  # the laser: a range group
+    assert groups["laser.free_area"]["saturation"] < 0.9
+    named = override(sc, {"mission.features": ["sonar.free_area"]})  # named groups are kept as asked
+    _, info2 = learn_robot_model(samples, "atrv_jr", named)
+    assert info2["selected"] == ["sonar.free_area"]
 
 
 def test_hybrid_map_shares_the_gps_scale() -> None:

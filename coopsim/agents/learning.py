@@ -5,18 +5,35 @@ ground, the coverage pattern in the air). At the end, :func:`learn_robot_model` 
 candidate group its sensors allow (:func:`candidate_extractors`), learns the bases that need learning
 (PCA of the H-S histogram (5.20)-(5.21), sub-image PCA/ICA), and picks the groups the map uses:
 
-1. **Place signal.** A group describes places only if it changes *slowly* along the trajectory: its
-   mean lag-1 autocorrelation over the learning-phase sequence must reach ``min_autocorr`` (0.6).
+1. **Place signal.** A group describes places only if it changes *slowly* along the trajectory: the
+   lag-1 autocorrelation of its first principal component over the learning-phase sequence must
+   reach ``min_autocorr`` (0.6). (The mean over the dimensions, used before, let the noisy trailing
+   components of the camera's H-S projection pull ``cam.hspca`` under the bar — 0.54 against 0.75
+   for its main component in the river's first 40 s — while a mixture on that group is the best
+   ground place descriptor measured, below.)
    Sensor noise has none (the ATRV-Jr's IMU roll on the flat earthquake site: 0.02; pitch 0.11), a
    place descriptor has a lot (laser free area 0.99, the blimp's down-camera hue 0.87). This is the
    thesis's "drop groups with no spread" with the spread measured against the tick-to-tick noise,
    not against zero — the correlation selection below would otherwise prefer pure noise, which is
    uncorrelated with everything.
 2. **Fixed length.** Every dimension of the group must be present in ``min_present`` (90 %) of the
-   learning rows: the (5.19) Gaussians and the (5.20) regions change length with the scene (a third
-   hue component exists in 2 % of the earthquake images), which the missing-data EM sees as another
-   missingness pattern per image.
-3. **Correlation selection** (5.22)-(5.26) among the rest: the ``lc`` least correlated groups
+   learning rows, and the group must not change length by construction: the (5.19) Gaussians and
+   the (5.20) regions do (a third hue component exists in 2 % of the earthquake images; the
+   saturation Gaussians kept two components in all of one 40-s window and in 22 % of the next),
+   which the missing-data EM sees as another missingness pattern per image, so they are dropped
+   unless ``mission.features`` names them (``FeatureExtractor.fixed_length``).
+3. **Within range.** A range group (the free area of the laser or the sonars, the panoramic ring) says
+   nothing about *where* the robot is when its beams read "nothing within range" almost always: more
+   than ``max_saturation`` (90 %) of the learning phase's beams at the group's clip range. The
+   ATRV-Jr's sonars (5 m) outdoors: 94 % of the beams on the earthquake site, 100 % on the river site
+   in the first 40 s (the laser, 30 m: 52 % and 21 %), which is also why the 5 m ring is dropped
+   there. Measured on 600 s / 900 s of the ATRV-Jr's own oracle-driven data
+   (``docs/features.md``, "Which ground features describe places"): a mixture fitted on
+   laser + sonar free area reaches place purity 0.67 / 0.60 (earthquake / river), on laser free
+   area + ``cam.hspca`` 0.82 / 0.84, on ``cam.hspca`` alone 0.84 / 0.86 — the correlation selection
+   below, which only avoids redundancy, kept laser + sonar because a saturated group correlates
+   with nothing.
+4. **Correlation selection** (5.22)-(5.26) among the rest: the ``lc`` least correlated groups
    (:func:`coopsim.features.select_features`, normalised correlation coefficients).
 
 GPS is **not** a state feature by default (6.1: "the selected features do not contain metric
@@ -97,15 +114,25 @@ class LearningConfig:
     min_autocorr: a group is a place descriptor only if its mean lag-1 autocorrelation along the
         learning-phase sequence reaches this (see the module docstring).
     min_present: share of learning rows in which every dimension of a group must be present.
+    max_saturation: a range group is dropped when more than this share of its learning-phase beams
+        read its clip range (:func:`range_saturation`).
     """
 
     lc: int = 2
     min_autocorr: float = 0.6
     min_present: float = 0.9
+    max_saturation: float = 0.9
 
     def __post_init__(self) -> None:
-        if self.lc < 1 or not 0.0 <= self.min_autocorr < 1.0 or not 0.0 < self.min_present <= 1.0:
-            raise CoopsimError("LearningConfig: lc >= 1, min_autocorr in [0, 1), min_present in (0, 1]")
+        if (
+            self.lc < 1
+            or not 0.0 <= self.min_autocorr < 1.0
+            or not 0.0 < self.min_present <= 1.0
+            or not 0.0 < self.max_saturation <= 1.0
+        ):
+            raise CoopsimError(
+                "LearningConfig: lc >= 1, min_autocorr in [0, 1), min_present and max_saturation in (0, 1]"
+            )
 
 
 def candidate_extractors(kind: str) -> list[FeatureExtractor]:
@@ -183,19 +210,58 @@ def gps_standardizer(scenario: Scenario, n_obs: int = 0) -> Standardizer:
     return Standardizer(GPS_DIMS, centre, scale, np.zeros(2, bool), np.zeros(2, bool), np.full(2, n_obs))
 
 
+def _lag1(col: np.ndarray) -> float:
+    a, b = col[:-1], col[1:]
+    ok = np.isfinite(a) & np.isfinite(b)
+    if ok.sum() < 3 or np.std(a[ok]) < 1e-12 or np.std(b[ok]) < 1e-12:
+        return 0.0
+    return float(np.corrcoef(a[ok], b[ok])[0, 1])
+
+
 def place_signal(x: np.ndarray) -> float:
-    """Mean over the dimensions of x (T, d) — rows in time order — of the lag-1 autocorrelation
-    (NaN pairs skipped; a dimension without spread counts 0)."""
+    """Lag-1 autocorrelation of the group's main direction of variation along x (T, d) — rows in time
+    order: the first principal component of the standardised dimensions (over the rows with every
+    dimension present; the others are skipped as NaN), so that a group is judged by what the mapping
+    EM mostly separates on, not diluted by its weak trailing components (the 5th and 6th of a PCA
+    projection). A group without spread counts 0; one dimension is its own component."""
     x = np.asarray(x, dtype=float).reshape(len(x), -1)
-    out = []
-    for col in x.T:
-        a, b = col[:-1], col[1:]
-        ok = np.isfinite(a) & np.isfinite(b)
-        if ok.sum() < 3 or np.std(a[ok]) < 1e-12 or np.std(b[ok]) < 1e-12:
-            out.append(0.0)
-            continue
-        out.append(float(np.corrcoef(a[ok], b[ok])[0, 1]))
-    return float(np.mean(out)) if out else 0.0
+    full = np.all(np.isfinite(x), axis=1)
+    if full.sum() < 3:
+        return 0.0
+    z = x[full]
+    sd = z.std(axis=0)
+    live = sd > 1e-12
+    if not live.any():
+        return 0.0
+    z = (z[:, live] - z[:, live].mean(axis=0)) / sd[live]
+    w = np.linalg.svd(z, full_matrices=False)[2][0]
+    pc1 = np.full(len(x), np.nan)
+    pc1[full] = z @ w
+    return _lag1(pc1)
+
+
+def range_saturation(ext: FeatureExtractor, samples: Sequence[Mapping[str, Any]]) -> float | None:
+    """Share of a range group's beams, over the learning samples, that read its clip range or more
+    ("nothing within range"; NaN readings skipped); None for groups that are not range groups (or
+    saw no beam). The free area reads one sensor (``ext.source``); the panoramic ring every range
+    sensor it combines, each clipped to the ring's common range."""
+    if isinstance(ext, FreeArea):
+        sources, clip = [ext.source], float(ext.config.max_range)
+    elif isinstance(ext, RingFreeArea):
+        sources, clip = [ext.config.laser_source, ext.config.sonar_source], float(ext.config.max_range)
+    else:
+        return None
+    hits = total = 0
+    for s in samples:
+        for src in sources:
+            scan = s.get(src)
+            if scan is None:
+                continue
+            r = np.asarray(scan[0], dtype=float)
+            r = r[~np.isnan(r)]
+            hits += int(np.count_nonzero(r >= clip))
+            total += int(r.size)
+    return hits / total if total else None
 
 
 def _concat(parts: Sequence[Standardizer]) -> Standardizer:
@@ -248,10 +314,17 @@ def learn_robot_model(
             present = float(np.isfinite(xg).mean(axis=0).min()) if len(xg) else 0.0
             signal = place_signal(xg) if len(xg) else 0.0
             entry = {"present": round(present, 3), "place_signal": round(signal, 3)}
-            if not selectors and present < cfg.min_present:
+            saturation = range_saturation(ext, samples)
+            if saturation is not None:
+                entry["saturation"] = round(saturation, 3)
+            if not selectors and not getattr(ext, "fixed_length", True):
+                entry["dropped"] = "changes length with the scene"
+            elif not selectors and present < cfg.min_present:
                 entry["dropped"] = f"present in {present:.0%} of rows < {cfg.min_present:.0%}"
             elif not selectors and signal < cfg.min_autocorr:
                 entry["dropped"] = f"place signal {signal:.2f} < {cfg.min_autocorr}"
+            elif not selectors and saturation is not None and saturation > cfg.max_saturation:
+                entry["dropped"] = f"{saturation:.0%} of the beams out of range > {cfg.max_saturation:.0%}"
             else:
                 keep.append(ext)
             info["groups"][ext.name] = entry

@@ -80,6 +80,9 @@ class FeatureExtractor:
 
     kind: str = ""
     default_prefix: str = ""
+    #: False for groups whose dimensions are present or NaN depending on the scene (the (5.19)
+    #: Gaussians, the (5.20) regions): the learning phase does not map with them unless asked
+    fixed_length: bool = True
 
     def __init__(self, config: Any = None, prefix: str | None = None, source: str | None = None) -> None:
         self.config = config

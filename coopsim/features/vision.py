@@ -240,6 +240,7 @@ class HueHistogram(FeatureExtractor):
     """
 
     kind = "hue"
+    fixed_length = False  # k_hist Gaussians: components present or NaN with the scene
     default_prefix = "cam"
 
     def __init__(
@@ -289,6 +290,7 @@ class SaturationHistogram(FeatureExtractor):
     """
 
     kind = "sat"
+    fixed_length = False  # k_hist Gaussians: components present or NaN with the scene
     default_prefix = "cam"
 
     def __init__(
@@ -366,6 +368,7 @@ class HSRegions(FeatureExtractor):
     """
 
     kind = "hs2d"
+    fixed_length = False  # the most populated regions: present or NaN with the scene
     default_prefix = "cam"
     _box_dims = ("width", "height", "pixels", "hue.sin", "hue.cos", "sat")
 
