@@ -30,6 +30,7 @@ reached every ground-reachable victim and every victim has been found (``metrics
 
 from __future__ import annotations
 
+import copy
 import logging
 import math
 import time
@@ -50,6 +51,7 @@ from coopsim.agents.perception import (
     locate_blobs,
 )
 from coopsim.errors import CoopsimError
+from coopsim.eval.map_measures import EARLY_MAP_S
 from coopsim.scenario import Scenario, from_dict, load, override, to_dict
 
 __all__ = ["MissionError", "MissionOptions", "MissionResult", "Radio", "run_mission"]
@@ -534,6 +536,10 @@ class _Mission:
         self.ended = "time_limit"
         self.failure_reason: str | None = None
         self.flips = 0
+        #: the server's map when the mission passed ``map_measures.EARLY_MAP_S`` (the "places kept"
+        #: measure compares it with the final map), and that time
+        self.early_map: Any = None
+        self.early_map_t: float | None = None
         self.rescue, self.rescue_grid = self._setup_rescue()
         self._last_map_version = -1
         self._events: list[tuple[float, str, str]] = []
@@ -783,6 +789,8 @@ class _Mission:
         assert self.server is not None and self.server_endpoint is not None
         before = self.server.map_version
         self.server.pump(self.server_endpoint)
+        if self.early_map is None and self.t >= EARLY_MAP_S and self.server.map is not None:
+            self.early_map, self.early_map_t = copy.deepcopy(self.server.map), self.t
         if self.server.map_version != before:
             now = time.perf_counter()
             self.map_latencies += [now - a for a in self.radio.arrivals]

@@ -21,6 +21,7 @@ from coopsim.eval.map_measures import (
     localization_measures,
     mapped_accuracy,
     partition_scores,
+    represented_places,
 )
 from coopsim.eval.metrics import localization_accuracy, map_quality
 
@@ -232,13 +233,18 @@ def short_report(tmp_path_factory) -> dict:
     from coopsim.mission import MissionOptions, run_mission
 
     out = tmp_path_factory.mktemp("map_measures")
+    mp = pytest.MonkeyPatch()
+    mp.setattr("coopsim.mission.EARLY_MAP_S", 45.0)  # the "places kept" map inside a short run
     opts = MissionOptions(
         seed=0,
         time_limit_s=90.0,
         out_dir=out,
         policy_kwargs={"config": TopologicalConfig(learn_s=8.0)},
     )
-    res = run_mission(ROOT / "scenarios" / "earthquake.toml", opts)
+    try:
+        res = run_mission(ROOT / "scenarios" / "earthquake.toml", opts)
+    finally:
+        mp.undo()
     return json.loads(res.report_path.read_text())
 
 
@@ -249,6 +255,21 @@ def test_report_json_holds_every_map_measure(short_report) -> None:
     for key in ("map_purity", "map_completeness", "map_ari", "map_nmi"):
         assert metrics[key] is not None and -1.0 <= metrics[key] <= 1.0, key
     assert metrics["loc_ticks"] > 20
+
+
+def test_places_kept_compares_the_early_and_the_final_map(short_report) -> None:
+    m = short_report["metrics"]
+    assert m["map_places_early"] >= 1 and 0 <= m["map_places_kept"] <= m["map_places_early"]
+    assert m["map_places_kept_share"] == pytest.approx(m["map_places_kept"] / m["map_places_early"])
+
+
+def test_represented_places_needs_a_majority_state_with_enough_rows() -> None:
+    states = np.array([0, 0, 0, 1, 1, 1, 1, 2, 2])
+    places = np.array([4, 4, 5, 5, 5, 4, -1, 6, 6])
+    assert represented_places(states, places) == {4, 5}  # state 2 holds 2 rows < 3
+    assert represented_places(states, places, min_rows=2) == {4, 5, 6}
+    # a final map that merged places 4 and 5 into one state keeps only the majority one
+    assert represented_places(np.zeros(9, int), places) == {4}
 
 
 def test_report_json_keeps_the_null_baselines(short_report) -> None:

@@ -36,6 +36,7 @@ __all__ = [
     "GPS_GAP_S",
     "GRID_CELLS_M",
     "KINDS",
+    "EARLY_MAP_S",
     "LATE_AFTER_S",
     "MAP_MEASURES",
     "contingency",
@@ -48,6 +49,7 @@ __all__ = [
     "map_measures",
     "mapped_accuracy",
     "partition_scores",
+    "represented_places",
 ]
 
 log = logging.getLogger(__name__)
@@ -64,6 +66,8 @@ GRID_CELLS_M = (10.0, 20.0)
 GPS_GAP_S = 3.0
 #: the "after 5 minutes" measures keep the ticks after this sim time (s)
 LATE_AFTER_S = 300.0
+#: "places kept": the map of this sim time (s; the mission keeps a copy) against the final map
+EARLY_MAP_S = 600.0
 
 #: every key :func:`map_measures` returns, with its definition (docs/evaluation.md lists them)
 MAP_MEASURES: dict[str, str] = {
@@ -79,6 +83,10 @@ MAP_MEASURES: dict[str, str] = {
     "map_cross_kind_states": "states whose majority place was visited by both kinds (≥ 3 rows of each there) "
     "and that hold ≥ 3 rows",
     "map_cross_kind_share": "share of those states that hold ≥ 3 rows of each kind",
+    "map_places_early": "places the map of t = 600 s represents (the majority place of a state with ≥ 3 "
+    "of the rows stored by then)",
+    "map_places_kept": "of those, the places the final map still represents on the same rows",
+    "map_places_kept_share": "map_places_kept / map_places_early (no forgetting: 1)",
     "loc_ticks": "ground-robot localization ticks scored (true position in some place)",
     "localization_accuracy": "fraction of ground-robot localization ticks whose most probable state maps to "
     "the true place (majority mapping over the run)",
@@ -430,7 +438,52 @@ def _map_part(run: Any, places: list) -> dict[str, float | int]:
     if len(team) >= 2:
         share, n = cross_kind_share(states, lab, {k: holds[k] for k in team})
         out["map_cross_kind_share"], out["map_cross_kind_states"] = share, n
+    out.update(_kept_part(run, places, {"map": m, "X": X, "robot": robot, "t": times}))
     return out
+
+
+def represented_places(
+    states: np.ndarray, places: np.ndarray, min_rows: int = CROSS_KIND_MIN_ROWS
+) -> set[int]:
+    """Places that are the majority place of some state holding at least ``min_rows`` of the rows
+    (``states``, ``places`` per row; place -1 = outside every place, not counted)."""
+    out: set[int] = set()
+    for s in np.unique(states):
+        p = places[(states == s) & (places >= 0)]
+        if len(p) >= min_rows:
+            out.add(int(np.bincount(p).argmax()))
+    return out
+
+
+def _kept_part(run: Any, places: list, rows: dict[str, Any]) -> dict[str, float | int]:
+    """The "places kept" measures: the rows stored by the time of the early map, assigned by the early
+    map and by the final map (on the early map's dims, NaN-marginalised as every assignment)."""
+    from coopsim.server.builder import assign_states
+
+    early, t_early = getattr(run, "early_map", None), getattr(run, "early_map_t", None)
+    if early is None or t_early is None or early.n_states == 0:
+        return {}
+    sel = rows["t"] <= t_early
+    if not sel.any():
+        return {}
+    X, lab = rows["X"][sel], _true_places(run, rows["robot"][sel], rows["t"][sel], places)
+    names = list(rows["map"].feature_names)
+    cols = [names.index(n) if n in names else None for n in early.feature_names]
+    Xe = np.full((len(X), len(cols)), np.nan)
+    for j, c in enumerate(cols):
+        if c is not None:
+            Xe[:, j] = X[:, c]
+    ok = ~np.isnan(Xe).all(axis=1) & ~np.isnan(X).all(axis=1)
+    if not ok.any():
+        return {}
+    before = represented_places(assign_states(early, Xe[ok])[1], lab[ok])
+    after = represented_places(assign_states(rows["map"], X[ok])[1], lab[ok])
+    kept = len(before & after)
+    return {
+        "map_places_early": len(before),
+        "map_places_kept": kept,
+        "map_places_kept_share": kept / len(before) if before else math.nan,
+    }
 
 
 def _gps_denied(run: Any, robot: str, t: np.ndarray) -> np.ndarray | None:
