@@ -13,7 +13,6 @@ sub-steps). The env is a plain multi-agent world: it knows nothing about topolog
 
 from __future__ import annotations
 
-import functools
 import logging
 import math
 import operator
@@ -24,12 +23,13 @@ from typing import Any
 
 import numpy as np
 import pybullet as p
+from gymnasium import logger as gym_logger
 from gymnasium import spaces
 from pettingzoo import AECEnv, ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec
 
 from coopsim.errors import CoopsimError
-from coopsim.scenario import Scenario, from_dict, load, to_dict
+from coopsim.scenario import Reward, Scenario, from_dict, load, to_dict
 from coopsim.world import sensors as S
 from coopsim.world.atrv import clip_action
 from coopsim.world.specs import ACTION_SPECS, AGENT_DESCRIPTORS, ATRV_JR
@@ -52,16 +52,9 @@ def _check_seed(seed: Any) -> int:
 
 @dataclass
 class EnvConfig:
-    """Env settings that are not part of the scenario (rewards, terminations, rendering)."""
+    """Env settings that are not part of the scenario (detection, terminations, rendering); the reward
+    weights are the scenario's ``[reward]`` (override with ``reward=``)."""
 
-    victim_reward: float = 10.0
-    """reward to the agent(s) that first see a victim (each victim pays once per episode, team-wide)"""
-    collision_penalty: float = 1.0
-    """per tick in contact with anything but the ground (ATRV-Jr) / with anything (blimp)"""
-    time_penalty: float = 0.01
-    """per tick, every live agent"""
-    crash_penalty: float = 10.0
-    """once, to an agent that terminates (blimp crash, ATRV-Jr flipped)"""
     detect_range_ground: float = 8.0
     """a victim counts as seen by the ATRV-Jr within this range (m) and line of sight (not covered)"""
     detect_range_air: float = 30.0
@@ -78,6 +71,31 @@ class EnvConfig:
             raise EnvError(f"render_width must be an integer, got {self.render_width!r}")
         if self.render_width < 1:
             raise EnvError(f"render_width must be >= 1 px, got {self.render_width}")
+
+
+_NP_RANDOM_KEY = 2**31 - 1
+"""spawn key of ``np_random``'s stream under the episode seed (the world's streams use small keys)"""
+_GPS_MARGIN_SIGMAS = 12.0
+"""GPS positions are clipped to the site plus this many noise σ (the noise reaches 3σ near blockers)"""
+_ALT_RANGE = (-20.0, 250.0)
+"""altitude range (m) of GPS z and the barometer: below the lowest terrain, above any blimp flight"""
+_ODO_DIAGONALS = 2.0
+"""odometry x, y (from the start pose) are clipped to ± this many site diagonals (drift included)"""
+_SPEED_FACTOR = 2.0
+"""odometry speeds are clipped to this factor of the ATRV-Jr's top speed and turn rate (wheel slip)"""
+_RATE_BOUND = 4.0 * math.pi
+"""IMU body rates are clipped to ± this (rad/s, 720 °/s: beyond any manoeuvre short of a crash)"""
+
+
+def _check_real(agent: str, action: Any) -> None:
+    """Refuse complex, boolean, string and object actions (``np.asarray(..., float)`` would silently drop
+    an imaginary part or read a string); ValueError naming the agent."""
+    kind = np.asarray(action).dtype.kind if not isinstance(action, str) else "U"
+    if kind not in "iuf":
+        what = {"c": "complex", "b": "boolean", "U": "a string", "S": "bytes", "O": "an object"}.get(
+            kind, kind
+        )
+        raise ValueError(f"action of {agent}: must be real numbers (float or int), got {what} {action!r}")
 
 
 def _agent_names(scenario: Scenario) -> list[str]:
@@ -104,7 +122,8 @@ def _apply_overrides(sc: Scenario, names: list[str], overrides: dict[str, Any]) 
     mission = {k: overrides[k] for k in _MISSION_OVERRIDES if overrides.get(k) is not None}
     sensors = overrides.get("sensors") or {}
     cam_size = overrides.get("camera_size")
-    if not mission and not sensors and cam_size is None:
+    reward = overrides.get("reward")
+    if not mission and not sensors and cam_size is None and reward is None:
         return sc
     targets = set(names) | set(AGENT_DESCRIPTORS)  # a kind absent from the team is not an error
     unknown = sorted(str(k) for k in set(sensors) - targets) if isinstance(sensors, Mapping) else None
@@ -119,6 +138,10 @@ def _apply_overrides(sc: Scenario, names: list[str], overrides: dict[str, Any]) 
         except (TypeError, ValueError):
             raise EnvError(f"camera_size must be two integers (width, height), got {cam_size!r}") from None
     d = to_dict(sc)
+    if reward is not None:  # a Reward or a mapping of its fields, validated with the scenario
+        d["reward"] = (
+            reward.model_dump(mode="json", exclude_none=True) if isinstance(reward, Reward) else reward
+        )
     # numbers as floats (the scenario's types are strict); anything else goes to validation as given
     d["mission"].update(
         {k: float(v) if isinstance(v, int | float | np.number) else v for k, v in mission.items()}
@@ -167,10 +190,11 @@ class CoopsimEnv(ParallelEnv):
         scenario: str | Path | Scenario = "earthquake",
         seed: int | None = None,
         render_mode: str | None = None,
+        max_cycles: int | None = None,
         **overrides: Any,
     ) -> None:
         cfg_names = {f.name for f in fields(EnvConfig)}
-        known = cfg_names | set(_MISSION_OVERRIDES) | {"sensors", "camera_size", "config"}
+        known = cfg_names | set(_MISSION_OVERRIDES) | {"sensors", "camera_size", "config", "reward"}
         unknown = sorted(set(overrides) - known)
         if unknown:
             raise TypeError(f"unknown override(s) {unknown}; valid: {sorted(known)}")
@@ -187,19 +211,33 @@ class CoopsimEnv(ParallelEnv):
         sc = _resolve_scenario(scenario)
         self.possible_agents = _agent_names(sc)
         self.scenario = _apply_overrides(sc, self.possible_agents, overrides)
+        if max_cycles is not None and (
+            isinstance(max_cycles, bool) or not isinstance(max_cycles, int | np.integer) or max_cycles < 1
+        ):
+            raise EnvError(f"max_cycles must be a positive integer or None, got {max_cycles!r}")
+        self.max_cycles = None if max_cycles is None else int(max_cycles)
+        """episode length in steps (truncation) besides ``mission.time_limit_s``; None: time limit only"""
         self.render_mode = render_mode
         self.metadata = {**self.metadata, "render_fps": self.scenario.mission.control_hz}
         self._kinds = {a: r.kind for a, r in zip(self.possible_agents, self.scenario.robots, strict=True)}
         self._seed = _check_seed(seed) if seed is not None else int(self.scenario.seed)
         self._episode = 0
+        self._np_random = np.random.default_rng(
+            np.random.SeedSequence(self._seed, spawn_key=(_NP_RANDOM_KEY,))
+        )
+        self._np_random_seed = self._seed
         self.world: Any = None
         self.suites: dict[str, S.SensorSuite] = {}
         self.frames: S.FrameCache | None = None
         self.agents: list[str] = []
         self._blockers = S.sky_blockers(self.scenario)
-        # spaces from configs only (no world needed); the same objects for the env's lifetime
-        self._obs_spaces = {a: self._dry_suite(a).space() for a in self.possible_agents}
-        self._act_spaces = {
+        # spaces from configs only (no world needed); the same objects for the env's lifetime. The
+        # sensors' own bounds are tightened to what this scenario can produce (readings clipped to them)
+        self._clips: dict[str, list[tuple[str, str, np.ndarray, np.ndarray]]] = {}
+        self.observation_spaces: dict[str, spaces.Dict] = {}
+        for a in self.possible_agents:
+            self.observation_spaces[a], self._clips[a] = self._bounded_space(a, self._dry_suite(a).space())
+        self.action_spaces: dict[str, spaces.Box] = {
             a: spaces.Box(-1.0, 1.0, shape=ACTION_SPECS[k].shape, dtype=np.float32)
             for a, k in self._kinds.items()
         }
@@ -208,21 +246,81 @@ class CoopsimEnv(ParallelEnv):
         self._state_dim = 1 + n * 14 + nv
         self.state_space = spaces.Box(-S.POS_MAX, S.POS_MAX, shape=(self._state_dim,), dtype=np.float64)
         self._victims_covered = np.array([v.covered for v in self.scenario.victims], dtype=bool)
+        self._victims_xy = np.array([v.position for v in self.scenario.victims], dtype=float).reshape(-1, 2)
         self.victims_seen = np.zeros(nv, dtype=bool)
+        self.victims_reached = np.zeros(nv, dtype=bool)
+        self.reward_terms = {a: self.scenario.reward.terms(k) for a, k in self._kinds.items()}
+        """per agent: the reward weights that apply to it (the scenario's ``[reward]``, per kind)"""
+        self._cells: set[tuple[int, int]] = set()
         self._last_frame: np.ndarray | None = None
 
     # ---------------------------------------------------------------------------------- spaces
-    @functools.cache  # noqa: B019 - one env, a handful of agents
     def observation_space(self, agent: str) -> spaces.Space:
-        if agent not in self._obs_spaces:
+        """The same object on every call (``observation_spaces[agent]``)."""
+        if agent not in self.observation_spaces:
             raise KeyError(f"unknown agent {agent!r}; agents are {self.possible_agents}")
-        return self._obs_spaces[agent]
+        return self.observation_spaces[agent]
 
-    @functools.cache  # noqa: B019
     def action_space(self, agent: str) -> spaces.Space:
-        if agent not in self._act_spaces:
+        """The same object on every call (``action_spaces[agent]``)."""
+        if agent not in self.action_spaces:
             raise KeyError(f"unknown agent {agent!r}; agents are {self.possible_agents}")
-        return self._act_spaces[agent]
+        return self.action_spaces[agent]
+
+    def observation_bounds(self, agent: str) -> dict[tuple[str, str], tuple[np.ndarray, np.ndarray]]:
+        """(sensor, entry) -> (low, high) of every observation entry the env clips to this scenario's
+        range (the sensors' generic bounds are looser); see docs/env.md, "Observation bounds"."""
+        return {(k, e): (lo, hi) for k, e, lo, hi in self._clips[agent]}
+
+    def _bounded_space(
+        self, agent: str, space: spaces.Dict
+    ) -> tuple[spaces.Dict, list[tuple[str, str, np.ndarray, np.ndarray]]]:
+        """``space`` with the bounds this scenario can produce; the entries whose bounds changed."""
+        sc = self.scenario
+        sx, sy = sc.site.size
+        diag = math.hypot(sx, sy)
+        rcfg = self._robot_cfg(agent)
+        gps = rcfg.sensors.gps
+        margin = _GPS_MARGIN_SIGMAS * (gps.sigma if gps is not None else 0.0) + 1.0
+        zmin, zmax = _ALT_RANGE
+        wheel = (ATRV_JR.v_max + ATRV_JR.omega_max * ATRV_JR.axle_track / 2) / ATRV_JR.wheel_radius
+        tighter: dict[tuple[str, str], tuple[list[float], list[float]]] = {
+            ("gps", "position"): (
+                [-margin, -margin, zmin - margin],
+                [sx + margin, sy + margin, zmax + margin],
+            ),
+            ("odometry", "pose"): (
+                [-_ODO_DIAGONALS * diag, -_ODO_DIAGONALS * diag, -math.pi],
+                [_ODO_DIAGONALS * diag, _ODO_DIAGONALS * diag, math.pi],
+            ),
+            ("odometry", "velocity"): (
+                [-_SPEED_FACTOR * ATRV_JR.v_max, -_SPEED_FACTOR * ATRV_JR.omega_max],
+                [_SPEED_FACTOR * ATRV_JR.v_max, _SPEED_FACTOR * ATRV_JR.omega_max],
+            ),
+            ("odometry", "wheel_speeds"): ([-_SPEED_FACTOR * wheel] * 2, [_SPEED_FACTOR * wheel] * 2),
+            ("imu", "rates"): ([-_RATE_BOUND] * 3, [_RATE_BOUND] * 3),
+            ("barometer", "altitude"): ([zmin], [zmax]),
+        }
+        t_end = float(sc.mission.time_limit_s)
+        if self.max_cycles is not None:
+            t_end = min(t_end, self.max_cycles / float(sc.mission.control_hz))
+        clips = []
+        out = {}
+        for key, sub in space.spaces.items():
+            entries = dict(sub.spaces)
+            for name, box in sub.spaces.items():
+                if name == "stamp":
+                    lo, hi = [0.0], [t_end]
+                elif (key, name) in tighter:
+                    lo, hi = tighter[key, name]
+                else:
+                    continue
+                lo = np.maximum(np.asarray(lo, dtype=box.dtype), box.low)
+                hi = np.minimum(np.asarray(hi, dtype=box.dtype), box.high)
+                entries[name] = spaces.Box(lo, hi, shape=box.shape, dtype=box.dtype)
+                clips.append((key, name, lo, hi))
+            out[key] = spaces.Dict(entries)
+        return spaces.Dict(out), clips
 
     # ---------------------------------------------------------------------------------- sensors
     def _robot_cfg(self, agent: str):
@@ -284,6 +382,18 @@ class CoopsimEnv(ParallelEnv):
         return suite
 
     # ---------------------------------------------------------------------------------- seeding
+    @property
+    def np_random(self) -> np.random.Generator:
+        """The env's generator for wrappers and users (e.g. SuperSuit's ``frame_skip_v0``), reseeded
+        from the episode seed at every ``reset``; a stream of its own, so drawing from it never changes
+        the simulation (sensor noise, wind, movers draw from their own streams)."""
+        return self._np_random
+
+    @property
+    def np_random_seed(self) -> int:
+        """The episode seed ``np_random`` was last seeded from."""
+        return self._np_random_seed
+
     def _episode_seed(self) -> int:
         if self._episode == 0:
             return self._seed
@@ -299,6 +409,8 @@ class CoopsimEnv(ParallelEnv):
             self._episode = 0
         ep_seed = self._episode_seed()
         self._episode += 1
+        self._np_random = np.random.default_rng(np.random.SeedSequence(ep_seed, spawn_key=(_NP_RANDOM_KEY,)))
+        self._np_random_seed = ep_seed
         if self.world is not None:
             self.world.close()
         m = self.scenario.mission
@@ -308,13 +420,21 @@ class CoopsimEnv(ParallelEnv):
         self.agents = list(self.possible_agents)
         self._locate_victims()
         self.victims_seen[:] = False
+        self.victims_reached[:] = False
+        self._cells = set()
         self._steps = 0
         self._speed = {a: 0.0 for a in self.possible_agents}
         t = float(self.world.time)
         for a in self.agents:
             self.suites[a].step(t, 0.0, self.frames)
-        self._update_seen()  # victims visible from the start pose count as seen, without reward
-        obs = {a: self.suites[a].observation() for a in self.agents}
+        # victims visible or within reach from the start pose count as seen / reached, cells as covered,
+        # without reward
+        self._update_seen()
+        xy = {a: self.frames.link_frame(self.world.robots[a].body_id, -1)[0][:2] for a in self.agents}
+        self._update_reached(xy)
+        self._update_coverage(xy)
+        self._dist = {a: self._target_distance(a, xy[a]) for a in self.agents}
+        obs = {a: self._observe(a) for a in self.agents}
         infos = {a: self._info(a) for a in self.agents}
         return obs, infos
 
@@ -332,18 +452,28 @@ class CoopsimEnv(ParallelEnv):
         dt = float(self.world.dt_control)
         for a in live:
             self.suites[a].step(t, dt, self.frames)
-        cfg = self.config
-        rewards = {a: -cfg.time_penalty for a in live}
+        terms = self.reward_terms
+        rewards = {a: -terms[a].time for a in live}
         for a, k in self._update_seen(live).items():
-            rewards[a] += cfg.victim_reward * k
+            rewards[a] += terms[a].victim_found * k
+        xy = {a: self.frames.link_frame(self.world.robots[a].body_id, -1)[0][:2] for a in live}
+        for a, k in self._update_reached(xy).items():
+            rewards[a] += terms[a].victim_reached * k
+        for a, k in self._update_coverage(xy).items():
+            rewards[a] += terms[a].coverage * k
+        for a in live:  # potential-based approach shaping (Ng et al. 1999): closer to the target pays
+            d = self._target_distance(a, xy[a])
+            if terms[a].approach and math.isfinite(d) and math.isfinite(self._dist[a]):
+                rewards[a] += terms[a].approach * (self._dist[a] - d)
+            self._dist[a] = d
         terminations = {}
         for a in live:
             contacts = int(self.world.contacts(a))
             if contacts > 0:
-                rewards[a] -= cfg.collision_penalty
+                rewards[a] -= terms[a].collision
             term = self._terminated(a, contacts)
             if term:
-                rewards[a] -= cfg.crash_penalty
+                rewards[a] -= terms[a].crash
                 log.info(
                     "%s terminated at t=%.2f s (%s)",
                     a,
@@ -352,8 +482,9 @@ class CoopsimEnv(ParallelEnv):
                 )
             terminations[a] = term
         trunc = t >= self.scenario.mission.time_limit_s - 1e-9
+        trunc = trunc or (self.max_cycles is not None and self._steps >= self.max_cycles)
         truncations = {a: bool(trunc and not terminations[a]) for a in live}
-        obs = {a: self.suites[a].observation() for a in live}
+        obs = {a: self._observe(a) for a in live}
         infos = {a: self._info(a) for a in live}
         rewards = {a: float(r) for a, r in rewards.items()}
         self.agents = [a for a in live if not (terminations[a] or truncations[a])]
@@ -371,6 +502,7 @@ class CoopsimEnv(ParallelEnv):
         for a in self.possible_agents:
             kind = self._kinds[a]
             if a in self.agents and a in actions:
+                _check_real(a, actions[a])
                 try:
                     out[a] = clip_action(actions[a], kind)
                 except (ValueError, TypeError) as e:
@@ -429,6 +561,51 @@ class CoopsimEnv(ParallelEnv):
             self.victims_seen[v] = True
         return gained
 
+    def _update_reached(self, xy: Mapping[str, np.ndarray]) -> dict[str, int]:
+        """Mark victims newly reached: a ground robot's true position within ``mission.reach_radius_m``
+        (horizontal distance, the rule of coopsim.eval.rescue); returns agent → count."""
+        gained: dict[str, int] = {}
+        if not len(self._victims_xy):
+            return gained
+        radius = float(self.scenario.mission.reach_radius_m)
+        for a, pos in xy.items():
+            if self._kinds[a] != "atrv_jr":
+                continue
+            near = np.linalg.norm(self._victims_xy - pos, axis=1) <= radius
+            new = near & ~self.victims_reached
+            if new.any():
+                self.victims_reached |= new
+                gained[a] = int(new.sum())
+        return gained
+
+    def _update_coverage(self, xy: Mapping[str, np.ndarray]) -> dict[str, int]:
+        """The coverage cell of each agent's true position; returns agent → 1 for a cell the team had
+        not visited yet this episode (the first agent in scenario order gets it)."""
+        cell = float(self.scenario.reward.coverage_cell_m)
+        gained: dict[str, int] = {}
+        for a, pos in xy.items():
+            c = (int(math.floor(pos[0] / cell)), int(math.floor(pos[1] / cell)))
+            if c not in self._cells:
+                self._cells.add(c)
+                gained[a] = 1
+        return gained
+
+    def _target_distance(self, agent: str, pos: np.ndarray) -> float:
+        """Horizontal distance (m) to the approach target: the nearest victim not yet reached (ATRV-Jr)
+        or not yet seen (blimp); inf when there is none."""
+        left = ~(self.victims_reached if self._kinds[agent] == "atrv_jr" else self.victims_seen)
+        if not left.any():
+            return math.inf
+        return float(np.min(np.linalg.norm(self._victims_xy[left] - pos, axis=1)))
+
+    def _observe(self, agent: str) -> dict[str, dict[str, Any]]:
+        """The agent's observation, clipped to the bounds of its observation space."""
+        obs = self.suites[agent].observation()
+        for key, name, lo, hi in self._clips[agent]:
+            entry = obs[key] = dict(obs[key])
+            entry[name] = np.clip(entry[name], lo, hi).astype(lo.dtype, copy=False)
+        return obs
+
     def _locate_victims(self) -> None:
         """Victim bodies and their centres (static bodies: looked up once per episode)."""
         bodies = self.world.victim_bodies
@@ -442,6 +619,8 @@ class CoopsimEnv(ParallelEnv):
             "ground_truth": self.world.ground_truth(agent),
             "time": float(self.world.time),
             "victims_seen": self.victims_seen.copy(),
+            "victims_reached": self.victims_reached.copy(),
+            "cells_covered": len(self._cells),
         }
 
     def state(self) -> np.ndarray:
@@ -463,7 +642,7 @@ class CoopsimEnv(ParallelEnv):
         """``rgb_array``: top-down view of the whole site, H×W×3 uint8. ``human``: the same image is
         computed and kept in ``last_frame`` (no window is opened: the sim runs headless); returns None."""
         if self.render_mode is None:
-            log.debug("render() called with render_mode=None")
+            gym_logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
             return None
         if self.world is None:
             raise RuntimeError("call reset() before render()")
@@ -504,13 +683,16 @@ def parallel_env(
     scenario: str | Path | Scenario = "earthquake",
     seed: int | None = None,
     render_mode: str | None = None,
+    max_cycles: int | None = None,
     **overrides,
 ) -> CoopsimEnv:
-    """The parallel env. ``scenario``: a path, a shipped name or a :class:`Scenario`. ``overrides``:
+    """The parallel env. ``scenario``: a path, a shipped name or a :class:`Scenario`. ``max_cycles``:
+    truncate every agent after that many steps (besides ``mission.time_limit_s``). ``overrides``:
     ``physics_hz``, ``control_hz``, ``time_limit_s`` (mission), ``camera_size=(w, h)`` (every camera),
-    ``sensors={"atrv_jr" | "atrvjr_0": {"laser": {"beams": 361}}}`` (per kind or agent), and any
+    ``sensors={"atrv_jr" | "atrvjr_0": {"laser": {"beams": 361}}}`` (per kind or agent),
+    ``reward=Reward(...)`` or a mapping of its fields (replaces the scenario's ``[reward]``), and any
     :class:`EnvConfig` field (or ``config=EnvConfig(...)``)."""
-    return CoopsimEnv(scenario, seed=seed, render_mode=render_mode, **overrides)
+    return CoopsimEnv(scenario, seed=seed, render_mode=render_mode, max_cycles=max_cycles, **overrides)
 
 
 def raw_env(*args: Any, **kwargs: Any) -> CoopsimEnv:
@@ -522,7 +704,10 @@ def env(
     scenario: str | Path | Scenario = "earthquake",
     seed: int | None = None,
     render_mode: str | None = None,
+    max_cycles: int | None = None,
     **overrides,
 ) -> AECEnv:
     """AEC form: ``parallel_to_aec(parallel_env(...))`` (order-enforcing wrapper included)."""
-    return parallel_to_aec(parallel_env(scenario, seed=seed, render_mode=render_mode, **overrides))
+    return parallel_to_aec(
+        parallel_env(scenario, seed=seed, render_mode=render_mode, max_cycles=max_cycles, **overrides)
+    )

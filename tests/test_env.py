@@ -332,7 +332,7 @@ def test_victim_reward_when_first_seen():
         if e.victims_seen[idx]:
             break
     assert e.victims_seen[idx]
-    assert got[-1] >= e.config.victim_reward - 1.0
+    assert got[-1] >= e.reward_terms["atrvjr_0"].victim_found - 1.0
     assert infos["atrvjr_0"]["victims_seen"][idx]
     # paid once only
     _, rew, *_ = e.step({"atrvjr_0": np.zeros(2)})
@@ -362,15 +362,15 @@ def test_time_penalty_and_collision_penalty():
     e = parallel_env(_scenario_with("indoor_lab", edit), seed=0, **SMALL)
     e.reset()
     _, rew, *_ = e.step({})
-    assert rew["atrvjr_0"] == pytest.approx(-e.config.time_penalty)
+    assert rew["atrvjr_0"] == pytest.approx(-e.reward_terms["atrvjr_0"].time)
     # drive into the wall
     pens = []
     for _ in range(100):
         obs, rew, *_ = e.step({"atrvjr_0": np.array([1.0, 0.0])})
         pens.append(rew["atrvjr_0"])
-        if rew["atrvjr_0"] <= -e.config.collision_penalty:
+        if rew["atrvjr_0"] <= -e.reward_terms["atrvjr_0"].collision:
             break
-    assert min(pens) <= -e.config.collision_penalty, "never touched anything"
+    assert min(pens) <= -e.reward_terms["atrvjr_0"].collision, "never touched anything"
     e.close()
 
 
@@ -387,7 +387,7 @@ def test_atrv_flipped_terminates():
     )
     _, rew, term, trunc, _ = e.step({})
     assert term["atrvjr_0"] and not trunc["atrvjr_0"]
-    assert rew["atrvjr_0"] <= -e.config.crash_penalty
+    assert rew["atrvjr_0"] <= -e.reward_terms["atrvjr_0"].crash
     assert "atrvjr_0" not in e.agents
     e.close()
 

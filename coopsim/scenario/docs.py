@@ -48,6 +48,8 @@ SECTIONS: tuple[tuple[str, type[BaseModel]], ...] = (
     ("[robots.sensors.barometer]", m.Barometer),
     ("[comms]", m.Comms),
     ("[mission]", m.Mission),
+    ("[reward]", m.Reward),
+    ("[reward.atrv_jr], [reward.blimp]", m.RewardTerms),
 )
 
 

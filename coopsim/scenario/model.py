@@ -535,6 +535,46 @@ class Mission(_Model):
     this distance of it (m, > 0)"""
 
 
+class RewardTerms(_Model):
+    """Weights of the PettingZoo env's per-agent reward terms (docs/env.md, "Rewards"); each is >= 0 and
+    its sign is fixed by its meaning (penalties are subtracted)."""
+
+    time: NonNegFloat = 0.01
+    """penalty per control tick, every live agent"""
+    victim_found: NonNegFloat = 10.0
+    """bonus to the agent(s) that first see a victim (once per victim and episode, team-wide)"""
+    victim_reached: NonNegFloat = 0.0
+    """bonus to the ground robot that first comes within mission.reach_radius_m of a victim (once per
+    victim and episode)"""
+    approach: NonNegFloat = 0.0
+    """shaping per metre by which the agent got closer to the nearest victim not yet reached (negative
+    when it moves away; potential-based, so it does not change the optimal policy)"""
+    coverage: NonNegFloat = 0.0
+    """bonus per coverage cell (reward.coverage_cell_m) the agent is the first of the team to enter"""
+    collision: NonNegFloat = 1.0
+    """penalty per tick in contact with anything but the supporting ground (ATRV-Jr) / anything (blimp)"""
+    crash: NonNegFloat = 10.0
+    """penalty once, on termination (ATRV-Jr flipped, blimp crashed)"""
+
+
+class Reward(RewardTerms):
+    """The env's reward ([reward]): the terms for every robot kind, and per kind a table of its own
+    ([reward.atrv_jr], [reward.blimp]) whose terms replace these for that kind; a term the kind's
+    table leaves out takes its built-in default, not the [reward] value."""
+
+    coverage_cell_m: Annotated[float, Strict(), Field(ge=0.5, le=100)] = 2.0
+    """side of the square coverage cells (m, 0.5..100)"""
+    atrv_jr: RewardTerms | None = None
+    """the ATRV-Jr's own terms (per-kind shaping)"""
+    blimp: RewardTerms | None = None
+    """the blimp's own terms (per-kind shaping)"""
+
+    def terms(self, kind: str) -> RewardTerms:
+        """The terms that apply to robot ``kind``."""
+        own = getattr(self, kind, None)
+        return own if own is not None else self
+
+
 # ------------------------------------------------------------------------------------------ scenario
 
 
@@ -575,6 +615,8 @@ class Scenario(_Model):
     """communication model ([comms]); absent = perfect communication"""
     mission: Mission
     """the mission ([mission]); required"""
+    reward: Reward = Reward()
+    """the PettingZoo env's reward ([reward]); absent = the defaults"""
 
     _source: Path | None = PrivateAttr(default=None)
 

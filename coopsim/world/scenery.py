@@ -354,6 +354,27 @@ def _face_normals(verts: np.ndarray, idx: np.ndarray) -> np.ndarray:
 # ------------------------------------------------------------------------------------------- builder
 
 
+_PB_LISTS: dict[tuple, list] = {}
+
+
+def _pb_list(arr: np.ndarray) -> list:
+    """``arr.tolist()`` for PyBullet's mesh arguments, the same list object for the same content.
+
+    PyBullet 3.2.7's ``createCollisionShape`` / ``createVisualShape`` keep a reference to every element
+    (each vertex's inner list, each index) of the ``vertices`` / ``indices`` / ``normals`` sequences
+    and never release it: a fresh list per call leaked ~1.5 MB per earthquake world, at every env
+    ``reset`` (issue 12 case 8). Rebuilding the same scenery passes the same objects, so the leaked
+    references land on lists that are alive anyway and memory stays flat; the cache holds one list per
+    distinct mesh, what the leak kept alive after a single build.
+    """
+    a = np.ascontiguousarray(arr)
+    key = (a.shape, a.dtype.str, a.tobytes())
+    out = _PB_LISTS.get(key)
+    if out is None:
+        out = _PB_LISTS[key] = a.tolist()
+    return out
+
+
 def _rgba(c: Sequence[float], a: float = 1.0) -> tuple[float, float, float, float]:
     return (float(c[0]), float(c[1]), float(c[2]), a)
 
@@ -420,8 +441,8 @@ class Scenery:
         verts, idx = _concat(parts)
         col = p.createCollisionShape(
             p.GEOM_MESH,
-            vertices=verts.tolist(),
-            indices=idx.tolist(),
+            vertices=_pb_list(verts),
+            indices=_pb_list(idx),
             flags=p.GEOM_FORCE_CONCAVE_TRIMESH,
             physicsClientId=self.client,
         )
@@ -663,9 +684,9 @@ class Scenery:
         v = np.concatenate(verts)
         vis = p.createVisualShape(
             p.GEOM_MESH,
-            vertices=v.tolist(),
-            indices=np.concatenate(idx).tolist(),
-            normals=np.concatenate(norms).tolist(),
+            vertices=_pb_list(v),
+            indices=_pb_list(np.concatenate(idx)),
+            normals=_pb_list(np.concatenate(norms)),
             rgbaColor=list(color),
             physicsClientId=self.client,
         )
