@@ -20,6 +20,11 @@ A separate, untimed pass counts the PyBullet calls per control tick of each loop
 real-time factor, the env/raw ratio, and a per-sensor cost breakdown (ms per step amortised over the
 sensor's rate, ms per measurement).
 
+A second part measures the wrappers of :mod:`coopsim.wrappers` (issue 15): the same scenario stepped
+raw, through ``rl_env(observation="flat")`` and through ``rl_env(observation="features")`` (both padded,
+flat infos), with the same actions, in alternating rounds; it prints each one's steps/s and the ratio
+to the raw env (target >= 0.9).
+
     python benchmarks/bench_world.py [--scenario earthquake] [--steps 400] [--rounds 4] [--camera WxH]
 """
 
@@ -39,6 +44,7 @@ import pybullet as p
 from coopsim.env import CoopsimEnv, parallel_env
 from coopsim.world import sensors as S
 from coopsim.world.world import World
+from coopsim.wrappers import rl_env
 
 ACTIONS = {"atrvjr": np.array([0.6, 0.1, 0.0], np.float32), "blimp": np.array([0.3, 0.3, 0.18], np.float32)}
 ALTITUDE = 12.0  # the blimp circles here (barometer P-control on top of the heaviness feed-forward)
@@ -234,6 +240,42 @@ def count_pybullet_calls() -> Iterator[Counter]:
             setattr(p, name, fn)
 
 
+def wrapper_ratios(scenario: str, seed: int, steps: int, rounds: int, kw: dict) -> None:
+    """Steps/s of the env raw and under the wrappers (same actions, alternating rounds), and the ratios."""
+    envs = {
+        "raw": parallel_env(scenario, seed=seed, **kw),
+        "flat": rl_env(scenario, observation="flat", seed=seed, **kw),
+        "features": rl_env(scenario, observation="features", seed=seed, **kw),
+    }
+    acts = {a: ACTIONS[a.split("_")[0]] for a in envs["raw"].possible_agents}
+    wall = dict.fromkeys(envs, 0.0)
+    cpu = dict.fromkeys(envs, 0.0)
+    for e in envs.values():
+        e.reset()
+    per = max(1, steps // rounds)
+    for _ in range(rounds):
+        for label, e in envs.items():
+            t0, c0 = time.perf_counter(), time.process_time()
+            for _ in range(per):
+                e.step({a: acts[a] for a in e.agents})
+                if not e.agents:
+                    e.reset()
+            wall[label] += time.perf_counter() - t0
+            cpu[label] += time.process_time() - c0
+    n = per * rounds
+    print(f"\nwrappers (coopsim.wrappers.rl_env, padded, flat infos), {n} steps each")
+    for label in envs:
+        sp = envs[label].observation_space(envs[label].possible_agents[0])
+        size = sp.shape[0] if sp.shape else "Dict"
+        print(
+            f"  {label:8s} {n / wall[label]:8.1f} steps/s wall  {n / cpu[label]:8.1f} steps/s CPU   "
+            f"obs size {size}   throughput ratio vs raw: {wall['raw'] / wall[label]:.3f} wall, "
+            f"{cpu['raw'] / cpu[label]:.3f} CPU (target >= 0.9)"
+        )
+    for e in envs.values():
+        e.close()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default="earthquake")
@@ -241,11 +283,15 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=4, help="alternating env/raw rounds")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--camera", default=None, help="override every camera size, e.g. 80x60")
+    ap.add_argument("--wrappers-only", action="store_true", help="only the wrapper throughput ratios")
     args = ap.parse_args()
     kw = {}
     if args.camera:
         w, h = (int(v) for v in args.camera.lower().split("x"))
         kw["camera_size"] = (w, h)
+    if args.wrappers_only:
+        wrapper_ratios(args.scenario, args.seed, args.steps, args.rounds, kw)
+        return
     env = parallel_env(args.scenario, seed=args.seed, **kw)
     loop = EnvLoop(env)
     dt = env.world.dt_control
@@ -320,6 +366,7 @@ def main() -> None:
     print(f"  {'env rest (world, rules, infos, ticks)':40s} {1e3 * (t_env - sens_env) / n:6.2f} ms/step")
     env.close()
     raw.world.close()
+    wrapper_ratios(args.scenario, args.seed, args.steps, args.rounds, kw)
 
 
 if __name__ == "__main__":

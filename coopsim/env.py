@@ -254,6 +254,11 @@ class CoopsimEnv(ParallelEnv):
         self._cells: set[tuple[int, int]] = set()
         self._last_frame: np.ndarray | None = None
 
+    @property
+    def agent_kinds(self) -> dict[str, str]:
+        """agent -> its robot kind (``"atrv_jr"``, ``"blimp"``)."""
+        return dict(self._kinds)
+
     # ---------------------------------------------------------------------------------- spaces
     def observation_space(self, agent: str) -> spaces.Space:
         """The same object on every call (``observation_spaces[agent]``)."""
