@@ -8,9 +8,9 @@ runs RLlib's ``check_multiagent_environments`` on ``ParallelPettingZooEnv(rl_env
 ``check_env_specs`` on ``PettingZooWrapper(rl_env(...))`` (unpadded: both take per-agent spaces), with
 8 x 8 camera images. Prints one line per check and exits 1 if any failed.
 
-A script, not a CI test: TorchRL needs torch (~2 GB with its CUDA libraries from PyPI), and RLlib's
-pre-checks import ray.tune, dm-tree, lz4 and ormsgpack, which the CI's ``ray`` extra does not carry;
-all are in the ``rl`` extra.
+TorchRL's check is a script, not a CI test: TorchRL needs torch (~2 GB with its CUDA libraries from
+PyPI), which is in the ``rl`` extra only. RLlib's check also runs in CI
+(``tests/test_env_rl.py::test_rllib_check_multiagent_environments``, the ``ray`` extra).
 """
 
 from __future__ import annotations

@@ -78,6 +78,20 @@ def test_supersuit_chain_500_steps(name):
     vec.close()
 
 
+@pytest.mark.slow
+def test_rllib_check_multiagent_environments():
+    """RLlib's own pre-check through RLlib's ParallelPettingZooEnv (the `ray` extra; torch not needed):
+    the mixed team in both modes and the learning task (every scenario: examples/check_trainers.py)."""
+    from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv
+    from ray.rllib.utils.pre_checks.env import check_multiagent_environments
+
+    cases = [("earthquake", "features"), ("earthquake", "flat"), ("victim_yard", "features")]
+    for name, mode in cases:
+        env = ParallelPettingZooEnv(rl_env(name, observation=mode, pad=False, seed=0, **fast(name)))
+        check_multiagent_environments(env)
+        env.close()
+
+
 # ------------------------------------------------------------------------------------ PettingZoo
 
 
@@ -242,18 +256,17 @@ def test_features_are_the_thesis_features_of_the_raw_readings():
 
 
 def test_features_missing_gps_is_flagged_not_zero_data():
-    e = FeaturesObservation(
-        parallel_env("indoor_lab", seed=0, sensors={"atrv_jr": {"gps": {"enabled": True}}})
-    )
+    """No fix (every wall of the lab within the 50 m drop-out distance): gps.x/y read 0 with presence 0."""
+    no_fix = {"atrv_jr": {"gps": {"enabled": True, "dropout_near_m": 50.0}}}
+    e = FeaturesObservation(parallel_env("indoor_lab", seed=0, sensors=no_fix, camera_size=(8, 8)))
     obs, _ = e.reset()
     names = e.feature_names["atrvjr_0"]
-    i = names.index("gps.x")
-    p_i = len(names) + i
-    base = e.unwrapped
-    raw_valid = base.suites["atrvjr_0"].observation()["gps"]["valid"]
-    assert obs["atrvjr_0"][p_i] == float(raw_valid)
-    if not raw_valid:
-        assert obs["atrvjr_0"][i] == 0.0
+    n = len(names)
+    assert e.unwrapped.suites["atrvjr_0"].observation()["gps"]["valid"] == 0
+    for dim in ("gps.x", "gps.y"):
+        i = names.index(dim)
+        assert obs["atrvjr_0"][i] == 0.0 and obs["atrvjr_0"][n + i] == 0.0
+    assert obs["atrvjr_0"][n + names.index("laser.free_area.mean")] == 1.0
 
 
 def test_pad_observations_make_one_space_for_a_mixed_team():
