@@ -32,7 +32,7 @@ from coopsim.errors import CoopsimError
 from coopsim.scenario import Reward, Scenario, from_dict, load, to_dict
 from coopsim.world import sensors as S
 from coopsim.world.atrv import clip_action
-from coopsim.world.specs import ACTION_SPECS, AGENT_DESCRIPTORS, ATRV_JR
+from coopsim.world.specs import ACTION_SPECS, AGENT_DESCRIPTORS, ATRV_JR, atrv_sonar_ring
 
 log = logging.getLogger(__name__)
 
@@ -222,10 +222,7 @@ class CoopsimEnv(ParallelEnv):
         self._kinds = {a: r.kind for a, r in zip(self.possible_agents, self.scenario.robots, strict=True)}
         self._seed = _check_seed(seed) if seed is not None else int(self.scenario.seed)
         self._episode = 0
-        self._np_random = np.random.default_rng(
-            np.random.SeedSequence(self._seed, spawn_key=(_NP_RANDOM_KEY,))
-        )
-        self._np_random_seed = self._seed
+        self._seed_np_random(self._seed)
         self.world: Any = None
         self.suites: dict[str, S.SensorSuite] = {}
         self.frames: S.FrameCache | None = None
@@ -235,8 +232,15 @@ class CoopsimEnv(ParallelEnv):
         # sensors' own bounds are tightened to what this scenario can produce (readings clipped to them)
         self._clips: dict[str, list[tuple[str, str, np.ndarray, np.ndarray]]] = {}
         self.observation_spaces: dict[str, spaces.Dict] = {}
+        self._bearings: dict[str, dict[str, np.ndarray]] = {}
         for a in self.possible_agents:
-            self.observation_spaces[a], self._clips[a] = self._bounded_space(a, self._dry_suite(a).space())
+            dry = self._dry_suite(a)
+            self.observation_spaces[a], self._clips[a] = self._bounded_space(a, dry.space())
+            self._bearings[a] = {
+                k: np.asarray(s.angles if k == "laser" else [m.yaw for m in atrv_sonar_ring()])
+                for k, s in dry.sensors.items()
+                if k in ("laser", "sonar")
+            }
         self.action_spaces: dict[str, spaces.Box] = {
             a: spaces.Box(-1.0, 1.0, shape=ACTION_SPECS[k].shape, dtype=np.float32)
             for a, k in self._kinds.items()
@@ -271,6 +275,11 @@ class CoopsimEnv(ParallelEnv):
         if agent not in self.action_spaces:
             raise KeyError(f"unknown agent {agent!r}; agents are {self.possible_agents}")
         return self.action_spaces[agent]
+
+    def beam_bearings(self, agent: str) -> dict[str, np.ndarray]:
+        """Robot-frame bearing (rad, counter-clockwise from forward) of each beam of the agent's range
+        sensors, in reading order: ``laser`` (right to left over its field of view), ``sonar`` (0..16)."""
+        return {k: v.copy() for k, v in self._bearings[agent].items()}
 
     def observation_bounds(self, agent: str) -> dict[tuple[str, str], tuple[np.ndarray, np.ndarray]]:
         """(sensor, entry) -> (low, high) of every observation entry the env clips to this scenario's
@@ -399,6 +408,10 @@ class CoopsimEnv(ParallelEnv):
         """The episode seed ``np_random`` was last seeded from."""
         return self._np_random_seed
 
+    def _seed_np_random(self, seed: int) -> None:
+        self._np_random = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(_NP_RANDOM_KEY,)))
+        self._np_random_seed = seed
+
     def _episode_seed(self) -> int:
         if self._episode == 0:
             return self._seed
@@ -414,8 +427,7 @@ class CoopsimEnv(ParallelEnv):
             self._episode = 0
         ep_seed = self._episode_seed()
         self._episode += 1
-        self._np_random = np.random.default_rng(np.random.SeedSequence(ep_seed, spawn_key=(_NP_RANDOM_KEY,)))
-        self._np_random_seed = ep_seed
+        self._seed_np_random(ep_seed)
         if self.world is not None:
             self.world.close()
         m = self.scenario.mission

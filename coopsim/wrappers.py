@@ -41,7 +41,7 @@ from coopsim.features import (
     heading_extractor,
     inertial_extractors,
 )
-from coopsim.world.specs import AGENT_DESCRIPTORS, atrv_sonar_ring
+from coopsim.world.specs import AGENT_DESCRIPTORS
 
 log = logging.getLogger(__name__)
 
@@ -165,29 +165,22 @@ class FlattenObservation(_ObservationWrapper):
 _HS2D = HS2DConfig()
 
 
-def _laser_angles(n: int) -> np.ndarray:
-    """The laser's beam bearings (robot frame): right to left over the 180° in front."""
-    return np.linspace(-math.pi / 2, math.pi / 2, n)
-
-
-def _sonar_angles() -> np.ndarray:
-    return np.array([m.yaw for m in atrv_sonar_ring()])
-
-
-def _feature_plan(obs_space: spaces.Dict) -> list[tuple[str, FeatureExtractor, Any]]:
-    """(sensor key, extractor, raw reader) for every feature group an agent's sensors allow."""
+def _feature_plan(
+    obs_space: spaces.Dict, bearings: Mapping[str, np.ndarray]
+) -> list[tuple[str, FeatureExtractor, Any]]:
+    """(sensor key, extractor, raw reader) for every feature group an agent's sensors allow;
+    ``bearings``: the range sensors' beam bearings (``CoopsimEnv.beam_bearings``)."""
     plan: list[tuple[str, FeatureExtractor, Any]] = []
     keys = set(obs_space.spaces)
     if "laser" in keys:
         rmax = float(obs_space["laser"]["ranges"].high.max())
-        n = obs_space["laser"]["ranges"].shape[0]
-        ang = _laser_angles(n)
+        ang = bearings["laser"]
         plan.append(
             ("laser", FreeArea(FreeAreaConfig(rmax, wrap=False), "laser"), lambda o, a=ang: (o["ranges"], a))
         )
     if "sonar" in keys:
         rmax = float(obs_space["sonar"]["ranges"].high.max())
-        ang = _sonar_angles()
+        ang = bearings["sonar"]
         plan.append(
             ("sonar", FreeArea(FreeAreaConfig(rmax, wrap=True), "sonar"), lambda o, a=ang: (o["ranges"], a))
         )
@@ -259,7 +252,7 @@ class FeaturesObservation(_ObservationWrapper):
             space = env.observation_space(a)
             if not isinstance(space, spaces.Dict):
                 raise TypeError(f"FeaturesObservation needs the env's Dict observations, {a} has {space}")
-            plan = _feature_plan(space)
+            plan = _feature_plan(space, env.unwrapped.beam_bearings(a))
             fs = FeatureSpace(e for _, e, _ in plan)
             lo, hi = np.array([_feature_bounds(n, space) for n in fs.names], dtype=np.float64).T
             n = fs.dim
