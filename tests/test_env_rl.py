@@ -393,10 +393,10 @@ def test_non_real_actions_are_refused_before_physics(bad, what):
 
 @pytest.mark.slow
 def test_reset_memory_is_bounded_over_200_resets():
-    """Issue 12 case 8: each earthquake reset leaked ~1.45 MB (103 -> 536 MB over 300 resets) and each
-    indoor_lab one ~2.6 MB: PyBullet never releases the elements of the mesh arguments of a new world's
-    scenery. 200 resets of indoor_lab (the cheaper world to build, same leak) now grow RSS by < 30 MB
-    (was ~500 MB); measured ~0.08 MB per reset."""
+    """Issue 12 case 8: each earthquake reset leaked ~1.45 MB (103 -> 536 MB over 300 resets), each
+    indoor_lab reset 0.35 MB: PyBullet never releases the elements of the mesh arguments of a new world's
+    scenery. Now 0.12 and 0.10 MB per reset (what is left is PyBullet's URDF loader, ~0.07 MB per world):
+    200 resets of indoor_lab (the cheaper world to build) grow RSS by < 30 MB (measured 13; 63 before)."""
     e = parallel_env("indoor_lab", seed=0, camera_size=(8, 8))
     for _ in range(10):  # allocator warm-up
         e.reset()
