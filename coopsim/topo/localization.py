@@ -19,6 +19,7 @@ from scipy.special import logsumexp
 from scipy.stats import chi2
 
 from coopsim.errors import CoopsimError
+from coopsim.topo import _kernels
 
 log = logging.getLogger(__name__)
 
@@ -127,10 +128,20 @@ def _back(v: np.ndarray, A: np.ndarray, logA: np.ndarray) -> np.ndarray:
     return out
 
 
+def _use_kernels(N: int) -> bool:
+    """The compiled recursions (:mod:`coopsim.topo._kernels`) serve small maps when numba is present."""
+    return _kernels.AVAILABLE and N <= _kernels.SMALL_N
+
+
 def _forward_log(log_b: np.ndarray, A: np.ndarray, log_pi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Normalised log alpha (T, N) and the log scale factors log c_t (T,) with sum = log P(O)."""
     T, N = log_b.shape
     logA = _log(A)
+    if _use_kernels(N):
+        la, logc, bad_t = _kernels.forward(np.ascontiguousarray(log_b), A, logA, log_pi)
+        if bad_t >= 0:
+            raise LocalizationError(f"observation sequence impossible under the model at t={bad_t}")
+        return la, logc
     la = np.empty((T, N))
     logc = np.empty(T)
     cur = log_pi + log_b[0]  # (3.20)
@@ -152,6 +163,8 @@ def _backward_log(log_b: np.ndarray, A: np.ndarray) -> np.ndarray:
     """log beta (T, N), each row shifted to max 0 (posteriors are scale free) (3.19), (3.21)."""
     T, N = log_b.shape
     logA = _log(A)
+    if _use_kernels(N):
+        return _kernels.backward(np.ascontiguousarray(log_b), A, logA)
     lbeta = np.zeros((T, N))
     for t in range(T - 2, -1, -1):
         cur = _back(log_b[t + 1] + lbeta[t + 1], A, logA)
@@ -193,9 +206,13 @@ def forward_backward(log_b: Any, A: Any, pi: Any) -> tuple[np.ndarray, float]:
     Returns (gamma (T, N), log_likelihood).
     """
     log_b, A, pi = _check(log_b, A, pi)
+    if _use_kernels(A.shape[0]):
+        gamma, ll, exact = _kernels.forward_backward_scaled(np.ascontiguousarray(log_b), A, pi)
+        if exact:
+            return gamma, float(ll)
     la, logc = _forward_log(log_b, A, _log(pi))
     lbeta = _backward_log(log_b, A)
-    gamma = _normalise_rows(la + lbeta)
+    gamma = _kernels.posteriors(la, lbeta) if _use_kernels(A.shape[0]) else _normalise_rows(la + lbeta)
     return gamma, float(logc.sum())
 
 
@@ -207,6 +224,11 @@ def viterbi(log_b: Any, A: Any, pi: Any) -> tuple[np.ndarray, float]:
     log_b, A, pi = _check(log_b, A, pi)
     T, N = log_b.shape
     logA = _log(A)
+    if _use_kernels(N):
+        path, log_prob = _kernels.viterbi(np.ascontiguousarray(log_b), logA, _log(pi))
+        if log_prob == -np.inf:
+            raise LocalizationError("observation sequence impossible under the model (Viterbi)")
+        return path, float(log_prob)
     back = np.empty((T, N), dtype=np.intp)
     delta = _log(pi) + log_b[0]
     back[0] = -1

@@ -1,0 +1,316 @@
+"""Compiled (numba) forward, backward, posterior and Viterbi recursions for small maps.
+
+At small N the numpy recursions of :mod:`coopsim.topo.localization` spend almost all their time in
+per-step call overhead (~19 us a step at N = 10, where the 10 x 10 product costs 0.7 us).  These
+kernels run the *same* algorithm in compiled loops: log-space alpha/beta, the scaled product per
+step, and for every column (row) whose scaled sum underflows the product at the second scale e^690,
+then the exact log-sum-exp - so blocked transitions and extreme emissions stay exact.  Results agree
+with the numpy path up to the summation order (~1e-16 relative).
+
+numba is a dependency; when it cannot be imported (a platform without it) or ``COOPSIM_NO_NUMBA=1``
+is set, :data:`AVAILABLE` is False and the callers keep their pure-numpy path.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+#: the callers use the kernels up to this many states (above it a BLAS product per step wins)
+SMALL_N = 96
+
+_TINY = 1e-250  # as in localization.py: scaled sums below this go to the second scale, then exact
+_SHIFT = 690.0
+_FLUSH = -700.0  # exp of arguments below this is flushed to 0 (no subnormals)
+
+try:
+    if os.environ.get("COOPSIM_NO_NUMBA", "") not in ("", "0"):
+        raise ImportError("disabled by COOPSIM_NO_NUMBA")
+    import numba
+except ImportError as exc:  # pragma: no cover - exercised with COOPSIM_NO_NUMBA=1
+    numba = None
+    log.debug("numba kernels unavailable (%s): pure-numpy recursions", exc)
+
+AVAILABLE: bool = numba is not None
+
+
+def _jit(fn):  # noqa: ANN001, ANN202 - decorator
+    return numba.njit(cache=True, nogil=True)(fn) if numba is not None else None
+
+
+def _sexp(x: float) -> float:
+    return math.exp(x) if x >= _FLUSH else 0.0
+
+
+if numba is not None:
+    _sexp = numba.njit(inline="always")(_sexp)
+
+
+@_jit
+def forward(log_b: np.ndarray, A: np.ndarray, logA: np.ndarray, log_pi: np.ndarray):  # noqa: ANN201
+    """Normalised log alpha (T, N), log scale factors (T,), and -1 or the first impossible step."""
+    T, N = log_b.shape
+    la = np.empty((T, N))
+    logc = np.empty(T)
+    cur = np.empty(N)
+    e = np.empty(N)
+    s = np.empty(N)
+    for j in range(N):
+        cur[j] = log_pi[j] + log_b[0, j]
+    m_prev = 0.0
+    for t in range(T):
+        if t > 0:
+            for j in range(N):
+                s[j] = 0.0
+            for i in range(N):
+                ei = e[i]
+                if ei != 0.0:
+                    for j in range(N):
+                        s[j] += ei * A[i, j]
+            for j in range(N):
+                if s[j] >= _TINY:
+                    cur[j] = math.log(s[j]) + m_prev + log_b[t, j]
+                    continue
+                m2 = m_prev - _SHIFT
+                s2 = 0.0
+                for i in range(N):
+                    s2 += _sexp(la[t - 1, i] - m2) * A[i, j]
+                if s2 >= _TINY:
+                    cur[j] = math.log(s2) + m2 + log_b[t, j]
+                    continue
+                mx = -np.inf
+                for i in range(N):
+                    v = la[t - 1, i] + logA[i, j]
+                    if v > mx:
+                        mx = v
+                if mx == -np.inf:
+                    cur[j] = -np.inf
+                    continue
+                acc = 0.0
+                for i in range(N):
+                    acc += math.exp(la[t - 1, i] + logA[i, j] - mx)
+                cur[j] = mx + math.log(acc) + log_b[t, j]
+        m = -np.inf
+        for j in range(N):
+            if cur[j] > m:
+                m = cur[j]
+        if m == -np.inf:
+            return la, logc, t
+        tot = 0.0
+        for j in range(N):
+            e[j] = _sexp(cur[j] - m)
+            tot += e[j]
+        z = m + math.log(tot)
+        for j in range(N):
+            la[t, j] = cur[j] - z
+        logc[t] = z
+        m_prev = m - z
+    return la, logc, -1
+
+
+@_jit
+def backward(log_b: np.ndarray, A: np.ndarray, logA: np.ndarray) -> np.ndarray:
+    """log beta (T, N), each row shifted to max 0 (rows of -inf left as they are)."""
+    T, N = log_b.shape
+    lbeta = np.zeros((T, N))
+    v = np.empty(N)
+    e = np.empty(N)
+    cur = np.empty(N)
+    for t in range(T - 2, -1, -1):
+        m = -np.inf
+        for j in range(N):
+            v[j] = log_b[t + 1, j] + lbeta[t + 1, j]
+            if v[j] > m:
+                m = v[j]
+        if m == -np.inf:
+            for i in range(N):
+                lbeta[t, i] = -np.inf
+            continue
+        for j in range(N):
+            e[j] = _sexp(v[j] - m)
+        mm = -np.inf
+        for i in range(N):
+            acc = 0.0
+            for j in range(N):
+                acc += A[i, j] * e[j]
+            if acc >= _TINY:
+                cur[i] = math.log(acc) + m
+            else:
+                m2 = m - _SHIFT
+                s2 = 0.0
+                for j in range(N):
+                    s2 += A[i, j] * _sexp(v[j] - m2)
+                if s2 >= _TINY:
+                    cur[i] = math.log(s2) + m2
+                else:
+                    mx = -np.inf
+                    for j in range(N):
+                        w = logA[i, j] + v[j]
+                        if w > mx:
+                            mx = w
+                    if mx == -np.inf:
+                        cur[i] = -np.inf
+                    else:
+                        a2 = 0.0
+                        for j in range(N):
+                            a2 += math.exp(logA[i, j] + v[j] - mx)
+                        cur[i] = mx + math.log(a2)
+            if cur[i] > mm:
+                mm = cur[i]
+        for i in range(N):
+            lbeta[t, i] = cur[i] - mm if mm > -np.inf else cur[i]
+    return lbeta
+
+
+@_jit
+def posteriors(la: np.ndarray, lbeta: np.ndarray) -> np.ndarray:
+    """Rows of exp(la + lbeta) normalised to sum 1 (the smoothed gamma)."""
+    T, N = la.shape
+    out = np.empty((T, N))
+    for t in range(T):
+        m = -np.inf
+        for j in range(N):
+            x = la[t, j] + lbeta[t, j]
+            out[t, j] = x
+            if x > m:
+                m = x
+        tot = 0.0
+        for j in range(N):
+            x = math.exp(out[t, j] - m)
+            out[t, j] = x
+            tot += x
+        for j in range(N):
+            out[t, j] /= tot
+    return out
+
+
+@_jit
+def viterbi(log_b: np.ndarray, logA: np.ndarray, log_pi: np.ndarray):  # noqa: ANN201
+    """(path (T,), log joint) of the best state sequence; ties to the lowest index like np.argmax."""
+    T, N = log_b.shape
+    back = np.empty((T, N), dtype=np.intp)
+    delta = np.empty(N)
+    nxt = np.empty(N)
+    for j in range(N):
+        delta[j] = log_pi[j] + log_b[0, j]
+        back[0, j] = -1
+    for t in range(1, T):
+        for j in range(N):
+            best = delta[0] + logA[0, j]
+            arg = 0
+            for i in range(1, N):
+                sc = delta[i] + logA[i, j]
+                if sc > best:
+                    best = sc
+                    arg = i
+            back[t, j] = arg
+            nxt[j] = best + log_b[t, j]
+        for j in range(N):
+            delta[j] = nxt[j]
+    last = 0
+    for j in range(1, N):
+        if delta[j] > delta[last]:
+            last = j
+    path = np.empty(T, dtype=np.intp)
+    path[T - 1] = last
+    for t in range(T - 1, 0, -1):
+        path[t - 1] = back[t, path[t]]
+    return path, delta[last]
+
+
+
+_SAFE = 1e-280  # smallest value the scaled linear pass keeps without doubt (far above subnormals)
+
+
+@_jit
+def forward_backward_scaled(log_b: np.ndarray, A: np.ndarray, pi: np.ndarray):  # noqa: ANN201
+    """Smoothed posteriors (T, N), log P(O), and whether the scaled linear pass was exact.
+
+    The hmmlearn-style pass: b_t = exp(log b_t - max_j log b_t) once, alpha and beta carried in linear
+    form normalised per step.  It equals the log-space recursion up to rounding unless some value
+    drops below 1e-280, where it cannot be told from an underflow: a predicted column or backward row
+    sum (which the log path recomputes at the second scale), or an emission more than ~645 below the
+    best of its step.  Then ``ok`` is False (nothing else returned is meaningful) and the caller runs
+    the log-space kernels.
+    """
+    T, N = log_b.shape
+    gamma = np.empty((T, N))
+    B = np.empty((T, N))
+    ll = 0.0
+    for t in range(T):
+        m = -np.inf
+        for j in range(N):
+            if log_b[t, j] > m:
+                m = log_b[t, j]
+        if m == -np.inf:
+            return gamma, ll, False
+        ll += m
+        for j in range(N):
+            x = log_b[t, j]
+            b = math.exp(x - m)
+            if b < _SAFE and x != -np.inf:
+                return gamma, ll, False
+            B[t, j] = b
+    # forward: gamma holds the normalised alpha
+    tot = 0.0
+    for j in range(N):
+        a = pi[j] * B[0, j]
+        gamma[0, j] = a
+        tot += a
+    if not tot >= _SAFE:
+        return gamma, ll, False
+    ll += math.log(tot)
+    for j in range(N):
+        gamma[0, j] /= tot
+    s = np.empty(N)
+    for t in range(1, T):
+        for j in range(N):
+            s[j] = 0.0
+        for i in range(N):
+            a = gamma[t - 1, i]
+            if a != 0.0:
+                for j in range(N):
+                    s[j] += a * A[i, j]
+        tot = 0.0
+        for j in range(N):
+            if s[j] < _SAFE:
+                return gamma, ll, False
+            a = s[j] * B[t, j]
+            gamma[t, j] = a
+            tot += a
+        ll += math.log(tot)
+        for j in range(N):
+            gamma[t, j] /= tot
+    # backward, folded into gamma row by row
+    beta = np.ones(N)
+    v = np.empty(N)
+    r = np.empty(N)
+    for t in range(T - 1, -1, -1):
+        if t < T - 1:
+            for j in range(N):
+                v[j] = B[t + 1, j] * beta[j]
+            mx = 0.0
+            for i in range(N):
+                acc = 0.0
+                for j in range(N):
+                    acc += A[i, j] * v[j]
+                if acc < _SAFE:
+                    return gamma, ll, False
+                r[i] = acc
+                if acc > mx:
+                    mx = acc
+            for i in range(N):
+                beta[i] = r[i] / mx
+        tot = 0.0
+        for j in range(N):
+            g = gamma[t, j] * beta[j]
+            gamma[t, j] = g
+            tot += g
+        for j in range(N):
+            gamma[t, j] /= tot
+    return gamma, ll, True
