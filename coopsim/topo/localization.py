@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from scipy import sparse
 from scipy.special import logsumexp
 from scipy.stats import chi2
 
@@ -126,6 +127,116 @@ def _back(v: np.ndarray, A: np.ndarray, logA: np.ndarray) -> np.ndarray:
         r[still] = _lse0(logA[bad, :][still].T + v[:, None])
     out[bad] = r
     return out
+
+
+#: the Localizer steps over a CSR copy of A when the map has at least this many states and at most
+#: this share of non-zero transitions (O(nnz) per step instead of O(N^2))
+SPARSE_MIN_N = 256
+SPARSE_MAX_DENSITY = 0.1
+
+
+class SparseTransitions:
+    """A row-stochastic A held as CSR (rows of A) and CSR of A^T (its columns), for O(nnz) steps.
+
+    :meth:`predict` and :meth:`back` are :func:`_predict` and :func:`_back` over the non-zero a_ij
+    only - the same scaled products with the same second-scale and exact log-sum-exp fall-backs, so
+    the results equal the dense ones up to the summation order (zeros add nothing to either sum).
+    """
+
+    def __init__(self, A: Any) -> None:
+        self.rows = sparse.csr_matrix(A, dtype=float)
+        self.rows.eliminate_zeros()
+        self.rows.sort_indices()
+        self.cols = self.rows.T.tocsr()
+        self.cols.sort_indices()
+        self.shape = self.rows.shape
+        self._log_rows = np.log(self.rows.data)
+        self._log_cols = np.log(self.cols.data)
+
+    @property
+    def nnz(self) -> int:
+        return int(self.rows.nnz)
+
+    @staticmethod
+    def _exact(M: sparse.csr_matrix, logdata: np.ndarray, picks: np.ndarray, x: np.ndarray) -> np.ndarray:
+        """log sum_k exp(x_k + log m_rk) over the non-zeros of rows ``picks`` of M (-inf if none),
+        one vectorised segmented log-sum-exp."""
+        out = np.full(picks.size, -np.inf)
+        lens = M.indptr[picks + 1] - M.indptr[picks]
+        has = lens > 0
+        if not has.any():
+            return out
+        picks, lens = picks[has], lens[has]
+        offs = np.cumsum(lens) - lens
+        pos = np.repeat(M.indptr[picks] - offs, lens) + np.arange(int(lens.sum()))
+        v = x[M.indices[pos]] + logdata[pos]
+        mx = np.maximum.reduceat(v, offs)
+        fin = mx > -np.inf
+        shift = np.where(fin, mx, 0.0)
+        with np.errstate(divide="ignore"):
+            out[has] = shift + np.log(np.add.reduceat(np.exp(v - np.repeat(shift, lens)), offs))
+        return out
+
+    def predict(self, la: np.ndarray, e: np.ndarray | None = None) -> np.ndarray:
+        """log sum_i exp(la_i) a_ij for every j, as :func:`_predict`."""
+        m = la.max()
+        if m == -np.inf:
+            return np.full(self.shape[1], -np.inf)
+        s = self.cols @ (_scaled_exp(la - m) if e is None else e)
+        bad = s < _TINY
+        if not bad.any():
+            return np.log(s) + m
+        out = _log(s) + m
+        picks = np.flatnonzero(bad)
+        s2 = self.cols[picks] @ _scaled_exp(la - (m - _SHIFT))
+        r = _log(s2) + (m - _SHIFT)
+        still = s2 < _TINY
+        if still.any():
+            r[still] = self._exact(self.cols, self._log_cols, picks[still], la)
+        out[bad] = r
+        return out
+
+    def back(self, v: np.ndarray) -> np.ndarray:
+        """log sum_j a_ij exp(v_j) for every i, as :func:`_back`."""
+        m = v.max()
+        if m == -np.inf:
+            return np.full(self.shape[0], -np.inf)
+        s = self.rows @ _scaled_exp(v - m)
+        bad = s < _TINY
+        if not bad.any():
+            return np.log(s) + m
+        out = _log(s) + m
+        picks = np.flatnonzero(bad)
+        s2 = self.rows[picks] @ _scaled_exp(v - (m - _SHIFT))
+        r = _log(s2) + (m - _SHIFT)
+        still = s2 < _TINY
+        if still.any():
+            r[still] = self._exact(self.rows, self._log_rows, picks[still], v)
+        out[bad] = r
+        return out
+
+
+def sparse_transitions(A: np.ndarray) -> SparseTransitions | None:
+    """CSR form of A when it is big and sparse enough to gain (:data:`SPARSE_MIN_N`,
+    :data:`SPARSE_MAX_DENSITY`), else None (the dense BLAS product is the faster step)."""
+    N = A.shape[0]
+    if N < SPARSE_MIN_N:
+        return None
+    nnz = int(np.count_nonzero(A))
+    if nnz > SPARSE_MAX_DENSITY * N * N:
+        return None
+    return SparseTransitions(A)
+
+
+def _backward_sparse(log_b: np.ndarray, S: SparseTransitions) -> np.ndarray:
+    """:func:`_backward_log` over a :class:`SparseTransitions`."""
+    T, N = log_b.shape
+    lbeta = np.zeros((T, N))
+    for t in range(T - 2, -1, -1):
+        cur = S.back(log_b[t + 1] + lbeta[t + 1])
+        mm = cur.max()
+        lbeta[t] = cur - mm if mm > -np.inf else cur
+    return lbeta
 
 
 def _use_kernels(N: int) -> bool:
@@ -414,7 +525,8 @@ class Localizer:
         self._map_version = self.map.version
         links = self.map.get_links(self.robot, self.kind)
         self._A = links.A
-        self._logA = _log(self._A)
+        self._sparse = sparse_transitions(self._A)
+        self._logA = None if self._sparse is not None else _log(self._A)
         if self.config.T is not None:
             self.T = self.config.T
         else:
@@ -444,13 +556,19 @@ class Localizer:
     def _start_vector(self) -> np.ndarray:
         return np.array([self._start.get(i, -np.inf) for i in self._ids])
 
+    def _predict(self, la: np.ndarray) -> np.ndarray:
+        """The bracket of (3.18) over the robot's A: O(nnz) on a big sparse map, else dense."""
+        if self._sparse is not None:
+            return self._sparse.predict(la)
+        return _predict(la, self._A, self._logA)
+
     def _filter_step(self, lb_row: np.ndarray) -> np.ndarray:
         """One forward step (3.18)/(3.20) from the window's last row (or its start): normalised log alpha.
 
         An observation impossible under the links (every state ruled out) restarts from uniform.
         """
         if self._la:
-            cur = _predict(self._la[-1], self._A, self._logA) + lb_row
+            cur = self._predict(self._la[-1]) + lb_row
         else:
             cur = self._start_vector() + lb_row
         z = _lse(cur)
@@ -479,7 +597,7 @@ class Localizer:
         if len(self._la) >= self.T:
             # close the window: carry the normalised alpha (3.53) or restart from pi (3.44)
             if self.config.normalise:
-                self._start = dict(zip(self._ids, _predict(self._la[-1], self._A, self._logA), strict=True))
+                self._start = dict(zip(self._ids, self._predict(self._la[-1]), strict=True))
             else:
                 self._start = dict(self._pi0)
             self._X, self._la, self._lb = [], [], []
@@ -541,7 +659,8 @@ class Localizer:
         self._sync_map()
         if not self._la:
             return np.zeros((0, len(self._ids)))
-        lbeta = _backward_log(np.stack(self._lb), self._A)
+        lb = np.stack(self._lb)
+        lbeta = _backward_log(lb, self._A) if self._sparse is None else _backward_sparse(lb, self._sparse)
         return _normalise_rows(np.stack(self._la) + lbeta)
 
     def smoothed(self, lag: int) -> tuple[int, np.ndarray]:

@@ -18,6 +18,7 @@ from __future__ import annotations
 import copy
 import hashlib
 import io
+import itertools
 import json
 import logging
 import math
@@ -37,6 +38,8 @@ log = logging.getLogger(__name__)
 
 FORMAT_NAME = "coopsim.topomap"
 FORMAT_VERSION = 1
+#: :meth:`TopologicalMap.recognisability` evaluates every state at every mean up to this many states
+RECOGNISABILITY_DENSE_N = 256
 _LOG_2PI = math.log(2.0 * math.pi)
 
 
@@ -220,6 +223,12 @@ class TopologicalMap:
         self._next_id: int = 0
         self._cache_version = -1
         self._cache: dict[bytes, Any] = {}
+        #: (version, row sums of the distance matrix of the state means, the means) kept by add_state
+        self._dist_sums: tuple[int, np.ndarray, np.ndarray] | None = (
+            0,
+            np.zeros(0),
+            np.zeros((0, self.n_features)),
+        )
 
     # ---- basic access -----------------------------------------------------------------------------
 
@@ -353,13 +362,52 @@ class TopologicalMap:
                 s.prior *= scale
             prior = 1.0 / n_new
         st = self._make_state(sid, means, covariances, weights, prior, annotations)
+        sums = self._dist_sums
+        valid = sums is not None and sums[0] == self.version and sums[1].shape[0] == self.n_states
         self._states[sid] = st
         self._next_id = sid + 1
-        A0 = initial_transition_matrix(self.state_means(), self.init_links.c)
-        for key, L in self.links.items():
-            self.links[key] = _grow_links(L, A0)
+        if valid or self.links:
+            d = self._update_dist_sums(valid)
+            if self.links:
+                row, col = self._prior_edges(d)
+                for key, L in self.links.items():
+                    self.links[key] = _grow_links(L, row, col)
         self._touch()
+        if self._dist_sums is not None:
+            self._dist_sums = (self.version, *self._dist_sums[1:])
         return sid
+
+    def _update_dist_sums(self, valid: bool) -> np.ndarray:
+        """Distances from the newest state to the others, (N-1,); the running row sums of the distance
+        matrix of the state means grow by them in O(N D) (``valid``), else are rebuilt (O(N^2 D))."""
+        new = next(reversed(self._states.values())).mean
+        if valid:
+            means = np.concatenate([self._dist_sums[2], new[None, :]])
+        else:
+            means = self.state_means()
+        d = np.sqrt(np.maximum(((means[:-1] - new) ** 2).sum(-1), 0.0))
+        sums = np.append(self._dist_sums[1] + d, d.sum()) if valid else _distance_sums(means)
+        self._dist_sums = (self.version, sums, means)
+        return d
+
+    def _prior_edges(self, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(row, column) of the newest state in the (3.4) matrix of the current states, i.e.
+        ``initial_transition_matrix(state_means())[-1]`` and ``[:, -1]``, in O(N) from its distances
+        ``d`` to the others and the running distance row sums."""
+        n = self.n_states
+        c = self.init_links.c
+        if n <= 2:
+            A0 = initial_transition_matrix(self.state_means(), c)
+            return A0[-1].copy(), A0[:, -1].copy()
+        total = self._dist_sums[1]
+        scale = (1.0 - c) / (n - 2)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            col = scale * (1.0 - d / total[:-1])
+            row = scale * (1.0 - d / total[-1])
+        col[total[:-1] <= 0.0] = (1.0 - c) / (n - 1)
+        if total[-1] <= 0.0:
+            row[:] = (1.0 - c) / (n - 1)
+        return np.append(row, c), np.append(col, c)
 
     def update_state(
         self,
@@ -456,21 +504,21 @@ class TopologicalMap:
         if hit is not None:
             return hit
         o = np.flatnonzero(observed)
-        mus, Rs, logk, owner = [], [], [], []
-        for i, s in enumerate(self._states.values()):
-            mus.append(s.means[:, o])
-            Rs.append(s.covariances[:, o][:, :, o])
-            with np.errstate(divide="ignore"):
-                logk.append(np.log(s.weights))
-            owner.append(np.full(s.n_components, i))
-        mu = np.concatenate(mus)
-        R = np.concatenate(Rs)
+        states = list(self._states.values())
+        mu = np.concatenate([s.means for s in states])
+        R = np.concatenate([s.covariances for s in states])
+        if o.size < self.n_features:
+            mu = mu[:, o]
+            R = R[:, o][:, :, o]
+        with np.errstate(divide="ignore"):
+            logk = np.log(np.concatenate([s.weights for s in states]))
+        sizes = np.array([s.n_components for s in states])
+        owner_a = np.repeat(np.arange(len(states)), sizes)
+        slot = np.arange(owner_a.size) - np.repeat(np.cumsum(sizes) - sizes, sizes)
         L = np.linalg.cholesky(R)  # (K, d, d)
         logdet = 2.0 * np.log(np.diagonal(L, axis1=1, axis2=2)).sum(axis=1)
         Linv = np.linalg.inv(L)  # triangular inverse, small d
-        const = np.concatenate(logk) - 0.5 * (len(o) * _LOG_2PI + logdet)
-        owner_a = np.concatenate(owner)
-        slot = np.concatenate([np.arange(s.n_components) for s in self._states.values()])
+        const = logk - 0.5 * (len(o) * _LOG_2PI + logdet)
         hit = (mu, Linv, const, owner_a, slot, o)
         self._cache[key] = hit
         return hit
@@ -537,17 +585,95 @@ class TopologicalMap:
         """P(q = s_l | o = mu_l) for every state l, from the map's emissions at the state means.
 
         Uses the state priors when they sum to > 0, else uniform priors (Bayes rule on (3.6)).
+        Cached per map version.  Up to :data:`RECOGNISABILITY_DENSE_N` states all N x N emissions
+        are evaluated (:meth:`recognisability_dense`); above, only the (state component, state mean)
+        pairs that can weigh at all (:meth:`_recognisability_pruned`), the same value to rounding.
         """
+        if self._cache_version != self.version:
+            self._cache = {}
+            self._cache_version = self.version
+        hit = self._cache.get(b"recognisability")
+        if hit is None:
+            if self.n_states <= RECOGNISABILITY_DENSE_N or self.n_features == 0:
+                hit = self.recognisability_dense()
+            else:
+                hit = self._recognisability_pruned()
+            self._cache[b"recognisability"] = hit
+        return hit.copy()
+
+    def _log_state_priors(self) -> np.ndarray:
+        N = self.n_states
+        p = self.priors()
+        with np.errstate(divide="ignore"):
+            return np.log(p / p.sum()) if p.sum() > 0 else np.full(N, -math.log(N))
+
+    def recognisability_dense(self) -> np.ndarray:
+        """:meth:`recognisability` from the full (N, N) matrix of emissions at the state means:
+        O(N^2 D^2) time and O(N^2) memory (the reference the pruned computation is tested against)."""
         N = self.n_states
         if N == 0:
             return np.zeros(0)
         lb = self.log_emission(self.state_means())  # (N states as observations, N states)
-        p = self.priors()
-        logp = np.log(p / p.sum()) if p.sum() > 0 else np.full(N, -math.log(N))
+        logp = self._log_state_priors()
         with np.errstate(divide="ignore"):
             lj = lb + logp[None, :]
         post = lj - logsumexp(lj, axis=1, keepdims=True)
         return np.exp(np.diagonal(post))
+
+    def _recognisability_pruned(self, chunk: int = 65536) -> np.ndarray:
+        """:meth:`recognisability` over the pairs (component c, mean mu_l) that can matter.
+
+        A component's term is bounded by p_j k_c N(x; mu_c, R_c) <= exp(const_c + log p_j
+        - |x - mu_c|^2 / (2 lambda_max(R_c))); the pairs whose bound is below 1e-30 of the smallest
+        numerator p_l b_l(mu_l) are left out of the denominators (a relative change below K 1e-30),
+        found with a k-d tree on the means.  Time O(N D^2 k + K D^3) for k pairs per state, memory
+        O(N k + chunk D) - O(N^2) only for a map whose states all overlap.
+        """
+        from scipy.spatial import cKDTree
+
+        N = self.n_states
+        X = self.state_means()
+        logp = self._log_state_priors()
+        mu, Linv, const, owner, _slot, _o = self._pattern_factors(np.ones(self.n_features, dtype=bool))
+        wconst = const + logp[owner]  # log p_j k_c (2 pi)^(-d/2) |R_c|^(-1/2)
+
+        def log_terms(c: np.ndarray, ll: np.ndarray) -> np.ndarray:
+            out = np.empty(c.size)
+            for a in range(0, c.size, chunk):
+                cc, lc = c[a : a + chunk], ll[a : a + chunk]
+                z = np.einsum("pij,pj->pi", Linv[cc], X[lc] - mu[cc])
+                out[a : a + chunk] = wconst[cc] - 0.5 * np.einsum("pi,pi->p", z, z)
+            return out
+
+        # numerators: each state's own components at its mean
+        own_c = np.arange(owner.size)
+        own_terms = log_terms(own_c, owner)
+        num = np.full(N, -np.inf)
+        np.logaddexp.at(num, owner, own_terms)
+        finite = np.isfinite(num)
+        if not finite.any():
+            return self.recognisability_dense()
+        # eigenvalues of R_c from the factors: R^-1 = Linv^T Linv, lambda_max(R) = 1 / sigma_min(Linv)^2
+        sig = np.linalg.svd(Linv, compute_uv=False)[:, -1]
+        lam = 1.0 / (sig * sig)
+        # pair (c, l) can weigh only if wconst_c - |mu_l - mu_c|^2 / (2 lam_c) >= num_l + log(tol):
+        # search each component's ball of the radius that bound gives with the smallest numerator
+        log_tol = math.log(1e-16 / owner.size)  # all left-out terms together < 1e-16 of a numerator
+        with np.errstate(invalid="ignore"):
+            r2 = 2.0 * lam * (wconst - float(num[finite].min()) - log_tol)
+        den = num.copy()
+        sel = np.flatnonzero(r2 > 0)
+        if sel.size:
+            hits = cKDTree(X).query_ball_point(mu[sel], np.sqrt(r2[sel]), return_sorted=False)
+            lens = np.fromiter((len(h) for h in hits), dtype=np.intp, count=sel.size)
+            c_all = np.repeat(sel, lens)
+            l_all = np.fromiter(itertools.chain.from_iterable(hits), dtype=np.intp, count=int(lens.sum()))
+            d2 = ((X[l_all] - mu[c_all]) ** 2).sum(axis=1)
+            keep = (owner[c_all] != l_all) & (wconst[c_all] - 0.5 * d2 / lam[c_all] >= num[l_all] + log_tol)
+            c_all, l_all = c_all[keep], l_all[keep]
+            np.logaddexp.at(den, l_all, log_terms(c_all, l_all))
+        with np.errstate(invalid="ignore"):
+            return np.where(np.isfinite(num), np.exp(num - den), 0.0)
 
     # ---- serialisation ----------------------------------------------------------------------------
 
@@ -821,12 +947,24 @@ def _none_to_nan(rows: Any) -> Any:
     return [[math.nan if v is None else v for v in row] if isinstance(row, list) else row for row in rows]
 
 
-def _grow_links(L: Links, A0: np.ndarray) -> Links:
+def _distance_sums(means: np.ndarray, chunk: int = 512) -> np.ndarray:
+    """Row sums of the Euclidean distance matrix of the state means, in row blocks (O(N) memory per
+    row of the block)."""
+    out = np.empty(means.shape[0])
+    for a in range(0, means.shape[0], chunk):
+        blk = means[a : a + chunk]
+        d2 = ((blk[:, None, :] - means[None, :, :]) ** 2).sum(-1)
+        out[a : a + chunk] = np.sqrt(np.maximum(d2, 0.0)).sum(axis=1)
+    return out
+
+
+def _grow_links(L: Links, row: np.ndarray, col: np.ndarray) -> Links:
+    """L with the new state's (3.4) ``row`` and ``column`` appended; old rows renormalised."""
     n = L.n_states
     A = np.zeros((n + 1, n + 1))
     A[:n, :n] = L.A
-    A[:n, n] = A0[:n, n]
-    A[n, :] = A0[n, :]
+    A[:n, n] = col[:n]
+    A[n, :] = row
     rs = A.sum(axis=1, keepdims=True)
     A = A / np.where(rs > 0, rs, 1.0)
     theta = np.full((n + 1, n + 1), np.nan)

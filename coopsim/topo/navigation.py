@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from scipy import sparse
 from scipy.sparse.csgraph import shortest_path
 
 from coopsim.errors import CoopsimError
@@ -36,6 +37,9 @@ from coopsim.topo.map import initial_transition_matrix
 
 log = logging.getLogger(__name__)
 
+
+#: the Navigator plans over a sparse (CSR) planning matrix from this many states on
+SPARSE_MIN_N = 256
 
 #: floor of the state weights in the Navigator: a state whose recognisability underflows to 0 stays
 #: plannable (as the least attractive place) instead of silently cutting every path through it
@@ -46,15 +50,21 @@ class NavigationError(CoopsimError):
     """Bad navigation input (unknown goal, bad horizon, bad matrix)."""
 
 
-def _check(A: Any, weights: Any, start: int, goal: int, horizon: int) -> tuple[np.ndarray, np.ndarray]:
-    A = np.asarray(A, dtype=float)
+def _check(A: Any, weights: Any, start: int, goal: int, horizon: int) -> tuple[Any, np.ndarray]:
+    if sparse.issparse(A):
+        A = sparse.csr_matrix(A, dtype=float)
+        vals = A.data
+    else:
+        A = np.asarray(A, dtype=float)
+        vals = A
     w = np.asarray(weights, dtype=float).reshape(-1)
     if A.ndim != 2 or A.shape[0] != A.shape[1]:
         raise NavigationError(f"A must be square, got {A.shape}")
     N = A.shape[0]
     if w.shape != (N,):
         raise NavigationError(f"weights must have {N} entries, got {w.shape}")
-    if N and not (0.0 <= A.min() and A.max() < np.inf and 0.0 <= w.min() and w.max() < np.inf):
+    finite = vals.size == 0 or (0.0 <= vals.min() and vals.max() < np.inf)
+    if N and not (finite and 0.0 <= w.min() and w.max() < np.inf):
         raise NavigationError("A and weights must be finite and non-negative")  # (NaN fails too)
     if not (0 <= int(start) < N and 0 <= int(goal) < N):
         raise NavigationError(f"start {start} and goal {goal} must be state indices in [0, {N})")
@@ -68,22 +78,80 @@ def _log(x: np.ndarray) -> np.ndarray:
         return np.log(x)
 
 
+class _SparseScores:
+    """M[i, j] = log a_ij + log w_j over the non-zero a_ij, by column (CSR of M^T, rows sorted): one
+    max-product step costs O(nnz) and picks, like ``argmax(axis=0)`` on the dense M, the lowest i
+    among the maximisers (columns without any entry: -inf, predecessor 0, never backtracked)."""
+
+    def __init__(self, A: sparse.csr_matrix, w: np.ndarray) -> None:
+        A = A.copy()
+        A.eliminate_zeros()
+        MT = A.T.tocsr()
+        MT.sort_indices()
+        N = A.shape[0]
+        self.N = N
+        self.indptr, self.indices = MT.indptr, MT.indices
+        counts = np.diff(MT.indptr)
+        self.col = np.repeat(np.arange(N), counts)  # the column j of every entry
+        self.data = np.log(MT.data) + _log(w)[self.col]
+        self.nonempty = np.flatnonzero(counts > 0)
+        self.starts = MT.indptr[:-1][self.nonempty]
+        self._A = A
+        self._logw = _log(w)
+
+    def first_row(self, start: int) -> np.ndarray:
+        """M[start] as a dense (N,) vector (-inf off the non-zeros)."""
+        out = np.full(self.N, -np.inf)
+        a, b = self._A.indptr[start], self._A.indptr[start + 1]
+        js = self._A.indices[a:b]
+        out[js] = np.log(self._A.data[a:b]) + self._logw[js]
+        return out
+
+    def step(self, V: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(max_i V_i + M_ij, first maximising i) for every j."""
+        out = np.full(self.N, -np.inf)
+        arg = np.zeros(self.N, dtype=np.intp)
+        if self.nonempty.size == 0:
+            return out, arg
+        sc = V[self.indices] + self.data
+        out[self.nonempty] = np.maximum.reduceat(sc, self.starts)
+        hit = np.flatnonzero(sc == out[self.col])
+        cols = self.col[hit]
+        first = np.ones(hit.size, dtype=bool)
+        first[1:] = cols[1:] != cols[:-1]
+        arg[cols[first]] = self.indices[hit[first]]
+        return out, arg
+
+
+def _scores(A: Any, w: np.ndarray) -> tuple[Any, Any]:
+    """The DP's step function and first row: sparse O(nnz) for a scipy sparse A, else dense."""
+    if sparse.issparse(A):
+        S = _SparseScores(A, w)
+        return S.step, S.first_row
+    M = _log(A) + _log(w)[None, :]  # M[i, j] = log a_ij + log w_j
+
+    def step(V: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        scores = V[:, None] + M
+        return scores.max(axis=0), scores.argmax(axis=0)
+
+    return step, lambda start: M[start].copy()
+
+
 def best_sequence_log(A: Any, weights: Any, start: int, goal: int, horizon: int) -> tuple[list[int], float]:
     """Max-product DP in log space; returns (states, log_prob) with log_prob = -inf when infeasible.
 
     states has length horizon+1, states[0] = start, states[-1] = goal, and maximises
-    sum_k log a[l(k-1), l(k)] + log w[l(k)] ((4.19)-(4.25) at the state means).
+    sum_k log a[l(k-1), l(k)] + log w[l(k)] ((4.19)-(4.25) at the state means).  A may be a dense
+    array or a scipy sparse matrix (then each step costs O(nnz) instead of O(N^2); same result).
     """
     A, w = _check(A, weights, start, goal, horizon)
     N = A.shape[0]
-    M = _log(A) + _log(w)[None, :]  # M[i, j] = log a_ij + log w_j
-    V = M[start].copy()  # after one step
+    step, first_row = _scores(A, w)
+    V = first_row(start)  # after one step
     back = np.empty((horizon, N), dtype=np.intp)
     back[0] = start
     for k in range(1, horizon):
-        scores = V[:, None] + M
-        back[k] = scores.argmax(axis=0)
-        V = scores.max(axis=0)
+        V, back[k] = step(V)
     lp = float(V[goal])
     if lp == -np.inf:
         return [], -math.inf
@@ -137,14 +205,13 @@ def best_sequence_variable(A: Any, weights: Any, start: int, goal: int, L: int) 
     """
     A, w = _check(A, weights, start, goal, L)
     N = A.shape[0]
-    M = _log(A) + _log(w)[None, :]
-    V = M[start].copy()
+    step, first_row = _scores(A, w)
+    V = first_row(start)
     backs = [np.full(N, start, dtype=np.intp)]
     best_lp, best_k = V[goal], 1
     for k in range(2, L + 1):
-        scores = V[:, None] + M
-        backs.append(scores.argmax(axis=0))
-        V = scores.max(axis=0)
+        V, arg = step(V)
+        backs.append(arg)
         if V[goal] > best_lp:
             best_lp, best_k = V[goal], k
     if best_lp == -np.inf:
@@ -460,6 +527,30 @@ class Navigator:
         np.fill_diagonal(mask, True)
         return mask
 
+    def _planning(self, m: _Model) -> Any:
+        """The planning matrix as :meth:`planning_A` builds it; on a big map (>= ``SPARSE_MIN_N``
+        states) as CSR from the experienced transitions, O(nnz) per failure change instead of O(N^2)."""
+        if len(m.ids) < SPARSE_MIN_N:
+            return planning_matrix(m.A, self._plan_mask(m))
+        hit = m.extra.get("plan_csr")
+        if hit is not None and hit[0] == self._failed_version:
+            return hit[1]
+        if "experienced_ij" not in m.extra:
+            ii, jj = np.nonzero(m.experienced)
+            m.extra["experienced_ij"] = (ii, jj, m.A[ii, jj])
+        ii, jj, vals = m.extra["experienced_ij"]
+        N = len(m.ids)
+        if self.failed:
+            bad = [m.index[a] * N + m.index[b] for a, b in self.failed if a in m.index and b in m.index]
+            keep = ~np.isin(ii * N + jj, bad)
+            ii, jj, vals = ii[keep], jj[keep], vals[keep]
+        rs = np.bincount(ii, weights=vals, minlength=N)[ii]
+        P = sparse.csr_matrix(
+            (np.divide(vals, rs, out=np.zeros_like(vals), where=rs > 0), (ii, jj)), shape=(N, N)
+        )
+        m.extra["plan_csr"] = (self._failed_version, P)
+        return P
+
     def planning_A(self) -> np.ndarray:
         """The matrix plans use: :func:`planning_matrix` of the kind's A on the plan mask."""
         m = self._model()
@@ -536,7 +627,7 @@ class Navigator:
         i, j = self._index(m, current, "current"), self._index(m, goal, "goal")
         if i == j:
             return [m.ids[i]], 1.0
-        A = planning_matrix(m.A, self._plan_mask(m))
+        A = self._planning(m)
         if self.config.L is not None:
             seq, p = best_sequence_variable(A, m.w, i, j, self.config.L)
         else:
