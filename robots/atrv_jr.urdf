@@ -1,6 +1,8 @@
 <?xml version="1.0"?>
 <!-- iRobot ATRV-Jr (thesis appendix B): skid-steer, r_w = 0.10 m, d = 0.40 m, 50 kg + 5 kg sensors.
-     Base frame: centre of the four wheel axles, x forward, y left, z up (REP 103). Primitives only.
+     Base frame: centre of the four wheel axles, x forward, y left, z up (REP 103). Primitives only;
+     low-poly visuals, no sub-pixel shapes (DESIGN.md §10): the sonar transducers and wheel hubs have
+     frames and inertia but no visual, thin masts are boxes.
      Numbers must agree with coopsim/world/specs.py (checked by tests/test_world_robots.py). -->
 <robot name="atrv_jr">
   <material name="red"><color rgba="0.75 0.08 0.06 1"/></material>
@@ -41,11 +43,6 @@
       <geometry><cylinder radius="0.1" length="0.08"/></geometry>
       <material name="black"/>
     </visual>
-    <visual>
-      <origin xyz="0 0 0" rpy="0 0 0"/>
-      <geometry><box size="0.03 0.084 0.12"/></geometry>
-      <material name="grey"/>
-    </visual>
     <collision>
       <origin xyz="0 0 0" rpy="0 0 0"/>
       <geometry><sphere radius="0.1"/></geometry>
@@ -69,11 +66,6 @@
       <origin xyz="0 0 0" rpy="1.5708 0 0"/>
       <geometry><cylinder radius="0.1" length="0.08"/></geometry>
       <material name="black"/>
-    </visual>
-    <visual>
-      <origin xyz="0 0 0" rpy="0 0 0"/>
-      <geometry><box size="0.03 0.084 0.12"/></geometry>
-      <material name="grey"/>
     </visual>
     <collision>
       <origin xyz="0 0 0" rpy="0 0 0"/>
@@ -99,11 +91,6 @@
       <geometry><cylinder radius="0.1" length="0.08"/></geometry>
       <material name="black"/>
     </visual>
-    <visual>
-      <origin xyz="0 0 0" rpy="0 0 0"/>
-      <geometry><box size="0.03 0.084 0.12"/></geometry>
-      <material name="grey"/>
-    </visual>
     <collision>
       <origin xyz="0 0 0" rpy="0 0 0"/>
       <geometry><sphere radius="0.1"/></geometry>
@@ -127,11 +114,6 @@
       <origin xyz="0 0 0" rpy="1.5708 0 0"/>
       <geometry><cylinder radius="0.1" length="0.08"/></geometry>
       <material name="black"/>
-    </visual>
-    <visual>
-      <origin xyz="0 0 0" rpy="0 0 0"/>
-      <geometry><box size="0.03 0.084 0.12"/></geometry>
-      <material name="grey"/>
     </visual>
     <collision>
       <origin xyz="0 0 0" rpy="0 0 0"/>
@@ -169,11 +151,6 @@
       <mass value="0.0294118"/>
       <inertia ixx="1.96078e-06" ixy="0" ixz="0" iyy="1.96078e-06" iyz="0" izz="1.96078e-06"/>
     </inertial>
-    <visual>
-      <origin xyz="0 0 0" rpy="0 1.5708 0"/>
-      <geometry><cylinder radius="0.02" length="0.01"/></geometry>
-      <material name="yellow"/>
-    </visual>
   </link>
   <joint name="sonar_0_joint" type="fixed">
     <parent link="base_link"/>
@@ -186,11 +163,6 @@
       <mass value="0.0294118"/>
       <inertia ixx="1.96078e-06" ixy="0" ixz="0" iyy="1.96078e-06" iyz="0" izz="1.96078e-06"/>
     </inertial>
-    <visual>
-      <origin xyz="0 0 0" rpy="0 1.5708 0"/>
-      <geometry><cylinder radius="0.02" length="0.01"/></geometry>
-      <material name="yellow"/>
-    </visual>
   </link>
   <joint name="sonar_1_joint" type="fixed">
     <parent link="base_link"/>
@@ -203,11 +175,6 @@
       <mass value="0.0294118"/>
       <inertia ixx="1.96078e-06" ixy="0" ixz="0" iyy="1.96078e-06" iyz="0" izz="1.96078e-06"/>
     </inertial>
-    <visual>
-      <origin xyz="0 0 0" rpy="0 1.5708 0"/>
-      <geometry><cylinder radius="0.02" length="0.01"/></geometry>
-      <material name="yellow"/>
-    </visual>
   </link>
   <joint name="sonar_2_joint" type="fixed">
     <parent link="base_link"/>
@@ -220,11 +187,6 @@
       <mass value="0.0294118"/>
       <inertia ixx="1.96078e-06" ixy="0" ixz="0" iyy="1.96078e-06" iyz="0" izz="1.96078e-06"/>
     </inertial>
-    <visual>
-      <origin xyz="0 0 0" rpy="0 1.5708 0"/>
-      <geometry><cylinder radius="0.02" length="0.01"/></geometry>
-      <material name="yellow"/>
-    </visual>
   </link>
   <joint name="sonar_3_joint" type="fixed">
     <parent link="base_link"/>
@@ -237,11 +199,6 @@
       <mass value="0.0294118"/>
       <inertia ixx="1.96078e-06" ixy="0" ixz="0" iyy="1.96078e-06" iyz="0" izz="1.96078e-06"/>
     </inertial>
-    <visual>
-      <origin xyz="0 0 0" rpy="0 1.5708 0"/>
-      <geometry><cylinder radius="0.02" length="0.01"/></geometry>
-      <material name="yellow"/>
-    </visual>
   </link>
   <joint name="sonar_4_joint" type="fixed">
     <parent link="base_link"/>
@@ -254,11 +211,6 @@
       <mass value="0.0294118"/>
       <inertia ixx="1.96078e-06" ixy="0" ixz="0" iyy="1.96078e-06" iyz="0" izz="1.96078e-06"/>
     </inertial>
-    <visual>
-      <origin xyz="0 0 0" rpy="0 1.5708 0"/>
-      <geometry><cylinder radius="0.02" length="0.01"/></geometry>
-      <material name="yellow"/>
-    </visual>
   </link>
   <joint name="sonar_5_joint" type="fixed">
     <parent link="base_link"/>
@@ -271,11 +223,6 @@
       <mass value="0.0294118"/>
       <inertia ixx="1.96078e-06" ixy="0" ixz="0" iyy="1.96078e-06" iyz="0" izz="1.96078e-06"/>
     </inertial>
-    <visual>
-      <origin xyz="0 0 0" rpy="0 1.5708 0"/>
-      <geometry><cylinder radius="0.02" length="0.01"/></geometry>
-      <material name="yellow"/>
-    </visual>
   </link>
   <joint name="sonar_6_joint" type="fixed">
     <parent link="base_link"/>
@@ -288,11 +235,6 @@
       <mass value="0.0294118"/>
       <inertia ixx="1.96078e-06" ixy="0" ixz="0" iyy="1.96078e-06" iyz="0" izz="1.96078e-06"/>
     </inertial>
-    <visual>
-      <origin xyz="0 0 0" rpy="0 1.5708 0"/>
-      <geometry><cylinder radius="0.02" length="0.01"/></geometry>
-      <material name="yellow"/>
-    </visual>
   </link>
   <joint name="sonar_7_joint" type="fixed">
     <parent link="base_link"/>
@@ -305,11 +247,6 @@
       <mass value="0.0294118"/>
       <inertia ixx="1.96078e-06" ixy="0" ixz="0" iyy="1.96078e-06" iyz="0" izz="1.96078e-06"/>
     </inertial>
-    <visual>
-      <origin xyz="0 0 0" rpy="0 1.5708 0"/>
-      <geometry><cylinder radius="0.02" length="0.01"/></geometry>
-      <material name="yellow"/>
-    </visual>
   </link>
   <joint name="sonar_8_joint" type="fixed">
     <parent link="base_link"/>
@@ -322,11 +259,6 @@
       <mass value="0.0294118"/>
       <inertia ixx="1.96078e-06" ixy="0" ixz="0" iyy="1.96078e-06" iyz="0" izz="1.96078e-06"/>
     </inertial>
-    <visual>
-      <origin xyz="0 0 0" rpy="0 1.5708 0"/>
-      <geometry><cylinder radius="0.02" length="0.01"/></geometry>
-      <material name="yellow"/>
-    </visual>
   </link>
   <joint name="sonar_9_joint" type="fixed">
     <parent link="base_link"/>
@@ -339,11 +271,6 @@
       <mass value="0.0294118"/>
       <inertia ixx="1.96078e-06" ixy="0" ixz="0" iyy="1.96078e-06" iyz="0" izz="1.96078e-06"/>
     </inertial>
-    <visual>
-      <origin xyz="0 0 0" rpy="0 1.5708 0"/>
-      <geometry><cylinder radius="0.02" length="0.01"/></geometry>
-      <material name="yellow"/>
-    </visual>
   </link>
   <joint name="sonar_10_joint" type="fixed">
     <parent link="base_link"/>
@@ -356,11 +283,6 @@
       <mass value="0.0294118"/>
       <inertia ixx="1.96078e-06" ixy="0" ixz="0" iyy="1.96078e-06" iyz="0" izz="1.96078e-06"/>
     </inertial>
-    <visual>
-      <origin xyz="0 0 0" rpy="0 1.5708 0"/>
-      <geometry><cylinder radius="0.02" length="0.01"/></geometry>
-      <material name="yellow"/>
-    </visual>
   </link>
   <joint name="sonar_11_joint" type="fixed">
     <parent link="base_link"/>
@@ -373,11 +295,6 @@
       <mass value="0.0294118"/>
       <inertia ixx="1.96078e-06" ixy="0" ixz="0" iyy="1.96078e-06" iyz="0" izz="1.96078e-06"/>
     </inertial>
-    <visual>
-      <origin xyz="0 0 0" rpy="0 1.5708 0"/>
-      <geometry><cylinder radius="0.02" length="0.01"/></geometry>
-      <material name="yellow"/>
-    </visual>
   </link>
   <joint name="sonar_12_joint" type="fixed">
     <parent link="base_link"/>
@@ -390,11 +307,6 @@
       <mass value="0.0294118"/>
       <inertia ixx="1.96078e-06" ixy="0" ixz="0" iyy="1.96078e-06" iyz="0" izz="1.96078e-06"/>
     </inertial>
-    <visual>
-      <origin xyz="0 0 0" rpy="0 1.5708 0"/>
-      <geometry><cylinder radius="0.02" length="0.01"/></geometry>
-      <material name="yellow"/>
-    </visual>
   </link>
   <joint name="sonar_13_joint" type="fixed">
     <parent link="base_link"/>
@@ -407,11 +319,6 @@
       <mass value="0.0294118"/>
       <inertia ixx="1.96078e-06" ixy="0" ixz="0" iyy="1.96078e-06" iyz="0" izz="1.96078e-06"/>
     </inertial>
-    <visual>
-      <origin xyz="0 0 0" rpy="0 1.5708 0"/>
-      <geometry><cylinder radius="0.02" length="0.01"/></geometry>
-      <material name="yellow"/>
-    </visual>
   </link>
   <joint name="sonar_14_joint" type="fixed">
     <parent link="base_link"/>
@@ -424,11 +331,6 @@
       <mass value="0.0294118"/>
       <inertia ixx="1.96078e-06" ixy="0" ixz="0" iyy="1.96078e-06" iyz="0" izz="1.96078e-06"/>
     </inertial>
-    <visual>
-      <origin xyz="0 0 0" rpy="0 1.5708 0"/>
-      <geometry><cylinder radius="0.02" length="0.01"/></geometry>
-      <material name="yellow"/>
-    </visual>
   </link>
   <joint name="sonar_15_joint" type="fixed">
     <parent link="base_link"/>
@@ -441,11 +343,6 @@
       <mass value="0.0294118"/>
       <inertia ixx="1.96078e-06" ixy="0" ixz="0" iyy="1.96078e-06" iyz="0" izz="1.96078e-06"/>
     </inertial>
-    <visual>
-      <origin xyz="0 0 0" rpy="0 1.5708 0"/>
-      <geometry><cylinder radius="0.02" length="0.01"/></geometry>
-      <material name="yellow"/>
-    </visual>
   </link>
   <joint name="sonar_16_joint" type="fixed">
     <parent link="base_link"/>
@@ -465,7 +362,7 @@
     </visual>
     <visual>
       <origin xyz="-0.05 0 -0.16" rpy="0 0 0"/>
-      <geometry><cylinder radius="0.02" length="0.22"/></geometry>
+      <geometry><box size="0.04 0.04 0.22"/></geometry>
       <material name="grey"/>
     </visual>
   </link>
@@ -487,7 +384,7 @@
     </visual>
     <visual>
       <origin xyz="0 0 -0.12" rpy="0 0 0"/>
-      <geometry><cylinder radius="0.01" length="0.24"/></geometry>
+      <geometry><box size="0.02 0.02 0.24"/></geometry>
       <material name="grey"/>
     </visual>
   </link>
@@ -509,7 +406,7 @@
     </visual>
     <visual>
       <origin xyz="0 0 -0.08" rpy="0 0 0"/>
-      <geometry><cylinder radius="0.01" length="0.14"/></geometry>
+      <geometry><box size="0.02 0.02 0.14"/></geometry>
       <material name="grey"/>
     </visual>
   </link>

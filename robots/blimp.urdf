@@ -101,7 +101,7 @@
     </inertial>
     <visual>
       <origin xyz="0 0 0" rpy="0 1.5708 0"/>
-      <geometry><cylinder radius="0.06" length="0.1"/></geometry>
+      <geometry><box size="0.12 0.12 0.1"/></geometry>
       <material name="orange"/>
     </visual>
   </link>
@@ -118,7 +118,7 @@
     </inertial>
     <visual>
       <origin xyz="0 0 0" rpy="0 1.5708 0"/>
-      <geometry><cylinder radius="0.06" length="0.1"/></geometry>
+      <geometry><box size="0.12 0.12 0.1"/></geometry>
       <material name="orange"/>
     </visual>
   </link>
@@ -135,7 +135,7 @@
     </inertial>
     <visual>
       <origin xyz="0 0 0" rpy="0 1.5708 0"/>
-      <geometry><cylinder radius="0.06" length="0.08"/></geometry>
+      <geometry><box size="0.12 0.12 0.08"/></geometry>
       <material name="orange"/>
     </visual>
   </link>
@@ -150,11 +150,6 @@
       <mass value="0.025"/>
       <inertia ixx="1.66667e-06" ixy="0" ixz="0" iyy="1.66667e-06" iyz="0" izz="1.66667e-06"/>
     </inertial>
-    <visual>
-      <origin xyz="-0.02 0 0" rpy="0 0 0"/>
-      <geometry><box size="0.04 0.05 0.05"/></geometry>
-      <material name="dark"/>
-    </visual>
   </link>
   <joint name="down_camera_joint" type="fixed">
     <parent link="gondola"/>
@@ -167,11 +162,6 @@
       <mass value="0.025"/>
       <inertia ixx="1.66667e-06" ixy="0" ixz="0" iyy="1.66667e-06" iyz="0" izz="1.66667e-06"/>
     </inertial>
-    <visual>
-      <origin xyz="-0.02 0 0" rpy="0 0 0"/>
-      <geometry><box size="0.04 0.05 0.05"/></geometry>
-      <material name="dark"/>
-    </visual>
   </link>
   <joint name="camera_joint" type="fixed">
     <parent link="gondola"/>

@@ -21,7 +21,8 @@ Noise models (all draws from the ``numpy.random.Generator`` each sensor is given
   sonar reads ``max_range``; in addition a reading is lost (reads max) with ``specular_prob``. Crosstalk:
   with ``crosstalk_prob`` a transducer hears a neighbour's (ring index ±1) echo first and reports
   ``min(own, neighbour)``. Gaussian noise σ; clipped to [min_range, max_range].
-- camera / down camera: ``getCameraImage`` with ``ER_TINY_RENDERER``; H×W×3 uint8; optional Gaussian
+- camera / down camera: ``getCameraImage`` (TinyRenderer, or EGL when a GPU is present:
+  :func:`select_renderer`; robots outside the camera's frustum are left out, :class:`RenderCuller`); H×W×3 uint8; optional Gaussian
   pixel noise σ (grey levels, rounded, clipped to [0, 255]; :func:`add_pixel_noise`). The ATRV-Jr
   camera has pan/tilt (pan positive to the left, tilt positive up) relative to its mount.
 - GPS: antenna position (ENU metres, site frame) + Gaussian σ per horizontal axis (2σ vertical). No fix
@@ -45,8 +46,10 @@ Noise models (all draws from the ``numpy.random.Generator`` each sensor is given
 from __future__ import annotations
 
 import functools
+import importlib.util
 import logging
 import math
+import os
 import time
 from collections import deque
 from collections.abc import Sequence
@@ -492,6 +495,8 @@ class Camera(Sensor):
         # PyBullet's fov is vertical; the config gives the horizontal one
         vfov = 2 * math.degrees(math.atan(math.tan(math.radians(cfg.fov_deg) / 2) / aspect))
         self._proj = p.computeProjectionMatrixFOV(vfov, aspect, cfg.near, cfg.far)  # pure math, no client
+        self._tan_h = math.tan(math.radians(cfg.fov_deg) / 2)
+        self._tan_v = math.tan(math.radians(vfov) / 2)
 
     def set_pan_tilt(self, pan_rad: float, tilt_rad: float) -> None:
         """Point the camera (pan positive to the left, tilt positive up, relative to the mount)."""
@@ -516,7 +521,13 @@ class Camera(Sensor):
         view = p.computeViewMatrix(
             eye.tolist(), (eye + fwd).tolist(), up.tolist(), physicsClientId=self.client
         )
-        img = render(self.client, c.width, c.height, view, self._proj)
+        culler = _CULLERS.get(self.client)
+        if culler is not None:
+            if RENDER_CULLING:
+                culler.cull(frames, eye, fwd, up, self._tan_h, self._tan_v, c.near, c.far)
+            else:
+                culler.show_all()
+        img = _render(self.client, c.width, c.height, view, self._proj)
         if c.pixel_sigma > 0:
             img = add_pixel_noise(img, c.pixel_sigma, self.rng)
         return {"image": img}
@@ -544,15 +555,170 @@ def add_pixel_noise(img: np.ndarray, sigma: float, rng: np.random.Generator) -> 
     return np.clip(noisy, 0, 255).astype(np.uint8)
 
 
+RENDER_CULLING = True
+"""Keep registered bodies (the robots, :func:`register_cullable`) outside a camera's frustum out of its
+render (benchmarks switch it off for the baseline; the image is the same either way)."""
+
+
+@dataclass
+class _CullBody:
+    radius: float  # bounding sphere around the base frame origin (m)
+    hide: list[int]  # link indices with visuals (one call hides all shapes of a link)
+    shapes: list[tuple[int, int, tuple[float, ...]]]  # (link, shape index, rgba) to restore
+    hidden: bool = False
+
+
+class RenderCuller:
+    """Bodies of one client that a camera need not rasterise when they are outside its frustum.
+
+    TinyRenderer's cost grows with every shape in the scene, visible or not (DESIGN.md §10); a camera
+    render hides the registered bodies whose bounding sphere lies wholly outside the view frustum
+    (behind the near plane, beyond the far plane, or outside a side plane) by setting their visual
+    alpha to 0, which TinyRenderer skips. Hidden bodies are shown again, with their own colours,
+    before any render that needs them (another camera's, an env frame). Bodies outside the frustum
+    cannot change a pixel (no shadows, no reflections), so the image is the same as without culling.
+    """
+
+    def __init__(self, client: int) -> None:
+        self.client = client
+        self.bodies: dict[int, _CullBody] = {}
+
+    def add(self, body: int) -> None:
+        cid = self.client
+        base = np.asarray(p.getBasePositionAndOrientation(body, physicsClientId=cid)[0])
+        corners = []
+        for link in range(-1, p.getNumJoints(body, physicsClientId=cid)):
+            lo, hi = p.getAABB(body, link, physicsClientId=cid)
+            corners += [lo, hi]
+        c = np.asarray(corners)
+        radius = float(np.linalg.norm(np.maximum(np.abs(c.min(0) - base), np.abs(c.max(0) - base))))
+        shapes, count = [], {}
+        for v in p.getVisualShapeData(body, physicsClientId=cid):
+            link = int(v[1])
+            k = count.get(link, 0)
+            count[link] = k + 1
+            shapes.append((link, k, tuple(float(x) for x in v[7])))
+        self.bodies[body] = _CullBody(radius, sorted(count), shapes)
+
+    def _set(self, body: int, b: _CullBody, hidden: bool) -> None:
+        cid = self.client
+        if hidden:
+            for link in b.hide:
+                p.changeVisualShape(body, link, rgbaColor=[1.0, 1.0, 1.0, 0.0], physicsClientId=cid)
+        else:
+            for link, k, rgba in b.shapes:
+                p.changeVisualShape(body, link, shapeIndex=k, rgbaColor=rgba, physicsClientId=cid)
+        b.hidden = hidden
+
+    def show_all(self) -> None:
+        for body, b in self.bodies.items():
+            if b.hidden:
+                self._set(body, b, False)
+
+    def cull(
+        self,
+        frames: FrameCache,
+        eye: np.ndarray,
+        fwd: np.ndarray,
+        up: np.ndarray,
+        tan_h: float,
+        tan_v: float,
+        near: float,
+        far: float,
+    ) -> None:
+        """Hide the bodies wholly outside the frustum (tangents of the half fields of view), show the rest."""
+        right = np.cross(fwd, up)
+        sec_h, sec_v = math.sqrt(1 + tan_h * tan_h), math.sqrt(1 + tan_v * tan_v)
+        for body, b in self.bodies.items():
+            v = frames.link_frame(body, -1)[0] - eye
+            z, r = float(v @ fwd), b.radius
+            outside = (
+                z < near - r
+                or z > far + r
+                or abs(float(v @ right)) > z * tan_h + r * sec_h
+                or abs(float(v @ up)) > z * tan_v + r * sec_v
+            )
+            if outside != b.hidden:
+                self._set(body, b, outside)
+
+
+_CULLERS: dict[int, RenderCuller] = {}
+
+
+def register_cullable(client: int, bodies: Sequence[int]) -> None:
+    """Let cameras on ``client`` keep these bodies (robots) out of renders that cannot see them."""
+    culler = _CULLERS.setdefault(client, RenderCuller(client))
+    for b in bodies:
+        culler.add(b)
+
+
+def unregister_client(client: int) -> None:
+    """Forget a client's cullable bodies and renderer (the world is closed)."""
+    _CULLERS.pop(client, None)
+    _RENDERERS.pop(client, None)
+
+
+_RENDERERS: dict[int, int] = {}
+RENDERER_ENV = "COOPSIM_RENDERER"
+"""Environment variable choosing the renderer: ``auto`` (default: EGL when a GPU is present, else
+TinyRenderer), ``egl`` (EGL, falling back to TinyRenderer if the plugin cannot start) or ``tiny``."""
+GPU_DEVICES = ("/dev/nvidia0", "/dev/dri/renderD128")
+
+
+def gpu_present(devices: Sequence[str] = GPU_DEVICES) -> bool:
+    """True if a GPU render device node exists."""
+    return any(os.path.exists(d) for d in devices)
+
+
+def _load_egl(client: int) -> bool:
+    """Start PyBullet's EGL renderer plugin on ``client``; False if it is missing or fails."""
+    spec = importlib.util.find_spec("eglRenderer")
+    if spec is None or spec.origin is None:
+        return False
+    return p.loadPlugin(spec.origin, "_eglRendererPlugin", physicsClientId=client) >= 0
+
+
+def select_renderer(client: int, mode: str | None = None) -> int:
+    """Choose and remember the renderer of ``client``'s cameras; returns the PyBullet renderer flag.
+
+    ``mode`` (default ``$COOPSIM_RENDERER`` or ``auto``): see :data:`RENDERER_ENV`. EGL renders the
+    same H×W×3 images on the GPU (headless, no display needed); TinyRenderer is the CPU fallback.
+    """
+    mode = (mode if mode is not None else os.environ.get(RENDERER_ENV, "auto")).strip().lower()
+    if mode not in ("auto", "egl", "tiny"):
+        raise ValueError(f"{RENDERER_ENV} must be auto, egl or tiny, got {mode!r}")
+    renderer = p.ER_TINY_RENDERER
+    if mode == "egl" or (mode == "auto" and gpu_present()):
+        if _load_egl(client):
+            renderer = p.ER_BULLET_HARDWARE_OPENGL
+        else:
+            log.warning("EGL renderer unavailable on client %d: using TinyRenderer", client)
+    _RENDERERS[client] = renderer
+    return renderer
+
+
+def renderer_for(client: int) -> int:
+    """The renderer :func:`select_renderer` chose for ``client`` (TinyRenderer if none was chosen)."""
+    return _RENDERERS.get(client, p.ER_TINY_RENDERER)
+
+
 def render(client: int, width: int, height: int, view: Sequence[float], proj: Sequence[float]) -> np.ndarray:
-    """TinyRenderer image, H×W×3 uint8."""
+    """Image of the client's scene, H×W×3 uint8, every registered body shown (for a camera's culled
+    render see :meth:`Camera._measure`). Renderer: :func:`renderer_for` the client."""
+    culler = _CULLERS.get(client)
+    if culler is not None:
+        culler.show_all()
+    return _render(client, width, height, view, proj)
+
+
+def _render(client: int, width: int, height: int, view: Sequence[float], proj: Sequence[float]) -> np.ndarray:
     out = p.getCameraImage(
         width,
         height,
         viewMatrix=view,
         projectionMatrix=proj,
         shadow=0,
-        renderer=p.ER_TINY_RENDERER,
+        renderer=renderer_for(client),
         flags=p.ER_NO_SEGMENTATION_MASK,
         physicsClientId=client,
     )

@@ -29,6 +29,7 @@ from coopsim.resources import robot_urdf
 from coopsim.world.atrv import AtrvDrive, clip_action
 from coopsim.world.blimp import BlimpAero, WindField
 from coopsim.world.scenery import Scenery, Shape
+from coopsim.world import sensors as S
 from coopsim.world.sensors import Mount, matrix_rpy, rpy_matrix
 from coopsim.world.specs import ACTION_SPECS, AGENT_DESCRIPTORS, ATRV_JR, BLIMP, URDF_NAMES, G
 
@@ -228,6 +229,8 @@ class World:
             name = f"{AGENT_DESCRIPTORS[cfg.kind]}_{n}"
             self.robots[name] = Robot(self, name, cfg)
         self._robot_bodies = {r.body_id for r in self.robots.values()}
+        S.select_renderer(cid)
+        S.register_cullable(cid, [r.body_id for r in self.robots.values()])
         self._terrain = set([self.scenery.ground_body, *self.scenery.terrain_bodies])
         # let the robots settle on the ground (ATRV-Jr) before t = 0; blimps are held still meanwhile
         for _ in range(int(0.25 * self.physics_hz)):
@@ -392,6 +395,7 @@ class World:
 
     def close(self) -> None:
         if not self._closed:
+            S.unregister_client(self.client)
             p.disconnect(physicsClientId=self.client)
             self._closed = True
 
