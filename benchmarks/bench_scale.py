@@ -123,6 +123,8 @@ def bench_maps(n: int, dense_n: int, seed: int = 0) -> None:
     m.set_links("kind:atrv_jr", links)
 
     # recognisability: pruned at n (time, peak memory), dense at dense_n
+    small, _ = build_map(means[:dense_n], covs[:dense_n])
+    t_pr, r_pr = per_call(small._recognisability_pruned, 3)  # (loads the compiled kernels too)
     m._cache_version = -1  # forget the cached factors and value: time the first call of a version
     c0 = time.process_time()
     rec = m.recognisability()
@@ -135,8 +137,6 @@ def bench_maps(n: int, dense_n: int, seed: int = 0) -> None:
     m.recognisability()
     peak = tracemalloc.get_traced_memory()[1] / 1e6
     tracemalloc.stop()
-    small, _ = build_map(means[:dense_n], covs[:dense_n])
-    t_pr, r_pr = per_call(small._recognisability_pruned, 3)
     t_dn, r_dn = per_call(small.recognisability_dense, 3)
     tracemalloc.start()
     small.recognisability_dense()
@@ -185,7 +185,9 @@ def bench_maps(n: int, dense_n: int, seed: int = 0) -> None:
     # planner: Navigator.plan over the sparse planning matrix vs the dense DP
     navi = Navigator(m, "atrvjr_0", "atrv_jr", NavigatorConfig(L=16))
     ids = m.state_ids
-    pairs = [(ids[int(a)], ids[int(b)]) for a, b in rng.integers(0, n, (6, 2))]
+    # goals 5-10 grid steps away (a variable-Delta plan with L = 16 reaches them)
+    starts = rng.integers(0, n - 11 * w, 6)
+    pairs = [(ids[int(a)], ids[int(a + rng.integers(5, 11) * w + rng.integers(0, 4))]) for a in starts]
     navi.plan(*pairs[0])  # builds the per-version model (O(N^2) on dense link storage, once)
     c0 = time.process_time()
     plans = [navi.plan(a, b) for a, b in pairs]

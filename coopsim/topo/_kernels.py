@@ -314,3 +314,122 @@ def forward_backward_scaled(log_b: np.ndarray, A: np.ndarray, pi: np.ndarray):  
         for j in range(N):
             gamma[t, j] /= tot
     return gamma, ll, True
+
+
+_LEVEL = 600.0  # width (in log units) of the scale levels of sparse_apply
+
+
+@_jit
+def sparse_apply(
+    indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, logdata: np.ndarray, x: np.ndarray
+) -> np.ndarray:
+    """log sum_k m_rk exp(x_k) for every row r of a CSR matrix M (the sparse predict / back step).
+
+    Every x_k is written e_k * exp(m - 600 l_k) with m = max x, an integer level l_k and
+    e_k in (e^-600, 1] (N exponentials per call, none per non-zero).  A row's sum is taken over its
+    two lowest levels: entries two or more levels below the row's best are below e^-600 of it, far
+    under the rounding of the sum.  A row whose scaled sum is not a comfortable normal number (a
+    tiny m_rk) is summed exactly by log-sum-exp.  Equal, up to rounding, to the scaled products with
+    the second-scale and exact fall-backs of the numpy path.
+    """
+    n = indptr.size - 1
+    out = np.empty(n)
+    m = -np.inf
+    for k in range(x.size):
+        if x[k] > m:
+            m = x[k]
+    if m == -np.inf:
+        out[:] = -np.inf
+        return out
+    big = np.iinfo(np.int64).max
+    lev = np.empty(x.size, dtype=np.int64)
+    e = np.empty(x.size)
+    for k in range(x.size):
+        if x[k] == -np.inf:
+            lev[k] = big
+            e[k] = 0.0
+        else:
+            lk = int((m - x[k]) // _LEVEL)
+            lev[k] = lk
+            e[k] = math.exp(x[k] - m + _LEVEL * lk)
+    drop = math.exp(-_LEVEL)
+    for r in range(n):
+        a, b = indptr[r], indptr[r + 1]
+        lo = big
+        for q in range(a, b):
+            lq = lev[indices[q]]
+            if lq < lo:
+                lo = lq
+        if lo == big:
+            out[r] = -np.inf
+            continue
+        s0 = 0.0
+        s1 = 0.0
+        for q in range(a, b):
+            k = indices[q]
+            if lev[k] == lo:
+                s0 += data[q] * e[k]
+            elif lev[k] == lo + 1:
+                s1 += data[q] * e[k]
+        tot = s0 + s1 * drop
+        if tot >= _SAFE:
+            out[r] = math.log(tot) + m - _LEVEL * lo
+            continue
+        mx = -np.inf
+        for q in range(a, b):
+            v = x[indices[q]] + logdata[q]
+            if v > mx:
+                mx = v
+        acc = 0.0
+        for q in range(a, b):
+            acc += math.exp(x[indices[q]] + logdata[q] - mx)
+        out[r] = mx + math.log(acc)
+    return out
+
+
+@_jit
+def add_pair_terms(
+    den: np.ndarray,
+    comps: np.ndarray,
+    lens: np.ndarray,
+    states: np.ndarray,
+    X: np.ndarray,
+    mu: np.ndarray,
+    Linv: np.ndarray,
+    wconst: np.ndarray,
+    lam: np.ndarray,
+    owner: np.ndarray,
+    floor: np.ndarray,
+) -> None:
+    """den[l] = logaddexp(den[l], wconst_c - |Linv_c (X_l - mu_c)|^2 / 2) for the candidate pairs:
+    component ``comps[k]`` with the ``lens[k]`` states of ``states`` (consecutive), skipping a state's
+    own components and the pairs whose bound wconst_c - |X_l - mu_c|^2 / (2 lam_c) is below
+    ``floor[l]`` (the recognisability sums of :class:`coopsim.topo.map.TopologicalMap`)."""
+    d = X.shape[1]
+    z = np.empty(d)
+    pos = 0
+    for k in range(comps.size):
+        c = comps[k]
+        for q in range(pos, pos + lens[k]):
+            ll = states[q]
+            if owner[c] == ll:
+                continue
+            d2 = 0.0
+            for i in range(d):
+                z[i] = X[ll, i] - mu[c, i]
+                d2 += z[i] * z[i]
+            if wconst[c] - 0.5 * d2 / lam[c] < floor[ll]:
+                continue
+            m2 = 0.0
+            for i in range(d):
+                acc = 0.0
+                for j in range(i + 1):
+                    acc += Linv[c, i, j] * z[j]
+                m2 += acc * acc
+            t = wconst[c] - 0.5 * m2
+            a = den[ll]
+            if a >= t:
+                den[ll] = a + math.log1p(math.exp(t - a))
+            else:
+                den[ll] = t + math.log1p(math.exp(a - t))
+        pos += lens[k]

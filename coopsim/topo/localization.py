@@ -152,68 +152,79 @@ class SparseTransitions:
         self.shape = self.rows.shape
         self._log_rows = np.log(self.rows.data)
         self._log_cols = np.log(self.cols.data)
+        self._seg_rows = self._segments(self.rows)
+        self._seg_cols = self._segments(self.cols)
 
     @property
     def nnz(self) -> int:
         return int(self.rows.nnz)
 
     @staticmethod
-    def _exact(M: sparse.csr_matrix, logdata: np.ndarray, picks: np.ndarray, x: np.ndarray) -> np.ndarray:
-        """log sum_k exp(x_k + log m_rk) over the non-zeros of rows ``picks`` of M (-inf if none),
-        one vectorised segmented log-sum-exp."""
+    def _segments(M: sparse.csr_matrix) -> tuple[np.ndarray, np.ndarray]:
+        """(rows with a non-zero, their first entry) of M, for segmented reductions over all rows."""
+        rows = np.flatnonzero(np.diff(M.indptr) > 0)
+        return rows, M.indptr[rows]
+
+    def _exact(
+        self, M: sparse.csr_matrix, logdata: np.ndarray, seg: tuple, picks: np.ndarray, x: np.ndarray
+    ) -> np.ndarray:
+        """log sum_k exp(x_k + log m_rk) over the non-zeros of rows ``picks`` of M (-inf if none):
+        one vectorised segmented log-sum-exp, over all rows at once when most are asked for."""
+        if picks.size * 4 >= M.shape[0]:
+            rows, starts = seg
+            lens = np.diff(np.append(starts, M.nnz))
+            v = x[M.indices] + logdata
+            full = np.full(M.shape[0], -np.inf)
+            if rows.size:
+                full[rows] = _segment_lse(v, starts, lens)
+            return full[picks]
         out = np.full(picks.size, -np.inf)
         lens = M.indptr[picks + 1] - M.indptr[picks]
         has = lens > 0
-        if not has.any():
-            return out
-        picks, lens = picks[has], lens[has]
-        offs = np.cumsum(lens) - lens
-        pos = np.repeat(M.indptr[picks] - offs, lens) + np.arange(int(lens.sum()))
-        v = x[M.indices[pos]] + logdata[pos]
-        mx = np.maximum.reduceat(v, offs)
-        fin = mx > -np.inf
-        shift = np.where(fin, mx, 0.0)
-        with np.errstate(divide="ignore"):
-            out[has] = shift + np.log(np.add.reduceat(np.exp(v - np.repeat(shift, lens)), offs))
+        if has.any():
+            lens = lens[has]
+            offs = np.cumsum(lens) - lens
+            pos = np.repeat(M.indptr[picks[has]] - offs, lens) + np.arange(int(lens.sum()))
+            out[has] = _segment_lse(x[M.indices[pos]] + logdata[pos], offs, lens)
+        return out
+
+    def _apply(
+        self, M: sparse.csr_matrix, logdata: np.ndarray, seg: tuple, x: np.ndarray, e: np.ndarray | None
+    ) -> np.ndarray:
+        """log sum_k m_rk exp(x_k) for every row r of M: the scaled product, the second scale for the
+        rows whose sum underflows, the exact log-sum-exp for those that still do."""
+        if _kernels.AVAILABLE:
+            return _kernels.sparse_apply(M.indptr, M.indices, M.data, logdata, x)
+        m = x.max()
+        if m == -np.inf:
+            return np.full(M.shape[0], -np.inf)
+        s = M @ (_scaled_exp(x - m) if e is None else e)
+        bad = s < _TINY
+        if not bad.any():
+            return np.log(s) + m
+        out = _log(s) + m
+        s2 = M @ _scaled_exp(x - (m - _SHIFT))
+        out[bad] = _log(s2[bad]) + (m - _SHIFT)
+        still = np.flatnonzero(bad & (s2 < _TINY))
+        if still.size:
+            out[still] = self._exact(M, logdata, seg, still, x)
         return out
 
     def predict(self, la: np.ndarray, e: np.ndarray | None = None) -> np.ndarray:
         """log sum_i exp(la_i) a_ij for every j, as :func:`_predict`."""
-        m = la.max()
-        if m == -np.inf:
-            return np.full(self.shape[1], -np.inf)
-        s = self.cols @ (_scaled_exp(la - m) if e is None else e)
-        bad = s < _TINY
-        if not bad.any():
-            return np.log(s) + m
-        out = _log(s) + m
-        picks = np.flatnonzero(bad)
-        s2 = self.cols[picks] @ _scaled_exp(la - (m - _SHIFT))
-        r = _log(s2) + (m - _SHIFT)
-        still = s2 < _TINY
-        if still.any():
-            r[still] = self._exact(self.cols, self._log_cols, picks[still], la)
-        out[bad] = r
-        return out
+        return self._apply(self.cols, self._log_cols, self._seg_cols, la, e)
 
     def back(self, v: np.ndarray) -> np.ndarray:
         """log sum_j a_ij exp(v_j) for every i, as :func:`_back`."""
-        m = v.max()
-        if m == -np.inf:
-            return np.full(self.shape[0], -np.inf)
-        s = self.rows @ _scaled_exp(v - m)
-        bad = s < _TINY
-        if not bad.any():
-            return np.log(s) + m
-        out = _log(s) + m
-        picks = np.flatnonzero(bad)
-        s2 = self.rows[picks] @ _scaled_exp(v - (m - _SHIFT))
-        r = _log(s2) + (m - _SHIFT)
-        still = s2 < _TINY
-        if still.any():
-            r[still] = self._exact(self.rows, self._log_rows, picks[still], v)
-        out[bad] = r
-        return out
+        return self._apply(self.rows, self._log_rows, self._seg_rows, v, None)
+
+
+def _segment_lse(v: np.ndarray, starts: np.ndarray, lens: np.ndarray) -> np.ndarray:
+    """log-sum-exp of the consecutive non-empty segments of v starting at ``starts``."""
+    mx = np.maximum.reduceat(v, starts)
+    shift = np.where(mx > -np.inf, mx, 0.0)
+    with np.errstate(divide="ignore"):
+        return shift + np.log(np.add.reduceat(np.exp(v - np.repeat(shift, lens)), starts))
 
 
 def sparse_transitions(A: np.ndarray) -> SparseTransitions | None:

@@ -33,6 +33,7 @@ import numpy as np
 from scipy.special import logsumexp
 
 from coopsim.errors import CoopsimError
+from coopsim.topo import _kernels
 
 log = logging.getLogger(__name__)
 
@@ -623,11 +624,12 @@ class TopologicalMap:
     def _recognisability_pruned(self, chunk: int = 65536) -> np.ndarray:
         """:meth:`recognisability` over the pairs (component c, mean mu_l) that can matter.
 
-        A component's term is bounded by p_j k_c N(x; mu_c, R_c) <= exp(const_c + log p_j
-        - |x - mu_c|^2 / (2 lambda_max(R_c))); the pairs whose bound is below 1e-30 of the smallest
-        numerator p_l b_l(mu_l) are left out of the denominators (a relative change below K 1e-30),
-        found with a k-d tree on the means.  Time O(N D^2 k + K D^3) for k pairs per state, memory
-        O(N k + chunk D) - O(N^2) only for a map whose states all overlap.
+        The term of component c (of state j) at mean mu_l is bounded by p_j k_c N(mu_l; mu_c, R_c)
+        <= exp(wconst_c - |mu_l - mu_c|^2 / (2 lambda_max(R_c))).  Terms whose bound is below
+        1e-16 / K of the smallest numerator p_l b_l(mu_l) are left out of the denominators (together
+        less than 1e-16 of any denominator: rounding); the others are found with a k-d tree on the
+        means (each component's ball) and evaluated exactly.  Time O(K D^3 + N k D^2) for k pairs per
+        state, memory O(N k + chunk D); it degrades to O(N^2) only for a map whose states all overlap.
         """
         from scipy.spatial import cKDTree
 
@@ -653,9 +655,7 @@ class TopologicalMap:
         finite = np.isfinite(num)
         if not finite.any():
             return self.recognisability_dense()
-        # eigenvalues of R_c from the factors: R^-1 = Linv^T Linv, lambda_max(R) = 1 / sigma_min(Linv)^2
-        sig = np.linalg.svd(Linv, compute_uv=False)[:, -1]
-        lam = 1.0 / (sig * sig)
+        lam = np.linalg.eigvalsh(np.concatenate([s.covariances for s in self._states.values()]))[:, -1]
         # pair (c, l) can weigh only if wconst_c - |mu_l - mu_c|^2 / (2 lam_c) >= num_l + log(tol):
         # search each component's ball of the radius that bound gives with the smallest numerator
         log_tol = math.log(1e-16 / owner.size)  # all left-out terms together < 1e-16 of a numerator
@@ -666,8 +666,12 @@ class TopologicalMap:
         if sel.size:
             hits = cKDTree(X).query_ball_point(mu[sel], np.sqrt(r2[sel]), return_sorted=False)
             lens = np.fromiter((len(h) for h in hits), dtype=np.intp, count=sel.size)
-            c_all = np.repeat(sel, lens)
             l_all = np.fromiter(itertools.chain.from_iterable(hits), dtype=np.intp, count=int(lens.sum()))
+            if _kernels.AVAILABLE:  # the same sums in one compiled pass over the pairs
+                _kernels.add_pair_terms(den, sel, lens, l_all, X, mu, Linv, wconst, lam, owner, num + log_tol)
+                with np.errstate(invalid="ignore"):
+                    return np.where(np.isfinite(num), np.exp(num - den), 0.0)
+            c_all = np.repeat(sel, lens)
             d2 = ((X[l_all] - mu[c_all]) ** 2).sum(axis=1)
             keep = (owner[c_all] != l_all) & (wconst[c_all] - 0.5 * d2 / lam[c_all] >= num[l_all] + log_tol)
             c_all, l_all = c_all[keep], l_all[keep]
