@@ -13,12 +13,17 @@ is the transport:
   with :func:`coopsim.server.connect` (peer mode, BLOCK + RELIABLE, application-level acks).
 
 Throughput = observations acked per wall second (mapping off), median of ``--rounds`` alternating
-rounds (the fsync time of this virtual disk drifts by 10x with the other load on the machine).
-Ack round trip = one 1-observation batch sent -> its Ack received. Map-update latency = the robot
-sends the batch that makes a map update due -> the robot holds the new map version (mapping on:
-dynamic EM on the server's buffer); the EM fit time itself is reported separately, so the
-transport's share is visible. Prints ratios vs the floor and
-zenoh/in-process.
+rounds (the fsync time of this virtual disk drifts by 10x with the other load on the machine), and the
+CPU time per observation: this process's for the floor and in-process runs, this process's plus the
+``coopsim serve`` process's (read from ``/proc/<pid>/stat``, Linux) for zenoh - CPU time does not
+count waiting for fsync or for the other load. Ack round trip = one 1-observation batch sent -> its
+Ack received. Map-update latency = the robot sends the batch that makes a map update due -> the robot
+holds the new map version (mapping on: dynamic EM on the server's buffer). It is split into the
+server's map time (from the start of the fit to the map's publication: EM, link learning, encoding;
+``ServerStats.last_map_seconds`` in-process, the server's log line for zenoh - the same measure) and
+the rest, which is the transport's share (sending, acks, delivery, decoding): so a difference in fit
+speed is not reported as transport latency. CPU times are printed beside (in-process also the EM's
+own CPU time, ``MapBuilder.update`` in its thread). Prints ratios vs the floor and zenoh/in-process.
 
     python benchmarks/bench_server.py [--n 3000] [--batch 4 32 256] [--robots 2] [--rounds 3] [--quick]
 """
@@ -49,6 +54,12 @@ import numpy as np  # noqa: E402
 
 from coopsim.server import InProcessHub, MappingServer, RobotClient, ServerConfig, connect  # noqa: E402
 from coopsim.server import messages as M  # noqa: E402
+
+
+def process_cpu(pid: int) -> float:
+    """CPU time (user + system, s) of another process so far, from /proc (Linux)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def _names(dims_ground: int, dims_air: int) -> tuple[tuple[str, ...], tuple[str, ...], tuple[str, ...]]:
@@ -101,7 +112,8 @@ def _config(mapping: bool, map_every: int = 400, sync: str = "FULL") -> ServerCo
 # ----------------------------------------------------------------------------------------------- floor
 
 
-def bench_floor(w: Workload, batch: int, db: Path, sync: str) -> float:
+def bench_floor(w: Workload, batch: int, db: Path, sync: str) -> tuple[float, float]:
+    """(observations / wall s, CPU s / observation)."""
     srv = MappingServer(w.names, _config(False, sync=sync), db_path=db)
     msgs = []
     for rid, kind, names, X in w.robots:
@@ -110,34 +122,34 @@ def bench_floor(w: Workload, batch: int, db: Path, sync: str) -> float:
             idx = np.arange(k, min(k + batch, w.n_per_robot))
             msgs.append((rid, M.encode(M.make_batch(rid, kind, names, idx, 0.125 * idx, X[idx]))))
     order = sorted(range(len(msgs)), key=lambda j: (j % (len(msgs) // len(w.robots) or 1), j))
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for j in order:
         rid, data = msgs[j]
         srv.handle(data, rid)
-    dt = time.perf_counter() - t0
+    dt, cpu = time.perf_counter() - t0, time.process_time() - c0
     assert srv.store.count_observations() == w.total
     srv.close()
-    return w.total / dt
+    return w.total / dt, cpu / w.total
 
 
 # ------------------------------------------------------------------------------------------ in-process
 
 
-def bench_inproc(w: Workload, batch: int, db: Path, sync: str) -> float:
+def bench_inproc(w: Workload, batch: int, db: Path, sync: str) -> tuple[float, float]:
     hub = InProcessHub()
     srv = MappingServer(w.names, _config(False, sync=sync), db_path=db)
     ep = hub.server_endpoint()
     clients = w.clients(hub.client_endpoint, batch)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     w.fill(clients)
     while any(c.unacked for c in clients):
         for c in clients:
             c.step()
         srv.pump(ep)
-    dt = time.perf_counter() - t0
+    dt, cpu = time.perf_counter() - t0, time.process_time() - c0
     assert srv.store.count_observations() == w.total
     srv.close()
-    return w.total / dt
+    return w.total / dt, cpu / w.total
 
 
 def _median_round_trip(c: Any, X: np.ndarray, n: int, until_acked: Callable[[], None]) -> float:
@@ -171,10 +183,22 @@ def inproc_round_trip(w: Workload, db: Path, n: int = 200) -> float:
     return median
 
 
-def inproc_map_latency(w: Workload, db: Path, map_every: int) -> tuple[float, float]:
-    """(latency, fit seconds): send the batch that makes an update due -> the robot holds the new map."""
+def inproc_map_latency(w: Workload, db: Path, map_every: int) -> tuple[float, float, float, float]:
+    """(latency wall s, CPU s, server map time wall s, EM fit CPU s): send the batch that makes an
+    update due -> the robot holds the new map."""
     hub = InProcessHub()
     srv = MappingServer(w.names, _config(True, map_every), db_path=db)
+    fit_cpu = [0.0]
+    update = srv.builder.update
+
+    def timed_update(*a: Any) -> Any:
+        c = time.thread_time()  # the fit may run in the server's mapping thread
+        try:
+            return update(*a)
+        finally:
+            fit_cpu[0] += time.thread_time() - c
+
+    srv.builder.update = timed_update
     ep = hub.server_endpoint()
     clients = w.clients(hub.client_endpoint, 10_000)
     half = w.n_per_robot // 2
@@ -185,15 +209,16 @@ def inproc_map_latency(w: Workload, db: Path, map_every: int) -> tuple[float, fl
         srv.pump(ep)
     v = clients[0].map_version
     w.fill(clients, half, half + map_every)
-    t0 = time.perf_counter()
+    fit_cpu[0] = 0.0
+    t0, c0 = time.perf_counter(), time.process_time()
     while clients[0].map_version <= v:
         for c in clients:
             c.step()
         srv.pump(ep)
-    dt = time.perf_counter() - t0
-    fit = srv.stats.last_map_seconds
+    dt, cpu = time.perf_counter() - t0, time.process_time() - c0
+    map_s = srv.stats.last_map_seconds
     srv.close()
-    return dt, fit
+    return dt, cpu, map_s, fit_cpu[0]
 
 
 # ----------------------------------------------------------------------------------------------- zenoh
@@ -244,10 +269,10 @@ def _zenoh_clients(w: Workload, srv: ServeProcess, batch: int) -> list[RobotClie
     return clients
 
 
-def bench_zenoh(w: Workload, batch: int, db: Path, sync: str) -> float:
+def bench_zenoh(w: Workload, batch: int, db: Path, sync: str) -> tuple[float, float]:
     srv = ServeProcess(w.names, db, mapping=False, sync=sync)
     clients = _zenoh_clients(w, srv, batch)
-    t0 = time.perf_counter()
+    t0, c0, s0 = time.perf_counter(), time.process_time(), process_cpu(srv.proc.pid)
     w.fill(clients)
     for c in clients:
         c.flush()
@@ -255,12 +280,13 @@ def bench_zenoh(w: Workload, batch: int, db: Path, sync: str) -> float:
         for c in clients:
             c.poll(timeout=0.001)
     dt = time.perf_counter() - t0
+    cpu = time.process_time() - c0 + process_cpu(srv.proc.pid) - s0
     resent = sum(c.stats.resent for c in clients)
     for c in clients:
         c.close()
     srv.stop()
     assert resent == 0
-    return w.total / dt
+    return w.total / dt, cpu / w.total
 
 
 def zenoh_round_trip(w: Workload, db: Path, n: int = 200) -> float:
@@ -279,7 +305,8 @@ def zenoh_round_trip(w: Workload, db: Path, n: int = 200) -> float:
     return median
 
 
-def zenoh_map_latency(w: Workload, db: Path, map_every: int) -> tuple[float, float]:
+def zenoh_map_latency(w: Workload, db: Path, map_every: int) -> tuple[float, float, float]:
+    """(latency wall s, CPU s of both processes, server map time wall s from its log)."""
     srv = ServeProcess(w.names, db, mapping=True, map_every=map_every)
     clients = _zenoh_clients(w, srv, 10_000)
     half = w.n_per_robot // 2
@@ -290,17 +317,18 @@ def zenoh_map_latency(w: Workload, db: Path, map_every: int) -> tuple[float, flo
             c.step(timeout=0.01)
     v = clients[0].map_version
     w.fill(clients, half, half + map_every)
-    t0 = time.perf_counter()
+    t0, c0, s0 = time.perf_counter(), time.process_time(), process_cpu(srv.proc.pid)
     while clients[0].map_version <= v and time.monotonic() < end:
         clients[0].step(timeout=0.005)  # blocks on the inbox: no busy loop competing with the EM
         for c in clients[1:]:
             c.step()
     dt = time.perf_counter() - t0
+    cpu = time.process_time() - c0 + process_cpu(srv.proc.pid) - s0
     got = clients[0].map_version
     for c in clients:
         c.close()
     srv.stop()
-    return dt, srv.fit_seconds().get(got, float("nan"))
+    return dt, cpu, srv.fit_seconds().get(got, float("nan"))
 
 
 # ------------------------------------------------------------------------------------------------ main
@@ -333,32 +361,42 @@ def main() -> None:
         k = iter(range(1000))
         print(
             f"{'sync':>6} {'batch':>6} {'floor obs/s':>12} {'inproc obs/s':>13} {'zenoh obs/s':>12} "
-            f"{'inproc/floor':>13} {'zenoh/floor':>12} {'zenoh/inproc':>13}"
+            f"{'inproc/floor':>13} {'zenoh/floor':>12} {'zenoh/inproc':>13}   "
+            "CPU us/obs floor / inproc / zenoh "
+            "(ratios to floor)"
         )
         for sync in args.synchronous:
             for b in args.batch:
-                runs: dict[str, list[float]] = {"floor": [], "inproc": [], "zenoh": []}
+                runs: dict[str, list[tuple[float, float]]] = {"floor": [], "inproc": [], "zenoh": []}
                 for _ in range(args.rounds):  # alternate: the disk's fsync time drifts with other load
                     runs["floor"].append(bench_floor(w, b, tmpd / f"{next(k)}.db", sync))
                     runs["inproc"].append(bench_inproc(w, b, tmpd / f"{next(k)}.db", sync))
                     runs["zenoh"].append(bench_zenoh(w, b, tmpd / f"{next(k)}.db", sync))
-                fl, ip, zn = (statistics.median(runs[v]) for v in ("floor", "inproc", "zenoh"))
+                fl, ip, zn = (statistics.median(r[0] for r in runs[v]) for v in ("floor", "inproc", "zenoh"))
+                cf, ci, cz = (
+                    1e6 * statistics.median(r[1] for r in runs[v]) for v in ("floor", "inproc", "zenoh")
+                )
                 ratios = f"{ip / fl:>13.2f} {zn / fl:>12.2f} {zn / ip:>13.2f}"
-                print(f"{sync:>6} {b:>6} {fl:>12.0f} {ip:>13.0f} {zn:>12.0f} {ratios}", flush=True)
+                cpu = f"{cf:7.1f} / {ci:7.1f} / {cz:7.1f}  (x{ci / cf:.2f}, x{cz / cf:.2f})"
+                print(f"{sync:>6} {b:>6} {fl:>12.0f} {ip:>13.0f} {zn:>12.0f} {ratios}   {cpu}", flush=True)
         rt_i = inproc_round_trip(w, tmpd / f"{next(k)}.db")
         rt_z = zenoh_round_trip(w, tmpd / f"{next(k)}.db")
         print(
             f"ack round trip (1 observation, median): in-process {1e3 * rt_i:.2f} ms, "
             f"zenoh {1e3 * rt_z:.2f} ms (x{rt_z / rt_i:.1f})"
         )
-        li, fi = inproc_map_latency(wl, tmpd / f"{next(k)}.db", args.map_every)
-        lz, fz = zenoh_map_latency(wl, tmpd / f"{next(k)}.db", args.map_every)
+        li, ci, mi, fi = inproc_map_latency(wl, tmpd / f"{next(k)}.db", args.map_every)
+        lz, cz, mz = zenoh_map_latency(wl, tmpd / f"{next(k)}.db", args.map_every)
+        print(f"map update ({args.map_every} new observations/robot -> robot holds the new map):")
         print(
-            f"map-update latency ({args.map_every} new observations/robot -> robot holds the new map): "
-            f"in-process {li:.3f} s (EM fit {fi:.3f} s), zenoh {lz:.3f} s (EM fit {fz:.3f} s); "
-            f"zenoh/in-process x{lz / li:.2f}, non-fit overhead in-process {li - fi:.3f} s, "
-            f"zenoh {lz - fz:.3f} s"
+            f"  in-process: latency {li:.3f} s wall ({ci:.3f} s CPU); server map time {mi:.3f} s "
+            f"(EM fit {fi:.3f} s CPU); transport share {li - mi:.3f} s"
         )
+        print(
+            f"  zenoh:      latency {lz:.3f} s wall ({cz:.3f} s CPU, both processes); server map time "
+            f"{mz:.3f} s; transport share {lz - mz:.3f} s"
+        )
+        print(f"  transport share zenoh - in-process: {(lz - mz) - (li - mi):+.3f} s")
 
 
 if __name__ == "__main__":

@@ -2,10 +2,13 @@
 
     python benchmarks/bench_topo.py [--quick] [--only-navigation] [--map MAP --robot R --kind K]
 
-1. ``forward_backward`` vs hmmlearn's log implementation (``implementation="log"``, compiled C++)
-   on the same log_b, A, pi: time ratio (hmmlearn / ours, > 1 = we are faster) and the max
-   |posterior difference|, for N in {10, 100, 500} and T in {100, 10 000}; random A with ~30 % of the
-   transitions blocked (a_ij = 0), plus one case with extreme emissions (|log b| ~ 1000).
+1. ``forward_backward`` vs both hmmlearn implementations (``implementation="log"`` and
+   ``"scaling"``, compiled C++) on the same log_b, A, pi: CPU-time ratios (hmmlearn / ours, > 1 = we
+   are faster) and the max |posterior difference| to each, for N in {10, 100, 500} and
+   T in {100, 10 000}; random A with ~30 % of the transitions blocked (a_ij = 0), plus cases with
+   extreme emissions (|log b| ~ 1000), where hmmlearn's scaling posteriors are NaN. At small N ours
+   runs the compiled kernels of ``coopsim.topo._kernels`` (issue 14: at N = 10, T = 1e4 at least as
+   fast as hmmlearn's scaling implementation, equal to 1e-9).
 2. ``Localizer.update`` cost in us/step vs the number of states N (8 observed features).
 3. ``best_sequence`` (max-product DP, O(Delta N^2)) vs ``best_sequence_bruteforce`` (the
    enumeration, O(N^Delta)): speed-up at N = 8, Delta = 6 (and smaller cases).
@@ -20,8 +23,8 @@
    kind never made (count < min_count).
 
 Targets (issue 4): forward_backward no slower than hmmlearn for N >= 100; DP >= 1000x faster than the
-enumeration at N = 8, Delta = 6; DP at N = 1000, Delta = 20 under 1 s.  Timings are the best of a few
-repeats (the machine is shared); ratios are measured in the same process.  BLAS runs single-threaded
+enumeration at N = 8, Delta = 6; DP at N = 1000, Delta = 20 under 1 s.  Timings are the best CPU time
+of a few repeats (the machine is shared); ratios are measured in the same process.  BLAS runs single-threaded
 (threadpoolctl) like hmmlearn's C++ loops: a per-step matrix-vector product gains nothing from
 threads, and on a loaded 2-core machine a 2-thread OpenBLAS gemv at N = 1000 took 20x longer.
 """
@@ -68,21 +71,26 @@ class _LogEmissionHMM(BaseHMM):
         pass
 
 
-def hmmlearn_posteriors(log_b: np.ndarray, A: np.ndarray, pi: np.ndarray) -> tuple[np.ndarray, float]:
-    h = _LogEmissionHMM(n_components=A.shape[0], implementation="log")
+def hmmlearn_posteriors(
+    log_b: np.ndarray, A: np.ndarray, pi: np.ndarray, implementation: str = "log"
+) -> tuple[np.ndarray, float]:
+    """hmmlearn's ``score_samples`` ("log": log-space C++ recursions; "scaling": the scaled linear
+    ones, which underflow to NaN on extreme emissions)."""
+    h = _LogEmissionHMM(n_components=A.shape[0], implementation=implementation)
     h.startprob_ = pi
     h.transmat_ = A
-    ll, post = h.score_samples(log_b)
+    with np.errstate(all="ignore"):
+        ll, post = h.score_samples(log_b)
     return post, ll
 
 
 def best_time(repeats: int, fn: Callable[..., object], *args: object) -> tuple[float, object]:
-    """Best wall time of ``fn(*args)`` over ``repeats`` calls, and its result."""
+    """Best CPU time (this process) of ``fn(*args)`` over ``repeats`` calls, and its result."""
     best, out = np.inf, None
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         out = fn(*args)
-        best = min(best, time.perf_counter() - t0)
+        best = min(best, time.process_time() - t0)
     return best, out
 
 
@@ -99,25 +107,38 @@ def random_model(
 
 def bench_forward_backward(quick: bool) -> list[tuple]:
     rng = np.random.default_rng(0)
-    cases = [(N, T, 5.0) for N in (10, 100, 500) for T in (100, 10_000)] + [(100, 10_000, 1000.0)]
+    cases = [(N, T, 5.0) for N in (10, 100, 500) for T in (100, 10_000)] + [
+        (10, 10_000, 1000.0),
+        (100, 10_000, 1000.0),
+    ]
     if quick:
         cases = [c for c in cases if c[0] * c[0] * c[1] <= 100 * 100 * 10_000]
+    forward_backward(*random_model(rng, 10, 50))  # load the compiled kernels before timing
     rows = []
-    print("\n1. forward_backward vs hmmlearn (log implementation), same log_b")
-    head = f"{'N':>5}{'T':>8}{'|log b|':>9}{'ours s':>10}{'hmmlearn s':>12}{'ratio':>8}{'max|dpost|':>12}"
-    print(head + f"{'|dll|':>10}")
+    print("\n1. forward_backward vs hmmlearn's log and scaling implementations, same log_b (CPU time)")
+    head = f"{'N':>5}{'T':>8}{'|log b|':>9}{'ours s':>10}{'log s':>9}{'ratio':>7}{'max|dp|':>9}"
+    print(head + f"{'scaling s':>11}{'ratio':>7}{'max|dp|':>9}{'|dll|':>9}")
     for N, T, scale in cases:
         log_b, A, pi = random_model(rng, N, T, scale)
         big = N * N * T > 100 * 100 * 10_000
-        t_ours, (gamma, ll) = best_time(1 if big else 3, forward_backward, log_b, A, pi)
-        t_ref, (post, ll_ref) = best_time(1 if big else 3, hmmlearn_posteriors, log_b, A, pi)
+        reps = 1 if big else 5
+        t_ours, (gamma, ll) = best_time(reps, forward_backward, log_b, A, pi)
+        t_log, (post, ll_ref) = best_time(reps, hmmlearn_posteriors, log_b, A, pi, "log")
+        t_sc, (post_sc, _) = best_time(reps, hmmlearn_posteriors, log_b, A, pi, "scaling")
         d = float(np.max(np.abs(gamma - post)))
-        rows.append((N, T, scale, t_ours, t_ref, t_ref / t_ours, d))
+        d_sc = float(np.max(np.abs(gamma - post_sc))) if np.all(np.isfinite(post_sc)) else np.nan
+        rows.append((N, T, scale, t_ours, t_log, t_log / t_ours, d, t_sc, t_sc / t_ours, d_sc))
+        sc_txt = f"{d_sc:>9.1e}" if np.isfinite(d_sc) else f"{'NaN':>9}"
         print(
-            f"{N:>5}{T:>8}{scale:>9g}{t_ours:>10.4f}{t_ref:>12.4f}{t_ref / t_ours:>8.2f}{d:>12.1e}"
-            f"{abs(ll - ll_ref):>10.1e}",
+            f"{N:>5}{T:>8}{scale:>9g}{t_ours:>10.4f}{t_log:>9.4f}{t_log / t_ours:>7.2f}{d:>9.1e}"
+            f"{t_sc:>11.4f}{t_sc / t_ours:>7.2f}{sc_txt}{abs(ll - ll_ref):>9.1e}",
             flush=True,
         )
+    print(
+        "   ratio = hmmlearn / ours (> 1: ours faster); max|dp| = max |posterior difference|; "
+        "NaN: hmmlearn's "
+        "scaling posteriors are NaN (underflow) where ours match the log implementation"
+    )
     return rows
 
 
@@ -307,17 +328,32 @@ def main(argv: list[str] | None = None) -> int:
             bench_saved_map(args.map, args.robot, args.kind, args.L, args.min_count)
     slow = [r for r in rows if r[0] >= 100 and r[5] < 1.0]
     worst = max(r[6] for r in rows)
+    small = [r for r in rows if r[0] == 10 and r[1] == 10_000 and r[2] == 5.0]
+    nan_cases = [r for r in rows if not np.isfinite(r[9])]
+    small_ok = bool(small) and small[0][8] >= 1.0 and small[0][9] <= 1e-9
     print("\ntargets:")
     print(
-        f"  forward_backward >= hmmlearn speed for N >= 100: {'met' if not slow else 'NOT met'}"
+        f"  forward_backward >= hmmlearn (log) speed for N >= 100: {'met' if not slow else 'NOT met'}"
         f" (min ratio {min(r[5] for r in rows if r[0] >= 100):.2f})"
+    )
+    if small:
+        r = small[0]
+        print(
+            f"  N = 10, T = 1e4 vs hmmlearn scaling: {r[8]:.2f}x, max |d posterior| {r[9]:.1e} "
+            f"({'met' if small_ok else 'NOT met'}: >= 1x and <= 1e-9)"
+        )
+    print(
+        f"  cases where hmmlearn scaling is NaN: {len(nan_cases)}, "
+        "ours equal to its log implementation there "
+        f"to {max((r[6] for r in nan_cases), default=0.0):.1e}"
     )
     print(f"  max |d posterior| over all cases: {worst:.1e} ({'<=' if worst <= 1e-8 else '>'} 1e-8)")
     print(
         f"  DP vs enumeration at N = 8, Delta = 6: {speedup:.0f}x ({'met' if speedup >= 1000 else 'NOT met'})"
     )
     print(f"  DP at N = 1000, Delta = 20: {t_big:.3f} s ({'met' if t_big < 1 else 'NOT met'})")
-    return 0 if not slow and worst <= 1e-8 and speedup >= 1000 and t_big < 1 else 1
+    ok = not slow and worst <= 1e-8 and speedup >= 1000 and t_big < 1
+    return 0 if ok and (small_ok or not small) else 1
 
 
 if __name__ == "__main__":

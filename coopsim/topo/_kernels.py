@@ -22,7 +22,7 @@ import numpy as np
 log = logging.getLogger(__name__)
 
 #: the callers use the kernels up to this many states (above it a BLAS product per step wins)
-SMALL_N = 96
+SMALL_N = 128
 
 _TINY = 1e-250  # as in localization.py: scaled sums below this go to the second scale, then exact
 _SHIFT = 690.0
@@ -223,7 +223,6 @@ def viterbi(log_b: np.ndarray, logA: np.ndarray, log_pi: np.ndarray):  # noqa: A
     return path, delta[last]
 
 
-
 _SAFE = 1e-280  # smallest value the scaled linear pass keeps without doubt (far above subnormals)
 
 
@@ -356,21 +355,22 @@ def sparse_apply(
     for r in range(n):
         a, b = indptr[r], indptr[r + 1]
         lo = big
+        s0 = 0.0  # sum over the entries at level lo
+        s1 = 0.0  # sum over the entries at level lo + 1
         for q in range(a, b):
-            lq = lev[indices[q]]
-            if lq < lo:
+            k = indices[q]
+            lq = lev[k]
+            if lq == lo:
+                s0 += data[q] * e[k]
+            elif lq == lo + 1:
+                s1 += data[q] * e[k]
+            elif lq < lo:
+                s1 = s0 if lq == lo - 1 else 0.0
+                s0 = data[q] * e[k]
                 lo = lq
         if lo == big:
             out[r] = -np.inf
             continue
-        s0 = 0.0
-        s1 = 0.0
-        for q in range(a, b):
-            k = indices[q]
-            if lev[k] == lo:
-                s0 += data[q] * e[k]
-            elif lev[k] == lo + 1:
-                s1 += data[q] * e[k]
         tot = s0 + s1 * drop
         if tot >= _SAFE:
             out[r] = math.log(tot) + m - _LEVEL * lo

@@ -497,6 +497,7 @@ class Localizer:
         self._map_version = -1
         self._X: list[np.ndarray] = []  # raw observations of the current window
         self._start: dict[int, float] | None = None  # log initial distribution of the window, by id
+        self._start_vec: tuple[dict, np.ndarray] | None = None  # (the _start it mirrors, its vector)
         self._la: list[np.ndarray] = []  # normalised log alpha rows (N,) of the current window
         self._lb: list[np.ndarray] = []  # log b rows (N,) of the current window
         self._chi2: dict[int, float] = {}
@@ -565,7 +566,10 @@ class Localizer:
     # ---- the window ---------------------------------------------------------------------------------
 
     def _start_vector(self) -> np.ndarray:
-        return np.array([self._start.get(i, -np.inf) for i in self._ids])
+        """The window's log initial distribution in state_ids order (kept with the dict it mirrors)."""
+        if self._start_vec is None or self._start_vec[0] is not self._start:
+            self._start_vec = (self._start, np.array([self._start.get(i, -np.inf) for i in self._ids]))
+        return self._start_vec[1]
 
     def _predict(self, la: np.ndarray) -> np.ndarray:
         """The bracket of (3.18) over the robot's A: O(nnz) on a big sparse map, else dense."""
@@ -608,7 +612,9 @@ class Localizer:
         if len(self._la) >= self.T:
             # close the window: carry the normalised alpha (3.53) or restart from pi (3.44)
             if self.config.normalise:
-                self._start = dict(zip(self._ids, self._predict(self._la[-1]), strict=True))
+                start = self._predict(self._la[-1])
+                self._start = dict(zip(self._ids, start.tolist(), strict=True))
+                self._start_vec = (self._start, start)
             else:
                 self._start = dict(self._pi0)
             self._X, self._la, self._lb = [], [], []

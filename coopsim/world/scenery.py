@@ -372,6 +372,7 @@ class Scenery:
         self.visual_bodies: list[int] = []
         self.victim_bodies: dict[str, int] = {}
         self.movers: list[Mover] = []
+        self._invisible = -1  # the transparent visual shape of the collision-only bodies
         self._build()
 
     # -- public -------------------------------------------------------------------------------------
@@ -408,11 +409,16 @@ class Scenery:
     def _collision_body(self, col: int, friction: float) -> int:
         """A static collision-only body. PyBullet gives a body without a visual shape an automatic one
         drawn from its collision shape (the ground plane as a blue checkerboard, the obstacle mesh in
-        white): cameras would see those over the coloured visual meshes, z-fighting, at extra cost. A fully
-        transparent colour makes TinyRenderer skip them (images identical to removing the body)."""
-        body = p.createMultiBody(0, col, -1, physicsClientId=self.client)
-        p.changeDynamics(body, -1, lateralFriction=friction, physicsClientId=self.client)
-        p.changeVisualShape(body, -1, rgbaColor=[1.0, 1.0, 1.0, 0.0], physicsClientId=self.client)
+        white): cameras would see those over the coloured visual meshes, z-fighting, at extra cost. It gets
+        a fully transparent 2-mm box instead, which the renderers skip (images identical to removing the
+        body; recolouring the automatic shape instead crashes PyBullet's EGL renderer)."""
+        cid = self.client
+        if self._invisible < 0:
+            self._invisible = p.createVisualShape(
+                p.GEOM_BOX, halfExtents=[1e-3] * 3, rgbaColor=[1.0, 1.0, 1.0, 0.0], physicsClientId=cid
+            )
+        body = p.createMultiBody(0, col, self._invisible, physicsClientId=cid)
+        p.changeDynamics(body, -1, lateralFriction=friction, physicsClientId=cid)
         return body
 
     def _mesh_collision_body(self, parts: list[tuple[np.ndarray, np.ndarray]], friction: float) -> int:

@@ -21,8 +21,8 @@ Noise models (all draws from the ``numpy.random.Generator`` each sensor is given
   sonar reads ``max_range``; in addition a reading is lost (reads max) with ``specular_prob``. Crosstalk:
   with ``crosstalk_prob`` a transducer hears a neighbour's (ring index ±1) echo first and reports
   ``min(own, neighbour)``. Gaussian noise σ; clipped to [min_range, max_range].
-- camera / down camera: ``getCameraImage`` (TinyRenderer, or EGL when a GPU is present:
-  :func:`select_renderer`; robots outside the camera's frustum are left out, :class:`RenderCuller`); H×W×3 uint8; optional Gaussian
+- camera / down camera: ``getCameraImage`` (TinyRenderer, or EGL on request: :func:`select_renderer`;
+  robots outside the camera's frustum are left out, :class:`RenderCuller`); H×W×3 uint8; optional Gaussian
   pixel noise σ (grey levels, rounded, clipped to [0, 255]; :func:`add_pixel_noise`). The ATRV-Jr
   camera has pan/tilt (pan positive to the left, tilt positive up) relative to its mount.
 - GPS: antenna position (ENU metres, site frame) + Gaussian σ per horizontal axis (2σ vertical). No fix
@@ -660,8 +660,10 @@ def unregister_client(client: int) -> None:
 
 _RENDERERS: dict[int, int] = {}
 RENDERER_ENV = "COOPSIM_RENDERER"
-"""Environment variable choosing the renderer: ``auto`` (default: EGL when a GPU is present, else
-TinyRenderer), ``egl`` (EGL, falling back to TinyRenderer if the plugin cannot start) or ``tiny``."""
+"""Environment variable choosing the renderer: ``tiny`` (default, TinyRenderer on the CPU), ``auto``
+(EGL when a GPU is present, else TinyRenderer) or ``egl`` (EGL, falling back to TinyRenderer if the
+plugin cannot start). EGL is opt-in: PyBullet 3.2.7's EGL plugin draws URDF primitives but not
+in-memory meshes ("issue extracting mesh"), i.e. not the merged scenery; see docs/world.md."""
 GPU_DEVICES = ("/dev/nvidia0", "/dev/dri/renderD128")
 
 
@@ -681,10 +683,11 @@ def _load_egl(client: int) -> bool:
 def select_renderer(client: int, mode: str | None = None) -> int:
     """Choose and remember the renderer of ``client``'s cameras; returns the PyBullet renderer flag.
 
-    ``mode`` (default ``$COOPSIM_RENDERER`` or ``auto``): see :data:`RENDERER_ENV`. EGL renders the
-    same H×W×3 images on the GPU (headless, no display needed); TinyRenderer is the CPU fallback.
+    ``mode`` (default ``$COOPSIM_RENDERER`` or ``tiny``): see :data:`RENDERER_ENV`. EGL renders
+    H×W×3 uint8 images on the GPU (headless, no display needed); TinyRenderer is the CPU fallback.
+    Call it before any body is created (the EGL plugin only draws bodies created after it loads).
     """
-    mode = (mode if mode is not None else os.environ.get(RENDERER_ENV, "auto")).strip().lower()
+    mode = (mode if mode is not None else os.environ.get(RENDERER_ENV, "tiny")).strip().lower()
     if mode not in ("auto", "egl", "tiny"):
         raise ValueError(f"{RENDERER_ENV} must be auto, egl or tiny, got {mode!r}")
     renderer = p.ER_TINY_RENDERER

@@ -26,10 +26,10 @@ import numpy as np
 import pybullet as p
 
 from coopsim.resources import robot_urdf
+from coopsim.world import sensors as S
 from coopsim.world.atrv import AtrvDrive, clip_action
 from coopsim.world.blimp import BlimpAero, WindField
 from coopsim.world.scenery import Scenery, Shape
-from coopsim.world import sensors as S
 from coopsim.world.sensors import Mount, matrix_rpy, rpy_matrix
 from coopsim.world.specs import ACTION_SPECS, AGENT_DESCRIPTORS, ATRV_JR, BLIMP, URDF_NAMES, G
 
@@ -210,6 +210,8 @@ class World:
         self._closed = False
         cid = self.client
         p.resetSimulation(physicsClientId=cid)
+        with _quiet_c_stdout():  # the EGL plugin prints its OpenGL version; it must load before any body
+            S.select_renderer(cid)
         p.setGravity(0, 0, -G, physicsClientId=cid)
         p.setPhysicsEngineParameter(
             fixedTimeStep=self.dt_physics,
@@ -229,7 +231,6 @@ class World:
             name = f"{AGENT_DESCRIPTORS[cfg.kind]}_{n}"
             self.robots[name] = Robot(self, name, cfg)
         self._robot_bodies = {r.body_id for r in self.robots.values()}
-        S.select_renderer(cid)
         S.register_cullable(cid, [r.body_id for r in self.robots.values()])
         self._terrain = set([self.scenery.ground_body, *self.scenery.terrain_bodies])
         # let the robots settle on the ground (ATRV-Jr) before t = 0; blimps are held still meanwhile
@@ -396,7 +397,8 @@ class World:
     def close(self) -> None:
         if not self._closed:
             S.unregister_client(self.client)
-            p.disconnect(physicsClientId=self.client)
+            with _quiet_c_stdout():
+                p.disconnect(physicsClientId=self.client)
             self._closed = True
 
     def __enter__(self) -> World:
