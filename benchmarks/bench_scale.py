@@ -223,16 +223,20 @@ def team_scenario(base_dict: dict, n: int, seed: int = 0):  # noqa: ANN201 - Sce
         r = copy.deepcopy(kinds[k % len(kinds)])
         r["name"] = f"{r.get('name', r['kind'])}{k}"
         robots.append(r)
-    d["robots"] = robots
-    for _ in range(500):
-        for r in robots:
-            r["start"]["x"] = float(rng.uniform(4.0, W - 4.0))
-            r["start"]["y"] = float(rng.uniform(4.0, H - 4.0))
-        try:
-            return from_dict(d, source=f"earthquake x{n}")
-        except ScenarioError:
-            continue
-    raise RuntimeError(f"no valid start points for {n} robots")
+    # one robot at a time: redraw its start until the scenario's own checks accept the team so far
+    for k in range(n):
+        for _ in range(500):
+            robots[k]["start"]["x"] = float(rng.uniform(4.0, W - 4.0))
+            robots[k]["start"]["y"] = float(rng.uniform(4.0, H - 4.0))
+            d["robots"] = robots[: k + 1]
+            try:
+                sc = from_dict(d, source=f"earthquake x{n}")
+                break
+            except ScenarioError:
+                continue
+        else:
+            raise RuntimeError(f"no valid start point for robot {k} of {n}")
+    return sc
 
 
 def env_cost(sc, steps: int) -> tuple[float, float]:  # noqa: ANN001

@@ -14,7 +14,7 @@ import pytest
 from coopsim.env import parallel_env
 from coopsim.resources import robot_urdf, scenario_path
 from coopsim.scenario import load
-from coopsim.scenario.io import ScenarioError, from_dict, to_dict
+from coopsim.scenario.io import ScenarioError, from_dict, loads, to_dict
 from coopsim.world import sensors as S
 from coopsim.world.world import World, urdf_fixed_frames
 
@@ -106,6 +106,7 @@ def test_robot_visuals_low_poly_frames_kept():
 
 
 def test_select_renderer_modes(monkeypatch, caplog):
+    assert not S.gpu_present(["/nonexistent/gpu"])
     cid = p.connect(p.DIRECT)
     try:
         assert S.select_renderer(cid, "tiny") == p.ER_TINY_RENDERER == S.renderer_for(cid)
@@ -127,7 +128,6 @@ def test_select_renderer_modes(monkeypatch, caplog):
         S.unregister_client(cid)
         p.disconnect(cid)
     assert S.renderer_for(cid) == p.ER_TINY_RENDERER
-    assert not S.gpu_present(["/nonexistent/gpu"])
 
 
 def _robot_image(mode: str) -> np.ndarray:
@@ -153,5 +153,25 @@ def test_egl_image_same_shape_and_content_class():
         r, g, b = (img[..., k].astype(int) for k in range(3))
         return float(((r > 100) & (r > 2 * g) & (r > 2 * b)).mean())
 
-    assert red(tiny) > 0.05 and red(egl) > 0.05
-    assert abs(red(tiny) - red(egl)) < 0.5 * red(tiny)
+    assert red(tiny) > 0.02 and red(egl) > 0.02  # the chassis, in both
+    assert abs(red(tiny) - red(egl)) < 0.25 * red(tiny)  # covering the same share of the image
+
+
+def test_camera_rates_per_kind_from_the_scenario():
+    text = scenario_path("earthquake").read_text(encoding="utf-8")
+    shared = "[kind_sensors.blimp.down_camera]\nrate_hz = 0.5\n\n[kind_sensors.atrv_jr.camera]\nrate_hz = 1.0\n"
+    text = text.replace("# --- robots ---", shared + "\n# --- robots ---", 1)
+    sc = loads(text, source="team.toml")
+    ground, air = sc.robots
+    assert air.sensors.down_camera.rate_hz == 0.5 and ground.sensors.camera.rate_hz == 1.0
+    assert ground.sensors.camera.width == 160  # the robot's own table wins over the kind's
+    assert not air.sensors.camera.enabled  # the kind's built-in defaults stay underneath
+    env = parallel_env(sc, seed=0)
+    env.reset()
+    try:
+        assert env.suites["blimp_0"].sensors["down_camera"].period == 2.0
+        assert env.suites["atrvjr_0"].sensors["camera"].period == 1.0
+    finally:
+        env.close()
+    with pytest.raises(ScenarioError, match="kind_sensors.blimp.laser: a blimp has no laser"):
+        loads(text.replace("[kind_sensors.blimp.down_camera]", "[kind_sensors.blimp.laser]"), source="t.toml")

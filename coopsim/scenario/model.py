@@ -538,6 +538,15 @@ class Mission(_Model):
 # ------------------------------------------------------------------------------------------ scenario
 
 
+class KindSensors(_Model):
+    """Sensor tables shared by the robots of one kind (``[kind_sensors.<kind>.<sensor>]``)."""
+
+    atrv_jr: Sensors | None = None
+    """tables for every ATRV-Jr ([kind_sensors.atrv_jr.<sensor>])"""
+    blimp: Sensors | None = None
+    """tables for every blimp ([kind_sensors.blimp.<sensor>])"""
+
+
 class Scenario(_Model):
     name: Name
     """scenario name (letters, digits, _ . - and spaces; 1..64 characters)"""
@@ -569,6 +578,10 @@ class Scenario(_Model):
     gps_denied: tuple[GpsDenied, ...] = ()
     """GPS-denied zones ([[gps_denied]]): no GPS fix inside them"""
     # min 1 is checked in checks.py (a length error here would repeat every bad robot's error)
+    kind_sensors: KindSensors = KindSensors()
+    """sensor settings shared by every robot of a kind ([kind_sensors.<kind>.<sensor>] tables, e.g.
+    the camera rates of a big team: ``[kind_sensors.blimp.down_camera] rate_hz = 0.5``); a robot's own
+    [robots.sensors.<sensor>] values win, the kind's built-in defaults come last"""
     robots: Annotated[tuple[Robot, ...], Field(max_length=64, json_schema_extra={"minItems": 1})]
     """the team ([[robots]]), 1..64 robots; required"""
     comms: Comms | None = None
@@ -577,6 +590,43 @@ class Scenario(_Model):
     """the mission ([mission]); required"""
 
     _source: Path | None = PrivateAttr(default=None)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _merge_kind_sensors(cls, data: Any) -> Any:
+        """Each robot's sensor tables = the kind's [kind_sensors] tables updated by its own."""
+        if not isinstance(data, dict) or not isinstance(data.get("kind_sensors"), dict):
+            return data
+        shared = data["kind_sensors"]
+        for kind, tables in shared.items():
+            if kind in KIND_SENSORS and isinstance(tables, dict):
+                for key, value in tables.items():
+                    if key in Sensors.model_fields and key not in KIND_SENSORS[kind] and value is not None:
+                        raise ValueError(
+                            f"kind_sensors.{kind}.{key}: a {kind} has no {key} sensor; it carries "
+                            f"{', '.join(KIND_SENSORS[kind])}"
+                        )
+        robots = data.get("robots")
+        if not isinstance(robots, (list, tuple)):
+            return data
+        out = []
+        for r in robots:
+            tables = shared.get(r.get("kind")) if isinstance(r, dict) else None
+            if not isinstance(tables, dict) or not isinstance(r.get("sensors", {}), dict):
+                out.append(r)
+                continue
+            own = r.get("sensors", {})
+            merged = dict(own)
+            for key, value in tables.items():
+                if not isinstance(value, dict):
+                    continue
+                mine = own.get(key)
+                if mine is None and key not in own:
+                    merged[key] = dict(value)
+                elif isinstance(mine, dict):
+                    merged[key] = {**value, **mine}
+            out.append({**r, "sensors": merged})
+        return {**data, "robots": out}
 
     @model_validator(mode="after")
     def _semantic_checks(self) -> Scenario:
