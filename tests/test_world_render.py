@@ -160,8 +160,7 @@ def test_egl_image_same_shape_and_content_class():
 def test_camera_rates_per_kind_from_the_scenario():
     text = scenario_path("earthquake").read_text(encoding="utf-8")
     shared = (
-        "[kind_sensors.blimp.down_camera]\nrate_hz = 0.5\n\n"
-        "[kind_sensors.atrv_jr.camera]\nrate_hz = 1.0\n"
+        "[kind_sensors.blimp.down_camera]\nrate_hz = 0.5\n\n[kind_sensors.atrv_jr.camera]\nrate_hz = 1.0\n"
     )
     text = text.replace("# --- robots ---", shared + "\n# --- robots ---", 1)
     sc = loads(text, source="team.toml")
