@@ -162,10 +162,11 @@ def bench_maps(n: int, dense_n: int, seed: int = 0) -> None:
         loc.SPARSE_MIN_N = min_n
         try:
             L = Localizer(m, "atrvjr_0", "atrv_jr", cfg)
-            L.update(X[0])
-            steps = 40 if label == "dense" else len(X) - 1
+            for x in X[:3]:  # warm up: the per-version caches and the compiled step (loaded on first use)
+                L.update(x)
+            steps = 40 if label == "dense" else len(X) - 3
             c0 = time.process_time()
-            for x in X[1 : steps + 1]:
+            for x in X[3 : steps + 3]:
                 est = L.update(x)
             times[label] = (time.process_time() - c0) / steps
             posts[label] = (est.t, L.filtered())

@@ -433,3 +433,23 @@ def add_pair_terms(
             else:
                 den[ll] = t + math.log1p(math.exp(a - t))
         pos += lens[k]
+
+
+@_jit
+def mahalanobis2(Linv: np.ndarray, mu: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """|Linv_k (x - mu_k)|^2 for every component k (Linv_k lower triangular, the inverse Cholesky
+    factor): the squared Mahalanobis distances of one observation (the online emission)."""
+    K, d = mu.shape
+    out = np.empty(K)
+    z = np.empty(d)
+    for k in range(K):
+        for i in range(d):
+            z[i] = x[i] - mu[k, i]
+        acc = 0.0
+        for i in range(d):
+            s = 0.0
+            for j in range(i + 1):
+                s += Linv[k, i, j] * z[j]
+            acc += s * s
+        out[k] = acc
+    return out

@@ -568,9 +568,12 @@ class TopologicalMap:
             for start in range(0, len(rows), step):
                 chunk = Xo[start : start + step]
                 r = rows[start : start + step]
-                diff = chunk[None, :, :] - mu[:, None, :]  # (K, t, d)
-                z = np.einsum("kij,ktj->kti", Linv, diff)
-                m2 = np.einsum("kti,kti->kt", z, z)  # (K, t)
+                if T == 1 and _kernels.AVAILABLE:  # the online case: one compiled pass
+                    m2 = _kernels.mahalanobis2(Linv, mu, chunk[0])[:, None]
+                else:
+                    diff = chunk[None, :, :] - mu[:, None, :]  # (K, t, d)
+                    z = np.einsum("kij,ktj->kti", Linv, diff)
+                    m2 = np.einsum("kti,kti->kt", z, z)  # (K, t)
                 comp = const[:, None] - 0.5 * m2
                 if distance:
                     maha[r] = m2.min(axis=0)

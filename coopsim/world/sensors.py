@@ -627,19 +627,23 @@ class RenderCuller:
         far: float,
     ) -> None:
         """Hide the bodies wholly outside the frustum (tangents of the half fields of view), show the rest."""
-        right = np.cross(fwd, up)
+        if not self.bodies:
+            return
+        ids = list(self.bodies)
+        r = np.array([self.bodies[b].radius for b in ids])
+        v = np.array([frames.link_frame(b, -1)[0] for b in ids]) - eye
+        z = v @ fwd
         sec_h, sec_v = math.sqrt(1 + tan_h * tan_h), math.sqrt(1 + tan_v * tan_v)
-        for body, b in self.bodies.items():
-            v = frames.link_frame(body, -1)[0] - eye
-            z, r = float(v @ fwd), b.radius
-            outside = (
-                z < near - r
-                or z > far + r
-                or abs(float(v @ right)) > z * tan_h + r * sec_h
-                or abs(float(v @ up)) > z * tan_v + r * sec_v
-            )
-            if outside != b.hidden:
-                self._set(body, b, outside)
+        outside = (
+            (z < near - r)
+            | (z > far + r)
+            | (np.abs(v @ np.cross(fwd, up)) > z * tan_h + r * sec_h)
+            | (np.abs(v @ up) > z * tan_v + r * sec_v)
+        )
+        for body, out in zip(ids, outside.tolist(), strict=True):
+            b = self.bodies[body]
+            if out != b.hidden:
+                self._set(body, b, out)
 
 
 _CULLERS: dict[int, RenderCuller] = {}
