@@ -270,3 +270,22 @@ def test_add_state_incremental_links_equal_full_prior():
         assert np.abs(m.links["r"].A - ref).max() < 1e-12
         if k in (10, 25):
             m.remove_state(m.state_ids[2])
+
+
+def test_add_state_after_removal_without_links_then_with_links():
+    """Stale running sums (a removal, then adds without links) are rebuilt when links need them."""
+    rng = np.random.default_rng(10)
+    m = TopologicalMap(["a", "b"])
+    for _ in range(6):
+        m.add_state(rng.normal(size=2), np.eye(2))
+    m.remove_state(m.state_ids[1])
+    m.add_state(rng.normal(size=2), np.eye(2))
+    m.set_links("r", Links.from_A(initial_transition_matrix(m.state_means())))
+    old = m.links["r"].A.copy()
+    m.add_state(rng.normal(size=2) * 3, np.eye(2))
+    A0 = initial_transition_matrix(m.state_means(), m.init_links.c)
+    n = old.shape[0]
+    col = np.append(A0[:n, n], 0.0)
+    ref = np.vstack([np.hstack([old, col[:n, None]]), A0[n][None]])
+    ref /= ref.sum(axis=1, keepdims=True)
+    assert np.abs(m.links["r"].A - ref).max() < 1e-12

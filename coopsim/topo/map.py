@@ -225,7 +225,7 @@ class TopologicalMap:
         self._cache_version = -1
         self._cache: dict[bytes, Any] = {}
         #: (version, row sums of the distance matrix of the state means, the means) kept by add_state
-        self._dist_sums: tuple[int, np.ndarray, np.ndarray] | None = (
+        self._dist_sums: tuple[int, np.ndarray, np.ndarray] = (
             0,
             np.zeros(0),
             np.zeros((0, self.n_features)),
@@ -364,17 +364,18 @@ class TopologicalMap:
             prior = 1.0 / n_new
         st = self._make_state(sid, means, covariances, weights, prior, annotations)
         sums = self._dist_sums
-        valid = sums is not None and sums[0] == self.version and sums[1].shape[0] == self.n_states
+        valid = sums[0] == self.version and sums[1].shape[0] == self.n_states
         self._states[sid] = st
         self._next_id = sid + 1
-        if valid or self.links:
+        kept = valid or bool(self.links)  # keep the running sums up to date (rebuilt if stale)
+        if kept:
             d = self._update_dist_sums(valid)
             if self.links:
                 row, col = self._prior_edges(d)
                 for key, L in self.links.items():
                     self.links[key] = _grow_links(L, row, col)
         self._touch()
-        if self._dist_sums is not None:
+        if kept:
             self._dist_sums = (self.version, *self._dist_sums[1:])
         return sid
 
