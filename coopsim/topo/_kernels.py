@@ -315,7 +315,7 @@ def forward_backward_scaled(log_b: np.ndarray, A: np.ndarray, pi: np.ndarray):  
     return gamma, ll, True
 
 
-_LEVEL = 600.0  # width (in log units) of the scale levels of sparse_apply
+_LEVEL = 300.0  # width (in log units) of the scale levels of sparse_apply (products stay normal)
 
 
 @_jit
@@ -324,9 +324,9 @@ def sparse_apply(
 ) -> np.ndarray:
     """log sum_k m_rk exp(x_k) for every row r of a CSR matrix M (the sparse predict / back step).
 
-    Every x_k is written e_k * exp(m - 600 l_k) with m = max x, an integer level l_k and
-    e_k in (e^-600, 1] (N exponentials per call, none per non-zero).  A row's sum is taken over its
-    two lowest levels: entries two or more levels below the row's best are below e^-600 of it, far
+    Every x_k is written e_k * exp(m - 300 l_k) with m = max x, an integer level l_k and
+    e_k in (e^-300, 1] (N exponentials per call, none per non-zero).  A row's sum is taken over its
+    two lowest levels: entries two or more levels below the row's best are below e^-300 of it, far
     under the rounding of the sum.  A row whose scaled sum is not a comfortable normal number (a
     tiny m_rk) is summed exactly by log-sum-exp.  Equal, up to rounding, to the scaled products with
     the second-scale and exact fall-backs of the numpy path.
@@ -348,29 +348,26 @@ def sparse_apply(
             lev[k] = big
             e[k] = 0.0
         else:
-            lk = int((m - x[k]) // _LEVEL)
+            lk = int((m - x[k]) * (1.0 / _LEVEL))  # floor: the argument is >= 0
             lev[k] = lk
             e[k] = math.exp(x[k] - m + _LEVEL * lk)
     drop = math.exp(-_LEVEL)
     for r in range(n):
         a, b = indptr[r], indptr[r + 1]
         lo = big
-        s0 = 0.0  # sum over the entries at level lo
-        s1 = 0.0  # sum over the entries at level lo + 1
         for q in range(a, b):
-            k = indices[q]
-            lq = lev[k]
-            if lq == lo:
-                s0 += data[q] * e[k]
-            elif lq == lo + 1:
-                s1 += data[q] * e[k]
-            elif lq < lo:
-                s1 = s0 if lq == lo - 1 else 0.0
-                s0 = data[q] * e[k]
-                lo = lq
+            lo = min(lo, lev[indices[q]])
         if lo == big:
             out[r] = -np.inf
             continue
+        s0 = 0.0  # sum over the entries at level lo
+        s1 = 0.0  # sum over the entries at level lo + 1 (branch-free: the levels are unpredictable)
+        for q in range(a, b):
+            k = indices[q]
+            t = data[q] * e[k]
+            d = lev[k] - lo
+            s0 += t * (d == 0)
+            s1 += t * (d == 1)
         tot = s0 + s1 * drop
         if tot >= _SAFE:
             out[r] = math.log(tot) + m - _LEVEL * lo
