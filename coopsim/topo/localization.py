@@ -15,10 +15,12 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from scipy import sparse
 from scipy.special import logsumexp
 from scipy.stats import chi2
 
 from coopsim.errors import CoopsimError
+from coopsim.topo import _kernels
 
 log = logging.getLogger(__name__)
 
@@ -127,10 +129,141 @@ def _back(v: np.ndarray, A: np.ndarray, logA: np.ndarray) -> np.ndarray:
     return out
 
 
+#: the Localizer steps over a CSR copy of A when the map has at least this many states and at most
+#: this share of non-zero transitions (O(nnz) per step instead of O(N^2))
+SPARSE_MIN_N = 256
+SPARSE_MAX_DENSITY = 0.1
+
+
+class SparseTransitions:
+    """A row-stochastic A held as CSR (rows of A) and CSR of A^T (its columns), for O(nnz) steps.
+
+    :meth:`predict` and :meth:`back` are :func:`_predict` and :func:`_back` over the non-zero a_ij
+    only - the same scaled products with the same second-scale and exact log-sum-exp fall-backs, so
+    the results equal the dense ones up to the summation order (zeros add nothing to either sum).
+    """
+
+    def __init__(self, A: Any) -> None:
+        self.rows = sparse.csr_matrix(A, dtype=float)
+        self.rows.eliminate_zeros()
+        self.rows.sort_indices()
+        self.cols = self.rows.T.tocsr()
+        self.cols.sort_indices()
+        self.shape = self.rows.shape
+        self._log_rows = np.log(self.rows.data)
+        self._log_cols = np.log(self.cols.data)
+        self._seg_rows = self._segments(self.rows)
+        self._seg_cols = self._segments(self.cols)
+
+    @property
+    def nnz(self) -> int:
+        return int(self.rows.nnz)
+
+    @staticmethod
+    def _segments(M: sparse.csr_matrix) -> tuple[np.ndarray, np.ndarray]:
+        """(rows with a non-zero, their first entry) of M, for segmented reductions over all rows."""
+        rows = np.flatnonzero(np.diff(M.indptr) > 0)
+        return rows, M.indptr[rows]
+
+    def _exact(
+        self, M: sparse.csr_matrix, logdata: np.ndarray, seg: tuple, picks: np.ndarray, x: np.ndarray
+    ) -> np.ndarray:
+        """log sum_k exp(x_k + log m_rk) over the non-zeros of rows ``picks`` of M (-inf if none):
+        one vectorised segmented log-sum-exp, over all rows at once when most are asked for."""
+        if picks.size * 4 >= M.shape[0]:
+            rows, starts = seg
+            lens = np.diff(np.append(starts, M.nnz))
+            v = x[M.indices] + logdata
+            full = np.full(M.shape[0], -np.inf)
+            if rows.size:
+                full[rows] = _segment_lse(v, starts, lens)
+            return full[picks]
+        out = np.full(picks.size, -np.inf)
+        lens = M.indptr[picks + 1] - M.indptr[picks]
+        has = lens > 0
+        if has.any():
+            lens = lens[has]
+            offs = np.cumsum(lens) - lens
+            pos = np.repeat(M.indptr[picks[has]] - offs, lens) + np.arange(int(lens.sum()))
+            out[has] = _segment_lse(x[M.indices[pos]] + logdata[pos], offs, lens)
+        return out
+
+    def _apply(
+        self, M: sparse.csr_matrix, logdata: np.ndarray, seg: tuple, x: np.ndarray, e: np.ndarray | None
+    ) -> np.ndarray:
+        """log sum_k m_rk exp(x_k) for every row r of M: the scaled product, the second scale for the
+        rows whose sum underflows, the exact log-sum-exp for those that still do."""
+        if _kernels.AVAILABLE:
+            return _kernels.sparse_apply(M.indptr, M.indices, M.data, logdata, x)
+        m = x.max()
+        if m == -np.inf:
+            return np.full(M.shape[0], -np.inf)
+        s = M @ (_scaled_exp(x - m) if e is None else e)
+        bad = s < _TINY
+        if not bad.any():
+            return np.log(s) + m
+        out = _log(s) + m
+        s2 = M @ _scaled_exp(x - (m - _SHIFT))
+        out[bad] = _log(s2[bad]) + (m - _SHIFT)
+        still = np.flatnonzero(bad & (s2 < _TINY))
+        if still.size:
+            out[still] = self._exact(M, logdata, seg, still, x)
+        return out
+
+    def predict(self, la: np.ndarray, e: np.ndarray | None = None) -> np.ndarray:
+        """log sum_i exp(la_i) a_ij for every j, as :func:`_predict`."""
+        return self._apply(self.cols, self._log_cols, self._seg_cols, la, e)
+
+    def back(self, v: np.ndarray) -> np.ndarray:
+        """log sum_j a_ij exp(v_j) for every i, as :func:`_back`."""
+        return self._apply(self.rows, self._log_rows, self._seg_rows, v, None)
+
+
+def _segment_lse(v: np.ndarray, starts: np.ndarray, lens: np.ndarray) -> np.ndarray:
+    """log-sum-exp of the consecutive non-empty segments of v starting at ``starts``."""
+    mx = np.maximum.reduceat(v, starts)
+    shift = np.where(mx > -np.inf, mx, 0.0)
+    with np.errstate(divide="ignore"):
+        return shift + np.log(np.add.reduceat(np.exp(v - np.repeat(shift, lens)), starts))
+
+
+def sparse_transitions(A: np.ndarray) -> SparseTransitions | None:
+    """CSR form of A when it is big and sparse enough to gain (:data:`SPARSE_MIN_N`,
+    :data:`SPARSE_MAX_DENSITY`), else None (the dense BLAS product is the faster step)."""
+    N = A.shape[0]
+    if N < SPARSE_MIN_N:
+        return None
+    nnz = int(np.count_nonzero(A))
+    if nnz > SPARSE_MAX_DENSITY * N * N:
+        return None
+    return SparseTransitions(A)
+
+
+def _backward_sparse(log_b: np.ndarray, S: SparseTransitions) -> np.ndarray:
+    """:func:`_backward_log` over a :class:`SparseTransitions`."""
+    T, N = log_b.shape
+    lbeta = np.zeros((T, N))
+    for t in range(T - 2, -1, -1):
+        cur = S.back(log_b[t + 1] + lbeta[t + 1])
+        mm = cur.max()
+        lbeta[t] = cur - mm if mm > -np.inf else cur
+    return lbeta
+
+
+def _use_kernels(N: int) -> bool:
+    """The compiled recursions (:mod:`coopsim.topo._kernels`) serve small maps when numba is present."""
+    return _kernels.AVAILABLE and N <= _kernels.SMALL_N
+
+
 def _forward_log(log_b: np.ndarray, A: np.ndarray, log_pi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Normalised log alpha (T, N) and the log scale factors log c_t (T,) with sum = log P(O)."""
     T, N = log_b.shape
     logA = _log(A)
+    if _use_kernels(N):
+        la, logc, bad_t = _kernels.forward(np.ascontiguousarray(log_b), A, logA, log_pi)
+        if bad_t >= 0:
+            raise LocalizationError(f"observation sequence impossible under the model at t={bad_t}")
+        return la, logc
     la = np.empty((T, N))
     logc = np.empty(T)
     cur = log_pi + log_b[0]  # (3.20)
@@ -152,6 +285,8 @@ def _backward_log(log_b: np.ndarray, A: np.ndarray) -> np.ndarray:
     """log beta (T, N), each row shifted to max 0 (posteriors are scale free) (3.19), (3.21)."""
     T, N = log_b.shape
     logA = _log(A)
+    if _use_kernels(N):
+        return _kernels.backward(np.ascontiguousarray(log_b), A, logA)
     lbeta = np.zeros((T, N))
     for t in range(T - 2, -1, -1):
         cur = _back(log_b[t + 1] + lbeta[t + 1], A, logA)
@@ -193,9 +328,13 @@ def forward_backward(log_b: Any, A: Any, pi: Any) -> tuple[np.ndarray, float]:
     Returns (gamma (T, N), log_likelihood).
     """
     log_b, A, pi = _check(log_b, A, pi)
+    if _use_kernels(A.shape[0]):
+        gamma, ll, exact = _kernels.forward_backward_scaled(np.ascontiguousarray(log_b), A, pi)
+        if exact:
+            return gamma, float(ll)
     la, logc = _forward_log(log_b, A, _log(pi))
     lbeta = _backward_log(log_b, A)
-    gamma = _normalise_rows(la + lbeta)
+    gamma = _kernels.posteriors(la, lbeta) if _use_kernels(A.shape[0]) else _normalise_rows(la + lbeta)
     return gamma, float(logc.sum())
 
 
@@ -207,6 +346,11 @@ def viterbi(log_b: Any, A: Any, pi: Any) -> tuple[np.ndarray, float]:
     log_b, A, pi = _check(log_b, A, pi)
     T, N = log_b.shape
     logA = _log(A)
+    if _use_kernels(N):
+        path, log_prob = _kernels.viterbi(np.ascontiguousarray(log_b), logA, _log(pi))
+        if log_prob == -np.inf:
+            raise LocalizationError("observation sequence impossible under the model (Viterbi)")
+        return path, float(log_prob)
     back = np.empty((T, N), dtype=np.intp)
     delta = _log(pi) + log_b[0]
     back[0] = -1
@@ -353,6 +497,7 @@ class Localizer:
         self._map_version = -1
         self._X: list[np.ndarray] = []  # raw observations of the current window
         self._start: dict[int, float] | None = None  # log initial distribution of the window, by id
+        self._start_vec: tuple[dict, np.ndarray] | None = None  # (the _start it mirrors, its vector)
         self._la: list[np.ndarray] = []  # normalised log alpha rows (N,) of the current window
         self._lb: list[np.ndarray] = []  # log b rows (N,) of the current window
         self._chi2: dict[int, float] = {}
@@ -392,7 +537,8 @@ class Localizer:
         self._map_version = self.map.version
         links = self.map.get_links(self.robot, self.kind)
         self._A = links.A
-        self._logA = _log(self._A)
+        self._sparse = sparse_transitions(self._A)
+        self._logA = None if self._sparse is not None else _log(self._A)
         if self.config.T is not None:
             self.T = self.config.T
         else:
@@ -420,7 +566,16 @@ class Localizer:
     # ---- the window ---------------------------------------------------------------------------------
 
     def _start_vector(self) -> np.ndarray:
-        return np.array([self._start.get(i, -np.inf) for i in self._ids])
+        """The window's log initial distribution in state_ids order (kept with the dict it mirrors)."""
+        if self._start_vec is None or self._start_vec[0] is not self._start:
+            self._start_vec = (self._start, np.array([self._start.get(i, -np.inf) for i in self._ids]))
+        return self._start_vec[1]
+
+    def _predict(self, la: np.ndarray) -> np.ndarray:
+        """The bracket of (3.18) over the robot's A: O(nnz) on a big sparse map, else dense."""
+        if self._sparse is not None:
+            return self._sparse.predict(la)
+        return _predict(la, self._A, self._logA)
 
     def _filter_step(self, lb_row: np.ndarray) -> np.ndarray:
         """One forward step (3.18)/(3.20) from the window's last row (or its start): normalised log alpha.
@@ -428,7 +583,7 @@ class Localizer:
         An observation impossible under the links (every state ruled out) restarts from uniform.
         """
         if self._la:
-            cur = _predict(self._la[-1], self._A, self._logA) + lb_row
+            cur = self._predict(self._la[-1]) + lb_row
         else:
             cur = self._start_vector() + lb_row
         z = _lse(cur)
@@ -457,7 +612,9 @@ class Localizer:
         if len(self._la) >= self.T:
             # close the window: carry the normalised alpha (3.53) or restart from pi (3.44)
             if self.config.normalise:
-                self._start = dict(zip(self._ids, _predict(self._la[-1], self._A, self._logA), strict=True))
+                start = self._predict(self._la[-1])
+                self._start = dict(zip(self._ids, start.tolist(), strict=True))
+                self._start_vec = (self._start, start)
             else:
                 self._start = dict(self._pi0)
             self._X, self._la, self._lb = [], [], []
@@ -519,7 +676,8 @@ class Localizer:
         self._sync_map()
         if not self._la:
             return np.zeros((0, len(self._ids)))
-        lbeta = _backward_log(np.stack(self._lb), self._A)
+        lb = np.stack(self._lb)
+        lbeta = _backward_log(lb, self._A) if self._sparse is None else _backward_sparse(lb, self._sparse)
         return _normalise_rows(np.stack(self._la) + lbeta)
 
     def smoothed(self, lag: int) -> tuple[int, np.ndarray]:

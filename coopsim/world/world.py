@@ -26,6 +26,7 @@ import numpy as np
 import pybullet as p
 
 from coopsim.resources import robot_urdf
+from coopsim.world import sensors as S
 from coopsim.world.atrv import AtrvDrive, clip_action
 from coopsim.world.blimp import BlimpAero, WindField
 from coopsim.world.scenery import Scenery, Shape
@@ -209,6 +210,8 @@ class World:
         self._closed = False
         cid = self.client
         p.resetSimulation(physicsClientId=cid)
+        with _quiet_c_stdout():  # the EGL plugin prints its OpenGL version; it must load before any body
+            S.select_renderer(cid)
         p.setGravity(0, 0, -G, physicsClientId=cid)
         p.setPhysicsEngineParameter(
             fixedTimeStep=self.dt_physics,
@@ -228,6 +231,7 @@ class World:
             name = f"{AGENT_DESCRIPTORS[cfg.kind]}_{n}"
             self.robots[name] = Robot(self, name, cfg)
         self._robot_bodies = {r.body_id for r in self.robots.values()}
+        S.register_cullable(cid, [r.body_id for r in self.robots.values()])
         self._terrain = set([self.scenery.ground_body, *self.scenery.terrain_bodies])
         # let the robots settle on the ground (ATRV-Jr) before t = 0; blimps are held still meanwhile
         for _ in range(int(0.25 * self.physics_hz)):
@@ -392,7 +396,9 @@ class World:
 
     def close(self) -> None:
         if not self._closed:
-            p.disconnect(physicsClientId=self.client)
+            S.unregister_client(self.client)
+            with _quiet_c_stdout():
+                p.disconnect(physicsClientId=self.client)
             self._closed = True
 
     def __enter__(self) -> World:
