@@ -28,9 +28,10 @@ candidate group its sensors allow (:func:`candidate_extractors`), learns the bas
    ATRV-Jr's sonars (5 m) outdoors: 94 % of the beams on the earthquake site, 100 % on the river site
    in the first 40 s (the laser, 30 m: 52 % and 21 %), which is also why the 5 m ring is dropped
    there. Measured on 600 s / 900 s of the ATRV-Jr's own oracle-driven data
-   (``docs/features.md``, "Which ground features describe places"): a mixture fitted on
-   laser + sonar free area reaches place purity 0.67 / 0.60 (earthquake / river), on laser free
-   area + ``cam.hspca`` 0.82 / 0.84, on ``cam.hspca`` alone 0.84 / 0.86 — the correlation selection
+   (``docs/features.md``, "Which ground features describe places";
+   ``python -m coopsim.experiments.ground_features``): a mixture fitted on laser + sonar free area
+   reaches place purity 0.67 / 0.60 (earthquake / river), on laser free area + ``cam.hspca``
+   0.82 / 0.84, on ``cam.hspca`` alone 0.84 / 0.86 — the correlation selection
    below, which only avoids redundancy, kept laser + sonar because a saturated group correlates
    with nothing.
 4. **Correlation selection** (5.22)-(5.26) among the rest: the ``lc`` least correlated groups

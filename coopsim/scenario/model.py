@@ -526,7 +526,7 @@ class Mission(_Model):
     ("laser.free_area") or every group under that prefix ("imu" = imu.roll, imu.pitch, imu.yaw;
     "cam" = every camera group), and naming "gps" makes the documented hybrid map (GPS dims beside
     appearance). None (the default) = appearance only: the learning phase keeps, per robot, the
-    candidate groups with a place signal and a fixed length, then the lc = 2 least correlated
+    candidate groups with a place signal, a fixed length and within range, then the lc = 2 least correlated
     (5.22)-(5.26); GPS is never a state feature then (docs/mission.md)"""
     found_radius_m: PosFloat = 5.0
     """a victim counts as found when reported within this distance of its true position"""
