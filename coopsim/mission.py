@@ -30,6 +30,7 @@ reached every ground-reachable victim and every victim has been found (``metrics
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import logging
 import math
@@ -87,8 +88,9 @@ class MissionOptions:
     record: write a Rerun recording there. out_dir: write report.json, report.md and plots there.
     server: ``"inproc"`` (in-process server, deterministic) or a Zenoh address of ``coopsim serve``.
     time_limit_s: stop earlier than the scenario's time limit. radio: route messages through the world's
-    comms model (False: perfect links). record_every: log poses every n ticks. policy_kwargs: extra
-    keyword arguments of the policy factory (e.g. ``config=TopologicalConfig(learn_s=20)``).
+    comms model (False: perfect links). record_every: log poses every n ticks (1: every control tick).
+    policy_kwargs: extra keyword arguments of the policy factory
+    (e.g. ``config=TopologicalConfig(learn_s=20)``).
     """
 
     seed: int | None = None
@@ -101,7 +103,7 @@ class MissionOptions:
     progress: bool = False
     time_limit_s: float | None = None
     radio: bool = True
-    record_every: int = 4
+    record_every: int = 1
     server_config: Any = None
     detector: DetectorConfig = field(default_factory=DetectorConfig)
     policy_kwargs: dict[str, Any] = field(default_factory=dict)
@@ -288,19 +290,30 @@ def _line_of_sight(world: Any) -> Any:
     return los
 
 
-def _static_boxes(world: Any) -> list[dict]:
+def _static_shapes(world: Any) -> list[dict]:
+    """The world's static primitives (``world.static_geometry``) as :meth:`Recorder.log_static_world`
+    takes them."""
     out = []
     for s in world.static_geometry:
-        if s.role == "ground":
-            continue
-        x, y, z, w = s.orientation
-        yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
         half = [0.5 * s.size[0], 0.5 * s.size[1], 0.5 * s.size[2]]
-        if s.shape in ("cylinder", "sphere"):
-            half = [s.size[0], s.size[1], 0.5 * s.size[2] if s.shape == "cylinder" else s.size[2]]
-        out.append(
-            {"center": list(s.position), "half_size": half, "yaw": yaw, "color": s.color[:3], "group": s.role}
-        )
+        if s.shape == "cylinder":
+            half = [s.size[0], s.size[1], 0.5 * s.size[2]]
+        elif s.shape == "sphere":
+            half = list(s.size)
+        d = {
+            "shape": s.shape,
+            "center": list(s.position),
+            "half_size": half,
+            "quaternion": list(s.orientation),
+            "color": s.color[:3],
+            "role": s.role,
+        }
+        if s.shape == "mesh":
+            if s.vertices is None or s.indices is None:
+                d["shape"] = "box"
+            else:
+                d["vertices"], d["indices"] = s.vertices, s.indices
+        out.append(d)
     return out
 
 
@@ -508,17 +521,19 @@ class _Mission:
             self._check_server()
         self.recorder = None
         if opts.record is not None:
-            from coopsim.record import Recorder
+            from coopsim.record import CameraMount, Recorder, site_plan
 
             self.recorder = Recorder(
                 opts.record,
-                robots=self.names,
-                kinds=sorted(set(self.kinds.values())),
+                robots=self.kinds,
                 run_id=f"coopsim-{sc.name}-{opts.seed}",
+                site_size=sc.site.size,
             )
             self.recorder.log_static_world(
-                _static_boxes(self.world), [(v.position[0], v.position[1], 0.3) for v in sc.victims]
+                _static_shapes(self.world), site_plan(sc), [(v.name, (*v.position, 0.3)) for v in sc.victims]
             )
+            for a, r in self.robots.items():
+                self.recorder.log_cameras(a, {k: CameraMount(**vars(c)) for k, c in r.cameras.items()})
         # what the metrics and the report need
         self.reports: list[tuple[float, float, float, str]] = []  # (t, x, y, robot)
         self.truth_xy: dict[str, list[tuple[float, float]]] = {a: [] for a in self.names}
@@ -544,6 +559,8 @@ class _Mission:
         self._last_map_version = -1
         self._events: list[tuple[float, str, str]] = []
         self._logged_estimate: dict[str, Any] = {}
+        self._victims_logged = (0, 0)
+        self._link_up: dict[str, bool] = {}
 
     # -- the rescue task ------------------------------------------------------------------------
     def _setup_rescue(self) -> tuple[Any, Any]:
@@ -663,6 +680,10 @@ class _Mission:
                     det = Detection(self.t, (float(tr.position[0]), float(tr.position[1])), 1.0, key)
                     r.detections.append(det)
                     self.reports.append((self.t, det.position[0], det.position[1], r.name))
+                    if self.recorder is not None:  # the detection's frame, full resolution
+                        self.recorder.set_time(self.steps, self.t)
+                        self.recorder.log_keyframe(r.name, key, np.asarray(d["image"]))
+                        self.recorder.log_report(r.name, *det.position)
                     self._event(
                         "victim_reported",
                         f"{r.name} reports a victim at ({det.position[0]:.1f}, "
@@ -674,6 +695,7 @@ class _Mission:
         self._events.append((self.t, kind, text))
         if self.recorder is not None:
             level = "WARN" if kind == "failure" else "INFO"
+            self.recorder.set_time(self.steps, self.t)
             self.recorder.log_event(kind, f"t={self.t:.1f}s {text}", level=level)
 
     def _positions(self) -> dict[str, np.ndarray]:
@@ -687,10 +709,11 @@ class _Mission:
         limit = float(self.sc.mission.time_limit_s)
         n_steps = int(round(limit / self.dt))
         bar = None
-        if self.opts.progress:
+        if self.opts.progress:  # disable=None: no bar when stderr is not a terminal
             from tqdm import tqdm
+            from tqdm.contrib.logging import logging_redirect_tqdm
 
-            bar = tqdm(total=n_steps, unit="tick", desc=f"{self.sc.name} seed {self.opts.seed}")
+            bar = tqdm(total=n_steps, unit="tick", desc=f"{self.sc.name} seed {self.opts.seed}", disable=None)
         t0 = time.perf_counter()
         for a, r in self.robots.items():
             r.tracker.update(self.obs[a])
@@ -701,17 +724,20 @@ class _Mission:
             f"start: {len(self.names)} robots, policy {self.opts.policy}"
             + (f", ground policy {ground}" if ground != self.opts.policy else ""),
         )
-        while self.env.agents and self.steps < n_steps:
-            self._tick()
-            if bar is not None:
-                bar.update(1)
-                if self.steps % 40 == 0:
-                    bar.set_postfix(found=self._n_found(), states=self._n_states())
-            if self.failure_reason is not None:
-                break
-            if self._done():
-                self.ended = "all_reached"
-                break
+        with (
+            logging_redirect_tqdm() if bar is not None else contextlib.nullcontext()
+        ):  # log lines above the bar
+            while self.env.agents and self.steps < n_steps:
+                self._tick()
+                if bar is not None:
+                    bar.update(1)
+                    if self.steps % 40 == 0:
+                        bar.set_postfix(found=self._n_found(), states=self._n_states())
+                if self.failure_reason is not None:
+                    break
+                if self._done():
+                    self.ended = "all_reached"
+                    break
         self.wall_s = time.perf_counter() - t0
         if bar is not None:
             bar.close()
@@ -861,8 +887,9 @@ class _Mission:
         self.recorder.log_map(self._last_map_version, m.state_ids, xyz, links)
 
     def _record(self) -> None:
-        """Poses every ``record_every`` ticks, scans every 8; fresh camera frames (the recorder keeps one
-        in ``image_every``), new localization estimates and plans as they come."""
+        """Poses every ``record_every`` ticks (default: every tick), laser and sonar scans every 4 (in the
+        body frame), fresh camera frames (the recorder keeps one in ``image_every``), new localization
+        estimates and plans as they come, the victims' status and the scoreboard when they change."""
         rec = self.recorder
         if rec is None:
             return
@@ -875,17 +902,9 @@ class _Mission:
             obs = self.obs[a]
             if self.steps % every == 0:
                 p = r.tracker.pose
-                rec.log_pose(a, (pos[0], pos[1], pos[2], rpy[2]), (p[0], p[1], r.tracker.z or pos[2], p[2]))
-            if self.steps % 8 == 0 and obs.get("laser"):
-                rr_ = np.asarray(obs["laser"]["ranges"], dtype=float)
-                ang = np.linspace(-math.pi / 2, math.pi / 2, len(rr_)) + rpy[2]
-                ok = rr_ < 29.5
-                pts = np.c_[
-                    pos[0] + rr_[ok] * np.cos(ang[ok]),
-                    pos[1] + rr_[ok] * np.sin(ang[ok]),
-                    np.full(ok.sum(), pos[2] + 0.3),
-                ]
-                rec.log_scan(a, pts)
+                rec.log_pose(a, (*pos[:3], *rpy[:3]), (p[0], p[1], r.tracker.z or pos[2], p[2]))
+            if self.steps % 4 == 0:
+                self._record_scans(a, obs)
             for key in ("camera", "down_camera"):
                 d = obs.get(key)
                 if d and bool(np.asarray(d.get("fresh", 0))):
@@ -904,6 +923,82 @@ class _Mission:
                 idx = [m.state_ids.index(s) for s in nav.sequence if s in m.state_ids]
                 if idx:
                     rec.log_plan(a, [m.state_ids[i] for i in idx], np.c_[sp[idx], np.full(len(idx), 0.5)])
+        if self.steps % 8 == 0:
+            self._record_links()
+        self._record_victims()
+
+    def _record_links(self) -> None:
+        """Each robot's route to the base station (direct or relayed), checked once a second: a
+        ``link_lost`` / ``link_restored`` event in the recording when it changes (comms outages)."""
+        assert self.recorder is not None
+        for a in self.env.agents:
+            up = self.radio.route_up(a)
+            if self._link_up.get(a, True) != up:
+                self._link_up[a] = up
+                kind = "link_restored" if up else "link_lost"
+                self.recorder.log_event(
+                    kind, f"t={self.t:.1f}s {a} {'back in' if up else 'out of'} radio contact"
+                )
+
+    def _record_scans(self, a: str, obs: Mapping[str, Any]) -> None:
+        """Laser hits and sonar returns in the body frame (mounts from the robot spec)."""
+        from coopsim.world.specs import atrv_sonar_ring
+
+        assert self.recorder is not None
+        if obs.get("laser"):
+            rng = np.asarray(obs["laser"]["ranges"], dtype=float)
+            ang = np.linspace(-math.pi / 2, math.pi / 2, len(rng))
+            ok = rng < 0.98 * float(self.sc.robots[self.names.index(a)].sensors.laser.max_range)
+            self.recorder.log_scan(
+                a, np.c_[0.33 + rng[ok] * np.cos(ang[ok]), rng[ok] * np.sin(ang[ok]), np.full(ok.sum(), 0.29)]
+            )
+        if obs.get("sonar"):
+            rng = np.asarray(obs["sonar"]["ranges"], dtype=float)
+            ring = atrv_sonar_ring()[: len(rng)]
+            top = float(self.sc.robots[self.names.index(a)].sensors.sonar.max_range)
+            pts = [
+                (m.xyz[0] + d * math.cos(m.yaw), m.xyz[1] + d * math.sin(m.yaw), m.xyz[2])
+                for m, d in zip(ring, rng, strict=True)
+                if d < 0.98 * top
+            ]
+            self.recorder.log_scan(a, np.array(pts).reshape(-1, 3), sensor="sonar")
+
+    def _record_victims(self) -> None:
+        """Each victim's status (unfound / found by whom / reached) and the scoreboard, when they change."""
+        from coopsim.eval.metrics import score_victims
+
+        assert self.recorder is not None
+        if not self.sc.victims:
+            return
+        reached = dict(self.rescue.reached_by) if self.rescue is not None else {}
+        key = (len(self.reports), len(reached))
+        if key == self._victims_logged:
+            return
+        self._victims_logged = key
+        v = np.array([x.position for x in self.sc.victims], dtype=float)
+        score = score_victims([r[:3] for r in self.reports], v, self.sc.mission.found_radius_m)
+        found = dict(zip(score.found, score.found_times, strict=True))
+        status = []
+        for k, vic in enumerate(self.sc.victims):
+            if k in reached:
+                st = f"reached by {reached[k]}"
+            elif k in found:
+                by = next(
+                    (
+                        who
+                        for t, x, y, who in self.reports
+                        if t == found[k]
+                        and math.hypot(x - vic.position[0], y - vic.position[1])
+                        <= self.sc.mission.found_radius_m
+                    ),
+                    "?",
+                )
+                st = f"found by {by} at {found[k]:.0f} s"
+            else:
+                st = "unfound"
+            status.append((vic.name, (*vic.position, 0.3), st))
+        self.recorder.log_victims(status)
+        self.recorder.log_score(score.n_found, len(reached))
 
     def close(self) -> None:
         if self.recorder is not None:
