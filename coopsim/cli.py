@@ -63,11 +63,39 @@ def _setup_logging(verbose: int, quiet: bool) -> None:
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
 
 
+def _silence_pybullet_banner() -> None:
+    """PyBullet's C module prints "pybullet build time: ..." once per process: on stderr at the first
+    ``connect``, or on stdout at exit when nothing connected. Spend it here, on /dev/null: import
+    pybullet and open and close one DIRECT client with descriptors 1 and 2 pointed at /dev/null."""
+    if "pybullet" in sys.modules:
+        return
+    try:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        saved = (os.dup(1), os.dup(2))
+    except (OSError, ValueError):  # no real descriptors (embedded, closed): leave the banner be
+        return
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 1)
+        os.dup2(devnull, 2)
+        import pybullet
+
+        pybullet.disconnect(pybullet.connect(pybullet.DIRECT))
+    finally:
+        os.dup2(saved[0], 1)
+        os.dup2(saved[1], 2)
+        for fd in (*saved, devnull):
+            os.close(fd)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    _silence_pybullet_banner()
     parser = build_parser()
     args = parser.parse_args(argv)
-    if not getattr(args, "func", None):
-        parser.print_help()
+    if not getattr(args, "func", None):  # bare `coopsim`: usage on stderr, exit 2 (as argparse errors)
+        parser.print_usage(sys.stderr)
+        print("coopsim: error: a command is required (coopsim --help lists them)", file=sys.stderr)
         return 2
     _setup_logging(args.verbose, args.quiet)
     try:

@@ -277,43 +277,17 @@ def _jsonable(v: Any) -> Any:
     return v
 
 
-def _footprint(ax: Any, box: Any, **style: Any) -> None:
-    """Draw a scenario box (``center``, ``size``, ``yaw_deg``) as a filled rectangle."""
-    import matplotlib.patches as mp
-
-    (cx, cy), (w, h) = box.center, box.size
-    ax.add_patch(
-        mp.Rectangle((cx - w / 2, cy - h / 2), w, h, angle=box.yaw_deg, rotation_point="center", **style)
-    )
-
-
-def _plot_site(ax: Any, sc: Any) -> None:
-    import matplotlib.patches as mp
-
-    sx, sy = sc.site.size
-    ax.add_patch(mp.Rectangle((0, 0), sx, sy, fill=False, color="0.5"))
-    for t in sc.terrain:
-        if getattr(t, "is_water", False):
-            ax.add_patch(mp.Polygon(t.polygon, color=t.color, alpha=0.8, zorder=0))
-    for z in getattr(sc, "gps_denied", ()):
-        ax.add_patch(mp.Polygon(z.polygon, fill=False, hatch="//", color="0.6", lw=0.5, zorder=0))
-    for b in sc.buildings:
-        _footprint(ax, b, color="0.55" if b.state == "intact" else "0.75")
-    for d in sc.debris:
-        _footprint(ax, d, color="saddlebrown" if d.blocks_ground else "burlywood", alpha=0.8)
-    ax.set_xlim(-2, sx + 2)
-    ax.set_ylim(-2, sy + 2)
-    ax.set_aspect("equal")
-
-
 def write_report(run: Any, metrics: dict[str, Any], out_dir: Path) -> Path:
     """Write report.json, report.md and the PNG plots into ``out_dir``; returns the report.json path."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import FuncFormatter, MaxNLocator
 
     from coopsim.agents.topological import state_positions
+    from coopsim.record import site_plan
+    from coopsim.review import draw_links, draw_site_plan
 
     out_dir.mkdir(parents=True, exist_ok=True)
     sc = run.sc
@@ -323,7 +297,21 @@ def write_report(run: Any, metrics: dict[str, Any], out_dir: Path) -> Path:
     pngs = []
     # trajectories with victims found / missed
     fig, ax = plt.subplots(figsize=(10, 8))
-    _plot_site(ax, sc)
+    draw_site_plan(ax, site_plan(sc))
+    final = run.server.map if run.server is not None else run._current_map()
+    if final is not None and final.n_states:
+        sp = state_positions(final, sc)
+        xy = {
+            int(i): (float(p[0]), float(p[1]))
+            for i, p in zip(final.state_ids, sp, strict=True)
+            if np.all(np.isfinite(p))
+        }
+        links = {
+            k: (np.asarray(final.state_ids), final.links[f"kind:{k}"].A, None)
+            for k in ("atrv_jr", "blimp")
+            if f"kind:{k}" in final.links
+        }
+        draw_links(ax, xy, links)
     colors = {"atrv_jr": "tab:blue", "blimp": "tab:purple"}
     for a in run.names:
         tr = np.asarray(run.truth_xy[a])
@@ -348,26 +336,14 @@ def write_report(run: Any, metrics: dict[str, Any], out_dir: Path) -> Path:
         )
     for _, x, y, who in run.reports:
         ax.plot(x, y, "x", color=colors.get(run.kinds.get(who, ""), "k"), ms=7)
-    final = run.server.map if run.server is not None else run._current_map()
-    if final is not None and final.n_states:
-        sp = state_positions(final, sc)
-        ax.plot(
-            sp[:, 0],
-            sp[:, 1],
-            "s",
-            color="gold",
-            ms=5,
-            mec="k",
-            label="map states (mean position of their rows)",
-        )
     if ax.get_legend_handles_labels()[0]:
-        ax.legend(loc="upper right", fontsize=7)
+        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7)
     ax.set_title(
         f"{sc.name} seed {run.opts.seed}: {score.n_found}/{score.n_victims} victims found "
         f"(filled: found, red: missed, hollow: covered; x: reports)"
     )
     fig.tight_layout()
-    fig.savefig(out_dir / "trajectories.png", dpi=100)
+    fig.savefig(out_dir / "trajectories.png", dpi=100, bbox_inches="tight")
     plt.close(fig)
     pngs.append("trajectories.png")
     # number of states over time (figure 5.9) and localization
@@ -380,7 +356,9 @@ def write_report(run: Any, metrics: dict[str, Any], out_dir: Path) -> Path:
         loc = np.asarray(run.localization[a]) if run.localization[a] else np.zeros((0, 4))
         if len(loc):
             ax[1].plot(loc[:, 0], loc[:, 1], ".", ms=2, label=a)
-    ax[1].set(xlabel="sim time (s)", ylabel="most probable state id", title="localization (argmax α_t)")
+    ax[1].set(xlabel="sim time (s)", ylabel="most probable state", title="localization (argmax α_t)")
+    ax[1].yaxis.set_major_locator(MaxNLocator(integer=True))  # state ids, as in links.png and the recording
+    ax[1].yaxis.set_major_formatter(FuncFormatter(lambda v, _pos: f"s{int(v)}"))
     if ax[1].get_legend_handles_labels()[0]:  # no localization yet: no legend (matplotlib warns)
         ax[1].legend(fontsize=7)
     fig.tight_layout()
@@ -395,6 +373,11 @@ def write_report(run: Any, metrics: dict[str, Any], out_dir: Path) -> Path:
             for i, k in enumerate(kinds):
                 im = ax[0, i].imshow(final.links[f"kind:{k}"].A, vmin=0, vmax=1, cmap="viridis")
                 ax[0, i].set(title=f"A^({k}) (final map)", xlabel="to state", ylabel="from state")
+                labels = [f"s{sid}" for sid in final.state_ids]  # the state ids used everywhere
+                step = max(1, len(labels) // 30)
+                ticks = range(0, len(labels), step)
+                ax[0, i].set_xticks(ticks, labels[::step], fontsize=6, rotation=90)
+                ax[0, i].set_yticks(ticks, labels[::step], fontsize=6)
                 fig.colorbar(im, ax=ax[0, i], fraction=0.046)
             fig.tight_layout()
             fig.savefig(out_dir / "links.png", dpi=100)

@@ -189,7 +189,8 @@ def site_plan(sc: Any) -> SitePlan:
         add(Footprint("car", f"car{k}", _rect(c.position, c.size, c.yaw_deg), c.color))
     if sc.comms is not None:
         b = sc.comms.base_station
-        add(Footprint("base", "base station", _rect(b[:2], (2.0, 2.0), 45.0), (0.9, 0.75, 0.1)))
+        w = 0.02 * max(sx, sy)
+        add(Footprint("base", "base station", _rect(b[:2], (w, w), 45.0), (0.9, 0.75, 0.1)))
     return plan
 
 

@@ -497,7 +497,7 @@ def draw_site_plan(ax, plan: SitePlan, places: bool = True) -> None:
             if kw.get("fill", True):
                 kw.setdefault("fc", f.color)
             label = None
-            if layer not in first and layer not in ("site", "terrain"):
+            if layer not in first and layer != "site":
                 first.add(layer)
                 label = {"gps_denied": "GPS-denied", "base": "base station"}.get(layer, layer)
             ax.add_patch(

@@ -13,9 +13,35 @@ def test_version_flag(capsys):
     assert capsys.readouterr().out.strip() == f"coopsim {__version__}"
 
 
-def test_no_command_prints_help_and_exits_2(capsys):
+def test_no_command_prints_usage_on_stderr_and_exits_2(capsys):
     assert cli.main([]) == 2
-    assert "usage: coopsim" in capsys.readouterr().out
+    out = capsys.readouterr()
+    assert "usage: coopsim" in out.err and "a command is required" in out.err
+    assert out.out == ""
+
+
+def test_no_pybullet_banner_and_no_progress_bar_in_a_pipe(tmp_path):
+    """`coopsim run ... | cat`: stdout and stderr are pipes — no "pybullet build time" banner, no tqdm bar
+    (it is off without a terminal), only the run's own lines."""
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "coopsim",
+            "run",
+            "indoor_lab",
+            "--time-limit",
+            "2",
+            "--out",
+            str(tmp_path / "r"),
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert out.returncode == 0, out.stderr
+    assert "build time" not in out.stdout + out.stderr
+    assert "tick/s" not in out.stderr and "it/s" not in out.stderr and "%|" not in out.stderr
+    assert "report:" in out.stdout or "victims" in out.stdout
 
 
 def test_module_entry_point_runs():
