@@ -371,12 +371,15 @@ class Recorder:
         color = KIND_COLORS.get(kind, _OTHER_COLOR)
         if kind in URDF_NAMES:
             tree = UrdfTree.from_file_path(
-                robot_urdf(URDF_NAMES[kind]),
-                entity_path_prefix=f"{base}/model",
-                frame_prefix=f"{robot}/",
-                static_transform_entity_path=f"{base}/model/joints",
+                robot_urdf(URDF_NAMES[kind]), frame_prefix=f"{robot}/", static_transform_entity_path="/joints"
             )
-            chunks = [c for c in tree.stream().to_chunks() if "/collision_geometries/" not in c.entity_path]
+            # rerun 0.41 escapes the slashes of an ``entity_path_prefix`` (one odd top-level entity), so
+            # the tree is loaded at the root and each chunk moved under the robot's entity
+            chunks = [
+                c.with_entity_path(f"{base}/model{c.entity_path}")
+                for c in tree.stream().to_chunks()
+                if "/collision_geometries/" not in c.entity_path
+            ]
             self.rec.send_chunks(chunks)
             root = f"{robot}/{tree.root_link().name}"
             self.rec.log(

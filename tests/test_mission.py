@@ -81,7 +81,7 @@ def test_short_mission_recording_reads_back(short_run) -> None:
     assert set(rec.poses) == {"atrvjr_0", "blimp_0"}
     for robot in rec.poses:
         assert {"x", "y", "yaw", "x_est", "y_est", "yaw_est"} <= set(rec.poses[robot])
-        assert len(rec.poses[robot]["x"].t) == 60  # 30 s at 2 Hz (record_every = 4 ticks)
+        assert len(rec.poses[robot]["x"].t) == 240  # 30 s at 8 Hz: every control tick
     # the map graph per robot kind, with its transition matrix
     assert set(rec.links) == {"atrv_jr", "blimp"}
     assert rec.graph_versions.get("atrv_jr", 0) >= 1 and rec.graph_versions.get("blimp", 0) >= 1
@@ -95,6 +95,90 @@ def test_short_mission_recording_reads_back(short_run) -> None:
     total = sum(float(s.v[np.searchsorted(s.t, t_last)]) for s in post.values() if t_last in s.t)
     assert total == pytest.approx(1.0, abs=1e-6)
     assert rec.events_of("victim_reported") and rec.n_images > 0
+
+
+def test_short_mission_recording_acceptance(short_run) -> None:
+    """Issue 13's list, read with rerun.chunk.RrdReader: robot transforms on sim_time at every control
+    tick, a URDF per robot attached to its pose, per-kind link entities, every event row timed, one
+    full-resolution keyframe per detection, named victims with their status."""
+    import cv2
+    import rerun.chunk as rc
+
+    from coopsim.scenario import load
+
+    res, _ = short_run
+    sc = load(EARTHQUAKE)
+    report = json.loads(res.report_path.read_text())
+    reader = rc.RrdReader(res.record_path)
+    chunks = list(reader.stream(store=reader.recordings()[0]).to_chunks())
+    by_entity: dict[str, list] = {}
+    for ch in chunks:
+        by_entity.setdefault(ch.entity_path, []).append(ch)
+
+    def rows(entity: str, column: str) -> list:
+        out = []
+        for ch in by_entity.get(entity, []):
+            rb = ch.to_record_batch()
+            if column in rb.schema.names:
+                t = rb.column("sim_time").cast("int64").to_pylist() if "sim_time" in rb.schema.names else None
+                s = rb.column("step").to_pylist() if "step" in rb.schema.names else None
+                out += list(
+                    zip(s or [None] * rb.num_rows, t or [None] * rb.num_rows, rb.column(column).to_pylist())
+                )
+        return sorted(out, key=lambda r: (r[0] is None, r[0] or 0))
+
+    n_ticks = int(round(30.0 * 8))
+    for robot, kind in report["robots"].items():
+        poses = rows(f"/world/robots/{robot}", "Transform3D:translation")
+        assert [r[0] for r in poses] == list(range(n_ticks))  # one transform per control tick
+        assert [r[1] for r in poses] == [125_000_000 * k for k in range(n_ticks)]  # on sim_time (ns)
+        model = [e for e in by_entity if e.startswith(f"/world/robots/{robot}/model/")]
+        shapes = [
+            e
+            for e in model
+            for ch in by_entity[e]
+            if ch.is_static
+            and any(
+                n.split(":")[0] in ("Boxes3D", "Cylinders3D", "Mesh3D", "Ellipsoids3D")
+                for n in ch.to_record_batch().schema.names
+            )
+        ]
+        assert len(shapes) >= 5, f"{robot}: URDF geometry missing"
+        root = rows(f"/world/robots/{robot}/model/root", "Transform3D:child_frame")
+        parent = rows(f"/world/robots/{robot}/model/root", "Transform3D:parent_frame")
+        assert root[0][2] == [f"{robot}/base_link"] and parent[0][2] == [f"tf#/world/robots/{robot}"]
+        assert rows(f"/world/estimates/{robot}", "Transform3D:translation")  # the EKF ghost moves too
+    colors = {}
+    for kind in ("atrv_jr", "blimp"):
+        strips = rows(f"/world/map/links/{kind}", "LineStrips3D:strips")
+        assert strips and all(r[0] is not None for r in strips), kind  # timed, one row per map version
+        colors[kind] = rows(f"/world/map/links/{kind}", "LineStrips3D:colors")[-1][2][0]
+        assert rows(f"/map/{kind}/graph", "GraphNodes:node_ids")
+    assert colors["atrv_jr"] != colors["blimp"]
+    # every event row timed: no static TextLog anywhere, and the report's events are all there, in order
+    texts = [ch for ch in chunks if "TextLog:text" in ch.to_record_batch().schema.names]
+    assert texts and not any(ch.is_static for ch in texts)
+    events = rows("/events", "TextLog:text")
+    assert all(r[0] is not None and r[1] is not None for r in events)
+    logged = [r[2][0] for r in events if not r[2][0].startswith(("[link_lost]", "[link_restored]"))]
+    assert len(logged) == len(report["events"])
+    assert [x.split("] ", 1)[0][1:] for x in logged] == [e["kind"] for e in report["events"]]
+    # one full-resolution keyframe per detection (victim report), at the camera's own size
+    frames = []
+    for robot in report["robots"]:
+        cfg = next(r for r, a in zip(sc.robots, report["robots"], strict=True) if a == robot).sensors
+        for cam in ("camera", "down_camera"):
+            for row in rows(f"/robots/{robot}/keyframes/{cam}", "EncodedImage:blob"):
+                img = cv2.imdecode(np.frombuffer(bytes(row[2][0]), np.uint8), cv2.IMREAD_COLOR)
+                settings = getattr(cfg, cam)
+                assert img.shape == (settings.height, settings.width, 3)
+                frames.append((row[0], robot))
+    assert len(frames) == len(report["reports"]) >= 1
+    # victims by name with their status at the end of the run, as the report scores them
+    last = rows("/world/victims", "Points3D:labels")[-1][2]
+    assert [lab.split(": ")[0] for lab in last] == [v.name for v in sc.victims]
+    for lab, v in zip(last, report["victims"], strict=True):
+        assert lab.split(": ", 1)[1].startswith(("found", "reached")) == v["found"], lab
 
 
 def test_bad_options_are_refused() -> None:

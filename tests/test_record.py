@@ -11,8 +11,10 @@ import pytest
 import rerun as rr
 
 from coopsim import cli
-from coopsim.record import Recorder, RecordError
+from coopsim.record import SCHEMA, Recorder, RecordError
 from coopsim.review import RecordingError, read_recording, summary, write_plots
+
+ROBOTS = {"atrvjr_0": "atrv_jr", "blimp_0": "blimp"}
 
 
 def _make(path: Path, steps: int = 12) -> dict:
@@ -21,17 +23,29 @@ def _make(path: Path, steps: int = 12) -> dict:
     post = rng.dirichlet(np.ones(3), size=steps)
     A = rng.dirichlet(np.ones(3), size=3)
     theta = rng.uniform(-np.pi, np.pi, size=(3, 3))
-    with Recorder(path, robots=["atrvjr_0", "blimp_0"], kinds=["atrv_jr", "blimp"], image_every=4) as rec:
+    with Recorder(path, robots=ROBOTS, image_every=4) as rec:
         rec.log_static_world(
-            [dict(center=[5, 5, 2], half_size=[2, 3, 2], yaw=0.3, color=[0.7, 0.2, 0.2], group="buildings")],
-            victims=[[1, 2], [3, 4, 0.2]],
+            [
+                dict(
+                    shape="box",
+                    center=[5, 5, 2],
+                    half_size=[2, 3, 2],
+                    quaternion=[0, 0, 0.15, 0.99],
+                    color=[0.7, 0.2, 0.2],
+                    role="building",
+                )
+            ],
+            None,
+            victims=[("v_a", [1, 2]), ("v_b", [3, 4, 0.2])],
         )
         for k in range(steps):
             rec.set_time(k, 0.125 * k)
             rec.log_pose(
-                "atrvjr_0", [truth[k, 0], truth[k, 1], 0.2, 0.1 * k], [truth[k, 0] + 0.5, truth[k, 1], 0.2, 0]
+                "atrvjr_0",
+                [truth[k, 0], truth[k, 1], 0.2, 0.0, 0.0, 0.1 * k],
+                [truth[k, 0] + 0.5, truth[k, 1], 0.2, 0],
             )
-            rec.log_pose("blimp_0", [0, 0, 10, 0])
+            rec.log_pose("blimp_0", [0, 0, 10, 0, 0, 0])
             rec.log_posterior("atrvjr_0", [4, 7, 9], post[k])
             rec.log_image("atrvjr_0", "camera", np.full((30, 40, 3), 200, np.uint8))
             if k == steps - 1:
@@ -46,6 +60,8 @@ def _make(path: Path, steps: int = 12) -> dict:
         rec.log_event("victim_reported", "t=1.0s atrvjr_0 reports a victim at (4.9, 2.0) from its camera")
         rec.log_event("victim_reported", "t=1.2s atrvjr_0 reports a victim at (1.5, 2.5) from its camera")
         rec.log_event("victim_reported", "t=1.4s blimp_0 reports a victim at (8.2, 4.0) from its down_camera")
+        rec.log_keyframe("atrvjr_0", "camera", np.full((30, 40, 3), 50, np.uint8))
+        rec.log_victims([("v_a", [1, 2], "found by atrvjr_0 at 1 s"), ("v_b", [3, 4, 0.2], "unfound")])
     return dict(truth=truth, post=post, A=A, theta=theta, steps=steps)
 
 
@@ -72,6 +88,13 @@ def test_round_trip_values(tmp_path):
     )
     assert run.victim_reports() == [(t_end, 4.9, 2.0), (t_end, 1.5, 2.5), (t_end, 8.2, 4.0)]
     assert run.victims_true.shape == (2, 3)
+    assert run.victim_names == ["v_a", "v_b"]
+    assert run.victim_status == ["found by atrvjr_0 at 1 s", "unfound"]  # the last status row wins
+    assert run.keyframes == {"atrvjr_0": {"camera": 1}}
+    np.testing.assert_allclose(run.poses["atrvjr_0"]["yaw"].v, 0.1 * np.arange(ref["steps"]), atol=1e-6)
+    pm = run.posterior_matrix("atrvjr_0")
+    np.testing.assert_array_equal(pm.ids, [4, 7, 9])
+    np.testing.assert_allclose(pm.P, ref["post"], rtol=1e-6)
     # 5 m rule against the true victims (1, 2) and (3, 4): the first report finds (3, 4) (1.9 m), the
     # second (1, 2), the third is 5.2 m from (3, 4) — a false report
     score = run.victim_score()
@@ -105,9 +128,9 @@ def test_plots_written(tmp_path):
 
 def test_bad_inputs_rejected(tmp_path):
     with pytest.raises(ValueError, match="posterior"):
-        Recorder(tmp_path / "x.rrd", robots=[], kinds=[]).log_posterior("r", [1, 2], np.ones(3))
+        Recorder(tmp_path / "x.rrd", robots={}).log_posterior("r", [1, 2], np.ones(3))
     with pytest.raises(ValueError, match="event kind"):
-        Recorder(tmp_path / "y.rrd", robots=[], kinds=[]).log_event("nonsense", "x")
+        Recorder(tmp_path / "y.rrd", robots={}).log_event("nonsense", "x")
 
 
 def test_unwritable_recording_path_is_a_clear_error(tmp_path):
@@ -115,11 +138,13 @@ def test_unwritable_recording_path_is_a_clear_error(tmp_path):
     (tmp_path / "file").write_text("x")
     for bad in (tmp_path / "file" / "run.rrd", tmp_path, Path("/proc/coopsim-qa/run.rrd")):
         with pytest.raises(RecordError, match=re.escape(str(bad)) + ": cannot write the recording"):
-            Recorder(bad, robots=["r"], kinds=["k"])
+            Recorder(bad, robots={"r": "k"})
 
 
 @pytest.mark.filterwarnings("ignore:RRD file has no footer")
-@pytest.mark.parametrize("kind", ["missing", "garbage", "truncated", "foreign"])
+@pytest.mark.parametrize(
+    "kind", ["missing", "garbage", "truncated", "foreign", "no_schema", "other_schema", "foreign_layout"]
+)
 def test_bad_recordings_refused(tmp_path, kind, capsys):
     path = tmp_path / "bad.rrd"
     if kind == "garbage":
@@ -134,6 +159,19 @@ def test_bad_recordings_refused(tmp_path, kind, capsys):
         rec.log("/a", rr.Scalars(1.0))
         rec.flush()
         rec.disconnect()
+    elif kind in ("no_schema", "other_schema", "foreign_layout"):
+        # application id "coopsim" but not our layout: an older schema, a future one, or entities whose
+        # components are not the ones the reader expects (issue 12, case 9: was a KeyError)
+        rec = rr.RecordingStream("coopsim", recording_id="x", send_properties=False)
+        rec.save(path)
+        if kind != "no_schema":
+            text = "coopsim.recording/99" if kind == "other_schema" else SCHEMA
+            rec.log("/coopsim", rr.TextDocument(text), static=True)
+        rec.set_time("step", sequence=0)
+        rec.log("/world/robots/atrvjr_0", rr.Scalars(1.0))  # a pose entity holding scalars
+        rec.log("/posterior/atrvjr_0", rr.Points3D([[0, 0, 0]]))
+        rec.flush()
+        rec.disconnect()
     if kind == "truncated":
         # a truncated file (a crashed run) may still hold a readable prefix: then it reads as a shorter run
         try:
@@ -144,8 +182,14 @@ def test_bad_recordings_refused(tmp_path, kind, capsys):
             x = run.poses.get("atrvjr_0", {}).get("x")
             assert x is None or len(x.v) < 12
     else:
-        with pytest.raises(RecordingError, match="bad.rrd"):
+        with pytest.raises(RecordingError, match="bad.rrd") as info:
             read_recording(path)
+        what = {
+            "no_schema": "no /coopsim schema entry",
+            "other_schema": "schema 'coopsim.recording/99'",
+            "foreign_layout": r"entity /(world/robots|posterior)/atrvjr_0: not the coopsim layout",
+        }.get(kind, "")
+        assert re.search(what, str(info.value))
         assert cli.main(["review", str(path), "--out", str(tmp_path / "o")]) == 2
         err = capsys.readouterr().err
         assert "bad.rrd" in err and "Traceback" not in err
@@ -165,3 +209,48 @@ def test_review_open_needs_a_display(tmp_path, capsys, monkeypatch):
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     assert cli.main(["review", str(tmp_path / "run.rrd"), "--out", str(tmp_path / "o"), "--open"]) == 2
     assert "needs a display" in capsys.readouterr().err
+
+
+def _content(path: Path) -> list:
+    """Every chunk of a recording as (entity, static, columns other than the SDK's random row ids)."""
+    import rerun.chunk as rc
+
+    reader = rc.RrdReader(path)
+    out = []
+    for ch in reader.stream(store=reader.recordings()[0]).to_chunks():
+        rb = ch.to_record_batch()
+        cols = {n: rb.column(n).to_pylist() for n in rb.schema.names if n != "rerun.controls.RowId"}
+        out.append((ch.entity_path, ch.is_static, repr(sorted(cols.items()))))
+    return sorted(out)
+
+
+def test_same_run_same_file(tmp_path):
+    """No wall time in the file (log_time off, the batcher flushes by size and rows only): the same calls
+    give the same chunks with the same rows (issue 14: the size depended on the machine's speed). Only
+    the SDK's row ids are random (16 bytes a row), so the compressed size may differ by a few bytes."""
+    import time
+
+    _make(tmp_path / "a.rrd")
+    time.sleep(0.3)  # past the SDK's default 200-ms wall-clock flush tick
+    _make(tmp_path / "b.rrd")
+    a, b = _content(tmp_path / "a.rrd"), _content(tmp_path / "b.rrd")
+    assert len(a) == len(b) and a == b
+    sa, sb = (tmp_path / "a.rrd").stat().st_size, (tmp_path / "b.rrd").stat().st_size
+    assert abs(sa - sb) <= 0.005 * sa
+
+
+def test_flushes_do_not_depend_on_wall_time(tmp_path):
+    """A pause in the middle of a run (a slow machine) makes no extra chunks: the recorder's batcher
+    flushes by size and rows, never on the SDK's default 200-ms tick."""
+    import time
+
+    def run(path: Path, pause: float) -> int:
+        with Recorder(path, robots={}) as rec:
+            for k in range(40):
+                rec.set_time(k, 0.125 * k)
+                rec.log_score(k, 0)
+                if k == 20:
+                    time.sleep(pause)
+        return len(_content(path))
+
+    assert run(tmp_path / "slow.rrd", 0.5) == run(tmp_path / "fast.rrd", 0.0)
