@@ -122,13 +122,12 @@ def test_short_mission_recording_acceptance(short_run) -> None:
             if column in rb.schema.names:
                 t = rb.column("sim_time").cast("int64").to_pylist() if "sim_time" in rb.schema.names else None
                 s = rb.column("step").to_pylist() if "step" in rb.schema.names else None
-                out += list(
-                    zip(s or [None] * rb.num_rows, t or [None] * rb.num_rows, rb.column(column).to_pylist())
-                )
+                n = rb.num_rows
+                out += list(zip(s or [None] * n, t or [None] * n, rb.column(column).to_pylist(), strict=True))
         return sorted(out, key=lambda r: (r[0] is None, r[0] or 0))
 
     n_ticks = int(round(30.0 * 8))
-    for robot, kind in report["robots"].items():
+    for robot in report["robots"]:
         poses = rows(f"/world/robots/{robot}", "Transform3D:translation")
         assert [r[0] for r in poses] == list(range(n_ticks))  # one transform per control tick
         assert [r[1] for r in poses] == [125_000_000 * k for k in range(n_ticks)]  # on sim_time (ns)

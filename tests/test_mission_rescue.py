@@ -106,6 +106,8 @@ def test_a_forced_flip_is_a_failure_with_its_reason(tmp_path, capsys) -> None:
     assert cli.main(["review", str(tmp_path / "r.rrd"), "--out", str(tmp_path / "review")]) == 0
     out = capsys.readouterr().out
     assert f"mission FAILED: {m['failure_reason']}" in out and "ended: flip" in out
+    assert re.search(r"terminated: atrvjr_0 at \d+\.\d s \(flipped or crashed\)", out)
+    assert "comms outages: none" in out  # radio=False: perfect links
 
 
 def test_blimp_and_ground_robot_run_different_policies() -> None:

@@ -254,3 +254,28 @@ def test_flushes_do_not_depend_on_wall_time(tmp_path):
         return len(_content(path))
 
     assert run(tmp_path / "slow.rrd", 0.5) == run(tmp_path / "fast.rrd", 0.0)
+
+
+def test_summary_names_missed_victims_terminations_and_outages(tmp_path):
+    with Recorder(tmp_path / "run.rrd", robots={"atrvjr_0": "atrv_jr"}) as rec:
+        rec.log_static_world([], None, victims=[("v_a", [1, 2]), ("v_b", [30, 4])])
+        for k in range(80):
+            rec.set_time(k, 0.125 * k)
+            rec.log_pose("atrvjr_0", [k * 0.1, 0, 0.1, 0, 0, 0])
+            if k == 24:
+                rec.log_event("link_lost", "t=3.0s atrvjr_0 out of radio contact")
+            if k == 40:
+                rec.log_event("link_restored", "t=5.0s atrvjr_0 back in radio contact")
+                rec.log_victims([("v_a", [1, 2], "found by atrvjr_0 at 5 s"), ("v_b", [30, 4], "unfound")])
+            if k == 56:
+                rec.log_event("link_lost", "t=7.0s atrvjr_0 out of radio contact")
+            if k == 79:
+                rec.log_event("mission", "t=9.9s atrvjr_0 terminated")
+    run = read_recording(tmp_path / "run.rrd")
+    assert run.outages() == {"atrvjr_0": [(3.0, 5.0), (7.0, None)]}
+    assert run.terminations() == [(9.875, "atrvjr_0")]
+    text = summary(run)
+    assert "missed victims: v_b" in text and "v_a: found by atrvjr_0 at 5 s" in text
+    assert "terminated: atrvjr_0 at 9.9 s (flipped or crashed)" in text
+    # 2 s + 2.875 s (still out at the end of the run, 9.875 s)
+    assert "comms outages atrvjr_0: 2, 5 s out of contact: 3-5 s, 7-end s" in text
