@@ -85,10 +85,14 @@ EVENT_KINDS = (
     "failure",
 )
 _LINK_MIN = 0.02  # links with a_ij below this are not drawn
-#: the SDK batcher: flush every 2 MiB or 200 000 rows, never on wall time (same run → same file)
+#: the SDK batcher: flush every 256 KiB or 512 rows, never on wall time (same run → same file, and the
+#: pending rows — each holds far more memory than its payload — stay few)
 BATCHER = rr.ChunkBatcherConfig(
-    flush_tick=timedelta(days=365), flush_num_bytes=2 * 1024 * 1024, flush_num_rows=200_000
+    flush_tick=timedelta(days=365), flush_num_bytes=256 * 1024, flush_num_rows=512
 )
+#: the dense per-tick series (poses, membership, lost flag) go out as one ``send_columns`` chunk per
+#: entity every this many rows, outside the batcher
+COLUMN_ROWS = 512
 #: seconds of true path drawn behind each robot
 TRAIL_S = 60.0
 #: graph-view units per metre (the graph view's node positions; metres would pile into one clump)
@@ -346,6 +350,8 @@ class Recorder:
         self._last_trail: dict[str, float] = {}
         self._reports: list[list[float]] = []
         self._report_labels: list[str] = []
+        self._columns: dict[str, dict[str, list]] = {}
+        self._step = 0
         self._closed = False
         self.rec.log("/coopsim", rr.TextDocument(SCHEMA), static=True)
         self.rec.log("/world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
@@ -356,6 +362,7 @@ class Recorder:
     # -- time -------------------------------------------------------------------------------------
     def set_time(self, step: int, sim_time: float) -> None:
         self._t = float(sim_time)
+        self._step = int(step)
         self.rec.set_time("step", sequence=int(step))
         self.rec.set_time("sim_time", duration=float(sim_time))
 
@@ -559,6 +566,33 @@ class Recorder:
             rr.Points3D(self._reports, radii=0.5, colors=[255, 230, 0], labels=self._report_labels),
         )
 
+    def _column_row(self, entity: str, kind: str, **values: Any) -> None:
+        """Buffer one row of a dense series (``kind`` ``transform`` or ``scalar``) at the current time."""
+        buf = self._columns.setdefault(entity, {"kind": [kind], "step": [], "t": []})
+        buf["step"].append(self._step)
+        buf["t"].append(self._t)
+        for k, v in values.items():
+            buf.setdefault(k, []).append(v)
+        if len(buf["step"]) >= COLUMN_ROWS:
+            self._send_columns(entity)
+
+    def _send_columns(self, entity: str) -> None:
+        buf = self._columns.pop(entity, None)
+        if not buf or not buf["step"]:
+            return
+        indexes = [
+            rr.TimeColumn("step", sequence=np.asarray(buf["step"], dtype=np.int64)),
+            rr.TimeColumn("sim_time", duration=np.asarray(buf["t"], dtype=np.float64)),
+        ]
+        if buf["kind"][0] == "transform":
+            cols = rr.Transform3D.columns(
+                translation=np.asarray(buf["translation"], dtype=np.float32),
+                quaternion=np.asarray(buf["quaternion"], dtype=np.float32),
+            )
+        else:
+            cols = rr.Scalars.columns(scalars=np.asarray(buf["value"], dtype=np.float64))
+        self.rec.send_columns(entity, indexes=indexes, columns=cols)
+
     def log_pose(
         self,
         robot: str,
@@ -568,17 +602,19 @@ class Recorder:
         """``truth`` = (x, y, z, roll, pitch, yaw), ``estimate`` = (x, y, z, yaw), world frame, radians.
         Call once per control tick."""
         x, y, z, roll, pitch, yaw = (float(v) for v in truth)
-        self.rec.log(
+        self._column_row(
             f"/world/robots/{robot}",
-            rr.Transform3D(translation=[x, y, z], quaternion=rr.Quaternion(xyzw=_quat_rpy(roll, pitch, yaw))),
+            "transform",
+            translation=[x, y, z],
+            quaternion=_quat_rpy(roll, pitch, yaw),
         )
         if estimate is not None:
             ex, ey, ez, eyaw = (float(v) for v in estimate)
-            self.rec.log(
+            self._column_row(
                 f"/world/estimates/{robot}",
-                rr.Transform3D(
-                    translation=[ex, ey, ez], quaternion=rr.Quaternion(xyzw=_quat_rpy(0, 0, eyaw))
-                ),
+                "transform",
+                translation=[ex, ey, ez],
+                quaternion=_quat_rpy(0, 0, eyaw),
             )
         trail = self._trails.setdefault(robot, deque())
         if self._t - self._last_trail.get(robot, -math.inf) >= 1.0:
@@ -718,8 +754,8 @@ class Recorder:
             rr.BarChart(p.astype(np.float32), abscissa=np.asarray(ids, dtype=np.int64)),
         )
         if ids:
-            self.rec.log(f"/robots/{robot}/state", rr.Scalars(ids[int(np.argmax(p))]))
-        self.rec.log(f"/robots/{robot}/lost", rr.Scalars(1.0 if lost else 0.0))
+            self._column_row(f"/robots/{robot}/state", "scalar", value=float(ids[int(np.argmax(p))]))
+        self._column_row(f"/robots/{robot}/lost", "scalar", value=1.0 if lost else 0.0)
 
     def log_plan(self, robot: str, states: Sequence[int], positions: np.ndarray) -> None:
         """A planned sequence of places, drawn through the states' positions (n, 3)."""
@@ -741,6 +777,8 @@ class Recorder:
         """Flush everything to disk and finish the file (idempotent)."""
         if self._closed:
             return
+        for entity in sorted(self._columns):
+            self._send_columns(entity)
         self.rec.flush()
         self.rec.disconnect()
         self._closed = True

@@ -13,7 +13,9 @@ recording). Used for the figures of docs/mission.md.
 from __future__ import annotations
 
 import argparse
+import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -66,6 +68,7 @@ def main() -> int:
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
         env={"BROWSER": "true", "PATH": "/usr/bin:/bin"},
+        start_new_session=True,  # `rerun` runs the viewer binary as a child: stop the whole group
     )
     try:
         time.sleep(3.0)
@@ -83,7 +86,7 @@ def main() -> int:
             page.screenshot(path=str(args.out))
             browser.close()
     finally:
-        viewer.terminate()
+        os.killpg(viewer.pid, signal.SIGTERM)
         viewer.wait(10)
         if args.closeup:
             args.out.with_suffix(".rbl").unlink(missing_ok=True)
