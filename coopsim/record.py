@@ -34,7 +34,7 @@ Entity layout (read back by :mod:`coopsim.review`; keep the two in step). ``<r>`
 ``/world/trails/<r>``                     true path of the last :data:`TRAIL_S` s, ``LineStrips3D`` (1 Hz)
 ``/world/plans/<r>``                      planned sequence of places, ``LineStrips3D`` labelled by ids
 ``/world/map/states``                     map states at their mean positions, ``Points3D`` labelled ``s<id>``
-``/world/map/links/<kind>``               that kind's links a_ij ≥ 0.02, ``LineStrips3D``, one colour per
+``/world/map/links/<kind>``               that kind's links a_ij ≥ 0.05, ``LineStrips3D``, one colour per
                                           kind, width by probability
 ``/robots/<r>/keyframes/<cam>``           the full-resolution PNG frame of every victim detection
 ``/robots/<r>/state``                     ``Scalars``: id of the most probable state (membership)
@@ -84,7 +84,8 @@ EVENT_KINDS = (
     "victim_reached",
     "failure",
 )
-_LINK_MIN = 0.02  # links with a_ij below this are not drawn
+#: links with a_ij below this are not drawn (the (3.4) prior leaves ~0.02-0.05 on every pair of a small map)
+LINK_MIN = 0.05
 #: the SDK batcher: flush every 256 KiB or 512 rows, never on wall time (same run → same file, and the
 #: pending rows — each holds far more memory than its payload — stay few)
 BATCHER = rr.ChunkBatcherConfig(
@@ -703,7 +704,7 @@ class Recorder:
                     f"links of {kind!r}: A {A.shape} / theta {theta.shape} for {len(ids)} states"
                 )
             off = ~np.eye(len(ids), dtype=bool)
-            src, dst = np.nonzero((A >= _LINK_MIN) & off)
+            src, dst = np.nonzero((A >= LINK_MIN) & off)
             w = A[src, dst]
             color = KIND_COLORS.get(kind, _OTHER_COLOR)
             z = KIND_LINK_Z.get(kind, 2.0)
@@ -735,9 +736,7 @@ class Recorder:
                         f"{kind} s{ids[a]}→s{ids[b]} {x:.2f}" for a, b, x in zip(src, dst, w, strict=True)
                     ],
                     show_labels=False,
-                )
-                if strips
-                else rr.Clear(recursive=False),
+                ),
             )
 
     # -- localization and planning ----------------------------------------------------------------

@@ -19,7 +19,7 @@ import numpy as np
 
 from coopsim.errors import CoopsimError
 from coopsim.eval.metrics import FOUND_RADIUS_M, VictimScore, score_victims
-from coopsim.record import APPLICATION_ID, KIND_COLORS, PLAN_LAYERS, SCHEMA, Footprint, SitePlan
+from coopsim.record import APPLICATION_ID, KIND_COLORS, LINK_MIN, PLAN_LAYERS, SCHEMA, Footprint, SitePlan
 
 log = logging.getLogger(__name__)
 
@@ -416,8 +416,8 @@ def summary(run: RunRecording) -> str:
         lines.append("map states over time: " + ", ".join(steps))
     for kind, (ids, A, _theta) in sorted(run.links.items()):
         lines.append(
-            f"links ({kind}): {len(ids)} states, {int(np.sum((A > 0.02) & ~np.eye(len(ids), dtype=bool)))}"
-            " links above 0.02"
+            f"links ({kind}): {len(ids)} states, "
+            f"{int(np.sum((A >= LINK_MIN) & ~np.eye(len(ids), dtype=bool)))} links a_ij >= {LINK_MIN:g}"
         )
     lines.append(f"victims in the scenario: {len(run.victims_true)}")
     score = run.victim_score()
@@ -512,7 +512,7 @@ def draw_site_plan(ax, plan: SitePlan, places: bool = True) -> None:
     ax.set_aspect("equal")
 
 
-def draw_links(ax, state_xy: dict[int, tuple[float, float]], links: dict, min_a: float = 0.02) -> None:
+def draw_links(ax, state_xy: dict[int, tuple[float, float]], links: dict, min_a: float = LINK_MIN) -> None:
     """The map's states (labelled ``s<id>``) at their display positions and each kind's links in its
     own colour, width by probability (the blimp's slightly offset so both stay visible)."""
     for k, (kind, (ids, A, _theta)) in enumerate(sorted(links.items())):
