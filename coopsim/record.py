@@ -222,8 +222,13 @@ def default_blueprint(
         for cam in ("camera", "down_camera")
     ]
     keyframes = rrb.Spatial2DView(name="detections (keyframes)", origin="/robots")
-    score = rrb.TimeSeriesView(name="scoreboard (victims found / reached)", origin="/score")
-    states = rrb.TimeSeriesView(name="map states", origin="/map/n_states")
+    whole = rrb.VisibleTimeRange(
+        "sim_time", start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.infinite()
+    )  # the whole run, not a window around the time cursor
+    score = rrb.TimeSeriesView(
+        name="scoreboard (victims found / reached)", origin="/score", time_ranges=whole
+    )
+    states = rrb.TimeSeriesView(name="map states", origin="/map/n_states", time_ranges=whole)
     eye = rrb.EyeControls3D(
         position=[0.5 * sx, -0.35 * sy, 0.8 * max(sx, sy)],
         look_target=[0.5 * sx, 0.45 * sy, 0.0],
@@ -564,7 +569,9 @@ class Recorder:
         self._report_labels.append(f"report by {robot} at {self._t:.0f} s")
         self.rec.log(
             "/world/reports",
-            rr.Points3D(self._reports, radii=0.5, colors=[255, 230, 0], labels=self._report_labels),
+            rr.Points3D(
+                self._reports, radii=0.5, colors=[255, 230, 0], labels=self._report_labels, show_labels=False
+            ),
         )
 
     def _column_row(self, entity: str, kind: str, **values: Any) -> None:
