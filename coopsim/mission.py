@@ -560,6 +560,7 @@ class _Mission:
         self._events: list[tuple[float, str, str]] = []
         self._logged_estimate: dict[str, Any] = {}
         self._victims_logged = (0, 0)
+        self._score = (0, 0)
         self._link_up: dict[str, bool] = {}
 
     # -- the rescue task ------------------------------------------------------------------------
@@ -973,6 +974,8 @@ class _Mission:
         reached = dict(self.rescue.reached_by) if self.rescue is not None else {}
         key = (len(self.reports), len(reached))
         if key == self._victims_logged:
+            if self.steps % 8 == 0:  # the scoreboard once a second, so any time window of the plot has it
+                self.recorder.log_score(*self._score)
             return
         self._victims_logged = key
         v = np.array([x.position for x in self.sc.victims], dtype=float)
@@ -998,7 +1001,8 @@ class _Mission:
                 st = "unfound"
             status.append((vic.name, (*vic.position, 0.3), st))
         self.recorder.log_victims(status)
-        self.recorder.log_score(score.n_found, len(reached))
+        self._score = (score.n_found, len(reached))
+        self.recorder.log_score(*self._score)
 
     def close(self) -> None:
         if self.recorder is not None:

@@ -722,7 +722,8 @@ class Recorder:
                     labels=labels,
                     positions=pos * np.array([GRAPH_SCALE, -GRAPH_SCALE]) if ids else None,
                     colors=[color] * len(ids),
-                    radii=8.0,
+                    radii=14.0,
+                    show_labels=True,
                 ),
                 rr.GraphEdges(
                     edges=[(labels[a], labels[b]) for a, b in zip(src, dst, strict=True)],
