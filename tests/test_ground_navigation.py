@@ -155,3 +155,18 @@ def test_a_stall_on_a_plan_from_an_older_map_does_not_raise() -> None:
     nav.navigator.sequence = [0, 1, 2, 3]
     nav._on_stall(_view(71.0), mapc)
     assert "link 0->1 marked failed" in nav.events[-1][2]
+
+
+def test_beyond_the_site_edge_the_robot_heads_back_onto_the_site() -> None:
+    """An open site (earthquake, 100 x 80 m, no fence): past the edge by its pose estimate the robot
+    steers toward the site, whatever its goal; inside, the source never appears."""
+    m = _chain_map()
+    nav = _drive("topological", m, ticks=8)
+    assert nav.steer_counts["keep_inside"] == 0
+    mapc = nav_mapc(nav)
+    # 6 m east of the east edge, facing east (away): a turn (either way) at full rate, source counted
+    act = nav.act(_obs(51.0), _view(51.0, xy=(106.0, 40.0), yaw=EAST), mapc, False)
+    assert nav.steer_counts["keep_inside"] == 1 and abs(act[1]) > 0.3
+    # north of the site facing south (toward it): straight on, no turn
+    act = nav.act(_obs(51.125), _view(51.125, xy=(50.0, 85.0), yaw=-math.pi / 2), mapc, False)
+    assert nav.steer_counts["keep_inside"] == 2 and abs(act[1]) < 0.1

@@ -100,6 +100,7 @@ class GroundConfig:
     explore_cell_m: float = 10.0
     explore_choices: int = 3
     comms_backlog: int = 160
+    site_margin_m: float = 1.0
     choose_every: int = 8
     state_hold: int = 3
 
@@ -237,6 +238,9 @@ class GroundNavigation:
             v, w = self.explorer.step(view.pose, ranges, angles, self.dt, rpy=_rpy(obs))
             return ground_action(v, w)
         self._sync_navigator(mapc)
+        inside = self._keep_inside(view)
+        if inside is not None:
+            return self._steer("keep_inside", inside, obs, view)
         home = self._comms(view, mapc)
         if home is not None:
             return self._steer("comms_return", bearing(view.pose[:2], home), obs, view)
@@ -547,6 +551,17 @@ class GroundNavigation:
             self.events.append((t, "replan", f"{self.name}: wedged, backing out"))
             return ground_action(-c.reverse_speed, self._reverse_turn)
         return None
+
+    def _keep_inside(self, view: RobotView) -> float | None:
+        """Heading back onto the site (toward its centre) when the pose estimate is more than
+        ``site_margin_m`` outside it — an honest use of the EKF pose (DESIGN.md §5, "keeping inside
+        the site"): an open site has no fence, and a goal or frontier beyond the edge must not draw the
+        robot away from the map and the radio. None while inside."""
+        sx, sy = (float(v) for v in self.scenario.site.size)
+        x, y, m = float(view.pose[0]), float(view.pose[1]), self.config.site_margin_m
+        if -m <= x <= sx + m and -m <= y <= sy + m:
+            return None
+        return bearing(view.pose[:2], np.array([sx / 2.0, sy / 2.0]))
 
     def _comms(self, view: RobotView, mapc: MapClient) -> np.ndarray | None:
         """Where to drive to get the radio back, when the unacked observations pile up (else None)."""

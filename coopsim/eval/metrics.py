@@ -97,6 +97,7 @@ METRICS: dict[str, str] = {
             ("unstick", "backing out of a wedge"),
             ("learn", "learning-phase random exploration"),
             ("comms_return", "returning toward the last good radio link"),
+            ("keep_inside", "back onto the site from beyond its edge (EKF pose)"),
         )
     },
     "goal_driving_ticks": "control ticks the ground robots drove with a victim as their goal",
