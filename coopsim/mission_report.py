@@ -250,13 +250,17 @@ def collect_metrics(run: Any) -> dict[str, Any]:
     m["comms_delivered"] = int(run.radio.uplink_delivered)
     m["comms_lost"] = int(comms.stats.lost) if comms is not None else 0
     m["comms_relayed"] = int(comms.stats.relayed) if comms is not None else 0
-    resent = 0
+    resent = acked = dropped = 0
     for r in run.robots.values():
         client = getattr(r.policy, "client", None)
         if client is not None:
             resent += int(client.stats.resent)
+            acked += int(client.stats.acked)
+            dropped += int(getattr(client.stats, "dropped", 0))
     m["comms_resent"] = resent
-    m["observations_stored"] = int(run.server.store.count_observations()) if run.server is not None else 0
+    m["comms_dropped"] = dropped
+    # a server in another process (--server): what it acked is what it durably stored for this run
+    m["observations_stored"] = int(run.server.store.count_observations()) if run.server is not None else acked
     m["server_latency_s"] = float(np.mean(run.map_latencies)) if run.map_latencies else float("nan")
     m["sim_time_s"] = float(run.t)
     m["wall_s"] = float(run.wall_s)

@@ -3,7 +3,17 @@
 :class:`RobotClient` numbers each observation (``seq``), keeps it until the server acks it and resends
 whatever was not acked within ``resend_after_s`` (at most ``max_in_flight`` observations sent and not
 yet acked at a time, oldest first); so on a lossy link nothing is lost as long as the link comes back
-(the server deduplicates by (robot, seq)). It says hello first (resent until welcomed), says hello
+(the server deduplicates by (robot, seq)). The resend queue is bounded: beyond ``max_pending``
+unacked observations the oldest is dropped and counted (``stats.dropped``), and a tick costs O(what it
+sends): never-sent seqs wait in a FIFO, sent ones in a FIFO by send time, acked entries are skipped
+lazily when they reach the front.
+
+Sessions across runs: observations are numbered from ``start_seq`` but sent only after the server's
+``Welcome``; at the first Welcome, if the server already holds seqs of this robot id up to
+``Welcome.last_seq`` (an earlier mission, or this robot before a crash), every queued observation is
+renumbered to follow them, so a second mission against the same server is stored, not acked as
+duplicates. A Welcome whose ``map_version`` is below the map held (the server lost its db) lets the
+client accept that server's lower versions again. It says hello first (resent until welcomed), says hello
 again when the server has forgotten it (``unknown_robot``), drops observations the server
 permanently rejects (``Error.seqs``), and keeps the newest map (``map_update``; ``map`` is the decoded
 :class:`~coopsim.topo.map.TopologicalMap`). A late joiner gets the current map at once from the
@@ -17,7 +27,7 @@ from __future__ import annotations
 
 import logging
 import time as _time
-from collections import OrderedDict
+from collections import OrderedDict, deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -38,6 +48,7 @@ class _Pending:
     sightings: tuple[M.VictimSighting, ...]
     position: tuple[float, float]
     last_sent: float | None = None
+    sends: int = 0
 
 
 @dataclass
@@ -50,6 +61,8 @@ class ClientStats:
     errors: dict[str, int] = field(default_factory=dict)
     maps: int = 0
     hellos: int = 0
+    dropped: int = 0  # oldest unacked observations dropped over max_pending
+    resumed_from: int = -1  # Welcome.last_seq the numbering was moved past (-1: not moved)
 
 
 class RobotClient:
@@ -63,7 +76,7 @@ class RobotClient:
         feature_names: Sequence[str],
         resend_after_s: float = 1.0,
         max_batch: int = 256,
-        max_pending: int = 1_000_000,
+        max_pending: int = 100_000,
         max_in_flight: int = 4096,
         clock: Callable[[], float] = _time.monotonic,
         start_seq: int = 0,
@@ -83,8 +96,15 @@ class RobotClient:
         self.max_in_flight = int(max_in_flight)
         self.clock = clock
         self.on_map = on_map
+        if self.max_pending < 1 or self.max_in_flight < 1 or self.max_batch < 1:
+            raise ValueError("max_pending, max_in_flight and max_batch must be >= 1")
         self.next_seq = int(start_seq)
         self.pending: OrderedDict[int, _Pending] = OrderedDict()
+        self._unsent: deque[int] = deque()  # seqs never sent, in order (acked/dropped ones skipped)
+        self._n_unsent = 0  # pending observations never sent
+        self._sent: deque[tuple[float, int, int]] = deque()  # (sent at, seq, send count) in send order
+        self._resumed = False
+        self._min_version = -1  # maps with a version above this are accepted
         self.welcomed = False
         self._hello_sent: float | None = None
         self.map_update: M.MapUpdate | None = None
@@ -126,16 +146,22 @@ class RobotClient:
             xy = (float(arr[0]), float(arr[1]))
         p = np.isfinite(f) if present is None else np.asarray(present, dtype=bool).reshape(-1)
         if len(self.pending) >= self.max_pending:
-            old, _ = self.pending.popitem(last=False)
-            log.warning(
-                "client %s: more than %d unacked observations; dropped seq %d",
-                self.robot_id,
-                self.max_pending,
-                old,
-            )
+            old = next(iter(self.pending))
+            self._remove(old)
+            self.stats.dropped += 1
+            if self.stats.dropped == 1 or self.stats.dropped % 1000 == 0:
+                log.warning(
+                    "client %s: more than %d unacked observations; dropped the oldest (seq %d; %d so far)",
+                    self.robot_id,
+                    self.max_pending,
+                    old,
+                    self.stats.dropped,
+                )
         seq = self.next_seq
         self.next_seq += 1
         self.pending[seq] = _Pending(float(time), f, p, float(heading), tuple(sightings), xy)
+        self._unsent.append(seq)
+        self._n_unsent += 1
         self.stats.observations += 1
         return seq
 
@@ -157,15 +183,7 @@ class RobotClient:
             if self._hello_sent is None or t - self._hello_sent >= self.resend_after_s:
                 self.hello(t)
             return 0
-        due, in_flight = [], 0
-        for s, p in self.pending.items():
-            if p.last_sent is None or t - p.last_sent >= self.resend_after_s:
-                due.append(s)
-            else:
-                in_flight += 1
-        # window: a backlog (server down for a while) goes out at most max_in_flight at a time, oldest
-        # first, so resends cannot pile duplicates up in the server's inbox faster than it acks
-        due = due[: max(0, self.max_in_flight - in_flight)]
+        due = self._due(t)
         n = 0
         for k in range(0, len(due), self.max_batch):
             chunk = due[k : k + self.max_batch]
@@ -184,12 +202,55 @@ class RobotClient:
                 positions=np.array([p.position for p in ps], dtype=np.float64),
             )
             self.endpoint.send(M.encode(batch))
-            for p in ps:
+            for s, p in zip(chunk, ps, strict=True):
+                if p.last_sent is None:
+                    self._n_unsent -= 1
                 p.last_sent = t
+                p.sends += 1
+                self._sent.append((t, s, p.sends))
             self.stats.batches_sent += 1
             self.stats.resent += resent
             n += 1
         return n
+
+    def _due(self, t: float) -> list[int]:
+        """Seqs to send now, oldest first: expired sends, then never-sent ones, within the window of
+        ``max_in_flight`` sent-and-unacked observations (a backlog after an outage goes out at most
+        that many at a time, so resends cannot pile duplicates up in the server's inbox faster than
+        it acks). Cost: O(returned + stale entries skipped), each entry skipped once."""
+        expired: list[int] = []
+        while self._sent and len(expired) < self.max_in_flight:
+            sent_at, s, k = self._sent[0]
+            p = self.pending.get(s)
+            if p is None or p.sends != k:  # acked, dropped, or sent again since
+                self._sent.popleft()
+                continue
+            if t - sent_at < self.resend_after_s:
+                break
+            self._sent.popleft()
+            expired.append(s)
+        while self._unsent and self._unsent[0] not in self.pending:
+            self._unsent.popleft()
+        in_flight = len(self.pending) - self._n_unsent - len(expired)
+        budget = max(0, self.max_in_flight - in_flight)
+        due = expired[:budget]
+        for s in reversed(expired[budget:]):  # keep their turn
+            self._sent.appendleft((self.pending[s].last_sent, s, self.pending[s].sends))
+        while self._unsent and len(due) < budget:
+            s = self._unsent.popleft()
+            p = self.pending.get(s)
+            if p is not None and p.last_sent is None:
+                due.append(s)
+        return due
+
+    def _remove(self, seq: int) -> bool:
+        """Forget a pending observation (acked, rejected or dropped); False if it was not pending."""
+        p = self.pending.pop(seq, None)
+        if p is None:
+            return False
+        if p.last_sent is None:
+            self._n_unsent -= 1
+        return True
 
     # ---- receiving ---------------------------------------------------------------------------------
 
@@ -215,7 +276,7 @@ class RobotClient:
             if msg.robot_id != self.robot_id:
                 return
             for s in msg.seqs:
-                if self.pending.pop(s, None) is not None:
+                if self._remove(s):
                     self.stats.acked += 1
         elif isinstance(msg, M.MapUpdate):
             self._apply_map(msg)
@@ -225,12 +286,12 @@ class RobotClient:
                     log.warning(
                         "client %s: server schema %s != ours %s", self.robot_id, msg.schema_id, self.schema_id
                     )
-                self.welcomed = True
+                self._welcome(msg)
         elif isinstance(msg, M.Error):
             self.last_error = msg
             self.stats.errors[msg.code] = self.stats.errors.get(msg.code, 0) + 1
             for s in msg.seqs:
-                if self.pending.pop(s, None) is not None:
+                if self._remove(s):
                     self.stats.rejected += 1
                     log.warning("client %s: server rejected seq %d (%s)", self.robot_id, s, msg.code)
             if msg.code in ("unknown_robot", "schema"):
@@ -238,15 +299,46 @@ class RobotClient:
                 self._hello_sent = None
                 for p in self.pending.values():
                     p.last_sent = None
+                self._unsent = deque(self.pending)
+                self._n_unsent = len(self.pending)
+                self._sent.clear()
             else:
                 log.warning("client %s: server error %s: %s", self.robot_id, msg.code, msg.detail)
+
+    def _welcome(self, msg: M.Welcome) -> None:
+        if not self._resumed and self.stats.batches_sent == 0:
+            base = next(iter(self.pending)) if self.pending else self.next_seq
+            shift = msg.last_seq + 1 - base
+            if shift > 0:  # the server holds this robot id's seqs from before: continue after them
+                self.pending = OrderedDict((s + shift, p) for s, p in self.pending.items())
+                self._unsent = deque(s + shift for s in self._unsent)
+                self.next_seq += shift
+                self.stats.resumed_from = msg.last_seq
+                log.info(
+                    "client %s: the server holds seqs up to %d; numbering continues from %d",
+                    self.robot_id,
+                    msg.last_seq,
+                    base + shift,
+                )
+        self._resumed = True
+        if msg.map_version < self.map_version:
+            log.warning(
+                "client %s: the server's map version %d is below ours (%d): it lost its db; "
+                "accepting its versions again",
+                self.robot_id,
+                msg.map_version,
+                self.map_version,
+            )
+            self._min_version = msg.map_version - 1
+        self.welcomed = True
 
     def _apply_map(self, msg: M.MapUpdate) -> None:
         if msg.map is None:
             return
-        if self.map_update is not None and msg.map_version <= self.map_update.map_version:
+        if msg.map_version <= self._min_version:
             return
         self.map_update = msg
+        self._min_version = msg.map_version
         self._map_obj = None
         self.stats.maps += 1
         if self.on_map is not None:

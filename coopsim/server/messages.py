@@ -35,6 +35,15 @@ MAX_FEATURES = 4096
 MAX_SIGHTINGS = 1000
 MAX_ARRAY_ELEMENTS = 20_000_000
 MAX_STRING = 256
+#: value bounds checked by :func:`decode` (before any ack): numbers a robot may send are numbers the
+#: server can store and fit. Seqs fit SQLite's signed 64-bit INTEGER with room to add to them;
+#: features are standardised (O(1)), so a magnitude beyond MAX_FEATURE_ABS is a broken or hostile
+#: sender, and its square (the EM's second moments) stays far from float64 overflow.
+MAX_SEQ = 2**62 - 1
+MAX_FEATURE_ABS = 1e6
+MAX_TIME_ABS = 1e9
+MAX_COORD_ABS = 1e7
+MAX_HEADING_ABS = 1e3
 
 #: robot ids and kinds are used in transport addresses (zenoh key expressions): keep them plain
 NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}$")
@@ -56,8 +65,15 @@ ERROR_CODES = (
     "schema",  # batch schema differs from the one agreed at hello
     "unknown_feature",  # hello names a feature dimension the server does not know
     "unexpected",  # a server-to-robot message sent to the server
+    "conflict",  # hello for a registered robot with another kind
+    "limit",  # the server holds as many robots as it accepts
+    "unavailable",  # the store cannot write (disk full, db vanished or read-only): not acked, retry
     "internal",  # the server failed; the robot should retry
 )
+
+#: codes whose refused content may succeed later unchanged (after a new hello, or once the server
+#: is back)
+RETRY_CODES = ("unknown_robot", "schema", "unavailable", "internal")
 
 _ALLOWED_DTYPES = {"<f8": np.float64, "<f4": np.float32, "|b1": np.bool_, "<i8": np.int64, "<i4": np.int32}
 
@@ -459,6 +475,8 @@ class _Fields:
             raise MessageError("bad_type", f"{self.kind}.{key}: expected an integer, got {type(v).__name__}")
         if lo is not None and v < lo:
             raise MessageError("bad_value", f"{self.kind}.{key}: {v} < {lo}")
+        if v > MAX_SEQ:
+            raise MessageError("bad_value", f"{self.kind}.{key}: {v} > {MAX_SEQ}")
         return v
 
     def num(self, key: str, obj: dict[str, Any] | None = None) -> float:
@@ -477,12 +495,14 @@ class _Fields:
             raise MessageError("bad_type", f"{self.kind}.{key}: expected true/false")
         return v
 
-    def int_list(self, key: str, limit: int) -> tuple[int, ...]:
+    def int_list(self, key: str, limit: int, lo: int = 0, hi: int = MAX_SEQ) -> tuple[int, ...]:
         v = self._get(key)
         if not isinstance(v, list) or not all(_is_int(x) for x in v):
             raise MessageError("bad_type", f"{self.kind}.{key}: expected a list of integers")
         if len(v) > limit:
             raise MessageError("too_large", f"{self.kind}.{key}: {len(v)} entries > {limit}")
+        if any(not lo <= x <= hi for x in v):
+            raise MessageError("bad_value", f"{self.kind}.{key}: an entry outside {lo}..{hi}")
         return tuple(v)
 
     def array(self, key: str) -> np.ndarray:
@@ -567,7 +587,11 @@ def _dec_sighting(s: Any, i: int) -> VictimSighting:
         raise MessageError("bad_type", f"{where}.position: expected [x, y]")
     if not all(math.isfinite(p) for p in pos):
         raise MessageError("non_finite", f"{where}.position: {pos}")
+    if not all(abs(p) <= MAX_COORD_ABS for p in pos):
+        raise MessageError("bad_value", f"{where}.position: |x| or |y| > {MAX_COORD_ABS:g} m")
     conf = f.num("confidence")
+    if abs(f.num("time")) > MAX_TIME_ABS:
+        raise MessageError("bad_value", f"{where}.time: |time| > {MAX_TIME_ABS:g} s")
     if not 0.0 <= conf <= 1.0:
         raise MessageError("bad_value", f"{where}.confidence: {conf} not in [0, 1]")
     return VictimSighting(
@@ -625,6 +649,8 @@ def _dec_obs(obj: dict[str, Any]) -> ObservationBatch:
     seqs = seqs.astype(np.int64)
     if (seqs < 0).any():
         raise MessageError("bad_value", "obs.seqs: negative seq", seqs=seqs[seqs < 0].tolist())
+    if (seqs > MAX_SEQ).any():
+        raise MessageError("bad_value", f"obs.seqs: seq > {MAX_SEQ}", seqs=seqs[seqs > MAX_SEQ].tolist())
     d = np.diff(seqs)
     if (d == 0).any():
         dup = sorted(set(seqs[1:][d == 0].tolist()))
@@ -633,6 +659,9 @@ def _dec_obs(obj: dict[str, Any]) -> ObservationBatch:
         raise MessageError("out_of_order", "obs.seqs: not strictly increasing")
     if not np.isfinite(times).all():
         raise MessageError("non_finite", "obs.times: NaN or inf", seqs=seqs[~np.isfinite(times)].tolist())
+    if (np.abs(times) > MAX_TIME_ABS).any():
+        bad = np.abs(times) > MAX_TIME_ABS
+        raise MessageError("bad_value", f"obs.times: |time| > {MAX_TIME_ABS:g} s", seqs=seqs[bad].tolist())
     if (np.diff(times) < 0).any():
         raise MessageError("out_of_order", "obs.times: time goes backwards as seq increases")
     feats = feats.astype(np.float64)
@@ -644,14 +673,35 @@ def _dec_obs(obj: dict[str, Any]) -> ObservationBatch:
             f"obs.features: NaN/inf in a present dimension (seq {int(seqs[r])})",
             seqs=seqs[bad_rows].tolist(),
         )
+    with np.errstate(invalid="ignore"):
+        bad_rows = np.nonzero((pres & (np.abs(feats) > MAX_FEATURE_ABS)).any(axis=1))[0]
+    if bad_rows.size:
+        raise MessageError(
+            "bad_value",
+            f"obs.features: |value| > {MAX_FEATURE_ABS:g} in a present dimension (seq "
+            f"{int(seqs[bad_rows[0]])}; features are standardised)",
+            seqs=seqs[bad_rows].tolist(),
+        )
     if np.isinf(heads).any():
         raise MessageError(
             "non_finite", "obs.headings: inf (use NaN for unknown)", seqs=seqs[np.isinf(heads)].tolist()
+        )
+    with np.errstate(invalid="ignore"):
+        bad = np.abs(heads) > MAX_HEADING_ABS
+    if bad.any():
+        raise MessageError(
+            "bad_value", f"obs.headings: |heading| > {MAX_HEADING_ABS:g} rad", seqs=seqs[bad].tolist()
         )
     pos = pos.astype(np.float64)
     if np.isinf(pos).any():
         bad = np.isinf(pos).any(axis=1)
         raise MessageError("non_finite", "obs.positions: inf (use NaN for unknown)", seqs=seqs[bad].tolist())
+    with np.errstate(invalid="ignore"):
+        bad = (np.abs(pos) > MAX_COORD_ABS).any(axis=1)
+    if bad.any():
+        raise MessageError(
+            "bad_value", f"obs.positions: |x| or |y| > {MAX_COORD_ABS:g} m", seqs=seqs[bad].tolist()
+        )
     half = np.isnan(pos).any(axis=1) & ~np.isnan(pos).all(axis=1)
     if half.any():
         raise MessageError(
@@ -711,7 +761,8 @@ def _dec_error(obj: dict[str, Any]) -> Error:
         code=f.text("code"),
         detail=f.text("detail"),
         robot_id=f.name("robot_id", optional=True),
-        seqs=f.int_list("seqs", MAX_BATCH_ROWS * 10),
+        # an error may echo the refused seqs themselves (negative, or beyond MAX_SEQ): any int64
+        seqs=f.int_list("seqs", MAX_BATCH_ROWS * 10, lo=-(2**63), hi=2**63 - 1),
         retry=f.boolean("retry"),
     )
 
@@ -729,7 +780,7 @@ _DECODERS = {
 
 def error_for(exc: MessageError, robot_id: str | None = None) -> Error:
     """The Error reply for a refused message."""
-    retry = exc.code in ("unknown_robot", "schema", "internal")
+    retry = exc.code in RETRY_CODES
     return Error(code=exc.code, detail=exc.detail[:1000], robot_id=robot_id, seqs=exc.seqs, retry=retry)
 
 

@@ -49,7 +49,8 @@ import numpy as np
 from coopsim.errors import CoopsimError
 from coopsim.server import messages as M
 from coopsim.server.builder import DynamicEMBuilder, MapBuilder, assign_states
-from coopsim.server.store import RobotRecord, Store
+from coopsim.server.fairness import PeerQueue
+from coopsim.server.store import RobotRecord, Store, StoreFault
 from coopsim.server.transport import ServerEndpoint
 from coopsim.topo.links import (
     LinkLearnerConfig,
@@ -89,8 +90,18 @@ class ServerConfig:
         of the server process, not against power loss).
     random_state: seed of the map builder.
     keep_maps: how many map versions the store keeps (0 = all).
-    background_mapping: run the EM fit in a worker thread so ingest and acks continue meanwhile
-        (``coopsim serve``); off by default, because then runs depend on thread timing.
+    background_mapping: run the map update (EM fit, links, annotations) in a worker thread so ingest
+        and acks continue meanwhile (``coopsim serve``); off by default, because then runs depend on
+        thread timing.
+    seq_window: a new seq may exceed the robot's highest stored seq by at most this much (a seq far
+        ahead is refused ``bad_value``: it would make the robot's real seqs look old).
+    max_robots: robots registered at most; a hello from one more is refused ``limit``.
+    max_sightings: victim sightings kept at most (one per ``sighting_cell_m`` cell); more are
+        dropped and counted (``ServerStats.sightings_dropped``).
+    sighting_cell_m: sightings in one cell of this size (m) are one place: the first is kept.
+    peer_rate, peer_burst, peer_queue: per-sender token bucket (messages/s, 0 = no limit; burst) and
+        queue length of the fair queue :meth:`MappingServer.pump` drains round-robin; what is over
+        them is dropped before decoding and counted (``ServerStats.dropped``).
     """
 
     map_period_s: float = 5.0
@@ -107,6 +118,13 @@ class ServerConfig:
     random_state: int = 0
     keep_maps: int = 20
     background_mapping: bool = False
+    seq_window: int = 1_000_000
+    max_robots: int = 256
+    max_sightings: int = 1000
+    sighting_cell_m: float = 1.0
+    peer_rate: float = 0.0
+    peer_burst: int = 200
+    peer_queue: int = 256
 
     def __post_init__(self) -> None:
         bad = [
@@ -122,6 +140,13 @@ class ServerConfig:
                 ("link_tol", self.link_tol, self.link_tol >= 0, ">= 0"),
                 ("coobs_radius_m", self.coobs_radius_m, self.coobs_radius_m >= 0, ">= 0"),
                 ("coobs_dt_s", self.coobs_dt_s, self.coobs_dt_s >= 0, ">= 0"),
+                ("seq_window", self.seq_window, self.seq_window >= 1, ">= 1"),
+                ("max_robots", self.max_robots, self.max_robots >= 1, ">= 1"),
+                ("max_sightings", self.max_sightings, self.max_sightings >= 0, ">= 0"),
+                ("sighting_cell_m", self.sighting_cell_m, self.sighting_cell_m > 0, "> 0"),
+                ("peer_rate", self.peer_rate, self.peer_rate >= 0, ">= 0"),
+                ("peer_burst", self.peer_burst, self.peer_burst >= 1, ">= 1"),
+                ("peer_queue", self.peer_queue, self.peer_queue >= 1, ">= 1"),
             )
             if not ok
         ]
@@ -137,7 +162,11 @@ class ServerStats:
     acks: int = 0
     errors: Counter = field(default_factory=Counter)
     map_updates: int = 0
+    map_failures: int = 0
     last_map_seconds: float = 0.0
+    sightings_merged: int = 0  # a sighting in a cell that already has one
+    sightings_dropped: int = 0  # over max_sightings
+    dropped: Counter = field(default_factory=Counter)  # per sender: over its rate or queue limit
 
 
 @dataclass(eq=False)
@@ -169,6 +198,19 @@ class _EMRow:
 
 def _position(p: np.ndarray) -> tuple[float, float] | None:
     return None if np.isnan(p).any() else (float(p[0]), float(p[1]))
+
+
+@dataclass(frozen=True)
+class _Sighting:
+    """A stored victim sighting and the global-space row of the robot's observation nearest to it in
+    time (the state it is annotated to is that row's state)."""
+
+    robot_id: str
+    time: float
+    x: float
+    y: float
+    confidence: float
+    row: np.ndarray | None
 
 
 class MappingServer:
@@ -217,6 +259,10 @@ class MappingServer:
         self._n_stored = self.store.count_observations()
         self._executor: ThreadPoolExecutor | None = None
         self._job: tuple | None = None
+        self._sightings: dict[tuple[int, int], _Sighting] = {}
+        self._queue = PeerQueue(self.config.peer_rate, self.config.peer_burst, self.config.peer_queue)
+        #: set when the store failed (disk full, db vanished/replaced/read-only): ``serve`` stops
+        self.fault: str | None = None
         self._restore(initial_map)
 
     # ---- start-up ----------------------------------------------------------------------------------
@@ -228,8 +274,12 @@ class MappingServer:
         for rid in self.robots:
             last = self.store.last_seq(rid)
             if last >= 0:
-                t = self.store.neighbour_times(rid, last + 1)[0]
-                self._last[rid] = (last, float(t))
+                t = self.store.last_time(rid)
+                self._last[rid] = (last, float(t if t is not None else -np.inf))
+        for robot_id, t, x, y, conf in self.store.sightings(limit=self.config.max_sightings):
+            near = self.store.nearest_observation(robot_id, t)
+            row = None if near is None else self.store.observations_by_ids([near[0]]).X[0]
+            self._sightings.setdefault(self._cell(x, y), _Sighting(robot_id, t, x, y, conf, row))
         rows = self.store.recent_observations(self.config.buffer_size)
         for k in range(len(rows)):
             rid = rows.robot_ids[k]
@@ -248,6 +298,7 @@ class MappingServer:
             )
         if len(rows):
             self._latest_time = float(rows.times.max())
+        self.map_version = self.store.map_version_mark()  # versions never go back on this db
         latest = self.store.latest_map()
         if latest is not None:
             version, payload = latest
@@ -263,6 +314,7 @@ class MappingServer:
                 if isinstance(mark, int) and r.seq <= mark:
                     self._counted.setdefault(r.robot_id, set()).add(r.seq)
             self.map_version, self.map_update, self._map_bytes = version, upd, payload
+            self.map_version = max(version, self.store.map_version_mark())
             self._last_map_time = upd.time
             self._new_since_map = max(0, self._n_stored - upd.n_observations)
             log.info(
@@ -292,6 +344,8 @@ class MappingServer:
         except M.MessageError as exc:
             return [self._error(exc, sender)]
         try:
+            if self.fault is not None and not isinstance(msg, M.MapRequest):
+                raise M.MessageError("unavailable", f"the server's store failed: {self.fault}")
             if isinstance(msg, M.TO_SERVER):
                 if sender is not None and msg.robot_id != sender:
                     raise M.MessageError(
@@ -305,9 +359,22 @@ class MappingServer:
             raise M.MessageError("unexpected", f"robots do not send {msg.TYPE!r} messages to the server")
         except M.MessageError as exc:
             return [self._error(exc, sender or getattr(msg, "robot_id", None))]
+        except StoreFault as exc:
+            self._set_fault(str(exc))
+            err = M.MessageError("unavailable", f"not stored (nothing acked): {exc}")
+            return [self._error(err, sender or getattr(msg, "robot_id", None))]
         except Exception as exc:  # noqa: BLE001 - the server keeps serving whatever happens
             log.exception("server: internal error on %s from %s", type(msg).__name__, sender)
             return [self._error(M.MessageError("internal", f"{type(exc).__name__}: {exc}"), sender)]
+
+    def _set_fault(self, what: str) -> None:
+        if self.fault is None:
+            log.error("server: %s; refusing observations (code unavailable) and stopping", what)
+        self.fault = what
+
+    def _cell(self, x: float, y: float) -> tuple[int, int]:
+        c = self.config.sighting_cell_m
+        return (int(np.floor(x / c)), int(np.floor(y / c)))
 
     def _error(self, exc: M.MessageError, robot_id: str | None) -> bytes:
         self.stats.errors[exc.code] += 1
@@ -322,7 +389,14 @@ class MappingServer:
                 "unknown_feature", f"feature dims not in the server's feature space: {unknown[:5]}"
             )
         rec = RobotRecord(msg.robot_id, msg.kind, tuple(msg.feature_names), M.schema_id(msg.feature_names))
-        if self.robots.get(msg.robot_id) != rec:
+        old = self.robots.get(msg.robot_id)
+        if old is not None and old.kind != msg.kind:
+            raise M.MessageError(
+                "conflict", f"robot {msg.robot_id!r} is registered as a {old.kind}, not a {msg.kind}"
+            )
+        if old is None and len(self.robots) >= self.config.max_robots:
+            raise M.MessageError("limit", f"the server accepts {self.config.max_robots} robots")
+        if old != rec:
             self.store.put_robot(rec)
             if msg.robot_id in self.robots:
                 log.info(
@@ -364,6 +438,9 @@ class MappingServer:
         new = np.array([s not in known for s in seqs.tolist()], dtype=bool)
         rejected: list[int] = []
         last_seq, last_time = self._last.get(rid, (-1, -np.inf))
+        ahead = new & (seqs > max(last_seq, -1) + self.config.seq_window)
+        far = [int(s) for s in seqs[ahead].tolist()]
+        new &= ~ahead
         if new.any():
             first = int(np.flatnonzero(new)[0])
             if not (seqs[first] > last_seq and msg.times[first] >= last_time):
@@ -374,13 +451,17 @@ class MappingServer:
                         new[k] = False
                         rejected.append(int(seqs[k]))
         out: list[bytes] = []
+        rows = np.full((len(seqs), len(self.feature_names)), np.nan)
+        rows[:, self._cols[rid]] = np.where(msg.present, msg.features, np.nan)
+        sightings = self._new_sightings(rid, msg, rows)
         if new.any():
             idx = np.flatnonzero(new)
-            X = np.full((idx.size, len(self.feature_names)), np.nan)
-            X[:, self._cols[rid]] = np.where(msg.present[idx], msg.features[idx], np.nan)
-            sightings = [(s.time, s.position[0], s.position[1], s.confidence) for s in msg.victim_sightings]
+            X = rows[idx]
             P = msg.xy[idx]
-            self.store.add_observations(rid, seqs[idx], msg.times[idx], msg.headings[idx], X, sightings, P)
+            self.store.add_observations(
+                rid, seqs[idx], msg.times[idx], msg.headings[idx], X, [s[0] for s in sightings], P
+            )
+            self._keep_sightings(sightings)
             # committed: now it is safe to ack and to use them
             for j, k in enumerate(idx):
                 self._recent.append(
@@ -401,23 +482,35 @@ class MappingServer:
             self._n_stored += idx.size
             self._new_since_map += idx.size
             self.stats.observations_new += idx.size
-        elif msg.victim_sightings:
-            # duplicates only, but the sightings may be new: store them (dedup by the store)
-            sightings = [(s.time, s.position[0], s.position[1], s.confidence) for s in msg.victim_sightings]
+        elif sightings:
+            # duplicates only, but the sightings may be new: store them
             self.store.add_observations(
                 rid,
                 seqs[:0],
                 msg.times[:0],
                 msg.headings[:0],
                 np.zeros((0, len(self.feature_names))),
-                sightings,
+                [s[0] for s in sightings],
             )
+            self._keep_sightings(sightings)
         dup = [int(s) for s in seqs.tolist() if s in known]
         self.stats.observations_duplicate += len(dup)
         acked = sorted(dup + [int(s) for s in seqs[new].tolist()])
         if acked:
             out.append(M.encode(M.Ack(rid, tuple(acked))))
             self.stats.acks += 1
+        if far:
+            out.append(
+                self._error(
+                    M.MessageError(
+                        "bad_value",
+                        f"seqs {far[:5]} are more than seq_window = {self.config.seq_window} beyond "
+                        f"the highest stored seq {last_seq} of {rid}",
+                        seqs=far,
+                    ),
+                    rid,
+                )
+            )
         if rejected:
             out.append(
                 self._error(
@@ -431,6 +524,31 @@ class MappingServer:
             )
         return out
 
+    def _new_sightings(
+        self, rid: str, msg: M.ObservationBatch, rows: np.ndarray
+    ) -> list[tuple[tuple[float, float, float, float], tuple[int, int], _Sighting]]:
+        """The batch's sightings in a cell without one yet, at most up to ``max_sightings`` (the others
+        are counted, not stored), each with the batch row nearest to it in time."""
+        out: list = []
+        cells: set[tuple[int, int]] = set()
+        for s in msg.victim_sightings:
+            cell = self._cell(*s.position)
+            if cell in self._sightings or cell in cells:
+                self.stats.sightings_merged += 1
+                continue
+            if len(self._sightings) + len(out) >= self.config.max_sightings:
+                self.stats.sightings_dropped += 1
+                continue
+            k = int(np.argmin(np.abs(msg.times - s.time)))
+            rec = _Sighting(rid, s.time, s.position[0], s.position[1], s.confidence, rows[k].copy())
+            out.append(((s.time, s.position[0], s.position[1], s.confidence), cell, rec))
+            cells.add(cell)
+        return out
+
+    def _keep_sightings(self, sightings: list) -> None:
+        for _, cell, rec in sightings:
+            self._sightings[cell] = rec
+
     def _map_request(self, msg: M.MapRequest) -> list[bytes]:
         return [self.map_query_bytes(msg.known_version)]
 
@@ -439,7 +557,7 @@ class MappingServer:
         data, version = self._map_bytes, self.map_version
         if data is not None and version > known_version:
             return data
-        return M.encode(M.MapUpdate(version, 0.0, None, {}, 0))
+        return M.encode(M.MapUpdate(-1, 0.0, None, {}, 0))  # no map, or nothing newer (protocol.md)
 
     def answer_query(self, payload: bytes) -> bytes:
         """Queryable handler for transports: payload is an encoded MapRequest (or empty)."""
@@ -486,7 +604,7 @@ class MappingServer:
     def update_map(self) -> bytes | None:
         """Refit the map now from the new observations and the bounded buffer; None if no map yet."""
         if self._job is not None:  # a background fit is running: wait for it and publish its map
-            self._job[0].result()
+            self._job[0].exception()
             return self._finish_map_job()
         self._start_map_job(background=False)
         return self._finish_map_job()
@@ -501,26 +619,58 @@ class MappingServer:
         X_new = np.stack([e.row for e in new]) if new else X_recent[:0]
         fed = [r for e in new for r in e.members if not r.fed]
         t0 = _time.perf_counter()
+        # everything the update reads, snapshotted: the worker never touches the store or live state
+        args = (
+            X_new,
+            X_recent,
+            recent,
+            em_rows,
+            self.map,
+            {r: set(c) for r, c in self._counted.items()},
+            dict(self.robots),
+            list(self._sightings.values()),
+        )
         if background:
             if self._executor is None:
                 self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="coopsim-mapping")
-            fut = self._executor.submit(self.builder.update, X_new, X_recent)
+            fut = self._executor.submit(self._map_work, *args)
         else:
             fut = Future()
             try:
-                fut.set_result(self.builder.update(X_new, X_recent))
-            except Exception as exc:  # noqa: BLE001 - re-raised by _finish_map_job
+                fut.set_result(self._map_work(*args))
+            except Exception as exc:  # noqa: BLE001 - handled by _finish_map_job
                 fut.set_exception(exc)
-        self._job = (fut, recent, em_rows, fed, self._new_since_map, t0)
+        self._job = (fut, em_rows, fed, self._new_since_map, t0)
+
+    def _map_work(
+        self,
+        X_new: np.ndarray,
+        X_recent: np.ndarray,
+        recent: list[_Recent],
+        em_rows: list[_EMRow],
+        prev: TopologicalMap | None,
+        counted: dict[str, set[int]],
+        robots: dict[str, RobotRecord],
+        sightings: list[_Sighting],
+    ) -> tuple[TopologicalMap, dict, dict[str, set[int]]] | None:
+        """One map update (EM fit, links, annotations) on snapshots: runs in the worker thread with
+        ``background_mapping``, so acks never wait for it."""
+        m = self.builder.update(X_new, X_recent)
+        if m is None:
+            return None
+        m = m.copy()
+        annotations = self._links_and_annotations(m, recent, em_rows, prev, counted, robots, sightings)
+        return m, annotations, counted
 
     def _finish_map_job(self) -> bytes | None:
         if self._job is None:
             return None
-        fut, recent, em_rows, fed, consumed, t0 = self._job
+        fut, em_rows, fed, consumed, t0 = self._job
         self._job = None
         try:
-            m = fut.result()
-        except Exception as exc:  # noqa: BLE001 - a failed fit must not stop the server
+            result = fut.result()
+        except Exception as exc:  # noqa: BLE001 - a failed update must not stop the server
+            self.stats.map_failures += 1
             if isinstance(exc, CoopsimError):
                 log.warning("server: map update skipped: %s", exc)
             else:
@@ -528,11 +678,17 @@ class MappingServer:
             return None  # the rows stay unfed: the next fit gets them
         for r in fed:
             r.fed = True
-        if m is None:
+        if result is None:
             return None
-        m = m.copy()
-        annotations = self._links_and_annotations(m, recent, em_rows)
-        data = self._publish_map(m, time=float(self._latest_time), annotations=annotations, consumed=consumed)
+        m, annotations, counted = result
+        try:
+            data = self._publish_map(
+                m, time=float(self._latest_time), annotations=annotations, consumed=consumed
+            )
+        except StoreFault as exc:
+            self._set_fault(str(exc))
+            return None
+        self._counted = counted
         self.stats.last_map_seconds = _time.perf_counter() - t0
         log.info(
             "server: map v%d: %d states over %d dims from %d observations, %d co-observation rows (%.3f s)",
@@ -615,7 +771,14 @@ class MappingServer:
         c = self.config
         return LinkLearnerConfig(kappa=c.link_prior_weight, n_iter=c.link_iterations, tol=c.link_tol)
 
-    def _learn_links(self, m: TopologicalMap, recent: list[_Recent]) -> dict[str, int]:
+    def _learn_links(
+        self,
+        m: TopologicalMap,
+        recent: list[_Recent],
+        prev: TopologicalMap | None,
+        counted_by_robot: dict[str, set[int]],
+        robots: dict[str, RobotRecord],
+    ) -> dict[str, int]:
         """Every robot's links on the new map ``m``, with the temporal model; returns per robot the
         highest seq whose transition is counted (stored with the map for a restart).
 
@@ -628,7 +791,6 @@ class MappingServer:
         ones. So counts accumulate over the whole mission at a cost set by the new rows.
         """
         cfg = self._link_config()
-        prev = self.map
         if prev is not None and prev.n_states and m.n_states:
             for key, L in prev.links.items():  # robots and kinds; kinds with robots here are re-pooled
                 m.set_links(key, remap_links(L, prev.state_ids, m, cfg.kappa))
@@ -641,7 +803,7 @@ class MappingServer:
             rows = sorted(by_robot[rid], key=lambda r: r.seq)
             seqs = np.array([r.seq for r in rows])
             present = set(seqs.tolist())
-            counted = self._counted.get(rid, set()) & present
+            counted = counted_by_robot.get(rid, set()) & present
             need = np.array([s not in counted and (s - 1) in present for s in seqs.tolist()], dtype=bool)
             cuts = np.flatnonzero(np.diff(seqs) != 1) + 1
             segments = []
@@ -654,20 +816,34 @@ class MappingServer:
                 heads = np.array([r.heading for r in rows[lo:hi]])
                 segments.append(LinkSegment(X, heads, count=need[lo + 1 : hi]))
             if segments:
-                learn_stream_links(m, rid, segments, kind=rows[0].kind, config=cfg)
+                try:
+                    learn_stream_links(m, rid, segments, kind=rows[0].kind, config=cfg)
+                except CoopsimError as exc:  # numerics guard: this robot's links wait for the next map
+                    log.warning("server: links of %s not updated: %s", rid, exc)
+                    counted_by_robot[rid] = counted
+                    continue
             counted |= set(seqs[need].tolist())
-            self._counted[rid] = counted
-        for kind in sorted({rec.kind for rec in self.robots.values()}):
-            keys = [k for k, rec in sorted(self.robots.items()) if rec.kind == kind and k in m.links]
+            counted_by_robot[rid] = counted
+        for kind in sorted({rec.kind for rec in robots.values()}):
+            keys = [k for k, rec in sorted(robots.items()) if rec.kind == kind and k in m.links]
             if keys:
                 aggregate_links(m, keys, kind, config=cfg)
-        return {rid: int(max(c)) for rid, c in sorted(self._counted.items()) if c}
+        return {rid: int(max(c)) for rid, c in sorted(counted_by_robot.items()) if c}
 
-    def _links_and_annotations(self, m: TopologicalMap, recent: list[_Recent], em_rows: list[_EMRow]) -> dict:
+    def _links_and_annotations(
+        self,
+        m: TopologicalMap,
+        recent: list[_Recent],
+        em_rows: list[_EMRow],
+        prev: TopologicalMap | None,
+        counted: dict[str, set[int]],
+        robots: dict[str, RobotRecord],
+        sightings: list[_Sighting],
+    ) -> dict:
         ids = m.state_ids
         if m.n_states == 0:
             return {}
-        link_seqs = self._learn_links(m, recent)
+        link_seqs = self._learn_links(m, recent, prev, counted, robots)
         cols = self._columns(m.feature_names)
         # visits per kind: the state of every EM row (a co-observation row counts for both kinds)
         visits: dict[int, Counter] = {sid: Counter() for sid in ids}
@@ -687,13 +863,16 @@ class MappingServer:
         # victims: the state of the robot's observation nearest in time to the sighting
         victims_by_state: dict[int, list[dict]] = {sid: [] for sid in ids}
         victims: list[dict] = []
-        for robot_id, t, x, y, conf in self.store.sightings():
-            sid = None
-            near = self.store.nearest_observation(robot_id, t)
-            if near is not None:
-                row = self.store.observations_by_ids([near[0]]).X[0][cols]
-                if not np.isnan(row).all():
-                    sid = ids[int(assign_states(m, row[None])[1][0])]
+        # one assignment for all sightings (at most max_sightings, one per cell)
+        sight_rows = [None if s.row is None else s.row[cols] for s in sightings]
+        ok = [k for k, r in enumerate(sight_rows) if r is not None and not np.isnan(r).all()]
+        sight_state: dict[int, int] = {}
+        if ok:
+            best = assign_states(m, np.stack([sight_rows[k] for k in ok]))[1]
+            sight_state = {k: ids[int(b)] for k, b in zip(ok, best, strict=True)}
+        for k, s in enumerate(sightings):
+            sid = sight_state.get(k)
+            robot_id, t, x, y, conf = s.robot_id, s.time, s.x, s.y, s.confidence
             v = {"time": t, "x": x, "y": y, "robot_id": robot_id, "confidence": conf}
             victims.append({**v, "state_id": sid})
             if sid is not None:
@@ -721,18 +900,19 @@ class MappingServer:
     ) -> bytes:
         """Store and install a new map version; ``consumed`` new observations are now in it (all if
         None; observations that arrived during a background fit still count towards the next)."""
-        self.map_version += 1
+        version = self.map_version + 1
         upd = M.MapUpdate(
-            map_version=self.map_version,
+            map_version=version,
             time=time if np.isfinite(time) else 0.0,
             map=m.to_dict(),
             annotations=annotations or {},
             n_observations=self._n_stored,
         )
         data = M.encode(upd)
-        self.store.add_map(self.map_version, upd.time, data)
+        self.store.add_map(version, upd.time, data)  # StoreFault: not installed, not published
         if self.config.keep_maps:
             self.store.prune_maps(self.config.keep_maps)
+        self.map_version = version
         self.map, self.map_update, self._map_bytes = m, upd, data
         self._new_since_map = 0 if consumed is None else max(0, self._new_since_map - consumed)
         self._last_map_time = upd.time
@@ -742,16 +922,26 @@ class MappingServer:
     # ---- transports --------------------------------------------------------------------------------
 
     def pump(self, endpoint: ServerEndpoint, timeout: float = 0.0, max_messages: int | None = None) -> int:
-        """Handle every message waiting on ``endpoint`` (waiting up to ``timeout`` s for the first), send
-        the replies, then run a map update if due and publish it. Returns the number of messages."""
-        envs = endpoint.receive(timeout=timeout, max_messages=max_messages)
-        for env in envs:
+        """Take every message waiting on ``endpoint`` (waiting up to ``timeout`` s for the first) into
+        the fair queue (per-sender rate and queue limits: what is over them is dropped, counted in
+        ``stats.dropped``), handle the queued messages round-robin over the senders (at most
+        ``max_messages``), send the replies, then run a map update if due and publish it. Returns
+        the number of messages handled."""
+        for env in endpoint.receive(timeout=timeout, max_messages=max_messages):
+            if not self._queue.put(env):
+                self.stats.dropped[env.sender] += 1
+        n = 0
+        while max_messages is None or n < max_messages:
+            env = self._queue.pop()
+            if env is None:
+                break
+            n += 1
             for reply in self.handle(env.data, env.sender):
                 endpoint.send(env.sender, reply)
         upd = self.maybe_update_map()
         if upd is not None:
             endpoint.publish(upd)
-        return len(envs)
+        return n
 
     def serve(
         self,
@@ -761,17 +951,21 @@ class MappingServer:
         report_every_s: float = 0.0,
     ) -> None:
         """Serve until ``should_stop()`` is true (checked at least every ``poll_s`` seconds); log the
-        ingest statistics every ``report_every_s`` wall seconds (0 = never)."""
+        ingest statistics every ``report_every_s`` wall seconds (0 = never). Stops with a StoreFault
+        when the store failed (disk full, db vanished, replaced or read-only): what was acked is in
+        the db, the failed message was refused ``unavailable`` (retryable) and nothing else is acked."""
         endpoint.set_query_handler(self.answer_query)
         t_last, n_last, b_last = _time.monotonic(), self.stats.observations_new, self.stats.batches
         while not should_stop():
+            if self.fault is not None:
+                raise StoreFault(f"{self.fault}; the server stopped (acked observations are durable)")
             self.pump(endpoint, timeout=poll_s)
             now = _time.monotonic()
             if report_every_s > 0 and now - t_last >= report_every_s and self.stats.batches != b_last:
                 st = self.stats
                 log.info(
                     "server: ingest %.0f obs/s; %d stored, %d new, %d duplicates, %d batches, "
-                    "%d robots, map v%d, errors %s",
+                    "%d robots, map v%d, errors %s, dropped %d",
                     (st.observations_new - n_last) / (now - t_last),
                     self._n_stored,
                     st.observations_new,
@@ -780,6 +974,7 @@ class MappingServer:
                     len(self.robots),
                     self.map_version,
                     dict(st.errors) or "none",
+                    sum(st.dropped.values()),
                 )
                 t_last, n_last, b_last = now, st.observations_new, st.batches
 

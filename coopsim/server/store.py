@@ -53,6 +53,12 @@ class StoreError(CoopsimError):
     """The server's database cannot be opened, is foreign or does not match the server's settings."""
 
 
+class StoreFault(StoreError):
+    """A write could not be made durable: disk full, the db file vanished, was replaced or became
+    read-only. Nothing of the failed transaction is stored; the server refuses the message with the
+    retryable code ``unavailable`` (never an ack) and stops."""
+
+
 @dataclass(frozen=True)
 class RobotRecord:
     robot_id: str
@@ -105,7 +111,31 @@ class Store:
             raise StoreError(f"database {self.path}: cannot open ({exc})") from None
         if self.path != ":memory:" and mode.lower() != "wal":
             raise StoreError(f"database {self.path}: could not switch to WAL mode (got {mode})")
+        self._identity = self._file_identity()
         self._check_meta()
+
+    def _file_identity(self) -> tuple[int, int] | None:
+        if self.path == ":memory:":
+            return None
+        try:
+            st = os.stat(self.path)
+        except OSError:
+            return None
+        return (st.st_dev, st.st_ino)
+
+    def check_file(self) -> None:
+        """StoreFault unless the db file is still the one opened (not deleted, not replaced) and
+        writable. SQLite keeps writing into an unlinked file without an error, so this is checked
+        around every commit: an ack is sent only for rows in the file that a restart will read."""
+        if self.path == ":memory:":
+            return
+        ident = self._file_identity()
+        if ident is None:
+            raise StoreFault(f"database {self.path}: the file vanished while the server was running")
+        if ident != self._identity:
+            raise StoreFault(f"database {self.path}: the file was replaced while the server was running")
+        if not os.access(self.path, os.W_OK):
+            raise StoreFault(f"database {self.path}: the file became read-only")
 
     @staticmethod
     def stored_feature_names(path: str | Path) -> tuple[str, ...] | None:
@@ -167,18 +197,44 @@ class Store:
             )
 
     class _Tx:
-        def __init__(self, db: sqlite3.Connection) -> None:
-            self.db = db
+        """One write transaction; any SQLite failure (disk full, read-only, I/O) or a db file that is
+        not the one opened, before or after the commit, becomes a StoreFault."""
+
+        def __init__(self, store: Store) -> None:
+            self.store = store
 
         def __enter__(self) -> sqlite3.Connection:
-            self.db.execute("BEGIN IMMEDIATE")
-            return self.db
+            self.store.check_file()
+            try:
+                self.store.db.execute("BEGIN IMMEDIATE")
+            except sqlite3.Error as exc:
+                raise StoreFault(f"database {self.store.path}: cannot write ({exc})") from None
+            return self.store.db
 
-        def __exit__(self, et: object, ev: object, tb: object) -> None:
-            self.db.execute("COMMIT" if et is None else "ROLLBACK")
+        def __exit__(self, et: object, ev: object, tb: object) -> bool:
+            db = self.store.db
+            if et is None:
+                try:
+                    db.execute("COMMIT")
+                except sqlite3.Error as exc:
+                    self._rollback()
+                    raise StoreFault(f"database {self.store.path}: commit failed ({exc})") from None
+                self.store.check_file()
+                return False
+            self._rollback()
+            if isinstance(ev, sqlite3.Error):
+                raise StoreFault(f"database {self.store.path}: cannot write ({ev})") from None
+            return False
+
+        def _rollback(self) -> None:
+            try:
+                if self.store.db.in_transaction:
+                    self.store.db.execute("ROLLBACK")
+            except sqlite3.Error:  # the transaction is gone with the failure
+                pass
 
     def _tx(self) -> Store._Tx:
-        return Store._Tx(self.db)
+        return Store._Tx(self)
 
     # ---- robots ------------------------------------------------------------------------------------
 
@@ -372,20 +428,38 @@ class Store:
 
     # ---- sightings ---------------------------------------------------------------------------------
 
-    def sightings(self) -> list[tuple[str, float, float, float, float]]:
-        """All victim sightings (robot_id, time, x, y, confidence) in arrival order."""
-        return [
-            tuple(r)  # type: ignore[misc]
-            for r in self.db.execute("SELECT robot_id, time, x, y, confidence FROM sightings ORDER BY id")
-        ]
+    def sightings(self, limit: int | None = None) -> list[tuple[str, float, float, float, float]]:
+        """Victim sightings (robot_id, time, x, y, confidence) in arrival order (the first ``limit``)."""
+        q = "SELECT robot_id, time, x, y, confidence FROM sightings ORDER BY id"
+        cur = self.db.execute(q + " LIMIT ?", (int(limit),)) if limit is not None else self.db.execute(q)
+        return [tuple(r) for r in cur]  # type: ignore[misc]
 
     # ---- maps --------------------------------------------------------------------------------------
 
     def add_map(self, version: int, time: float, payload: bytes) -> None:
+        """Store a map version and raise the stored version high-water mark (meta ``map_version``)."""
         with self._tx():
             self.db.execute(
                 "INSERT INTO maps (version, time, payload) VALUES (?, ?, ?)", (version, time, payload)
             )
+            self.db.execute(
+                "INSERT INTO meta (key, value) VALUES ('map_version', ?) "
+                "ON CONFLICT(key) DO UPDATE SET value=excluded.value "
+                "WHERE CAST(excluded.value AS INTEGER) > CAST(meta.value AS INTEGER)",
+                (str(int(version)),),
+            )
+
+    def map_version_mark(self) -> int:
+        """The highest map version ever stored in this db (-1 if none): versions never go back."""
+        r = self.db.execute("SELECT value FROM meta WHERE key='map_version'").fetchone()
+        return int(r[0]) if r is not None and str(r[0]).lstrip("-").isdigit() else -1
+
+    def last_time(self, robot_id: str) -> float | None:
+        """Time of this robot's observation with the highest seq (None if none)."""
+        r = self.db.execute(
+            "SELECT time FROM observations WHERE robot_id=? ORDER BY seq DESC LIMIT 1", (robot_id,)
+        ).fetchone()
+        return None if r is None else float(r[0])
 
     def latest_map(self) -> tuple[int, bytes] | None:
         r = self.db.execute("SELECT version, payload FROM maps ORDER BY version DESC LIMIT 1").fetchone()

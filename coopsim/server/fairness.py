@@ -1,0 +1,99 @@
+"""Per-peer rate limits and fair queuing of what the server receives.
+
+Messages are queued per sender (the transport's robot address) and handed to the server round-robin,
+one message per sender per turn, so a peer that floods the server delays a legitimate robot by at
+most one of its own messages per turn instead of by its whole backlog. Each sender has a token bucket
+(``rate`` messages per second, ``burst`` at once; ``rate = 0`` disables it) and a bounded queue
+(``queue`` messages); a message over either limit is dropped before it is decoded and counted per
+sender in :attr:`PeerQueue.dropped`. A robot loses nothing by a drop: it resends what was not acked.
+The number of senders tracked is bounded too (the least recently heard is forgotten first).
+"""
+
+from __future__ import annotations
+
+import time as _time
+from collections import Counter, OrderedDict, deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from coopsim.server.transport import Envelope
+
+#: senders whose bucket and queue are kept at most (fake ids beyond it evict the oldest idle ones)
+MAX_PEERS = 4096
+
+
+@dataclass
+class _Peer:
+    tokens: float
+    stamp: float
+    queue: deque = field(default_factory=deque)
+
+
+class PeerQueue:
+    """Fair queue of envelopes with per-sender token buckets. ``clock`` gives seconds (wall time by
+    default; the in-process server passes none of this and keeps ``rate = 0``)."""
+
+    def __init__(
+        self,
+        rate: float = 0.0,
+        burst: int = 200,
+        queue: int = 256,
+        clock: Callable[[], float] = _time.monotonic,
+    ) -> None:
+        if rate < 0 or burst < 1 or queue < 1:
+            raise ValueError("rate must be >= 0, burst and queue >= 1")
+        self.rate, self.burst, self.queue_limit, self.clock = float(rate), int(burst), int(queue), clock
+        self._peers: OrderedDict[str, _Peer] = OrderedDict()
+        self._ready: deque[str] = deque()  # senders with queued messages, in turn order
+        self.dropped: Counter = Counter()  # sender -> messages dropped (rate or queue limit)
+        self.queued = 0
+
+    def _peer(self, sender: str, now: float) -> _Peer:
+        p = self._peers.get(sender)
+        if p is None:
+            if len(self._peers) >= MAX_PEERS:
+                for old, q in list(self._peers.items()):
+                    if not q.queue:
+                        del self._peers[old]
+                        break
+            p = self._peers[sender] = _Peer(tokens=float(self.burst), stamp=now)
+        else:
+            self._peers.move_to_end(sender)
+        return p
+
+    def put(self, env: Envelope) -> bool:
+        """Queue one envelope; False (and counted) when its sender is over its rate or queue limit."""
+        now = self.clock()
+        p = self._peer(env.sender, now)
+        if self.rate > 0:
+            p.tokens = min(float(self.burst), p.tokens + (now - p.stamp) * self.rate)
+            p.stamp = now
+            if p.tokens < 1.0:
+                self.dropped[env.sender] += 1
+                return False
+            p.tokens -= 1.0
+        if len(p.queue) >= self.queue_limit:
+            self.dropped[env.sender] += 1
+            return False
+        if not p.queue:
+            self._ready.append(env.sender)
+        p.queue.append(env)
+        self.queued += 1
+        return True
+
+    def pop(self) -> Envelope | None:
+        """The next envelope in round-robin order over the senders (None when empty)."""
+        while self._ready:
+            sender = self._ready.popleft()
+            p = self._peers.get(sender)
+            if p is None or not p.queue:
+                continue
+            env = p.queue.popleft()
+            self.queued -= 1
+            if p.queue:
+                self._ready.append(sender)
+            return env
+        return None
+
+    def __len__(self) -> int:
+        return self.queued
