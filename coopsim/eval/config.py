@@ -27,7 +27,6 @@ and re-validated — so a typo fails at once with the file and the field named, 
 from __future__ import annotations
 
 import re
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -36,6 +35,7 @@ from pydantic import BaseModel, ConfigDict, Field, Strict, ValidationError, fiel
 
 from coopsim.eval.runner import EvalError, RunSpec, plan_runs
 from coopsim.scenario import ScenarioError, format_loc, load, override, parse_assignment
+from coopsim.scenario.limits import TomlLimitError, parse_toml
 
 #: policies a variant may name (coopsim.agents.base.POLICIES registers them; ``bearing`` is the
 #: topological agent with straight-bearing ground navigation, no map, coopsim.agents)
@@ -58,23 +58,36 @@ VariantName = Annotated[str, Strict(), Field(pattern=_NAME, max_length=64)]
 Seed = Annotated[int, Strict(), Field(ge=0, lt=2**63)]
 
 
+#: seeds of one batch at most (a batch is runs = scenarios x seeds x variants), and the largest seed
+#: (numpy's SeedSequence takes any int, but a seed is a run's name in the results table)
+MAX_SEEDS = 10_000
+MAX_SEED = 2**32 - 1
+
+
 def parse_seeds(text: str | int | list[int]) -> tuple[int, ...]:
     """``"0-19"`` → 0..19; ``"0,3,5-7"`` → 0, 3, 5, 6, 7; an int n → 0..n−1; a list as is.
 
-    Raises ``ValueError`` on bad ranges, negative or repeated seeds.
+    Raises ``ValueError`` on bad ranges, negative or repeated seeds, more than ``MAX_SEEDS`` seeds
+    or a seed above ``MAX_SEED`` (checked before any list is built).
     """
     if isinstance(text, bool):
         raise ValueError("seeds must be a range like '0-19', a count or a list of integers")
     if isinstance(text, int):
         if text < 1:
             raise ValueError(f"a seed count must be >= 1, got {text}")
+        if text > MAX_SEEDS:
+            raise ValueError(f"{text} seeds: at most {MAX_SEEDS} per batch")
         return tuple(range(text))
     if isinstance(text, (list, tuple)):
+        if len(text) > MAX_SEEDS:
+            raise ValueError(f"{len(text)} seeds: at most {MAX_SEEDS} per batch")
         seeds = list(text)
         if not all(isinstance(s, int) and not isinstance(s, bool) for s in seeds):
-            raise ValueError(f"seeds must be integers, got {seeds!r}")
+            raise ValueError(f"seeds must be integers, got {seeds!r}"[:200])
     else:
         seeds = []
+        if len(str(text)) > 100_000:
+            raise ValueError(f"seed text of {len(str(text))} characters is too long")
         for part in str(text).split(","):
             part = part.strip()
             m = re.fullmatch(r"(\d+)(?:\s*-\s*(\d+))?", part)
@@ -83,11 +96,17 @@ def parse_seeds(text: str | int | list[int]) -> tuple[int, ...]:
             lo, hi = int(m.group(1)), int(m.group(2) or m.group(1))
             if hi < lo:
                 raise ValueError(f"bad seed range {part!r}: the end is before the start")
+            if hi > MAX_SEED:
+                raise ValueError(f"seed {hi} > {MAX_SEED}")
+            if len(seeds) + hi - lo + 1 > MAX_SEEDS:
+                raise ValueError(f"more than {MAX_SEEDS} seeds per batch")
             seeds += range(lo, hi + 1)
     if not seeds:
         raise ValueError("no seeds")
     if any(s < 0 for s in seeds):
         raise ValueError("seeds must be >= 0")
+    if any(s > MAX_SEED for s in seeds):
+        raise ValueError(f"seeds must be <= {MAX_SEED}")
     if len(set(seeds)) != len(seeds):
         raise ValueError(f"repeated seeds in {text!r}")
     return tuple(seeds)
@@ -96,7 +115,7 @@ def parse_seeds(text: str | int | list[int]) -> tuple[int, ...]:
 class Variant(BaseModel):
     """One setting of the team/mission compared in a batch."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
     policy: PolicyName = "topological"
     """controller of every robot (of the blimps when ground_policy is set): the topological agent, the
@@ -164,7 +183,7 @@ class Variant(BaseModel):
 class EvalConfig(BaseModel):
     """An evaluation batch (see the module docstring)."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
     title: Annotated[str, Strict()] = "coopsim evaluation"
     """heading of summary.md"""
@@ -359,9 +378,9 @@ def read_config(path: str | Path) -> dict[str, Any]:
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(p, [("", f"cannot read file: {exc}")]) from None
     try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(p, [("", f"not valid TOML: {exc}")]) from None
+        return parse_toml(text, invalid="not valid TOML")
+    except TomlLimitError as exc:
+        raise ConfigError(p, [(exc.field, exc.message)]) from None
 
 
 def load_config(path: str | Path, replace: dict[str, Any] | None = None) -> Batch:

@@ -16,6 +16,7 @@ import tomli_w
 from pydantic import BaseModel, ValidationError
 
 from coopsim.errors import CoopsimError
+from coopsim.scenario.limits import TomlLimitError, parse_toml
 from coopsim.scenario.model import Scenario
 
 log = logging.getLogger(__name__)
@@ -146,9 +147,9 @@ def from_dict(data: Mapping[str, Any], source: str | Path | None = None) -> Scen
 def loads(text: str, source: str | Path | None = None) -> Scenario:
     """Parse and validate scenario TOML text."""
     try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(source, [("", f"invalid TOML: {exc}")]) from None
+        data = parse_toml(text)
+    except TomlLimitError as exc:
+        raise ScenarioError(source, [(exc.field, exc.message)]) from None
     return from_dict(data, source)
 
 

@@ -77,7 +77,7 @@ KIND_RADIUS: dict[str, float] = {"atrv_jr": 0.45, "blimp": 1.5}
 
 
 class _Model(BaseModel):
-    model_config = ConfigDict(frozen=True, extra="forbid", use_attribute_docstrings=True)
+    model_config = ConfigDict(frozen=True, extra="forbid", use_attribute_docstrings=True, allow_inf_nan=False)
 
 
 # ------------------------------------------------------------------------------------------------ site

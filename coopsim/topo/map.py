@@ -903,6 +903,7 @@ class TopologicalMap:
             names = set(zf.namelist())
             if "header.json" not in names:
                 raise MapFileError(f"{src}: not a coopsim map file (no header.json member)")
+            _check_member_sizes(zf, src)
             try:
                 raw = zf.read("header.json")
             except (zipfile.BadZipFile, EOFError, OSError, zlib.error) as exc:
@@ -911,11 +912,16 @@ class TopologicalMap:
                 header = json.loads(raw.decode("utf-8"))
             except (UnicodeDecodeError, json.JSONDecodeError) as exc:
                 raise MapFileError(f"{src}: header.json is not valid JSON ({exc})") from None
+            except RecursionError:
+                raise MapFileError(f"{src}: header.json is nested too deep") from None
+            except ValueError as exc:  # e.g. an integer of more than 4300 digits
+                raise MapFileError(f"{src}: header.json: {str(exc)[:200]}") from None
             if not isinstance(header, dict) or header.get("format") != FORMAT_NAME:
                 fmt = header.get("format") if isinstance(header, dict) else None
                 raise MapFileError(
                     f"{src}: not a coopsim topological map (format is {fmt!r}, expected {FORMAT_NAME!r})"
                 )
+            _check_header_numbers(header, src)
             checks = header.get("checksums")
             if not isinstance(checks, dict):
                 raise MapFileError(f"{src}: header has no 'checksums' object")
@@ -929,14 +935,87 @@ class TopologicalMap:
                     raise MapFileError(f"{src}: member {name!r} is corrupt ({exc})") from None
                 if hashlib.sha256(b).hexdigest() != digest:
                     raise MapFileError(f"{src}: member {name!r} fails its checksum (file corrupt)")
+                _check_npy_header(b, name, src)
                 try:
                     arr = np.load(io.BytesIO(b), allow_pickle=False)
-                except (ValueError, OSError, EOFError) as exc:
+                except (ValueError, OSError, EOFError, MemoryError) as exc:
                     raise MapFileError(f"{src}: member {name!r} is not a valid .npy array ({exc})") from None
                 if arr.dtype != np.dtype("<f8"):
                     raise MapFileError(f"{src}: member {name!r} has dtype {arr.dtype}, expected float64")
+                _check_magnitude(arr, name, src)
                 arrays[name[:-4] if name.endswith(".npy") else name] = arr
         return cls._from_dict(header, arrays=arrays, source=src)
+
+
+#: map file limits (docs/map-format.md, "Limits"): members are read only within them
+MAX_MEMBER_BYTES = 1 << 30
+MAX_HEADER_BYTES = 64 << 20
+#: largest magnitude per kind of member: features are standardised, so a mean beyond 1e6 (or a
+#: covariance beyond 1e12) is a broken file whose likelihoods would overflow
+MAX_ABS = {"means": 1e6, "covariances": 1e12, "weights": 1.0, "counts": 1e15, "theta_count": 1e15}
+
+
+MAX_HEADER_INT = 2**53  # ids, next_id, version: exact in float64 and in SQLite
+MAX_PRIOR = 1e12
+
+
+def _check_header_numbers(header: dict, src: str) -> None:
+    """Every integer in the header within +-2**53, priors finite and <= 1e12 (walked iteratively, so a
+    deep header cannot exhaust the stack)."""
+    stack: list[tuple[str, Any]] = [("", header)]
+    while stack:
+        where, v = stack.pop()
+        if isinstance(v, dict):
+            stack.extend((f"{where}.{k}" if where else str(k), x) for k, x in v.items())
+        elif isinstance(v, list):
+            stack.extend((f"{where}[{i}]", x) for i, x in enumerate(v))
+        elif isinstance(v, int) and not isinstance(v, bool) and abs(v) > MAX_HEADER_INT:
+            raise MapFileError(f"{src}: header field {where}: integer {str(v)[:30]}... is over 2**53")
+    for k, st in enumerate(header.get("states") or []):
+        prior = st.get("prior") if isinstance(st, dict) else None
+        if isinstance(prior, int | float) and not isinstance(prior, bool) and not 0 <= prior <= MAX_PRIOR:
+            raise MapFileError(f"{src}: header field states[{k}].prior: {prior!r} not in [0, {MAX_PRIOR:g}]")
+
+
+def _check_member_sizes(zf: zipfile.ZipFile, src: str) -> None:
+    """Refuse members whose declared uncompressed size is over the limit (zip bombs) before reading."""
+    for info in zf.infolist():
+        limit = MAX_HEADER_BYTES if info.filename == "header.json" else MAX_MEMBER_BYTES
+        if info.file_size > limit:
+            raise MapFileError(f"{src}: member {info.filename!r} of {info.file_size} bytes is over {limit}")
+
+
+def _check_npy_header(b: bytes, name: str, src: str) -> None:
+    """The .npy header's shape must fit the member's bytes (a header claiming 1e13 elements would
+    make numpy try to allocate them)."""
+    buf = io.BytesIO(b)
+    try:
+        major, _ = np.lib.format.read_magic(buf)
+        read = np.lib.format.read_array_header_1_0 if major == 1 else np.lib.format.read_array_header_2_0
+        shape, _, dtype = read(buf, max_header_size=10_000)
+    except (ValueError, OSError, EOFError, SyntaxError) as exc:
+        raise MapFileError(f"{src}: member {name!r} is not a valid .npy array ({exc})") from None
+    count = math.prod(int(n) for n in shape)
+    if count * dtype.itemsize != len(b) - buf.tell():
+        raise MapFileError(
+            f"{src}: member {name!r}: its header claims shape {tuple(shape)} ({count} elements) but it "
+            f"holds {len(b) - buf.tell()} bytes"
+        )
+
+
+def _check_magnitude(arr: np.ndarray, name: str, src: str) -> None:
+    kind = name[:-4].rsplit("_", 1)[-1] if name.endswith(".npy") else ""
+    if name.endswith("_theta_count.npy"):
+        kind = "theta_count"
+    limit = MAX_ABS.get(kind)
+    if limit is None or arr.size == 0:
+        return
+    with np.errstate(invalid="ignore"):
+        top = float(np.nanmax(np.abs(arr))) if not np.isnan(arr).all() else 0.0
+    if top > limit:
+        raise MapFileError(
+            f"{src}: member {name!r}: a value of magnitude {top:.3g} is over the limit {limit:g}"
+        )
 
 
 def _member(arrays: dict[str, np.ndarray], name: str, source: str) -> np.ndarray:
