@@ -26,6 +26,7 @@ and re-validated — so a typo fails at once with the file and the field named, 
 
 from __future__ import annotations
 
+import math
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -248,6 +249,43 @@ class Batch:
         return plan_runs(self.scenarios, self.config.seeds, variants)
 
 
+#: largest magnitude of a number in policy_config (the policies' parameters are all far below)
+MAX_POLICY_VALUE = 1e6
+
+
+def _check_policy_values(policy: str, changes: dict[str, Any]) -> None:
+    """Each change must have the type of the field's default (a finite number of at most
+    MAX_POLICY_VALUE for a numeric field, a bool for a bool): the config dataclasses do not all check
+    their own types, and a string or inf would otherwise reach a run and fail there."""
+    from coopsim.eval.runs import policy_config
+
+    base = policy_config(policy, {})
+    for path, value in changes.items():
+        cur: Any = base
+        for part in path.split("."):
+            cur = getattr(cur, part, None)
+        if value is None:
+            continue  # optional fields (navigator.L = None): the dataclass checks them
+        if isinstance(cur, bool):
+            ok = isinstance(value, bool)
+        elif isinstance(cur, int | float):
+            ok = (
+                isinstance(value, int | float)
+                and not isinstance(value, bool)
+                and (isinstance(value, int) or isinstance(cur, float))
+                and math.isfinite(value)
+                and abs(value) <= MAX_POLICY_VALUE
+            )
+        else:
+            continue  # None defaults and containers: the dataclass checks them
+        if not ok:
+            raise ValueError(
+                f"{path}: expected a {type(cur).__name__} like the default {cur!r}"
+                + (f" (|value| <= {MAX_POLICY_VALUE:g})" if not isinstance(cur, bool) else "")
+                + f", got {value!r}"[:80]
+            )
+
+
 def mission_options(cfg: EvalConfig, v: Variant, base: Path | None) -> dict[str, Any]:
     """The keyword options of :class:`coopsim.mission.MissionOptions` for one variant (minus the seed)."""
     opts: dict[str, Any] = {"policy": v.policy, "overrides": v.scenario_overrides(base)}
@@ -255,6 +293,7 @@ def mission_options(cfg: EvalConfig, v: Variant, base: Path | None) -> dict[str,
     if changes:
         from coopsim.eval.runs import policy_config
 
+        _check_policy_values(v.policy, changes)
         policy_config(v.policy, changes)  # fails here, at load time, on a bad path or value
         opts["policy_config"] = changes
     if v.ground_policy is not None:
@@ -264,6 +303,7 @@ def mission_options(cfg: EvalConfig, v: Variant, base: Path | None) -> dict[str,
             raise ValueError("ground_policy_config needs ground_policy (else use policy_config)")
         from coopsim.eval.runs import policy_config
 
+        _check_policy_values(v.ground_policy, v.ground_policy_config)
         policy_config(v.ground_policy, v.ground_policy_config)
         opts["ground_policy_config"] = dict(v.ground_policy_config)
     if v.team is not None:

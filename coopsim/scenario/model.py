@@ -19,12 +19,18 @@ from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, Strict, model_va
 
 # ----------------------------------------------------------------------------------------------- types
 
-Float = Annotated[float, Strict()]
+#: limits (docs/scenario-format.md, "Limits"): coordinates within +-MAX_COORD m, other magnitudes
+#: (sizes, durations, rates) up to MAX_MAGNITUDE, at most MAX_ITEMS objects of one kind; with
+#: ``allow_inf_nan=False`` on every model no number is inf or NaN
+MAX_COORD = 1e5
+MAX_MAGNITUDE = 1e6
+MAX_ITEMS = 10_000
+Float = Annotated[float, Strict(), Field(ge=-MAX_COORD, le=MAX_COORD)]
 Int = Annotated[int, Strict()]
 Bool = Annotated[bool, Strict()]
 Str = Annotated[str, Strict()]
-PosFloat = Annotated[float, Strict(), Field(gt=0)]
-NonNegFloat = Annotated[float, Strict(), Field(ge=0)]
+PosFloat = Annotated[float, Strict(), Field(gt=0, le=MAX_MAGNITUDE)]
+NonNegFloat = Annotated[float, Strict(), Field(ge=0, le=MAX_MAGNITUDE)]
 Prob = Annotated[float, Strict(), Field(ge=0, le=1)]
 Unit = Annotated[float, Strict(), Field(ge=0, le=1)]
 Angle = Annotated[float, Strict(), Field(ge=-360, le=360)]
@@ -597,25 +603,25 @@ class Scenario(_Model):
     ``--seed``; evaluation seeds always replace it"""
     site: Site
     """the site ([site]); required"""
-    terrain: tuple[Terrain, ...] = ()
+    terrain: Annotated[tuple[Terrain, ...], Field(max_length=MAX_ITEMS)] = ()
     """ground patches, ramps and platforms ([[terrain]])"""
-    buildings: tuple[Building, ...] = ()
+    buildings: Annotated[tuple[Building, ...], Field(max_length=MAX_ITEMS)] = ()
     """intact and collapsed buildings ([[buildings]])"""
-    walls: tuple[Wall, ...] = ()
+    walls: Annotated[tuple[Wall, ...], Field(max_length=MAX_ITEMS)] = ()
     """wall segments, for indoor scenes ([[walls]])"""
-    debris: tuple[Debris, ...] = ()
+    debris: Annotated[tuple[Debris, ...], Field(max_length=MAX_ITEMS)] = ()
     """rubble piles and furniture-like boxes ([[debris]])"""
-    trees: tuple[Tree, ...] = ()
+    trees: Annotated[tuple[Tree, ...], Field(max_length=MAX_ITEMS)] = ()
     """trees ([[trees]])"""
-    cars: tuple[Car, ...] = ()
+    cars: Annotated[tuple[Car, ...], Field(max_length=MAX_ITEMS)] = ()
     """parked cars ([[cars]])"""
-    movers: tuple[Mover, ...] = ()
+    movers: Annotated[tuple[Mover, ...], Field(max_length=MAX_ITEMS)] = ()
     """moving people and cars ([[movers]])"""
-    victims: tuple[Victim, ...] = ()
+    victims: Annotated[tuple[Victim, ...], Field(max_length=MAX_ITEMS)] = ()
     """victims to find ([[victims]])"""
-    places: tuple[Place, ...] = ()
+    places: Annotated[tuple[Place, ...], Field(max_length=MAX_ITEMS)] = ()
     """ground-truth places, for evaluation only ([[places]])"""
-    gps_denied: tuple[GpsDenied, ...] = ()
+    gps_denied: Annotated[tuple[GpsDenied, ...], Field(max_length=MAX_ITEMS)] = ()
     """GPS-denied zones ([[gps_denied]]): no GPS fix inside them"""
     # min 1 is checked in checks.py (a length error here would repeat every bad robot's error)
     kind_sensors: KindSensors = KindSensors()

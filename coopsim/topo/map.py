@@ -891,7 +891,7 @@ class TopologicalMap:
             raise MapFileError(f"{src}: no such map file")
         try:
             zf = zipfile.ZipFile(path)
-        except zipfile.BadZipFile:
+        except (zipfile.BadZipFile, NotImplementedError, ValueError, EOFError, zlib.error):
             with open(path, "rb") as fh:
                 head = fh.read(4)
             if head[:2] == b"PK":
@@ -906,7 +906,7 @@ class TopologicalMap:
             _check_member_sizes(zf, src)
             try:
                 raw = zf.read("header.json")
-            except (zipfile.BadZipFile, EOFError, OSError, zlib.error) as exc:
+            except _ZIP_ERRORS as exc:
                 raise MapFileError(f"{src}: corrupt header.json member ({exc})") from None
             try:
                 header = json.loads(raw.decode("utf-8"))
@@ -931,7 +931,7 @@ class TopologicalMap:
                     raise MapFileError(f"{src}: member {name!r} listed in the header is missing")
                 try:
                     b = zf.read(name)
-                except (zipfile.BadZipFile, EOFError, OSError, zlib.error) as exc:
+                except _ZIP_ERRORS as exc:
                     raise MapFileError(f"{src}: member {name!r} is corrupt ({exc})") from None
                 if hashlib.sha256(b).hexdigest() != digest:
                     raise MapFileError(f"{src}: member {name!r} fails its checksum (file corrupt)")
@@ -946,6 +946,17 @@ class TopologicalMap:
                 arrays[name[:-4] if name.endswith(".npy") else name] = arr
         return cls._from_dict(header, arrays=arrays, source=src)
 
+
+#: what zipfile raises on a damaged archive (a flipped byte can give any of these)
+_ZIP_ERRORS = (
+    zipfile.BadZipFile,
+    NotImplementedError,
+    ValueError,
+    EOFError,
+    OSError,
+    zlib.error,
+    RuntimeError,
+)
 
 #: map file limits (docs/map-format.md, "Limits"): members are read only within them
 MAX_MEMBER_BYTES = 1 << 30
@@ -971,7 +982,8 @@ def _check_header_numbers(header: dict, src: str) -> None:
             stack.extend((f"{where}[{i}]", x) for i, x in enumerate(v))
         elif isinstance(v, int) and not isinstance(v, bool) and abs(v) > MAX_HEADER_INT:
             raise MapFileError(f"{src}: header field {where}: integer {str(v)[:30]}... is over 2**53")
-    for k, st in enumerate(header.get("states") or []):
+    states = header.get("states")
+    for k, st in enumerate(states if isinstance(states, list) else []):
         prior = st.get("prior") if isinstance(st, dict) else None
         if isinstance(prior, int | float) and not isinstance(prior, bool) and not 0 <= prior <= MAX_PRIOR:
             raise MapFileError(f"{src}: header field states[{k}].prior: {prior!r} not in [0, {MAX_PRIOR:g}]")
