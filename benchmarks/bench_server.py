@@ -241,7 +241,17 @@ class ServeProcess:
         args = ["--min-observations", "60", "--map-every", str(map_every), "--map-period", "1e9"]
         if not mapping:
             args = ["--min-observations", str(10**9), "--map-every", str(10**9), "--map-period", "1e9"]
-        cmd = [sys.executable, "-m", "coopsim.cli", "serve", "--listen", self.address, "--db", str(db)]
+        cmd = [
+            sys.executable,
+            "-m",
+            "coopsim.cli",
+            "serve",
+            "--insecure",
+            "--listen",
+            self.address,
+            "--db",
+            str(db),
+        ]
         cmd += ["--feature-names", ",".join(names), "--stats-every", "0", "--synchronous", sync, *args]
         with open(self.log, "wb") as f:
             self.proc = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT)

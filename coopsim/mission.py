@@ -100,6 +100,8 @@ class MissionOptions:
     record: Path | None = None
     out_dir: Path | None = None
     server: str = "inproc"
+    server_credentials: str | Path | None = None
+    """with ``server`` = an address: credentials file of the robots (coopsim.server.auth)"""
     progress: bool = False
     time_limit_s: float | None = None
     radio: bool = True
@@ -656,7 +658,12 @@ class _Mission:
         from coopsim.server import connect
 
         try:
-            return connect(self.opts.server, robot)
+            creds = None
+            if self.opts.server_credentials is not None:
+                from coopsim.server.auth import load_credentials
+
+                creds = load_credentials(self.opts.server_credentials)
+            return connect(self.opts.server, robot, credentials=creds)
         except CoopsimError:
             raise
         except Exception as exc:  # noqa: BLE001 - zenoh errors carry no common type

@@ -260,6 +260,7 @@ def test_mission_against_a_server_process(tmp_path: Path) -> None:
             "coopsim",
             "-q",
             "serve",
+            "--insecure",
             "--listen",
             addr,
             "--db",

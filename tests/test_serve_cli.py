@@ -9,7 +9,10 @@ from pathlib import Path
 
 def _serve(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "coopsim", "serve", *args], capture_output=True, text=True, timeout=60
+        [sys.executable, "-m", "coopsim", "serve", "--insecure", *args],
+        capture_output=True,
+        text=True,
+        timeout=60,
     )
 
 

@@ -528,6 +528,8 @@ def test_flush_cost_does_not_grow_with_the_backlog():
     assert c.unacked == 4000
     assert max(looked[-1000:]) <= 2 * 64 + 8  # the window's resends, not the 4000-long backlog
     # the window holds: never more than max_in_flight sent and unacked at once
-    sent = [int(s) for data in hub._server_q.items for s in M.decode(data.data).seqs]
+    batches = [M.decode(data.data).seqs for data in hub._server_q.items]  # each one decodes: increasing
+    sent = [int(s) for seqs in batches for s in seqs]
     assert sent[8:10] == [0, 8]  # the oldest unacked first, then the new one
+    assert all(list(b) == sorted(b) for b in batches)
     assert set(sent) == set(range(64))

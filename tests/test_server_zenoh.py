@@ -33,7 +33,7 @@ def _free_port() -> int:
 
 
 def _serve(address, db, log_path, *extra):
-    cmd = [sys.executable, "-m", "coopsim.cli", "serve", "--listen", address, "--db", str(db)]
+    cmd = [sys.executable, "-m", "coopsim.cli", "serve", "--insecure", "--listen", address, "--db", str(db)]
     cmd += ["--feature-names", ",".join(NAMES), "--stats-every", "0", *extra]
     log = open(log_path, "ab")
     proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
@@ -328,7 +328,7 @@ def test_late_joiner_gets_the_current_map_at_once(server):
 def test_serve_bad_arguments_exit_2(tmp_path, args, message, capsys):
     (tmp_path / "junk.db").write_bytes(b"not a database at all" * 50)
     argv = [a.format(tmp=tmp_path, port=_free_port()) for a in args]
-    assert main(["serve", *argv]) == 2
+    assert main(["serve", "--insecure", *argv]) == 2
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err
 
@@ -340,7 +340,7 @@ def test_serve_port_in_use_exits_2(tmp_path):
         s.listen()
         port = s.getsockname()[1]
         r = subprocess.run(
-            [sys.executable, "-m", "coopsim.cli", "serve", "--listen", f"tcp/127.0.0.1:{port}"]
+            [sys.executable, "-m", "coopsim.cli", "serve", "--insecure", "--listen", f"tcp/127.0.0.1:{port}"]
             + ["--db", str(tmp_path / "x.db"), "--feature-names", "a"],
             capture_output=True,
             text=True,

@@ -41,6 +41,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="in-process mapping server (default) or the Zenoh address of `coopsim serve`",
     )
     p.add_argument(
+        "--server-credentials",
+        default=None,
+        metavar="FILE",
+        help="with --server tls/HOST:PORT: TOML naming the robots' users file (robot_id:password) and "
+        "the CA certificate that pins the server (docs/protocol.md, identity and access)",
+    )
+    p.add_argument(
         "--team",
         action="append",
         default=None,
@@ -111,6 +118,7 @@ def run(args: argparse.Namespace) -> int:
         record=args.record,
         out_dir=out,
         server=args.server,
+        server_credentials=args.server_credentials,
         progress=not args.no_progress,
         time_limit_s=args.time_limit,
         radio=not args.no_radio,

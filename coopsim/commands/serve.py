@@ -1,7 +1,12 @@
 """``coopsim serve``: run the mapping server as its own process over the network (Zenoh) transport.
 
+Robots and server authenticate with ``--credentials FILE`` (TLS certificate of the server, robot
+passwords, a per-robot access-control list; :mod:`coopsim.server.auth`); ``--insecure`` keeps the open
+mode for local work, with a warning. One of the two is required.
+
 Exit codes: 0 after a clean shutdown (SIGINT or SIGTERM), 2 on a user error (bad address, unwritable
-or foreign database, no feature names), 1 on an unexpected failure.
+or foreign database, no feature names, bad credentials) and when the store fails while serving (disk
+full, db deleted, replaced or read-only: nothing unstored was acked), 1 on an unexpected failure.
 """
 
 from __future__ import annotations
@@ -57,6 +62,28 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--map", metavar="FILE", help="warm start from this map file (if the db has no map)")
     p.add_argument("--prefix", default="coopsim", help="Zenoh key prefix (default: coopsim)")
+    auth = p.add_mutually_exclusive_group()
+    auth.add_argument(
+        "--credentials",
+        metavar="FILE",
+        help="TOML naming the server's TLS certificate and key and the robots' users file "
+        "(robot_id:password lines); listen on tls/HOST:PORT (docs/protocol.md, identity and access)",
+    )
+    auth.add_argument(
+        "--insecure",
+        action="store_true",
+        help="no authentication: anyone who reaches the port may speak for any robot (local work only)",
+    )
+    p.add_argument(
+        "--peer-rate",
+        type=float,
+        default=200.0,
+        metavar="N",
+        help="messages per second a robot may send (token bucket, burst 2 s; default 200, 0 = no limit)",
+    )
+    p.add_argument(
+        "--max-robots", type=int, default=256, metavar="N", help="robots registered at most (default 256)"
+    )
     p.add_argument(
         "--map-period",
         type=float,
@@ -189,8 +216,23 @@ def run(args: argparse.Namespace) -> int:
     db = Path(args.db)
     if db.exists() and db.is_dir():
         raise CoopsimError(f"--db {db}: is a folder, expected a file")
+    from coopsim.server.auth import load_credentials
+
+    if not args.credentials and not args.insecure:
+        raise CoopsimError(
+            "give --credentials FILE (the server's TLS certificate and the robots' passwords) or "
+            "--insecure for open local work (docs/protocol.md, identity and access)"
+        )
+    credentials = load_credentials(args.credentials) if args.credentials else None
+    if credentials is None:
+        log.warning(
+            "INSECURE: --insecure: no authentication; anyone who can reach %s may speak for any robot, "
+            "register fake ones and read the map. Use --credentials for anything but local work.",
+            ", ".join(listen),
+        )
     initial_map = TopologicalMap.load(args.map) if args.map else None
     names = _feature_names(args, initial_map)
+    peer_rate = args.peer_rate
     config = ServerConfig(
         map_period_s=args.map_period,
         map_every=args.map_every,
@@ -199,9 +241,12 @@ def run(args: argparse.Namespace) -> int:
         synchronous=args.synchronous,
         random_state=args.seed,
         background_mapping=True,
+        peer_rate=peer_rate,
+        peer_burst=max(1, int(2 * peer_rate)),
+        max_robots=args.max_robots,
     )
     # open the network endpoint first: a bad or busy address must not leave a new empty db behind
-    endpoint = ZenohServerEndpoint(listen, connect, prefix=args.prefix)
+    endpoint = ZenohServerEndpoint(listen, connect, prefix=args.prefix, credentials=credentials)
     created = not db.exists()
     try:
         server = MappingServer(names, config, db_path=db, initial_map=initial_map)
@@ -236,10 +281,14 @@ def run(args: argparse.Namespace) -> int:
         server.close()
     st = server.stats
     log.info(
-        "stopped: %d new observations, %d duplicates, %d map updates, errors %s",
+        "stopped: %d new observations, %d duplicates, %d map updates, errors %s, dropped %s, "
+        "sightings merged %d dropped %d",
         st.observations_new,
         st.observations_duplicate,
         st.map_updates,
         dict(st.errors) or "none",
+        dict(st.dropped) or "none",
+        st.sightings_merged,
+        st.sightings_dropped,
     )
     return 0

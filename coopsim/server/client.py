@@ -241,6 +241,7 @@ class RobotClient:
             p = self.pending.get(s)
             if p is not None and p.last_sent is None:
                 due.append(s)
+        due.sort()  # a batch's seqs are strictly increasing (protocol)
         return due
 
     def _remove(self, seq: int) -> bool:

@@ -38,8 +38,12 @@ import queue
 import re
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from functools import partial
+from typing import Any
 
+from coopsim.server import auth
+from coopsim.server.auth import Credentials
 from coopsim.server.messages import NAME_RE
 from coopsim.server.transport import ClientEndpoint, Envelope, QueryHandler, ServerEndpoint, TransportError
 
@@ -78,22 +82,35 @@ def parse_address(address: str) -> list[str]:
 
 
 def connect(
-    address: str, robot_id: str, prefix: str = DEFAULT_PREFIX, wait_for_server_s: float = 0.0
+    address: str,
+    robot_id: str,
+    prefix: str = DEFAULT_PREFIX,
+    wait_for_server_s: float = 0.0,
+    credentials: Credentials | None = None,
 ) -> ZenohClientEndpoint:
     """The network :class:`ClientEndpoint` of robot ``robot_id``, connected to the server at ``address``
     (``coopsim serve --listen ADDRESS``). Returns at once; the session keeps retrying until the server
-    is up (give ``wait_for_server_s`` to wait for it). Call it inside the process that uses it."""
+    is up (give ``wait_for_server_s`` to wait for it). With ``credentials`` (:mod:`coopsim.server.auth`)
+    the robot logs in with its password and accepts only a server whose TLS certificate its CA signed.
+    Call it inside the process that uses it."""
     return ZenohClientEndpoint(
-        robot_id, parse_address(address), prefix=prefix, wait_for_server_s=wait_for_server_s
+        robot_id,
+        parse_address(address),
+        prefix=prefix,
+        wait_for_server_s=wait_for_server_s,
+        credentials=credentials,
     )
 
 
-def listen(address: str, prefix: str = DEFAULT_PREFIX) -> ZenohServerEndpoint:
-    """The network :class:`ServerEndpoint` listening on ``address`` (TransportError if the port is taken)."""
-    return ZenohServerEndpoint(parse_address(address), prefix=prefix)
+def listen(
+    address: str, prefix: str = DEFAULT_PREFIX, credentials: Credentials | None = None
+) -> ZenohServerEndpoint:
+    """The network :class:`ServerEndpoint` listening on ``address`` (TransportError if the port is taken);
+    ``credentials``: TLS identity, robot passwords and the per-robot ACL (:mod:`coopsim.server.auth`)."""
+    return ZenohServerEndpoint(parse_address(address), prefix=prefix, credentials=credentials)
 
 
-def _config(listen: Sequence[str], connect: Sequence[str]):
+def _config(listen: Sequence[str], connect: Sequence[str], setup: Callable[[Any], None] | None = None):
     import zenoh
 
     cfg = zenoh.Config()
@@ -110,13 +127,15 @@ def _config(listen: Sequence[str], connect: Sequence[str]):
         "connect/retry", '{"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}'
     )
     cfg.insert_json5("listen/exit_on_failure", "true")
+    if setup is not None:
+        setup(cfg)
     return cfg
 
 
-def _open(listen: Sequence[str], connect: Sequence[str]):
+def _open(listen: Sequence[str], connect: Sequence[str], setup: Callable[[Any], None] | None = None):
     import zenoh
 
-    cfg = _config(listen, connect)
+    cfg = _config(listen, connect, setup)
     try:
         return zenoh.open(cfg)
     except zenoh.ZError as exc:
@@ -139,9 +158,11 @@ class _OwnedSession:
     subscriber that lives until the subscriber is undeclared, so an endpoint left open would hang the
     interpreter at exit."""
 
-    def __init__(self, listen: Sequence[str], connect: Sequence[str]) -> None:
+    def __init__(
+        self, listen: Sequence[str], connect: Sequence[str], setup: Callable[[Any], None] | None = None
+    ) -> None:
         self.pid = os.getpid()
-        self.session = _open(listen, connect)
+        self.session = _open(listen, connect, setup)
         self.entities: list = []
 
     def _keep(self, entity):
@@ -229,12 +250,20 @@ class ZenohServerEndpoint(ServerEndpoint):
     """Server side: listens on ``listen`` (and optionally connects to other peers)."""
 
     def __init__(
-        self, listen: Sequence[str], connect: Sequence[str] = (), prefix: str = DEFAULT_PREFIX
+        self,
+        listen: Sequence[str],
+        connect: Sequence[str] = (),
+        prefix: str = DEFAULT_PREFIX,
+        credentials: Credentials | None = None,
     ) -> None:
         if not listen and not connect:
             raise TransportError("the server needs at least one listen (or connect) endpoint")
         self.prefix = _check_prefix(prefix)
-        self._owner = _OwnedSession(listen, connect)
+        setup = None
+        if credentials is not None:
+            auth.check_tls_endpoints(list(listen), credentials)
+            setup = partial(auth.apply_server, creds=credentials, prefix=self.prefix)
+        self._owner = _OwnedSession(listen, connect, setup)
         self.session = self._owner.session
         self._inbox = _Inbox()
         self._handler: QueryHandler | None = None
@@ -313,6 +342,7 @@ class ZenohClientEndpoint(ClientEndpoint):
         listen: Sequence[str] = (),
         prefix: str = DEFAULT_PREFIX,
         wait_for_server_s: float = 0.0,
+        credentials: Credentials | None = None,
     ) -> None:
         if not isinstance(robot_id, str) or not NAME_RE.match(robot_id):
             raise TransportError(f"robot id {robot_id!r} cannot be used in a key expression")
@@ -320,7 +350,11 @@ class ZenohClientEndpoint(ClientEndpoint):
             raise TransportError("a robot endpoint needs the server's address to connect to")
         self.robot_id = robot_id
         self.prefix = _check_prefix(prefix)
-        self._owner = _OwnedSession(listen, connect)
+        setup = None
+        if credentials is not None:
+            auth.check_tls_endpoints(list(connect), credentials)
+            setup = partial(auth.apply_client, creds=credentials, robot_id=robot_id)
+        self._owner = _OwnedSession(listen, connect, setup)
         self.session = self._owner.session
         self._inbox = _Inbox()
         self._closed = False

@@ -1,0 +1,188 @@
+"""Identity and access for the network transport, with Zenoh's own mechanisms (docs/protocol.md §6).
+
+* **The server is pinned by certificate (TLS).** ``coopsim serve`` listens on ``tls/HOST:PORT`` with
+  its certificate and private key; every robot connects with the certificate of the CA that signed
+  it as its only root (``root_ca_certificate``), so a process squatting the port during a restart
+  cannot complete the TLS handshake: the robot never receives its acks or maps.
+* **Robots authenticate with a password** (Zenoh ``usrpwd``: user = robot id). The server reads the
+  users file (``robot_id:password`` per line, Zenoh's ``dictionary_file`` format) and refuses any
+  session without a valid pair.
+* **Each robot id is bound to its credential by an access-control list** (Zenoh ``access_control``,
+  default deny) that the server builds from the users file: user ``R`` may put only on
+  ``<prefix>/up/R``, subscribe only to ``<prefix>/down/R`` and ``<prefix>/map``, query only
+  ``<prefix>/query/map``. A put under another robot's key is dropped by Zenoh before the server sees
+  it; the server still refuses a message whose ``robot_id`` differs from its key (``robot_mismatch``).
+
+Credentials come from one TOML file named on the command line (``coopsim serve --credentials FILE``,
+``coopsim run --server-credentials FILE``), paths relative to it, never from the code::
+
+    users = "users.txt"              # robot_id:password lines (server: all robots; a robot: its own)
+    certificate = "server.pem"       # server only: its TLS certificate (chain), PEM
+    private_key = "server.key"       # server only: its private key, PEM
+    ca_certificate = "ca.pem"        # robots only: the CA that signed certificate (pins the server)
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from coopsim.errors import CoopsimError
+from coopsim.server.messages import NAME_RE
+
+log = logging.getLogger(__name__)
+
+#: endpoint protocols that carry TLS (the server's certificate is checked by the robot)
+TLS_PROTOCOLS = ("tls", "quic")
+_KEYS = ("users", "certificate", "private_key", "ca_certificate")
+
+
+class CredentialsError(CoopsimError):
+    """A credentials file (or a file it names) that cannot be used; the message names file and field."""
+
+
+@dataclass(frozen=True)
+class Credentials:
+    """What a credentials file gives (any field may be absent; each side checks what it needs)."""
+
+    source: Path
+    users_file: Path | None = None
+    users: dict[str, str] = field(default_factory=dict)
+    certificate: Path | None = None
+    private_key: Path | None = None
+    ca_certificate: Path | None = None
+
+
+def _read_users(path: Path, where: str) -> dict[str, str]:
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise CredentialsError(f"{where}: cannot read {path}: {exc}") from None
+    users: dict[str, str] = {}
+    for n, line in enumerate(text.splitlines(), 1):
+        if not line.strip() or line.lstrip().startswith("#"):
+            continue
+        name, sep, password = line.partition(":")
+        if not sep or not NAME_RE.match(name) or not password:
+            raise CredentialsError(f"{path}: line {n}: expected robot_id:password (robot id like atrvjr_0)")
+        if name in users:
+            raise CredentialsError(f"{path}: line {n}: robot {name!r} listed twice")
+        users[name] = password
+    if not users:
+        raise CredentialsError(f"{where}: {path} lists no robot_id:password line")
+    return users
+
+
+def load_credentials(path: str | Path) -> Credentials:
+    """Read a credentials file (TOML, see the module doc); CredentialsError names file and field."""
+    from coopsim.scenario.limits import TomlLimitError, parse_toml
+
+    p = Path(path)
+    try:
+        data = parse_toml(p.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError) as exc:
+        raise CredentialsError(f"{p}: cannot read credentials file: {exc}") from None
+    except TomlLimitError as exc:
+        raise CredentialsError(f"{p}: {exc}") from None
+    unknown = sorted(set(data) - set(_KEYS))
+    if unknown:
+        raise CredentialsError(f"{p}: {unknown[0]}: unknown key (expected {', '.join(_KEYS)})")
+    files: dict[str, Path] = {}
+    for key in _KEYS:
+        v = data.get(key)
+        if v is None:
+            continue
+        if not isinstance(v, str) or not v:
+            raise CredentialsError(f"{p}: {key}: expected a file name")
+        f = (p.parent / v).resolve()
+        if not f.is_file():
+            raise CredentialsError(f"{p}: {key}: no such file {f}")
+        files[key] = f
+    users = _read_users(files["users"], f"{p}: users") if "users" in files else {}
+    return Credentials(
+        source=p,
+        users_file=files.get("users"),
+        users=users,
+        certificate=files.get("certificate"),
+        private_key=files.get("private_key"),
+        ca_certificate=files.get("ca_certificate"),
+    )
+
+
+def _need(creds: Credentials, keys: tuple[str, ...], side: str) -> None:
+    missing = [k for k in keys if not getattr(creds, "users_file" if k == "users" else k)]
+    if missing:
+        raise CredentialsError(f"{creds.source}: {missing[0]}: required for the {side}")
+
+
+def check_tls_endpoints(endpoints: list[str], creds: Credentials) -> None:
+    bad = [e for e in endpoints if e.split("/", 1)[0] not in TLS_PROTOCOLS]
+    if bad:
+        raise CredentialsError(
+            f"{creds.source}: with credentials the address must be tls/HOST:PORT (the server's "
+            f"certificate is what robots check), got {bad[0]}"
+        )
+
+
+def acl(users: list[str], prefix: str) -> dict[str, Any]:
+    """Zenoh ``access_control`` for the server: default deny; robot R may put on up/R only,
+    subscribe to down/R and the map, query the map; the server's own declarations and replies flow
+    out to every authenticated robot."""
+    rules: list[dict[str, Any]] = [
+        {
+            "id": "server_out",
+            "messages": ["put", "declare_subscriber", "declare_queryable", "reply"],
+            "flows": ["egress"],
+            "permission": "allow",
+            "key_exprs": [f"{prefix}/**"],
+        },
+        {
+            "id": "map_query",
+            "messages": ["query", "declare_subscriber"],
+            "flows": ["ingress"],
+            "permission": "allow",
+            "key_exprs": [f"{prefix}/query/map", f"{prefix}/map"],
+        },
+    ]
+    subjects, policies = [], []
+    for k, r in enumerate(users):
+        rules.append(
+            {
+                "id": f"robot_{k}",
+                "messages": ["put", "declare_subscriber"],
+                "flows": ["ingress"],
+                "permission": "allow",
+                "key_exprs": [f"{prefix}/up/{r}", f"{prefix}/down/{r}"],
+            }
+        )
+        subjects.append({"id": f"user_{k}", "usernames": [r]})
+        policies.append({"rules": ["server_out", "map_query", f"robot_{k}"], "subjects": [f"user_{k}"]})
+    return {
+        "enabled": True,
+        "default_permission": "deny",
+        "rules": rules,
+        "subjects": subjects,
+        "policies": policies,
+    }
+
+
+def apply_server(cfg: Any, creds: Credentials, prefix: str) -> None:
+    """Add the server's TLS identity, the robots' password dictionary and the ACL to a zenoh.Config."""
+    _need(creds, ("users", "certificate", "private_key"), "server")
+    cfg.insert_json5("transport/link/tls/listen_certificate", json.dumps(str(creds.certificate)))
+    cfg.insert_json5("transport/link/tls/listen_private_key", json.dumps(str(creds.private_key)))
+    cfg.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(str(creds.users_file)))
+    cfg.insert_json5("access_control", json.dumps(acl(sorted(creds.users), prefix)))
+
+
+def apply_client(cfg: Any, creds: Credentials, robot_id: str) -> None:
+    """Add a robot's password and the server's pinned CA to a zenoh.Config."""
+    _need(creds, ("users", "ca_certificate"), "robots")
+    if robot_id not in creds.users:
+        raise CredentialsError(f"{creds.source}: users: no password for robot {robot_id!r}")
+    cfg.insert_json5("transport/auth/usrpwd/user", json.dumps(robot_id))
+    cfg.insert_json5("transport/auth/usrpwd/password", json.dumps(creds.users[robot_id]))
+    cfg.insert_json5("transport/link/tls/root_ca_certificate", json.dumps(str(creds.ca_certificate)))
