@@ -4,8 +4,6 @@ squatting server get nowhere; the legitimate robot is acked."""
 
 from __future__ import annotations
 
-import datetime
-import ipaddress
 import json
 import signal
 import time
@@ -19,78 +17,21 @@ from test_server_zenoh import _serve as _serve_insecure
 from coopsim.cli import main
 from coopsim.server import RobotClient, Store, connect
 from coopsim.server import messages as M
-from coopsim.server.auth import CredentialsError, acl, load_credentials
+from coopsim.server.auth import CredentialsError, acl, load_credentials, write_local_credentials
 
 zenoh = pytest.importorskip("zenoh")
-x509 = pytest.importorskip("cryptography.x509")
-from cryptography.hazmat.primitives import hashes, serialization  # noqa: E402
-from cryptography.hazmat.primitives.asymmetric import ec  # noqa: E402
-from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID  # noqa: E402
+pytest.importorskip("cryptography")
 
 GROUND = NAMES[:4]
-
-
-def _pem(path: Path, cert, key) -> None:
-    path.with_suffix(".pem").write_bytes(cert.public_bytes(serialization.Encoding.PEM))
-    path.with_suffix(".key").write_bytes(
-        key.private_bytes(
-            serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption()
-        )
-    )
-
-
-def _pki(folder: Path, name: str) -> None:
-    """A CA ``<name>_ca.pem`` and a server certificate ``<name>.pem``/``.key`` for 127.0.0.1 it signed."""
-    now = datetime.datetime.now(datetime.UTC)
-    ca_key = ec.generate_private_key(ec.SECP256R1())
-    ca_name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, f"{name} CA")])
-    ca = (
-        x509.CertificateBuilder()
-        .subject_name(ca_name)
-        .issuer_name(ca_name)
-        .public_key(ca_key.public_key())
-        .serial_number(x509.random_serial_number())
-        .not_valid_before(now - datetime.timedelta(days=1))
-        .not_valid_after(now + datetime.timedelta(days=2))
-        .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
-        .sign(ca_key, hashes.SHA256())
-    )
-    _pem(folder / f"{name}_ca", ca, ca_key)
-    key = ec.generate_private_key(ec.SECP256R1())
-    cert = (
-        x509.CertificateBuilder()
-        .subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, "coopsim-server")]))
-        .issuer_name(ca_name)
-        .public_key(key.public_key())
-        .serial_number(x509.random_serial_number())
-        .not_valid_before(now - datetime.timedelta(days=1))
-        .not_valid_after(now + datetime.timedelta(days=2))
-        .add_extension(
-            x509.SubjectAlternativeName(
-                [x509.DNSName("localhost"), x509.IPAddress(ipaddress.ip_address("127.0.0.1"))]
-            ),
-            critical=False,
-        )
-        .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
-        .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH]), critical=False)
-        .sign(ca_key, hashes.SHA256())
-    )
-    _pem(folder / name, cert, key)
 
 
 @pytest.fixture(scope="module")
 def pki(tmp_path_factory):
     d = tmp_path_factory.mktemp("pki")
-    _pki(d, "server")
-    _pki(d, "squatter")
-    (d / "users.txt").write_text("# robot_id:password\natrvjr_0:ground-secret\nblimp_0:air-secret\n")
-    (d / "server.toml").write_text(
-        'users = "users.txt"\ncertificate = "server.pem"\nprivate_key = "server.key"\n'
-    )
-    (d / "squatter.toml").write_text(
-        'users = "users.txt"\ncertificate = "squatter.pem"\nprivate_key = "squatter.key"\n'
-    )
-    (d / "robots.toml").write_text('users = "users.txt"\nca_certificate = "server_ca.pem"\n')
+    robots = {"atrvjr_0": "ground-secret", "blimp_0": "air-secret"}
+    write_local_credentials(d, robots, name="server")
+    write_local_credentials(d / "evil", robots, name="squatter")
+    (d / "robots.toml").write_text((d / "server_robots.toml").read_text())
     (d / "wrong.txt").write_text("atrvjr_0:guess\n")
     (d / "wrong.toml").write_text('users = "wrong.txt"\nca_certificate = "server_ca.pem"\n')
     return d
@@ -126,6 +67,7 @@ def _client(address, robot, creds, names=GROUND, kind="atrv_jr"):
     return ep, RobotClient(ep, robot, kind, names, resend_after_s=0.3)
 
 
+@pytest.mark.slow
 def test_credentials_bind_robot_ids_and_pin_the_server(tmp_path, pki):
     address = f"tls/127.0.0.1:{_free_port()}"
     db = tmp_path / "s.db"
@@ -169,7 +111,7 @@ def test_credentials_bind_robot_ids_and_pin_the_server(tmp_path, pki):
         store.close()
 
         # a squatter on the port (its own certificate) during a restart: the robot never talks to it
-        squat = _serve(address, tmp_path / "squat.db", tmp_path / "squat.log", pki / "squatter.toml")
+        squat = _serve(address, tmp_path / "squat.db", tmp_path / "squat.log", pki / "evil" / "squatter.toml")
         try:
             assert "listening on" in _wait_log(tmp_path / "squat.log")
             for i in range(40, 60):

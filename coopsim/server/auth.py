@@ -186,3 +186,74 @@ def apply_client(cfg: Any, creds: Credentials, robot_id: str) -> None:
     cfg.insert_json5("transport/auth/usrpwd/user", json.dumps(robot_id))
     cfg.insert_json5("transport/auth/usrpwd/password", json.dumps(creds.users[robot_id]))
     cfg.insert_json5("transport/link/tls/root_ca_certificate", json.dumps(str(creds.ca_certificate)))
+
+
+def write_local_credentials(
+    folder: str | Path, robots: dict[str, str], name: str = "server", host: str = "127.0.0.1"
+) -> tuple[Path, Path]:
+    """Write a throw-away PKI and credentials into ``folder`` for local tests and benchmarks: a CA
+    (``<name>_ca.pem``), a server certificate for ``host`` signed by it (``<name>.pem``/``.key``),
+    ``users.txt`` from ``robots`` (robot id -> password) and the two credentials files; returns
+    (server file, robots file). Needs the ``cryptography`` package (the ``dev`` extra). Real
+    deployments make their certificates with their own PKI (docs/protocol.md)."""
+    import datetime
+    import ipaddress
+
+    from cryptography import x509
+    from cryptography.hazmat.primitives import hashes, serialization
+    from cryptography.hazmat.primitives.asymmetric import ec
+    from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
+
+    d = Path(folder)
+    d.mkdir(parents=True, exist_ok=True)
+    now = datetime.datetime.now(datetime.UTC)
+
+    def save(stem: str, cert: Any, key: Any) -> None:
+        (d / f"{stem}.pem").write_bytes(cert.public_bytes(serialization.Encoding.PEM))
+        (d / f"{stem}.key").write_bytes(
+            key.private_bytes(
+                serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption()
+            )
+        )
+        (d / f"{stem}.key").chmod(0o600)
+
+    def build(subject: Any, issuer: Any, public: Any) -> Any:
+        return (
+            x509.CertificateBuilder()
+            .subject_name(subject)
+            .issuer_name(issuer)
+            .public_key(public)
+            .serial_number(x509.random_serial_number())
+            .not_valid_before(now - datetime.timedelta(days=1))
+            .not_valid_after(now + datetime.timedelta(days=30))
+        )
+
+    ca_key = ec.generate_private_key(ec.SECP256R1())
+    ca_name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, f"coopsim {name} CA")])
+    ca = (
+        build(ca_name, ca_name, ca_key.public_key())
+        .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
+        .sign(ca_key, hashes.SHA256())
+    )
+    save(f"{name}_ca", ca, ca_key)
+    key = ec.generate_private_key(ec.SECP256R1())
+    try:
+        san: Any = x509.IPAddress(ipaddress.ip_address(host))
+    except ValueError:
+        san = x509.DNSName(host)
+    cert = (
+        build(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, host)]), ca_name, key.public_key())
+        .add_extension(x509.SubjectAlternativeName([san, x509.DNSName("localhost")]), critical=False)
+        .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
+        .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH]), critical=False)
+        .sign(ca_key, hashes.SHA256())
+    )
+    save(name, cert, key)
+    users = d / "users.txt"
+    users.write_text("".join(f"{r}:{p}\n" for r, p in robots.items()))
+    users.chmod(0o600)
+    server = d / f"{name}.toml"
+    server.write_text(f'users = "users.txt"\ncertificate = "{name}.pem"\nprivate_key = "{name}.key"\n')
+    robots_file = d / f"{name}_robots.toml"
+    robots_file.write_text(f'users = "users.txt"\nca_certificate = "{name}_ca.pem"\n')
+    return server, robots_file
