@@ -3,10 +3,11 @@
 Messages are queued per sender (the transport's robot address) and handed to the server round-robin,
 one message per sender per turn, so a peer that floods the server delays a legitimate robot by at
 most one of its own messages per turn instead of by its whole backlog. Each sender has a token bucket
-(``rate`` messages per second, ``burst`` at once; ``rate = 0`` disables it) and a bounded queue
-(``queue`` messages); a message over either limit is dropped before it is decoded and counted per
-sender in :attr:`PeerQueue.dropped`. A robot loses nothing by a drop: it resends what was not acked.
-The number of senders tracked is bounded too (the least recently heard is forgotten first).
+(``rate`` tokens per second, ``burst`` at once; ``rate = 0`` disables it; a message costs one token
+per started ``TOKEN_BYTES`` of its size, so a 10 000-row batch costs what it is worth) and a bounded
+queue (``queue`` messages and ``QUEUE_BYTES`` bytes); a message over a limit is dropped before it is
+decoded and counted per sender in :attr:`PeerQueue.dropped`. A robot loses nothing by a drop: it
+resends what was not acked. The number of senders tracked is bounded too (the least recently heard is forgotten first).
 """
 
 from __future__ import annotations
@@ -20,6 +21,10 @@ from coopsim.server.transport import Envelope
 
 #: senders whose bucket and queue are kept at most (fake ids beyond it evict the oldest idle ones)
 MAX_PEERS = 4096
+#: a message costs one token per started TOKEN_BYTES (a robot's 64-row batch is about 3 KB: 1 token)
+TOKEN_BYTES = 16 * 1024
+#: bytes queued per sender at most
+QUEUE_BYTES = 4 * 1024 * 1024
 
 
 @dataclass
@@ -27,6 +32,7 @@ class _Peer:
     tokens: float
     stamp: float
     queue: deque = field(default_factory=deque)
+    nbytes: int = 0
 
 
 class PeerQueue:
@@ -65,19 +71,22 @@ class PeerQueue:
         """Queue one envelope; False (and counted) when its sender is over its rate or queue limit."""
         now = self.clock()
         p = self._peer(env.sender, now)
+        size = len(env.data)
         if self.rate > 0:
+            cost = float(1 + size // TOKEN_BYTES)
             p.tokens = min(float(self.burst), p.tokens + (now - p.stamp) * self.rate)
             p.stamp = now
-            if p.tokens < 1.0:
+            if p.tokens < cost:
                 self.dropped[env.sender] += 1
                 return False
-            p.tokens -= 1.0
-        if len(p.queue) >= self.queue_limit:
+            p.tokens -= cost
+        if len(p.queue) >= self.queue_limit or p.nbytes + size > QUEUE_BYTES:
             self.dropped[env.sender] += 1
             return False
         if not p.queue:
             self._ready.append(env.sender)
         p.queue.append(env)
+        p.nbytes += size
         self.queued += 1
         return True
 
@@ -89,6 +98,7 @@ class PeerQueue:
             if p is None or not p.queue:
                 continue
             env = p.queue.popleft()
+            p.nbytes -= len(env.data)
             self.queued -= 1
             if p.queue:
                 self._ready.append(sender)

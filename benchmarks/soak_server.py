@@ -1,0 +1,364 @@
+"""Soak of `coopsim serve` (issue 12): robots x simulated minutes, random SIGKILLs, packet loss and a
+hostile peer; checks that no acked observation is lost.
+
+Setup: `coopsim serve --credentials` on a loopback TLS port (a throw-away PKI,
+:func:`coopsim.server.auth.write_local_credentials`; ``--insecure`` runs it open), ``--robots`` robots
+(half ATRV-Jr, half blimp) in this process, each a :class:`RobotClient` behind a
+:class:`LossyClientEndpoint` (``--loss`` both ways) over Zenoh, producing one observation per 0.125 s
+of simulated time for ``--sim-minutes`` (the loop runs faster than real time; resends use wall time).
+The server is SIGKILLed ``--kills`` times at random ticks and restarted on the same db after
+``--down-s``. A hostile peer (its own process, authenticated as ``hostile_0``) sends at least
+``--hostile-rate`` messages/s during the odd half-minutes of simulated time (on/off windows): batches
+claiming other robots' ids (body and key), oversized batches, extreme values (1e300, seq 2^63-1,
+times 1e12), random bytes, hellos for fake ids and for the real robots with another kind.
+
+Checks (printed, exit 1 if one fails): every (robot, seq) a robot saw acked is in the db exactly once,
+and at the end every observation produced is stored; ``PRAGMA integrity_check`` is ok; the
+legitimate robots' median ack latency (first send -> ack, wall time) with the hostile peer active is
+at most 2x the median in the windows without it; the server's RSS stays bounded (max over the last
+third of the run <= 1.5x the max over the first third + 20 MB).
+
+    python benchmarks/soak_server.py                      # 4 robots x 30 simulated minutes (the issue)
+    python benchmarks/soak_server.py --sim-minutes 1 --kills 1   # short (what the CI test runs)
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing as mp
+import os
+import signal
+import socket
+import sqlite3
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from coopsim.server import LossyClientEndpoint, RobotClient, connect
+from coopsim.server import messages as M
+from coopsim.server.auth import load_credentials, write_local_credentials
+from coopsim.server.transport import ClientEndpoint
+
+NAMES = ("laser.free_mean", "laser.free_std", "gps.x", "gps.y", "imu.pitch", "down_cam.hue")
+KINDS = {"atrv_jr": NAMES[:4], "blimp": NAMES[2:]}
+TICK_S = 0.125
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _rss_mb(pid: int) -> float:
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return float("nan")
+
+
+class _Watch(ClientEndpoint):
+    """Between the client and the lossy link: records the wall time each seq was first sent and when
+    its ack reached the client (what the robot saw)."""
+
+    def __init__(self, inner: ClientEndpoint) -> None:
+        self.inner, self.robot_id = inner, inner.robot_id
+        self.first_sent: dict[int, float] = {}
+        self.acked: dict[int, float] = {}
+
+    def send(self, data: bytes) -> None:
+        if data[:40].find(b'"obs"') >= 0:
+            now = time.monotonic()
+            for s in M.decode(data).seqs:
+                self.first_sent.setdefault(int(s), now)
+        self.inner.send(data)
+
+    def receive(self, timeout: float = 0.0) -> list[bytes]:
+        out = self.inner.receive(timeout)
+        now = time.monotonic()
+        for data in out:
+            if data[:40].find(b'"ack"') >= 0:
+                for s in M.decode(data).seqs:
+                    self.acked.setdefault(int(s), now)
+        return out
+
+    def query(self, data: bytes, timeout: float = 1.0) -> bytes | None:
+        return self.inner.query(data, timeout)
+
+    def close(self) -> None:
+        self.inner.close()
+
+
+def _hostile_session(address: str, creds_path: str | None, victims: list[str]):
+    """The hostile peer's session and its messages: (endpoint, [(publisher, bytes)], own publisher)."""
+    import json
+
+    creds = load_credentials(creds_path) if creds_path else None
+    ep = connect(address, "hostile_0", credentials=creds)
+    ep.wait_for_server(30)
+    sess = ep.session
+    # a flooder uses Zenoh's default publishers (DROP under congestion), not the robots' BLOCK ones
+    own = sess.declare_publisher("coopsim/up/hostile_0")
+    spoof = {v: sess.declare_publisher(f"coopsim/up/{v}") for v in victims}  # the ACL drops these
+    g = KINDS["atrv_jr"]
+    msgs: list[tuple[object, bytes]] = []
+    for v in victims:
+        kind = "blimp" if v.startswith("atrvjr") else "atrv_jr"
+        msgs.append((spoof[v], M.encode(M.Hello(v, kind, KINDS[kind]))))
+        fake = M.make_batch(v, "atrv_jr", g, [10**6], [1.0], np.zeros((1, 4)))
+        msgs.append((spoof[v], M.encode(fake)))
+        msgs.append((own, M.encode(fake)))  # body claims the victim, key is ours: robot_mismatch
+    wire = M.as_mapping(M.make_batch("hostile_0", "atrv_jr", g, [0], [0.0], np.zeros((1, 4))))
+    msgs.append((own, json.dumps({**wire, "features": M.encode_array(np.full((1, 4), 1e300))}).encode()))
+    msgs.append((own, json.dumps({**wire, "seqs": M.encode_array(np.array([2**63 - 1]))}).encode()))
+    msgs.append((own, json.dumps({**wire, "times": M.encode_array(np.array([1e12]))}).encode()))
+    big = M.make_batch("hostile_0", "atrv_jr", g, range(9000), np.arange(9000.0), np.zeros((9000, 4)))
+    msgs.append((own, M.encode(big)))  # oversized (9000 rows)
+    own.put(M.encode(M.Hello("hostile_0", "atrv_jr", g)))
+    return ep, msgs, own
+
+
+def _hostile(
+    address: str, creds_path: str | None, victims: list[str], rate: float, on, stop, sent, ready
+) -> None:
+    """The hostile peer's process: floods while ``on`` is set; reconnects when the server restarts."""
+    rng = np.random.default_rng(99)
+    ep, msgs, own = _hostile_session(address, creds_path, victims)
+    ready.set()
+    seq = n = 0
+    lost_since = None
+    while not stop.is_set():
+        if not ep.server_matched():
+            lost_since = lost_since or time.monotonic()
+            if time.monotonic() - lost_since > 2.0:  # the server was restarted: a new session
+                ep.close()
+                ep, msgs, own = _hostile_session(address, creds_path, victims)
+                lost_since = None
+        else:
+            lost_since = None
+        if not on.is_set():
+            time.sleep(0.01)
+            continue
+        t0 = time.monotonic()
+        for _ in range(int(rate // 20) + 1):
+            r = rng.random()
+            if r < 0.5:  # valid one-row batches from our own id: the expensive kind (a commit each)
+                seq += 1
+                x = rng.normal(size=(1, 4))
+                own.put(
+                    M.encode(M.make_batch("hostile_0", "atrv_jr", KINDS["atrv_jr"], [seq], [seq * 0.01], x))
+                )
+            elif r < 0.55:
+                own.put(bytes(rng.integers(0, 256, size=int(rng.integers(1, 4000)), dtype=np.uint8)))
+            elif r < 0.6:
+                own.put(M.encode(M.Hello(f"fake_{int(rng.integers(10**6))}", "blimp", KINDS["blimp"])))
+            else:
+                pub, data = msgs[int(rng.integers(len(msgs)))]
+                pub.put(data)
+            n += 1
+        sent.value = n
+        time.sleep(max(0.0, 0.05 - (time.monotonic() - t0)))
+    ep.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--robots", type=int, default=4)
+    ap.add_argument("--sim-minutes", type=float, default=30.0)
+    ap.add_argument("--kills", type=int, default=3)
+    ap.add_argument("--down-s", type=float, default=1.5, help="wall seconds the server stays down")
+    ap.add_argument("--loss", type=float, default=0.3)
+    ap.add_argument("--hostile-rate", type=float, default=1500.0, help="messages/s the hostile peer sends")
+    ap.add_argument("--ticks-per-s", type=float, default=80.0, help="simulation ticks per wall second")
+    ap.add_argument("--insecure", action="store_true", help="run the server without credentials")
+    ap.add_argument(
+        "--latency-limit",
+        type=float,
+        default=2.0,
+        help="largest allowed ratio of the median ack latency with / without the hostile peer "
+        "(0 = report only: a short run is dominated by the kills)",
+    )
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--dir", type=Path, default=None, help="keep the db and logs here")
+    args = ap.parse_args(argv)
+
+    rng = np.random.default_rng(args.seed)
+    work = args.dir or Path(tempfile.mkdtemp(prefix="coopsim_soak_"))
+    work.mkdir(parents=True, exist_ok=True)
+    db, log = work / "soak.db", work / "serve.log"
+    robots = {
+        f"{'atrvjr' if k % 2 == 0 else 'blimp'}_{k // 2}": ("atrv_jr" if k % 2 == 0 else "blimp")
+        for k in range(args.robots)
+    }
+    port = _free_port()
+    if args.insecure:
+        address, auth_args, creds_path = f"tcp/127.0.0.1:{port}", ["--insecure"], None
+    else:
+        pw = {r: f"pw-{r}-{rng.integers(10**9)}" for r in [*robots, "hostile_0"]}
+        server_creds, robot_creds = write_local_credentials(work / "pki", pw)
+        address, auth_args, creds_path = (
+            f"tls/127.0.0.1:{port}",
+            ["--credentials", str(server_creds)],
+            str(robot_creds),
+        )
+    cmd = [sys.executable, "-m", "coopsim.cli", "serve", *auth_args, "--listen", address, "--db", str(db)]
+    cmd += ["--feature-names", ",".join(NAMES), "--stats-every", "5", "--min-observations", "60"]
+    cmd += ["--map-every", "2000", "--map-period", "60"]
+
+    def start() -> subprocess.Popen:
+        with open(log, "ab") as fh:
+            return subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT)
+
+    proc = start()
+    creds = load_credentials(creds_path) if creds_path else None
+    watches: dict[str, _Watch] = {}
+    clients: list[RobotClient] = []
+    for k, (rid, kind) in enumerate(robots.items()):
+        inner = connect(address, rid, credentials=creds)
+        lossy = LossyClientEndpoint(inner, np.random.default_rng(args.seed + 10 + k), loss=args.loss)
+        watches[rid] = _Watch(lossy)
+        clients.append(RobotClient(watches[rid], rid, kind, KINDS[kind], resend_after_s=0.3, max_batch=64))
+    for c in clients:
+        assert c.endpoint.inner.inner.wait_for_server(60), "server did not come up"
+
+    ctx = mp.get_context("spawn")
+    on, stop, ready, sent = ctx.Event(), ctx.Event(), ctx.Event(), ctx.Value("q", 0)
+    hostile = ctx.Process(
+        target=_hostile, args=(address, creds_path, list(robots), args.hostile_rate, on, stop, sent, ready)
+    )
+    hostile.start()
+    assert ready.wait(120), "the hostile peer did not start"
+
+    n_ticks = int(args.sim_minutes * 60 / TICK_S)
+    kill_at = sorted(
+        int(x)
+        for x in rng.choice(np.arange(n_ticks // 10, n_ticks * 9 // 10), size=args.kills, replace=False)
+    )
+    window = int(30 / TICK_S)  # half-minute windows of sim time: hostile on in the odd ones
+    rss: list[tuple[float, float]] = []
+    t_start = time.monotonic()
+    sent_on_s, sent_n0 = 0.0, 0
+    places = np.array([[0, 0, 0, 0, 0, 0], [6, 3, 20, 0, 1, 2], [0, 6, 20, 20, -1, -2]], dtype=float)
+    tick_of: dict[tuple[str, int], int] = {}
+    down_until = None
+    for tick in range(n_ticks):
+        w_on = (tick // window) % 2 == 1
+        if w_on and not on.is_set():
+            on.set()
+            t_on, n_on = time.monotonic(), sent.value
+        elif not w_on and on.is_set():
+            on.clear()
+            sent_on_s += time.monotonic() - t_on
+            sent_n0 += sent.value - n_on
+        if kill_at and tick == kill_at[0]:
+            kill_at.pop(0)
+            proc.send_signal(signal.SIGKILL)
+            proc.wait()
+            down_until = time.monotonic() + args.down_s
+            print(f"  tick {tick}: server SIGKILLed", flush=True)
+        if down_until is not None and time.monotonic() >= down_until:
+            proc, down_until = start(), None
+        place = (tick // 200) % 3
+        for c in clients:
+            cols = [NAMES.index(n) for n in c.feature_names]
+            x = places[place, cols] + rng.normal(scale=0.3, size=len(cols))
+            seq = c.add_observation(tick * TICK_S, x, heading=0.1)
+            tick_of[(c.robot_id, seq)] = tick
+            c.step()
+        if tick % 200 == 0 and proc.poll() is None:
+            rss.append((time.monotonic() - t_start, _rss_mb(proc.pid)))
+        # pace: ticks_per_s simulation ticks per wall second
+        lag = t_start + (tick + 1) / args.ticks_per_s - time.monotonic()
+        if lag > 0:
+            time.sleep(lag)
+    if on.is_set():
+        on.clear()
+        sent_on_s += time.monotonic() - t_on
+        sent_n0 += sent.value - n_on
+    stop.set()
+    hostile.join(30)
+    if down_until is not None:
+        time.sleep(max(0.0, down_until - time.monotonic()))
+        proc = start()
+    # drain: every observation acked
+    end = time.monotonic() + 120
+    while time.monotonic() < end and any(c.unacked for c in clients):
+        for c in clients:
+            c.step()
+        time.sleep(0.01)
+    wall = time.monotonic() - t_start
+    proc.send_signal(signal.SIGTERM)
+    code = proc.wait(60)
+
+    ok = True
+    con = sqlite3.connect(db)
+    integrity = con.execute("PRAGMA integrity_check").fetchone()[0]
+    print(
+        f"soak: {len(robots)} robots x {args.sim_minutes:g} simulated min ({n_ticks} ticks), "
+        f"{args.kills} SIGKILLs, loss {args.loss:.0%}, {'insecure' if args.insecure else 'TLS + ACL'}; "
+        f"wall {wall:.0f} s; server exit {code}"
+    )
+    lat_on, lat_off = [], []
+    for c in clients:
+        w = watches[c.robot_id]
+        stored = [
+            r[0]
+            for r in con.execute("SELECT seq FROM observations WHERE robot_id=? ORDER BY seq", (c.robot_id,))
+        ]
+        dup = len(stored) - len(set(stored))
+        missing = set(w.acked) - set(stored)
+        produced = c.next_seq
+        print(
+            f"  {c.robot_id}: produced {produced}, acked {len(w.acked)}, stored {len(stored)}, "
+            f"acked-but-missing {len(missing)}, duplicates {dup}, unacked at end {c.unacked}, "
+            f"dropped {c.stats.dropped}"
+        )
+        ok &= not missing and dup == 0 and stored == list(range(produced)) and c.unacked == 0
+        for s, t_ack in w.acked.items():
+            t0 = w.first_sent.get(s)
+            if t0 is None:
+                continue
+            tick = tick_of.get((c.robot_id, s), 0)
+            (lat_on if (tick // window) % 2 == 1 else lat_off).append(t_ack - t0)
+    hostile_rows = con.execute("SELECT COUNT(*) FROM observations WHERE robot_id='hostile_0'").fetchone()[0]
+    con.close()
+    med_on, med_off = statistics.median(lat_on), statistics.median(lat_off)
+    ratio = med_on / med_off
+    rate = sent_n0 / sent_on_s if sent_on_s > 0 else 0.0
+    print(
+        f"  hostile peer: {sent.value} messages, {rate:.0f} msg/s while active; "
+        f"{hostile_rows} of its rows stored"
+    )
+    print(
+        f"  legit ack latency median: {1000 * med_off:.1f} ms without the hostile peer, "
+        f"{1000 * med_on:.1f} ms with it: ratio {ratio:.2f} (limit {args.latency_limit:g})"
+    )
+    third = max(1, len(rss) // 3)
+    first, last = max(r for _, r in rss[:third]), max(r for _, r in rss[-third:])
+    print(
+        f"  server RSS: max {max(r for _, r in rss):.0f} MB; first third max {first:.0f} MB, "
+        f"last third {last:.0f} MB"
+    )
+    print(f"  PRAGMA integrity_check: {integrity}")
+    ok &= integrity == "ok" and rate >= min(1000.0, args.hostile_rate) * 0.9
+    ok &= args.latency_limit <= 0 or ratio <= args.latency_limit
+    ok &= last <= 1.5 * first + 20
+    dropped = [ln for ln in log.read_text().splitlines() if "stopped:" in ln]
+    if dropped:
+        print("  " + dropped[-1][:400])
+    print("soak: OK" if ok else "soak: FAILED")
+    print(f"  (files in {work})")
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    sys.exit(main())
