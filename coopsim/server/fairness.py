@@ -7,7 +7,8 @@ most one of its own messages per turn instead of by its whole backlog. Each send
 per started ``TOKEN_BYTES`` of its size, so a 10 000-row batch costs what it is worth) and a bounded
 queue (``queue`` messages and ``QUEUE_BYTES`` bytes); a message over a limit is dropped before it is
 decoded and counted per sender in :attr:`PeerQueue.dropped`. A robot loses nothing by a drop: it
-resends what was not acked. The number of senders tracked is bounded too (the least recently heard is forgotten first).
+resends what was not acked. The number of senders tracked is bounded too (the least recently heard
+is forgotten first).
 """
 
 from __future__ import annotations
