@@ -285,6 +285,8 @@ def test_mission_against_a_server_process(tmp_path: Path) -> None:
     with sqlite3.connect(db) as con:
         (n,) = con.execute("select count(*) from observations").fetchone()
     assert n > 50
+    # what the server acked to this run (was 0); acks still in flight at the end are not counted
+    assert n - 10 <= res.metrics["observations_stored"] <= n
 
 
 @pytest.mark.slow

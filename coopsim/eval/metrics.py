@@ -60,7 +60,7 @@ METRICS: dict[str, str] = {
     "comms_dropped": "oldest unacknowledged observations a robot dropped from its bounded resend "
     "queue (RobotClient max_pending)",
     "observations_stored": "observations in the server's store at the end (with --server: the ones "
-    "it acked to this run's robots)",
+    "it acked to this run's robots, a lower bound: acks in flight at the end are not counted)",
     "server_latency_s": "mean wall time from an observation batch arriving to the map update with it (s)",
     "sim_time_s": "simulated duration of the run (s)",
     "real_time_factor": "sim time / wall time of the mission loop",
