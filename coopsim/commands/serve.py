@@ -77,9 +77,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--peer-rate",
         type=float,
-        default=200.0,
+        default=100.0,
         metavar="N",
-        help="messages per second a robot may send (token bucket, burst 2 s; default 200, 0 = no limit)",
+        help="tokens per second a robot may spend (a message costs one per started 4 KiB; burst 10 s; "
+        "default 100, 0 = no limit)",
     )
     p.add_argument(
         "--max-robots", type=int, default=256, metavar="N", help="robots registered at most (default 256)"
@@ -242,7 +243,7 @@ def run(args: argparse.Namespace) -> int:
         random_state=args.seed,
         background_mapping=True,
         peer_rate=peer_rate,
-        peer_burst=max(1, int(2 * peer_rate)),
+        peer_burst=max(1, int(10 * peer_rate)),
         max_robots=args.max_robots,
     )
     # open the network endpoint first: a bad or busy address must not leave a new empty db behind

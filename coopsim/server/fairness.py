@@ -22,8 +22,9 @@ from coopsim.server.transport import Envelope
 
 #: senders whose bucket and queue are kept at most (fake ids beyond it evict the oldest idle ones)
 MAX_PEERS = 4096
-#: a message costs one token per started TOKEN_BYTES (a robot's 64-row batch is about 3 KB: 1 token)
-TOKEN_BYTES = 16 * 1024
+#: a message costs one token per started TOKEN_BYTES (a robot's one-row batch is about 1 KB: 1 token;
+#: a 9000-row batch of 4 dims about 900 KB: 223 tokens)
+TOKEN_BYTES = 4 * 1024
 #: bytes queued per sender at most
 QUEUE_BYTES = 4 * 1024 * 1024
 

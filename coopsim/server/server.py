@@ -378,7 +378,12 @@ class MappingServer:
 
     def _error(self, exc: M.MessageError, robot_id: str | None) -> bytes:
         self.stats.errors[exc.code] += 1
-        log.warning("server: refused message from %s: %s", robot_id or "?", exc)
+        # a flood must not turn into a flood of log lines: the first few per code, then every 1000th
+        n = self.stats.errors[exc.code]
+        if n <= 20 or n % 1000 == 0:
+            log.warning(
+                "server: refused message from %s: %s (%d %s so far)", robot_id or "?", exc, n, exc.code
+            )
         rid = robot_id if robot_id is not None and M.NAME_RE.match(robot_id) else None
         return M.encode(M.error_for(exc, rid))
 
