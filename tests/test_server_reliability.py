@@ -533,3 +533,37 @@ def test_flush_cost_does_not_grow_with_the_backlog():
     assert sent[8:10] == [0, 8]  # the oldest unacked first, then the new one
     assert all(list(b) == sorted(b) for b in batches)
     assert set(sent) == set(range(64))
+
+
+@pytest.mark.slow
+def test_case7_serve_exits_2_when_its_db_vanishes(tmp_path):
+    """`coopsim serve` as a process: the db deleted while serving -> the next batch is refused
+    `unavailable` (not acked) and the server exits 2 with a message naming the db."""
+    pytest.importorskip("zenoh")
+    from test_server_zenoh import _free_port, _ready, _serve, _wait
+
+    from coopsim.server import connect
+
+    address = f"tcp/127.0.0.1:{_free_port()}"
+    db = tmp_path / "s.db"
+    proc = _serve(address, db, tmp_path / "serve.log")
+    try:
+        ep = connect(address, "atrvjr_0")
+        _ready(ep)
+        c = RobotClient(ep, "atrvjr_0", "atrv_jr", GROUND, resend_after_s=0.3)
+        rng = np.random.default_rng(17)
+        for i, x in enumerate(_rows(rng, 10)):
+            c.add_observation(0.125 * i, x)
+        assert _wait(lambda: c.unacked == 0, 20, c.step)
+        db.unlink()
+        for i, x in enumerate(_rows(rng, 5)):
+            c.add_observation(2 + 0.125 * i, x)
+        assert _wait(lambda: proc.poll() is not None, 20, c.step)
+        assert proc.returncode == 2
+        log = (tmp_path / "serve.log").read_text()
+        assert "vanished" in log and str(db) in log and "Traceback" not in log
+        assert c.unacked == 5 and c.stats.errors.get("unavailable", 0) >= 1
+        c.close()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
