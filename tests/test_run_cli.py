@@ -101,7 +101,18 @@ def test_server_with_another_feature_space_ends_the_run(tmp_path) -> None:
     from coopsim.mission import MissionError
 
     addr = _free_address()
-    cmd = [sys.executable, "-m", "coopsim", "-q", "serve", "--listen", addr, "--db", str(tmp_path / "s.db")]
+    cmd = [
+        sys.executable,
+        "-m",
+        "coopsim",
+        "-q",
+        "serve",
+        "--insecure",
+        "--listen",
+        addr,
+        "--db",
+        str(tmp_path / "s.db"),
+    ]
     srv = subprocess.Popen([*cmd, "--feature-names", "a,b"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     try:
         opts = MissionOptions(
