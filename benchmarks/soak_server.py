@@ -180,11 +180,23 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ticks-per-s", type=float, default=80.0, help="simulation ticks per wall second")
     ap.add_argument("--insecure", action="store_true", help="run the server without credentials")
     ap.add_argument(
+        "--peer-rate",
+        type=float,
+        default=None,
+        help="the server's --peer-rate (default: 100 x the speed-up over real time)",
+    )
+    ap.add_argument(
         "--latency-limit",
         type=float,
         default=2.0,
         help="largest allowed ratio of the median ack latency with / without the hostile peer "
         "(0 = report only: a short run is dominated by the kills)",
+    )
+    ap.add_argument(
+        "--hostile-sink",
+        action="store_true",
+        help="control run: the hostile peer floods a second `coopsim serve` (same machine, same load) "
+        "instead of the robots' server, to tell CPU contention from the server's own handling",
     )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--dir", type=Path, default=None, help="keep the db and logs here")
@@ -212,6 +224,10 @@ def main(argv: list[str] | None = None) -> int:
     cmd = [sys.executable, "-m", "coopsim.cli", "serve", *auth_args, "--listen", address, "--db", str(db)]
     cmd += ["--feature-names", ",".join(NAMES), "--stats-every", "5", "--min-observations", "60"]
     cmd += ["--map-every", "2000", "--map-period", "60"]
+    # the loop runs speedup x faster than real time: so do the robots' message rates, so the server's
+    # per-robot budget (coopsim serve's default 100 tokens/s for an 8 Hz robot) is scaled alike
+    speedup = args.ticks_per_s * TICK_S
+    cmd += ["--peer-rate", str(args.peer_rate if args.peer_rate is not None else 100.0 * speedup)]
 
     def start() -> subprocess.Popen:
         with open(log, "ab") as fh:
@@ -229,10 +245,17 @@ def main(argv: list[str] | None = None) -> int:
     for c in clients:
         assert c.endpoint.inner.inner.wait_for_server(60), "server did not come up"
 
+    target, sink = address, None
+    if args.hostile_sink:
+        target = f"{address.split('/')[0]}/127.0.0.1:{_free_port()}"
+        sink_cmd = [c if c != address else target for c in cmd]
+        sink_cmd[sink_cmd.index(str(db))] = str(work / "sink.db")
+        with open(work / "sink.log", "ab") as fh:
+            sink = subprocess.Popen(sink_cmd, stdout=fh, stderr=subprocess.STDOUT)
     ctx = mp.get_context("spawn")
     on, stop, ready, sent = ctx.Event(), ctx.Event(), ctx.Event(), ctx.Value("q", 0)
     hostile = ctx.Process(
-        target=_hostile, args=(address, creds_path, list(robots), args.hostile_rate, on, stop, sent, ready)
+        target=_hostile, args=(target, creds_path, list(robots), args.hostile_rate, on, stop, sent, ready)
     )
     hostile.start()
     assert ready.wait(120), "the hostile peer did not start"
@@ -297,13 +320,17 @@ def main(argv: list[str] | None = None) -> int:
     wall = time.monotonic() - t_start
     proc.send_signal(signal.SIGTERM)
     code = proc.wait(60)
+    if sink is not None:
+        sink.send_signal(signal.SIGTERM)
+        sink.wait(60)
 
     ok = True
     con = sqlite3.connect(db)
     integrity = con.execute("PRAGMA integrity_check").fetchone()[0]
     print(
         f"soak: {len(robots)} robots x {args.sim_minutes:g} simulated min ({n_ticks} ticks), "
-        f"{args.kills} SIGKILLs, loss {args.loss:.0%}, {'insecure' if args.insecure else 'TLS + ACL'}; "
+        f"{args.kills} SIGKILLs, loss {args.loss:.0%}, {'insecure' if args.insecure else 'TLS + ACL'}"
+        f"{'; hostile floods a second server (control)' if args.hostile_sink else ''}; "
         f"wall {wall:.0f} s; server exit {code}"
     )
     lat_on, lat_off = [], []
