@@ -567,3 +567,17 @@ def test_case7_serve_exits_2_when_its_db_vanishes(tmp_path):
     finally:
         if proc.poll() is None:
             proc.kill()
+
+
+def test_peer_time_budget_drops_a_sender_in_debt_until_it_has_paid():
+    now = [0.0]
+    q = PeerQueue(rate=0.0, queue=1000, clock=lambda: now[0], time_share=0.2, time_burst=0.5)
+    env, other = Envelope("hog", b"x"), Envelope("robot", b"y")
+    assert q.put(env) and q.put(other)
+    q.charge("hog", 1.0)  # one message took a second of the server's time
+    assert not q.put(env) and q.put(other)  # the hog is in debt, the others are not
+    now[0] = 2.0  # 0.4 s paid back of 0.5 owed
+    assert not q.put(env)
+    now[0] = 3.0
+    assert q.put(env)
+    assert q.dropped == {"hog": 2}

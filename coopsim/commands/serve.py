@@ -83,6 +83,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "default 100, 0 = no limit)",
     )
     p.add_argument(
+        "--peer-time-share",
+        type=float,
+        default=0.2,
+        metavar="F",
+        help="share of the server's handling time one robot may use (default 0.2; 0 = no budget)",
+    )
+    p.add_argument(
         "--max-robots", type=int, default=256, metavar="N", help="robots registered at most (default 256)"
     )
     p.add_argument(
@@ -245,6 +252,7 @@ def run(args: argparse.Namespace) -> int:
         peer_rate=peer_rate,
         peer_burst=max(1, int(10 * peer_rate)),
         max_robots=args.max_robots,
+        peer_time_share=args.peer_time_share,
     )
     # open the network endpoint first: a bad or busy address must not leave a new empty db behind
     endpoint = ZenohServerEndpoint(listen, connect, prefix=args.prefix, credentials=credentials)

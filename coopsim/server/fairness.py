@@ -9,6 +9,12 @@ queue (``queue`` messages and ``QUEUE_BYTES`` bytes); a message over a limit is 
 decoded and counted per sender in :attr:`PeerQueue.dropped`. A robot loses nothing by a drop: it
 resends what was not acked. The number of senders tracked is bounded too (the least recently heard
 is forgotten first).
+
+What a message costs the server is only known once it is handled (a 9000-row batch of duplicates takes
+~50 ms, a malformed one 0.05 ms), so each sender also has a **time budget**: ``time_share`` seconds of
+the server's handling time per wall second (burst ``time_burst`` s). :meth:`PeerQueue.charge` debits
+what a message took; a sender in debt has its messages dropped (counted) until it has paid it back.
+A peer sending expensive messages thus gets at most that share of the server, however it builds them.
 """
 
 from __future__ import annotations
@@ -35,6 +41,8 @@ class _Peer:
     stamp: float
     queue: deque = field(default_factory=deque)
     nbytes: int = 0
+    time_tokens: float = 0.0
+    time_stamp: float = 0.0
 
 
 class PeerQueue:
@@ -47,10 +55,13 @@ class PeerQueue:
         burst: int = 200,
         queue: int = 256,
         clock: Callable[[], float] = _time.monotonic,
+        time_share: float = 0.0,
+        time_burst: float = 0.5,
     ) -> None:
-        if rate < 0 or burst < 1 or queue < 1:
-            raise ValueError("rate must be >= 0, burst and queue >= 1")
+        if rate < 0 or burst < 1 or queue < 1 or not 0 <= time_share <= 1 or time_burst <= 0:
+            raise ValueError("rate must be >= 0, burst and queue >= 1, time_share in [0, 1], time_burst > 0")
         self.rate, self.burst, self.queue_limit, self.clock = float(rate), int(burst), int(queue), clock
+        self.time_share, self.time_burst = float(time_share), float(time_burst)
         self._peers: OrderedDict[str, _Peer] = OrderedDict()
         self._ready: deque[str] = deque()  # senders with queued messages, in turn order
         self.dropped: Counter = Counter()  # sender -> messages dropped (rate or queue limit)
@@ -64,7 +75,9 @@ class PeerQueue:
                     if not q.queue:
                         del self._peers[old]
                         break
-            p = self._peers[sender] = _Peer(tokens=float(self.burst), stamp=now)
+            p = self._peers[sender] = _Peer(
+                tokens=float(self.burst), stamp=now, time_tokens=self.time_burst, time_stamp=now
+            )
         else:
             self._peers.move_to_end(sender)
         return p
@@ -82,6 +95,12 @@ class PeerQueue:
                 self.dropped[env.sender] += 1
                 return False
             p.tokens -= cost
+        if self.time_share > 0:
+            p.time_tokens = min(self.time_burst, p.time_tokens + (now - p.time_stamp) * self.time_share)
+            p.time_stamp = now
+            if p.time_tokens < 0:  # in debt: it has used more than its share of the server's time
+                self.dropped[env.sender] += 1
+                return False
         if len(p.queue) >= self.queue_limit or p.nbytes + size > QUEUE_BYTES:
             self.dropped[env.sender] += 1
             return False
@@ -91,6 +110,12 @@ class PeerQueue:
         p.nbytes += size
         self.queued += 1
         return True
+
+    def charge(self, sender: str, seconds: float) -> None:
+        """Debit ``seconds`` of the server's time to ``sender`` (no-op without a time budget)."""
+        p = self._peers.get(sender)
+        if p is not None and self.time_share > 0:
+            p.time_tokens -= seconds
 
     def pop(self) -> Envelope | None:
         """The next envelope in round-robin order over the senders (None when empty)."""

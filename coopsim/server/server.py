@@ -99,9 +99,11 @@ class ServerConfig:
     max_sightings: victim sightings kept at most (one per ``sighting_cell_m`` cell); more are
         dropped and counted (``ServerStats.sightings_dropped``).
     sighting_cell_m: sightings in one cell of this size (m) are one place: the first is kept.
-    peer_rate, peer_burst, peer_queue: per-sender token bucket (messages/s, 0 = no limit; burst) and
-        queue length of the fair queue :meth:`MappingServer.pump` drains round-robin; what is over
-        them is dropped before decoding and counted (``ServerStats.dropped``).
+    peer_rate, peer_burst, peer_queue: per-sender token bucket (tokens/s, a token per started 4 KiB;
+        0 = no limit; burst) and queue length of the fair queue :meth:`MappingServer.pump` drains
+        round-robin; what is over them is dropped before decoding and counted (``ServerStats.dropped``).
+    peer_time_share: share of the server's handling time (wall clock) a sender may use, 0 = no
+        budget (deterministic in-process runs); a sender in debt has its messages dropped.
     """
 
     map_period_s: float = 5.0
@@ -125,6 +127,7 @@ class ServerConfig:
     peer_rate: float = 0.0
     peer_burst: int = 200
     peer_queue: int = 256
+    peer_time_share: float = 0.0
 
     def __post_init__(self) -> None:
         bad = [
@@ -147,6 +150,7 @@ class ServerConfig:
                 ("peer_rate", self.peer_rate, self.peer_rate >= 0, ">= 0"),
                 ("peer_burst", self.peer_burst, self.peer_burst >= 1, ">= 1"),
                 ("peer_queue", self.peer_queue, self.peer_queue >= 1, ">= 1"),
+                ("peer_time_share", self.peer_time_share, 0 <= self.peer_time_share <= 1, "in [0, 1]"),
             )
             if not ok
         ]
@@ -260,7 +264,8 @@ class MappingServer:
         self._executor: ThreadPoolExecutor | None = None
         self._job: tuple | None = None
         self._sightings: dict[tuple[int, int], _Sighting] = {}
-        self._queue = PeerQueue(self.config.peer_rate, self.config.peer_burst, self.config.peer_queue)
+        c = self.config
+        self._queue = PeerQueue(c.peer_rate, c.peer_burst, c.peer_queue, time_share=c.peer_time_share)
         #: set when the store failed (disk full, db vanished/replaced/read-only): ``serve`` stops
         self.fault: str | None = None
         self._restore(initial_map)
@@ -941,8 +946,11 @@ class MappingServer:
             if env is None:
                 break
             n += 1
+            t0 = _time.perf_counter() if self.config.peer_time_share > 0 else 0.0
             for reply in self.handle(env.data, env.sender):
                 endpoint.send(env.sender, reply)
+            if self.config.peer_time_share > 0:
+                self._queue.charge(env.sender, _time.perf_counter() - t0)
         upd = self.maybe_update_map()
         if upd is not None:
             endpoint.publish(upd)
