@@ -226,9 +226,11 @@ def main(argv: list[str] | None = None) -> int:
     cmd += ["--feature-names", ",".join(NAMES), "--stats-every", "5", "--min-observations", "60"]
     cmd += ["--map-every", "2000", "--map-period", "60"]
     # the loop runs speedup x faster than real time: so do the robots' message rates, so the server's
-    # per-robot budget (coopsim serve's default 100 tokens/s for an 8 Hz robot) is scaled alike
+    # per-robot budgets (coopsim serve's defaults: 100 tokens/s and 0.2 of its time for an 8 Hz
+    # robot) are scaled alike (the time share saturates at 1: no time budget at 5x and more)
     speedup = args.ticks_per_s * TICK_S
     cmd += ["--peer-rate", str(args.peer_rate if args.peer_rate is not None else 100.0 * speedup)]
+    cmd += ["--peer-time-share", str(min(1.0, 0.2 * speedup))]
 
     def start() -> subprocess.Popen:
         with open(log, "ab") as fh:
