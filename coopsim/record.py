@@ -64,6 +64,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from coopsim.control.geometry import rot_y, rot_z
 from coopsim.errors import CoopsimError
 
 log = logging.getLogger(__name__)
@@ -271,16 +272,6 @@ def _quat_rpy(roll: float, pitch: float, yaw: float) -> list[float]:
     ]
 
 
-def _rot_z(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def _rot_y(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
-
-
 #: camera (forward, left, up) → body of the down camera (as coopsim.agents.perception)
 _DOWN = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
 
@@ -300,7 +291,7 @@ class CameraMount:
 
     def rotation(self) -> np.ndarray:
         """Camera (forward, left, up) axes in the body frame."""
-        return _DOWN if self.kind == "down" else _rot_z(self.pan) @ _rot_y(-self.tilt)
+        return _DOWN if self.kind == "down" else rot_z(self.pan) @ rot_y(-self.tilt)
 
 
 class Recorder:

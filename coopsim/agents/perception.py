@@ -31,6 +31,8 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from coopsim.control.geometry import rot_x, rot_y, rot_z
+
 __all__ = [
     "Blob",
     "CameraGeometry",
@@ -153,24 +155,9 @@ class CameraGeometry:
         return 0.5 * self.width / math.tan(0.5 * self.fov_h)
 
 
-def _rot_z(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def _rot_y(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
-
-
-def _rot_x(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
-
-
 def rotation_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
     """Body → world rotation R = Rz(yaw)·Ry(pitch)·Rx(roll) (REP 103 fixed-axis roll, pitch, yaw)."""
-    return _rot_z(yaw) @ _rot_y(pitch) @ _rot_x(roll)
+    return rot_z(yaw) @ rot_y(pitch) @ rot_x(roll)
 
 
 #: camera frame (forward, left, up) → body frame of the down camera: forward = −z, left = +y, up = +x
@@ -186,7 +173,7 @@ def pixel_ray_body(cam: CameraGeometry, u: float, v: float) -> np.ndarray:
     if cam.kind == "down":
         d = _DOWN @ ray
     else:
-        d = _rot_z(cam.pan) @ _rot_y(-cam.tilt) @ ray
+        d = rot_z(cam.pan) @ rot_y(-cam.tilt) @ ray
     return d / np.linalg.norm(d)
 
 

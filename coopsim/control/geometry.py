@@ -11,7 +11,16 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["wrap_angle", "bearing", "body_velocity", "wheel_speeds", "ground_action"]
+__all__ = [
+    "wrap_angle",
+    "bearing",
+    "body_velocity",
+    "wheel_speeds",
+    "ground_action",
+    "rot_x",
+    "rot_y",
+    "rot_z",
+]
 
 
 def wrap_angle(a: ArrayLike) -> NDArray[np.float64] | float:
@@ -61,3 +70,21 @@ def ground_action(
     ``coopsim.world.specs.ACTION_SPECS["atrv_jr"]`` (names ("V", "Omega"), REP 103 Ω)."""
     a = np.array([v / v_max, omega / omega_max], dtype=np.float64)
     return np.clip(a, -1.0, 1.0).astype(np.float32)
+
+
+def rot_z(a: float) -> np.ndarray:
+    """Rotation matrix about z by ``a`` rad (counter-clockwise seen from above)."""
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def rot_y(a: float) -> np.ndarray:
+    """Rotation matrix about y by ``a`` rad."""
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def rot_x(a: float) -> np.ndarray:
+    """Rotation matrix about x by ``a`` rad."""
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])

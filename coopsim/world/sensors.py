@@ -60,6 +60,8 @@ import numpy as np
 import pybullet as p
 from gymnasium import spaces
 
+from coopsim.control.geometry import rot_x, rot_y, rot_z
+
 log = logging.getLogger(__name__)
 
 STAMP_MAX = 1.0e7
@@ -83,21 +85,6 @@ class Mount:
     link: int = -1
     xyz: tuple[float, float, float] = (0.0, 0.0, 0.0)
     rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)
-
-
-def rot_z(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def rot_y(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
-
-
-def rot_x(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
 
 
 def rpy_matrix(rpy: Sequence[float]) -> np.ndarray:
