@@ -8,9 +8,8 @@ candidate group its sensors allow (:func:`candidate_extractors`), learns the bas
 1. **Place signal.** A group describes places only if it changes *slowly* along the trajectory: the
    lag-1 autocorrelation of its first principal component over the learning-phase sequence must
    reach ``min_autocorr`` (0.6). (The mean over the dimensions, used before, let the noisy trailing
-   components of the camera's H-S projection pull ``cam.hspca`` under the bar — 0.54 against 0.75
-   for its main component in the river's first 40 s — while a mixture on that group is the best
-   ground place descriptor measured, below.)
+   components of the camera's H-S projection pull ``cam.hspca`` under the bar in some 40-s learning
+   phases, while a mixture on that group is the best ground place descriptor measured, below.)
    Sensor noise has none (the ATRV-Jr's IMU roll on the flat earthquake site: 0.02; pitch 0.11), a
    place descriptor has a lot (laser free area 0.99, the blimp's down-camera hue 0.87). This is the
    thesis's "drop groups with no spread" with the spread measured against the tick-to-tick noise,
@@ -18,21 +17,20 @@ candidate group its sensors allow (:func:`candidate_extractors`), learns the bas
    uncorrelated with everything.
 2. **Fixed length.** Every dimension of the group must be present in ``min_present`` (90 %) of the
    learning rows, and the group must not change length by construction: the (5.19) Gaussians and
-   the (5.20) regions do (a third hue component exists in 2 % of the earthquake images; the
-   saturation Gaussians kept two components in all of one 40-s window and in 22 % of the next),
+   the (5.20) regions do (a third hue component exists in 2 % of the earthquake images; a 40-s
+   window where the saturation Gaussians happen to keep their length says nothing of the next),
    which the missing-data EM sees as another missingness pattern per image, so they are dropped
    unless ``mission.features`` names them (``FeatureExtractor.fixed_length``).
 3. **Within range.** A range group (the free area of the laser or the sonars, the panoramic ring) says
    nothing about *where* the robot is when its beams read "nothing within range" almost always: more
-   than ``max_saturation`` (90 %) of the learning phase's beams at the group's clip range. The
-   ATRV-Jr's sonars (5 m) outdoors: 94 % of the beams on the earthquake site, 100 % on the river site
-   in the first 40 s (the laser, 30 m: 52 % and 21 %), which is also why the 5 m ring is dropped
-   there. Measured on 600 s / 900 s of the ATRV-Jr's own oracle-driven data
-   (``docs/features.md``, "Which ground features describe places";
-   ``python -m coopsim.experiments.ground_features``): a mixture fitted on laser + sonar free area
-   reaches place purity 0.67 / 0.60 (earthquake / river), on laser free area + ``cam.hspca``
-   0.82 / 0.84, on ``cam.hspca`` alone 0.84 / 0.86 — the correlation selection
-   below, which only avoids redundancy, kept laser + sonar because a saturated group correlates
+   than ``max_saturation`` (90 %) of the learning phase's beams at the group's clip range — the
+   ATRV-Jr's 5 m sonars on an open outdoor site, and so the 5 m ring (each run's learning log line
+   gives every group's ``saturation``; the laser's 30 m keeps far fewer out of range). Measured on
+   600 s / 900 s of the ATRV-Jr's own oracle-driven data (``docs/features.md``, "Which ground
+   features describe places"; ``python -m coopsim.experiments.ground_features``), a mixture fitted
+   on laser + sonar free area reaches place purity 0.67 / 0.60 (earthquake / river), on laser free
+   area + ``cam.hspca`` 0.82 / 0.84, on ``cam.hspca`` alone 0.84 / 0.86. The correlation selection
+   below only avoids redundancy, and it kept laser + sonar because a saturated group correlates
    with nothing.
 4. **Correlation selection** (5.22)-(5.26) among the rest: the ``lc`` least correlated groups
    (:func:`coopsim.features.select_features`, normalised correlation coefficients).
