@@ -26,12 +26,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from matplotlib.path import Path as PolyPath
-from sklearn.metrics import normalized_mutual_info_score
 
 from coopsim.agents.base import register
 from coopsim.agents.learning import candidate_extractors, raw_inputs
 from coopsim.baselines import OracleConfig, OraclePolicy
+from coopsim.eval.map_measures import mapped_accuracy, partition_scores
+from coopsim.eval.metrics import place_labels
 from coopsim.features import FeatureSpace
 from coopsim.mission import MissionOptions, run_mission
 from coopsim.scenario import load
@@ -88,15 +88,7 @@ def collect(scenario: str, seed: int) -> tuple[list[dict[str, Any]], np.ndarray]
 
 def true_places(scenario: str, xy: np.ndarray) -> np.ndarray:
     """Index of the scenario place holding each position (-1 outside every place)."""
-    polys = [PolyPath(np.asarray(p.polygon, dtype=float)) for p in load(scenario).places]
-    out = np.full(len(xy), -1)
-    for k, poly in enumerate(polys):
-        out[(out < 0) & poly.contains_points(xy)] = k
-    return out
-
-
-def _purity(labels: np.ndarray, y: np.ndarray) -> float:
-    return float(sum(np.bincount(y[labels == s]).max() for s in np.unique(labels)) / len(y))
+    return place_labels(xy, [p.polygon for p in load(scenario).places])
 
 
 def score(x: np.ndarray, y: np.ndarray, random_state: int = 0) -> dict[str, float]:
@@ -106,18 +98,16 @@ def score(x: np.ndarray, y: np.ndarray, random_state: int = 0) -> dict[str, floa
     x = (x - np.nanmean(x, axis=0)) / (np.nanstd(x, axis=0) + 1e-9)
     x = x[:, np.isfinite(x).any(axis=0)]
     em = DynamicEM(random_state=random_state).fit(x)
-    lab = em.predict(x)
+    part = partition_scores(em.predict(x), y)
     train = (np.arange(len(y)) // 20) % 2 == 0  # alternate 10-s blocks (2 Hz rows)
     em2 = DynamicEM(random_state=random_state).fit(x[train])
-    lab_tr, lab_te = em2.predict(x[train]), em2.predict(x[~train])
-    to_place = {s: np.bincount(y[train][lab_tr == s]).argmax() for s in np.unique(lab_tr)}
-    acc = float(np.mean([to_place.get(s, -2) == t for s, t in zip(lab_te, y[~train], strict=True)]))
+    acc = mapped_accuracy(em2.predict(x), y, fit=train, score=~train)
     return {
         "rows": int(len(y)),
         "dims": int(x.shape[1]),
         "states": int(em.n_states_),
-        "purity": round(_purity(lab, y), 3),
-        "nmi": round(float(normalized_mutual_info_score(y, lab)), 3),
+        "purity": round(part["purity"], 3),
+        "nmi": round(part["nmi"], 3),
         "heldout_localization": round(acc, 3),
         "majority_place_share": round(float(np.bincount(y).max() / len(y)), 3),
     }
