@@ -69,7 +69,8 @@ def test_default_map_features_are_appearance_without_gps() -> None:
     assert {e.name for e in g.model.space.extractors} & {"laser.free_area", "ring.free_area", "cam.hspca"}
     info = g.learning_info["groups"]
     assert "place signal" in info["imu.roll"]["dropped"] and info["laser.free_area"]["place_signal"] > 0.6
-    assert len(g.learning_info["selected"]) == 2  # LearningConfig.lc
+    sel = g.learning_info["selected"]
+    assert len(sel) == 3 and sel[-1] == "surface"  # LearningConfig.lc groups + the shared surface colour
 
 
 def test_place_signal_separates_noise_from_places() -> None:
@@ -110,7 +111,7 @@ def test_saturated_and_variable_length_groups_are_not_mapped() -> None:
     assert "out of range" in groups["sonar.free_area"]["dropped"]
     assert "length" in groups["cam.sat"]["dropped"] and "length" in groups["cam.hue"]["dropped"]
     assert "dropped" in groups["ring.free_area"] and groups["ring.free_area"]["saturation"] > 0.9
-    assert set(info["selected"]) == {"laser.free_area", "cam.hspca"}
+    assert set(info["selected"]) == {"laser.free_area", "cam.hspca", "surface"}
     assert range_saturation(model.space.extractors[0], samples) is not None  # the laser: a range group
     assert groups["laser.free_area"]["saturation"] < 0.9
     named = override(sc, {"mission.features": ["sonar.free_area"]})  # named groups are kept as asked

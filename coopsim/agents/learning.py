@@ -35,6 +35,11 @@ candidate group its sensors allow (:func:`candidate_extractors`), learns the bas
 4. **Correlation selection** (5.22)-(5.26) among the rest: the ``lc`` least correlated groups
    (:func:`coopsim.features.select_features`, normalised correlation coefficients).
 
+The **ground-surface colour** (``surface``, :mod:`coopsim.features.surface`) is kept for both kinds
+outside these rules' ``lc`` count whenever the camera delivers it: it is the one group both kinds
+observe (route (b) of DESIGN.md 3), with one fixed scale for every robot
+(:func:`surface_standardizer`), so ground and air rows of one place can meet in one state.
+
 GPS is **not** a state feature by default (6.1: "the selected features do not contain metric
 information of the robot's position"; B.3): it serves the EKF, the behaviours, the co-observation
 join on the server and the plots. ``mission.features`` naming ``"gps"`` gives the documented
@@ -60,12 +65,17 @@ import numpy as np
 from coopsim.agents.base import laser_scan
 from coopsim.errors import CoopsimError
 from coopsim.features import (
+    DOWN_CENTRE,
+    GROUND_BAND,
+    SURFACE_CENTRE,
+    SURFACE_SCALE,
     FeatureExtractor,
     FeatureModel,
     FeatureSpace,
     FreeArea,
     FreeAreaConfig,
     GPSPosition,
+    GroundSurface,
     HistogramConfig,
     HueHistogram,
     SaturationHistogram,
@@ -82,6 +92,7 @@ from coopsim.topo import TopologicalMap
 __all__ = [
     "GPS_DIMS",
     "LearningConfig",
+    "surface_standardizer",
     "candidate_extractors",
     "check_feature_selectors",
     "global_feature_names",
@@ -115,12 +126,15 @@ class LearningConfig:
     min_present: share of learning rows in which every dimension of a group must be present.
     max_saturation: a range group is dropped when more than this share of its learning-phase beams
         read its clip range (:func:`range_saturation`).
+    shared_surface: keep the ground-surface colour (``surface``), the group both kinds observe, outside
+        the ``lc`` count; False is the ablation (each kind maps with its own groups only).
     """
 
     lc: int = 2
     min_autocorr: float = 0.6
     min_present: float = 0.9
     max_saturation: float = 0.9
+    shared_surface: bool = True
 
     def __post_init__(self) -> None:
         if (
@@ -146,6 +160,7 @@ def candidate_extractors(kind: str) -> list[FeatureExtractor]:
     out: list[FeatureExtractor] = [GPSPosition()]
     if kind == "atrv_jr":
         out += [
+            GroundSurface(GROUND_BAND, source="cam"),
             FreeArea(FreeAreaConfig(max_range=30.0), "laser"),
             FreeArea(FreeAreaConfig(max_range=5.0), "sonar"),
             RingFreeArea(),
@@ -155,6 +170,7 @@ def candidate_extractors(kind: str) -> list[FeatureExtractor]:
         ]
     elif kind == "blimp":
         out += [
+            GroundSurface(DOWN_CENTRE, source="down_cam"),
             HSHistogramProjection(_HSPCA, "down_cam"),
             HueHistogram(_HIST, "down_cam"),
             SaturationHistogram(_HIST, "down_cam"),
@@ -207,6 +223,22 @@ def gps_standardizer(scenario: Scenario, n_obs: int = 0) -> Standardizer:
     """Standardizer of the GPS dims with the site-wide :func:`gps_standardization`."""
     centre, scale = gps_standardization(scenario)
     return Standardizer(GPS_DIMS, centre, scale, np.zeros(2, bool), np.zeros(2, bool), np.full(2, n_obs))
+
+
+def surface_standardizer(n_obs: int = 0) -> Standardizer:
+    """Standardizer of the ``surface`` dims with the fixed scale every robot shares
+    (:data:`~coopsim.features.SURFACE_SCALE`): the same colour must standardise to the same value
+    for the ATRV-Jr and the blimp, or the shared dimensions would not be shared."""
+    n = len(SURFACE_SCALE)
+    names = GroundSurface().dim_names
+    return Standardizer(
+        names,
+        SURFACE_CENTRE.copy(),
+        SURFACE_SCALE.copy(),
+        np.zeros(n, bool),
+        np.zeros(n, bool),
+        np.full(n, n_obs),
+    )
 
 
 def _lag1(col: np.ndarray) -> float:
@@ -289,8 +321,24 @@ def learn_robot_model(
     else:
         pool = [e for e in cands if _default_candidate(e)]
     use_gps = any(e.name == "gps" for e in pool)
-    pool = [e for e in pool if e.name != "gps"]
+    surface = next((e for e in pool if isinstance(e, GroundSurface)), None)
+    if surface is not None and not selectors and not cfg.shared_surface:
+        pool, surface = [e for e in pool if e is not surface], None
+    pool = [e for e in pool if e.name != "gps" and e is not surface]
     info: dict[str, Any] = {"kind": kind, "groups": {}, "selected": [], "hybrid": use_gps}
+    if surface is not None:
+        xs = np.stack([surface(surface.read(s)) for s in samples]) if samples else np.zeros((0, surface.dim))
+        present = float(np.isfinite(xs).mean(axis=0).min()) if len(xs) else 0.0
+        info["groups"][surface.name] = {
+            "present": round(present, 3),
+            "place_signal": round(place_signal(xs), 3) if len(xs) else 0.0,
+            "shared": True,
+        }
+        if not selectors and present < cfg.min_present:
+            info["groups"][surface.name]["dropped"] = (
+                f"present in {present:.0%} of rows < {cfg.min_present:.0%}"
+            )
+            surface = None
     chosen: list[FeatureExtractor] = []
     st_other: Standardizer | None = None
     if pool:
@@ -335,7 +383,7 @@ def learn_robot_model(
                 info["selected"] = list(res.selected)
             except (ValueError, CoopsimError) as exc:  # too few samples, or no group with spread
                 log.warning("%s learning phase: feature selection failed (%s)", kind, exc)
-    if not chosen and not use_gps:
+    if not chosen and not use_gps and surface is None:
         raise CoopsimError(
             f"learning phase of a {kind}: no feature group describes places "
             f"({ {g: e.get('dropped', 'kept') for g, e in info['groups'].items()} }); "
@@ -344,7 +392,11 @@ def learn_robot_model(
     parts = [st_other] if st_other is not None else []
     if use_gps:
         parts.insert(0, gps_standardizer(scenario, len(samples)))
-    model = FeatureModel(FeatureSpace(([GPSPosition()] if use_gps else []) + chosen), _concat(parts))
+    if surface is not None:
+        parts.append(surface_standardizer(len(samples)))
+        info["selected"] = [*info["selected"], surface.name]
+    extractors = ([GPSPosition()] if use_gps else []) + chosen + ([surface] if surface is not None else [])
+    model = FeatureModel(FeatureSpace(extractors), _concat(parts))
     log.info("%s learning phase: map features %s (%s)", kind, list(model.names), info["groups"])
     return model, info
 

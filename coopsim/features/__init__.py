@@ -39,6 +39,14 @@ from coopsim.features.selection import (
 )
 from coopsim.features.standardize import Standardizer
 from coopsim.features.subspace import ICAProjection, PCAProjection, SubImageConfig, SubImageProjection
+from coopsim.features.surface import (
+    DOWN_CENTRE,
+    GROUND_BAND,
+    SURFACE_CENTRE,
+    SURFACE_SCALE,
+    GroundSurface,
+    SurfaceConfig,
+)
 from coopsim.features.vision import (
     HistogramConfig,
     HS2DConfig,
@@ -78,6 +86,12 @@ __all__ = [
     "LocalScanMemory",
     "ScanMemoryConfig",
     "SelectionConfig",
+    "DOWN_CENTRE",
+    "GROUND_BAND",
+    "SURFACE_CENTRE",
+    "SURFACE_SCALE",
+    "GroundSurface",
+    "SurfaceConfig",
     "SelectionResult",
     "group_correlation",
     "pairwise_correlation",

@@ -19,6 +19,7 @@ from coopsim.features.ring import RingConfig, RingFreeArea, RingShape
 from coopsim.features.selection import SelectionConfig, SelectionResult, select_features
 from coopsim.features.standardize import Standardizer
 from coopsim.features.subspace import SubImageProjection
+from coopsim.features.surface import GroundSurface, SurfaceConfig
 from coopsim.features.vision import (
     HistogramConfig,
     HS2DConfig,
@@ -43,6 +44,7 @@ _SIMPLE: dict[str, tuple[type[FeatureExtractor], type]] = {
     "GPSPosition": (GPSPosition, GPSConfig),
     "RingFreeArea": (RingFreeArea, RingConfig),
     "RingShape": (RingShape, RingConfig),
+    "GroundSurface": (GroundSurface, SurfaceConfig),
 }
 
 
