@@ -56,6 +56,8 @@ __all__ = [
     "cruise_altitude",
     "greedy_tour",
     "occupancy_grid",
+    "site_waypoints",
+    "tour_cell",
 ]
 
 log = logging.getLogger(__name__)
@@ -316,6 +318,23 @@ def greedy_tour(dist: np.ndarray) -> list[int]:
     return order
 
 
+#: about this many cells in the default learning tour (:func:`tour_cell`; rounded up per axis)
+TOUR_WAYPOINTS = 12
+
+
+def tour_cell(scenario: Any) -> float:
+    """Default cell size (m) of the site tour: √(site area / :data:`TOUR_WAYPOINTS`), at least 10 m."""
+    sx, sy = (float(v) for v in scenario.site.size)
+    return max(10.0, math.sqrt(sx * sy / TOUR_WAYPOINTS))
+
+
+def site_waypoints(scenario: Any, cell_m: float) -> list[np.ndarray]:
+    """Centres of the ``cell_m`` × ``cell_m`` cells covering the site (row by row from the south-west)."""
+    sx, sy = (float(v) for v in scenario.site.size)
+    nx, ny = max(1, int(math.ceil(sx / cell_m))), max(1, int(math.ceil(sy / cell_m)))
+    return [np.array([(i + 0.5) * sx / nx, (j + 0.5) * sy / ny]) for j in range(ny) for i in range(nx)]
+
+
 # ------------------------------------------------------------------------------------------- oracle
 
 
@@ -328,7 +347,11 @@ class OracleConfig:
     the camera sees it; lookahead_m: pure-pursuit look-ahead along the path (m); replan_s: the ground
     path is re-planned from the current pose this often (s); blimp_z_m: blimp cruise altitude (None:
     :func:`cruise_altitude`); blimp_arrive_m: horizontal arrival radius of the blimp (m), where it
-    hovers for blimp_dwell_s (a few down-camera frames) before the next victim."""
+    hovers for blimp_dwell_s (a few down-camera frames) before the next victim; tour: what the ground
+    robot visits — ``"victims"`` (the upper bound of the rescue task) or ``"site"`` (the teleoperated
+    learning tour of :mod:`coopsim.agents.teleop`: the centres of the ``tour_cell_m`` cells of the
+    site, each taken to its nearest ground-reachable point, in greedy nearest-first order; no victim
+    is known to it); tour_cell_m: None = :data:`TOUR_WAYPOINTS` cells over the site's area."""
 
     resolution: float = 0.5
     margin: float = 0.45
@@ -341,6 +364,14 @@ class OracleConfig:
     blimp_arrive_m: float = 3.0
     blimp_dwell_s: float = 4.0
     blimp: BlimpGuidanceConfig = field(default_factory=BlimpGuidanceConfig)
+    tour: str = "victims"
+    tour_cell_m: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.tour not in ("victims", "site"):
+            raise CoopsimError(f"OracleConfig.tour must be 'victims' or 'site', got {self.tour!r}")
+        if self.tour_cell_m is not None and not (math.isfinite(self.tour_cell_m) and self.tour_cell_m > 0):
+            raise CoopsimError(f"OracleConfig.tour_cell_m must be > 0, got {self.tour_cell_m!r}")
 
 
 class OraclePolicy:
@@ -383,7 +414,13 @@ class OraclePolicy:
             from coopsim.eval.rescue import reach_radius
 
             self._arrive = min(c.arrive_m, reach_radius(sc) - 0.25)
-            victims = [np.asarray(v.position, dtype=float) for v in sc.victims]
+            victims = (
+                [np.asarray(v.position, dtype=float) for v in sc.victims]
+                if c.tour == "victims"
+                else site_waypoints(sc, c.tour_cell_m)
+                if c.tour_cell_m is not None
+                else site_waypoints(sc, tour_cell(sc))
+            )
             self._planner = GridPlanner(
                 occupancy_grid(sc, c.resolution, cover_radius=c.cover_radius),
                 inflate=KIND_RADIUS["atrv_jr"] + c.margin,

@@ -19,7 +19,9 @@ appendix A), composed of one object per role:
 Victim reports come from the mission's perception of the robot's own cameras (``RobotView.detections``,
 :mod:`coopsim.agents.perception`), never from ground truth. Policies registered here: ``topological``
 and ``bearing`` (the ablation: the same agent, but the ground robot steers straight at the reported
-victim instead of following the map, :class:`~coopsim.agents.ground.GroundConfig` ``navigation``).
+victim instead of following the map, :class:`~coopsim.agents.ground.GroundConfig` ``navigation``), and
+``teleop`` (the same agent with the ATRV-Jr driven on a learning tour of the site by an operator who
+sees the true obstacle grid, :mod:`coopsim.agents.teleop`: the map it leaves is a warm start).
 """
 
 from __future__ import annotations
@@ -47,6 +49,8 @@ from coopsim.agents.learning import (
     warm_feature_model,
 )
 from coopsim.agents.map_client import MapClient
+from coopsim.agents.teleop import TeleopGround
+from coopsim.baselines import OracleConfig
 from coopsim.control import BehaviorConfig
 from coopsim.errors import CoopsimError
 from coopsim.features import FeatureModel
@@ -79,7 +83,8 @@ class TopologicalConfig:
     ``navigator``, ``behavior`` and ``navigation`` are the ground navigation's planner, behaviour law
     and steering mode (kept at the top so that evaluation variants name them as ``navigator.L``,
     ``navigation``); ``ground`` holds the rest of the ground role, ``air`` the blimp's, ``learning``
-    the learning phase's feature selection.
+    the learning phase's feature selection, ``teleop`` the driver of the ``teleop`` policy's learning tour
+    (``teleop.tour_cell_m``: the tour's cell size).
     """
 
     learn_s: float = 40.0
@@ -91,6 +96,7 @@ class TopologicalConfig:
     learning: LearningConfig = field(default_factory=LearningConfig)
     ground: GroundConfig = field(default_factory=GroundConfig)
     air: AirConfig = field(default_factory=AirConfig)
+    teleop: OracleConfig = field(default_factory=lambda: OracleConfig(tour="site"))
 
     def ground_config(self) -> GroundConfig:
         return replace(
@@ -143,9 +149,13 @@ class TopologicalAgent:
         self.dt = 1.0 / float(scenario.mission.control_hz)
         self.mapc = MapClient(robot, kind, endpoint, self.config.localizer, self._clock)
         self.events: list[tuple[float, str, str]] = []  # (t, kind, text) for the recorder
-        self.role: GroundNavigation | AirRole
+        self.role: GroundNavigation | AirRole | TeleopGround
         if kind == "blimp":
             self.role = AirRole(scenario, self.config.air, self.dt)
+        elif self.config.navigation == "teleop":  # the driven learning tour (agents/teleop.py)
+            self.role = TeleopGround(self.config.teleop)
+            self.role.events = self.events
+            self.uses_ground_truth = True  # the operator's eyes only: truth never enters the map
         else:
             self.role = GroundNavigation(robot, scenario, self.config.ground_config(), self.dt)
             self.role.events = self.events
@@ -278,3 +288,4 @@ def _factory(navigation: str):
 
 register("topological")(_factory("topological"))
 register("bearing")(_factory("bearing"))
+register("teleop")(_factory("teleop"))

@@ -40,8 +40,8 @@ from coopsim.scenario.limits import TomlLimitError, parse_toml
 
 #: policies a variant may name (coopsim.agents.base.POLICIES registers them; ``bearing`` is the
 #: topological agent with straight-bearing ground navigation, no map, coopsim.agents)
-POLICY_NAMES = ("topological", "bearing", "random_walk", "oracle")
-PolicyName = Literal["topological", "bearing", "random_walk", "oracle"]
+POLICY_NAMES = ("topological", "bearing", "teleop", "random_walk", "oracle")
+PolicyName = Literal["topological", "bearing", "teleop", "random_walk", "oracle"]
 
 #: variant shorthands → the scenario field each one sets
 SHORTHANDS: dict[str, str] = {
