@@ -434,6 +434,9 @@ class OraclePolicy:
                 )
             self._goal_cells = [nodes[k] for k in tour]
             self.targets = [victims[k - 1] for k in tour]
+            if c.tour == "site":  # a waypoint in a building or the water: its nearest free cell instead
+                nx = self._planner.free.shape[1]
+                self.targets = [self._planner.grid.center((n // nx, n % nx)) for n in self._goal_cells]
             self._replan(pose, view.t)
             return
         self._guidance = BlimpGuidance(c.blimp)

@@ -8,8 +8,9 @@ import json
 import numpy as np
 import pytest
 
+from coopsim.agents.base import RobotView
 from coopsim.agents.topological import TopologicalConfig
-from coopsim.baselines import OracleConfig, site_waypoints, tour_cell
+from coopsim.baselines import OracleConfig, OraclePolicy, site_waypoints, tour_cell
 from coopsim.errors import CoopsimError
 from coopsim.mission import MissionOptions, run_mission
 from coopsim.scenario import load
@@ -30,6 +31,25 @@ def test_site_tour_waypoints_cover_the_site_and_know_no_victim() -> None:
         OracleConfig(tour="everywhere")
     with pytest.raises(CoopsimError, match="tour_cell_m"):
         OracleConfig(tour_cell_m=0.0)
+
+
+def test_site_tour_targets_are_reachable_free_cells_not_the_water() -> None:
+    """A waypoint in the river or a building is replaced by its nearest free cell: the driver can arrive
+    there (a target in the water once held the tour at the quay for the whole run)."""
+    sc = load("river")
+    r = next(r for r in sc.robots if r.kind == "atrv_jr")
+    pose = [r.start.x, r.start.y, 0.0, 0.0, 0.0, 0.0]
+    view = RobotView(
+        "atrvjr_0", "atrv_jr", 0.0, np.array(pose[:3]), sc, truth={"ground_truth": {"pose": pose}}
+    )
+    oracle = OraclePolicy(OracleConfig(tour="site"))
+    oracle.reset(view, np.random.default_rng(0))
+    assert 8 <= len(oracle.targets) <= 12  # the cells on the far side of the river too, over the bridge
+    grid, free = oracle._planner.grid, oracle._planner.free
+    for t in oracle.targets:
+        assert free[grid.cell(t)]
+    north = [t for t in oracle.targets if t[1] > 57.0]
+    assert len(north) >= 3
 
 
 @pytest.mark.slow
