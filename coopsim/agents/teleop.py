@@ -41,11 +41,6 @@ class TeleopGround:
     def reset(self, view: RobotView, rng: np.random.Generator) -> None:
         self.driver.reset(view, rng)
 
-    @property
-    def done(self) -> bool:
-        """True once every waypoint of the tour has been visited."""
-        return len(self.driver.visited) >= len(self.driver.targets)
-
     def act(self, obs: Mapping[str, Any], view: RobotView, mapc: MapClient, learning: bool) -> np.ndarray:
         self.steer_counts["teleop"] += 1
         return self.driver.act(obs, view)
