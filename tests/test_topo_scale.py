@@ -185,6 +185,51 @@ def test_localizer_sparse_equals_dense(monkeypatch):
     assert runs["sparse"][2][0] == runs["dense"][2][0]
 
 
+@pytest.mark.skipif(not _kernels.AVAILABLE, reason="the fused step is a numba kernel")
+@pytest.mark.parametrize("beta", [1.0, 0.4])
+def test_fused_online_step_equals_general_step(beta):
+    """The compiled online step (emission + sparse predict + normalisation) gives the general path's
+    log alpha rows, emissions, entropy, argmax and outside distance; a NaN dimension (another
+    missingness pattern), a far-off observation and window restarts included."""
+    rng = np.random.default_rng(11)
+    m = _map_with_links(rng, 300)
+    X = m.state_means()[[0, 1, 2, 22, 42, 43, 44, 64, 65, 66, 86, 87, 88, 108]] + rng.normal(0, 0.3, (14, 3))
+    X[4, 2] = np.nan
+    X[9] = [500.0, -300.0, 40.0]  # far from every state: |log b| in the thousands, outside the map
+    cfg = LocalizerConfig(T=4, emission_scale=beta)
+    runs = {}
+    for fused in (True, False):
+        L = Localizer(m, "atrvjr_0", "atrv_jr", cfg)
+        assert L._fused
+        L._fused = fused
+        ests = [L.update(x) for x in X]
+        runs[fused] = (ests, [r.copy() for r in L._la], [r.copy() for r in L._lb])
+    for a, b in zip(runs[True][0], runs[False][0], strict=True):
+        assert a.state_id == b.state_id and a.outside == b.outside and a.ambiguous == b.ambiguous
+        assert abs(a.entropy - b.entropy) < 1e-12
+        pa, pb = a.posterior.array(), b.posterior.array()
+        assert np.abs(pa - pb).max() < 1e-14 and abs(pa.sum() - 1) < 1e-12
+    assert any(e.outside for e in runs[True][0])
+    for ra, rb in zip(runs[True][1] + runs[True][2], runs[False][1] + runs[False][2], strict=True):
+        fin = np.isfinite(rb)
+        assert np.array_equal(fin, np.isfinite(ra))
+        assert np.abs(ra[fin] - rb[fin]).max() <= 1e-12 * max(1.0, np.abs(rb[fin]).max())
+
+
+def test_posterior_view_reads_like_a_dict():
+    rng = np.random.default_rng(2)
+    m = _map_with_links(rng, 300)
+    est = Localizer(m, "atrvjr_0", "atrv_jr", LocalizerConfig(T=4)).update(m.state_means()[7])
+    post = est.posterior
+    d = dict(post)
+    assert list(post) == m.state_ids and len(post) == 300 and post == d
+    assert m.state_ids[7] in post and -1 not in post and post.get(-1) is None
+    assert est.state_id == max(d, key=d.get) and abs(sum(post.values()) - 1) < 1e-12
+    assert isinstance(post[m.state_ids[3]], float)
+    with pytest.raises(KeyError):
+        post[10**9]
+
+
 def test_sparse_dp_equals_dense():
     rng = np.random.default_rng(6)
     for N in (30, 300):

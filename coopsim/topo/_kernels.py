@@ -331,18 +331,32 @@ def sparse_apply(
     tiny m_rk) is summed exactly by log-sum-exp.  Equal, up to rounding, to the scaled products with
     the second-scale and exact fall-backs of the numpy path.
     """
+    out = np.empty(indptr.size - 1)
+    _sparse_apply_into(indptr, indices, data, logdata, x, out, np.empty(x.size, np.int64), np.empty(x.size))
+    return out
+
+
+@_jit
+def _sparse_apply_into(
+    indptr: np.ndarray,
+    indices: np.ndarray,
+    data: np.ndarray,
+    logdata: np.ndarray,
+    x: np.ndarray,
+    out: np.ndarray,
+    lev: np.ndarray,
+    e: np.ndarray,
+) -> None:
+    """:func:`sparse_apply` into ``out`` with the work arrays ``lev`` (int64) and ``e`` (x.size each)."""
     n = indptr.size - 1
-    out = np.empty(n)
     m = -np.inf
     for k in range(x.size):
         if x[k] > m:
             m = x[k]
     if m == -np.inf:
-        out[:] = -np.inf
-        return out
+        out[:n] = -np.inf
+        return
     big = np.iinfo(np.int64).max
-    lev = np.empty(x.size, dtype=np.int64)
-    e = np.empty(x.size)
     for k in range(x.size):
         if x[k] == -np.inf:
             lev[k] = big
@@ -354,20 +368,24 @@ def sparse_apply(
     drop = math.exp(-_LEVEL)
     for r in range(n):
         a, b = indptr[r], indptr[r + 1]
-        lo = big
+        # the row's lowest level is the level of its largest x (the level is monotone in x): a float
+        # max is cheaper than an integer min over gathered levels
+        xm = -np.inf
         for q in range(a, b):
-            lo = min(lo, lev[indices[q]])
-        if lo == big:
+            xm = max(xm, x[indices[q]])
+        if xm == -np.inf:
             out[r] = -np.inf
             continue
+        lo = int((m - xm) * (1.0 / _LEVEL))
         s0 = 0.0  # sum over the entries at level lo
-        s1 = 0.0  # sum over the entries at level lo + 1 (branch-free: the levels are unpredictable)
+        s1 = 0.0  # sum over the entries at level lo + 1
         for q in range(a, b):
             k = indices[q]
-            t = data[q] * e[k]
             d = lev[k] - lo
-            s0 += t * (d == 0)
-            s1 += t * (d == 1)
+            if d == 0:
+                s0 += data[q] * e[k]
+            elif d == 1:
+                s1 += data[q] * e[k]
         tot = s0 + s1 * drop
         if tot >= _SAFE:
             out[r] = math.log(tot) + m - _LEVEL * lo
@@ -381,7 +399,107 @@ def sparse_apply(
         for q in range(a, b):
             acc += math.exp(x[indices[q]] + logdata[q] - mx)
         out[r] = mx + math.log(acc)
-    return out
+
+
+def pack_factors(mu: np.ndarray, Linv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The one-component factors of a map's emission laid out for :func:`online_step`: ``muT``
+    (d, K) and ``LT`` (d(d+1)/2, K), the lower triangles of Linv (K, d, d) row by row; state k in
+    column k, so the compiled loops run over the states in unit stride (SIMD) and stream 44 % less."""
+    i, j = np.tril_indices(Linv.shape[1])
+    return np.ascontiguousarray(mu.T), np.ascontiguousarray(Linv[:, i, j].T)
+
+
+@_jit
+def online_step(
+    indptr: np.ndarray,
+    indices: np.ndarray,
+    data: np.ndarray,
+    logdata: np.ndarray,
+    prev: np.ndarray,
+    predict: bool,
+    LT: np.ndarray,
+    muT: np.ndarray,
+    const: np.ndarray,
+    x: np.ndarray,
+    scale: float,
+    lb: np.ndarray,
+    row: np.ndarray,
+    post: np.ndarray,
+    lev: np.ndarray,
+    e: np.ndarray,
+    zT: np.ndarray,
+):  # noqa: ANN201 - (log normaliser, min Mahalanobis^2, argmax, entropy)
+    """One step of the online filter on a sparse map, in one compiled pass (the Localizer's update).
+
+    Emission of every state (one Gaussian component each): ``lb_k = scale (const_k - |Linv_k (x -
+    mu_k)|^2 / 2)`` with the products and sums of :func:`mahalanobis2` (and the map's emission) in
+    the same order for every state, so the same values, but over all states at once (``muT``, ``LT``
+    from :func:`pack_factors`; ``zT`` (d, K) work); then ``row = P(prev) + lb`` with P the sparse
+    predict (:func:`sparse_apply` over the CSR of A^T) when ``predict``, else ``prev + lb`` (the
+    window's start vector); then the normalisation ``row -= log sum exp row`` and ``post = exp(row)``,
+    its entropy and argmax (the first maximum, as ``np.argmax``).  Returns ``(z, min_k m2_k, argmax,
+    H)``; ``z = -inf`` (the observation is impossible under the links) leaves ``row`` unnormalised,
+    ``post`` unset, and the caller restarts.
+    """
+    d, K = muT.shape
+    for j in range(d):
+        xj = x[j]
+        for k in range(K):
+            zT[j, k] = xj - muT[j, k]
+    acc = post  # post is free until the end: the squared distances accumulate in it
+    sv = row  # and row holds one component of Linv (x - mu) at a time
+    for k in range(K):
+        acc[k] = 0.0
+    q = 0
+    for i in range(d):
+        for k in range(K):
+            sv[k] = 0.0
+        for j in range(i + 1):
+            for k in range(K):
+                sv[k] += LT[q, k] * zT[j, k]
+            q += 1
+        for k in range(K):
+            acc[k] += sv[k] * sv[k]
+    mmin = np.inf
+    for k in range(K):
+        a = acc[k]
+        if a < mmin:
+            mmin = a
+        lb[k] = scale * (const[k] - 0.5 * a)
+    if predict:
+        _sparse_apply_into(indptr, indices, data, logdata, prev, row, lev, e)
+        for k in range(K):
+            row[k] += lb[k]
+    else:
+        for k in range(K):
+            row[k] = prev[k] + lb[k]
+    mx = -np.inf
+    for k in range(K):
+        if row[k] > mx:
+            mx = row[k]
+    if mx == -np.inf:
+        return -np.inf, mmin, -1, np.nan
+    tot = 0.0
+    for k in range(K):
+        u = math.exp(row[k] - mx)
+        post[k] = u
+        tot += u
+    zlog = mx + math.log(tot)
+    inv = 1.0 / tot
+    H = 0.0
+    best = 0
+    pb = -1.0
+    for k in range(K):
+        r = row[k] - zlog
+        row[k] = r
+        pk = post[k] * inv
+        post[k] = pk
+        if pk > 0.0:
+            H -= pk * r
+        if pk > pb:
+            pb = pk
+            best = k
+    return zlog, mmin, best, H
 
 
 @_jit

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -450,13 +451,48 @@ class LocalizerConfig:
             raise LocalizationError("LocalizerConfig.H_lost must be in (0, 1]")
 
 
+class Posterior(Mapping):
+    """The filtered posterior by state id: a read-only mapping id -> probability over an array.
+
+    Building a dict of N floats costs more than the whole sparse filter step on a map of thousands of
+    states (~0.3 ms at N = 5000); this view holds the (N,) array and the Localizer's id index and
+    answers ``post[id]``, ``list(post)``, ``post.values()``, ``dict(post)`` like the dict it replaces.
+    """
+
+    __slots__ = ("_ids", "_index", "_p")
+
+    def __init__(self, ids: list[int], index: Mapping[int, int], p: np.ndarray) -> None:
+        self._ids = ids
+        self._index = index
+        self._p = p
+
+    def __getitem__(self, state_id: int) -> float:
+        return float(self._p[self._index[state_id]])
+
+    def __iter__(self) -> Iterator[int]:
+        return iter(self._ids)
+
+    def __len__(self) -> int:
+        return len(self._ids)
+
+    def __contains__(self, state_id: object) -> bool:
+        return state_id in self._index
+
+    def __repr__(self) -> str:
+        return f"Posterior({dict(self)!r})"
+
+    def array(self) -> np.ndarray:
+        """The probabilities (N,) in the order of the ids (a copy)."""
+        return self._p.copy()
+
+
 @dataclass
 class LocalizationEstimate:
     """What the localizer says after one observation."""
 
     t: int  # steps seen so far - 1
     state_id: int  # argmax of the filtered posterior
-    posterior: dict[int, float]  # filtered P(q_t = s_i | o_1..o_t) by state id
+    posterior: Mapping[int, float]  # filtered P(q_t = s_i | o_1..o_t) by state id (a Posterior)
     entropy: float  # of the filtered posterior (nats)
     ambiguous: bool  # entropy > H_lost log N
     outside: bool  # no state explains the observation
@@ -534,11 +570,22 @@ class Localizer:
         if not force and self.map.version == self._map_version:
             return
         self._ids = list(self.map.state_ids)
+        self._index = {i: k for k, i in enumerate(self._ids)}
         self._map_version = self.map.version
         links = self.map.get_links(self.robot, self.kind)
         self._A = links.A
         self._sparse = sparse_transitions(self._A)
         self._logA = None if self._sparse is not None else _log(self._A)
+        # the compiled online step (emission + sparse predict + normalisation in one pass) serves
+        # big sparse maps of one-component states; work arrays kept across steps
+        self._fused = (
+            _kernels.AVAILABLE
+            and self._sparse is not None
+            and hasattr(self.map, "_pattern_factors")
+            and getattr(self.map, "n_states", -1) == len(self._ids)
+        )
+        self._work = (np.empty(len(self._ids), np.int64), np.empty(len(self._ids)))
+        self._packed: dict[bytes, tuple] = {}  # pattern -> (Linv, muT, LT, work)
         if self.config.T is not None:
             self.T = self.config.T
         else:
@@ -619,26 +666,81 @@ class Localizer:
                 self._start = dict(self._pi0)
             self._X, self._la, self._lb = [], [], []
             self._window_start_t = self.t
-        lb_row, maha2, d_obs = self._emission_and_distance(x)
-        if self.config.emission_scale != 1.0:
-            lb_row = self.config.emission_scale * lb_row
-        row = self._filter_step(lb_row)
+        step = self._fused_step(x) if self._fused else None
+        if step is not None:
+            lb_row, row, post, maha2, d_obs, best, H = step
+        else:
+            lb_row, maha2, d_obs = self._emission_and_distance(x)
+            if self.config.emission_scale != 1.0:
+                lb_row = self.config.emission_scale * lb_row
+            row = self._filter_step(lb_row)
+            post = np.exp(row)
+            H = entropy(post)
+            best = int(np.argmax(post))
         self._la.append(row)
         self._lb.append(lb_row)
         self._X.append(x)
-        post = np.exp(row)
-        H = entropy(post)
         n = len(self._ids)
         ambiguous = n > 1 and H > self.config.H_lost * math.log(n)
         outside = bool(d_obs > 0 and maha2 > self._outside_threshold(d_obs))
         return LocalizationEstimate(
             t=self.t,
-            state_id=self._ids[int(np.argmax(post))],
-            posterior=dict(zip(self._ids, post.tolist(), strict=True)),
-            entropy=H,
+            state_id=self._ids[best],
+            posterior=Posterior(self._ids, self._index, post),
+            entropy=float(H),
             ambiguous=bool(ambiguous),
             outside=outside,
         )
+
+    def _fused_step(self, x: np.ndarray) -> tuple | None:
+        """The update's emission and filter step by :func:`coopsim.topo._kernels.online_step`, or None
+        where it does not apply (a mixture state, no or non-finite observed dimension, a bad shape:
+        the general path handles and reports those).  Same arithmetic as the general path."""
+        m = self.map
+        if x.shape != (m.n_features,):
+            return None
+        observed = ~np.isnan(x)
+        if not observed.any() or np.isinf(x).any():
+            return None
+        mu, Linv, const, owner, slot, o = m._pattern_factors(observed)
+        N = len(self._ids)
+        if mu.shape[0] != N:  # a state with several components: the general (logsumexp) path
+            return None
+        key = observed.tobytes()
+        packed = self._packed.get(key)
+        if packed is None or packed[0] is not Linv:  # the map's factors of this pattern changed
+            muT, LT = _kernels.pack_factors(mu, Linv)
+            packed = self._packed[key] = (Linv, muT, LT, np.empty_like(muT))
+        S = self._sparse.cols
+        predict = bool(self._la)
+        prev = self._la[-1] if predict else self._start_vector()
+        lb, row, post = np.empty(N), np.empty(N), np.empty(N)
+        lev, e = self._work
+        z, maha2, best, H = _kernels.online_step(
+            S.indptr,
+            S.indices,
+            S.data,
+            self._sparse._log_cols,
+            prev,
+            predict,
+            packed[2],
+            packed[1],
+            const,
+            np.ascontiguousarray(x[o]),
+            float(self.config.emission_scale),
+            lb,
+            row,
+            post,
+            lev,
+            e,
+            packed[3],
+        )
+        if z == -np.inf:  # impossible under the links: the general step restarts from uniform
+            row = self._filter_step(lb)
+            post = np.exp(row)
+            H = entropy(post)
+            best = int(np.argmax(post))
+        return lb, row, post, float(maha2), int(o.size), int(best), H
 
     def _outside_threshold(self, d_obs: int) -> float:
         """chi2 quantile for d_obs observed dimensions (cached: chi2.ppf costs ~50 us)."""
