@@ -4,7 +4,8 @@ Each :class:`World` opens its own DIRECT client and passes ``physicsClientId`` t
 worlds can live in one process (tests, batch evaluation). It knows nothing about topological maps.
 
 Physics settings: ``physics_hz`` fixed time step (default the scenario's, 240 Hz), ``n_substeps =
-physics_hz / control_hz`` steps per :meth:`World.step` (30 at 8 Hz); pyramid friction
+physics_hz / control_hz`` steps per :meth:`World.step` (30 at 8 Hz); :data:`SOLVER_ITERATIONS` (10)
+constraint-solver iterations per step; pyramid friction
 (``enableConeFriction = 0``, which makes the four-wheel skid steer follow (B.4), see atrv.py) and
 deterministic overlapping pairs (same seed → same run).
 """
@@ -34,6 +35,11 @@ from coopsim.world.sensors import Mount, matrix_rpy, rpy_matrix
 from coopsim.world.specs import ACTION_SPECS, AGENT_DESCRIPTORS, ATRV_JR, BLIMP, URDF_NAMES, G
 
 log = logging.getLogger(__name__)
+
+SOLVER_ITERATIONS = 10
+"""Constraint-solver iterations per physics step (``numSolverIterations``; PyBullet's default, 50, costs
+1.4x the physics of a 16-robot team for differences in the motion of ~1 % or less; docs/world.md
+"Physics settings", ``benchmarks/physics_settings.py``)."""
 
 
 @functools.cache
@@ -189,6 +195,7 @@ class World:
         *,
         physics_hz: float | None = None,
         control_hz: float | None = None,
+        solver_iterations: int | None = None,
     ) -> None:
         self.scenario = scenario
         self.seed = int(scenario.seed if seed is None else seed)
@@ -216,6 +223,7 @@ class World:
         p.setPhysicsEngineParameter(
             fixedTimeStep=self.dt_physics,
             numSubSteps=0,
+            numSolverIterations=int(solver_iterations or SOLVER_ITERATIONS),
             enableConeFriction=0,
             deterministicOverlappingPairs=1,
             physicsClientId=cid,
@@ -231,6 +239,8 @@ class World:
             name = f"{AGENT_DESCRIPTORS[cfg.kind]}_{n}"
             self.robots[name] = Robot(self, name, cfg)
         self._robot_bodies = {r.body_id for r in self.robots.values()}
+        self._aeros = [r.aero for r in self.robots.values() if r.aero is not None]
+        self._drives = [r.drive for r in self.robots.values() if r.drive is not None]
         S.register_cullable(cid, [r.body_id for r in self.robots.values()])
         self._terrain = set([self.scenery.ground_body, *self.scenery.terrain_bodies])
         # let the robots settle on the ground (ATRV-Jr) before t = 0; blimps are held still meanwhile
@@ -302,8 +312,7 @@ class World:
         wind = tuple(float(v) for v in self.wind.velocity)
         self.scenery.update_movers(self.time + self.dt_control)
         cid = self.client
-        aeros = [r.aero for r in self.robots.values() if r.aero is not None]
-        drives = [r.drive for r in self.robots.values() if r.drive is not None]
+        aeros, drives = self._aeros, self._drives
         for _ in range(self.n_substeps):
             for a in aeros:
                 a.apply(wind)
