@@ -620,7 +620,7 @@ class CoopsimEnv(ParallelEnv):
         obs = self.suites[agent].observation()
         for key, name, lo, hi in self._clips[agent]:
             entry = obs[key] = dict(obs[key])
-            entry[name] = np.clip(entry[name], lo, hi).astype(lo.dtype, copy=False)
+            entry[name] = S.clip(entry[name], lo, hi).astype(lo.dtype, copy=False)
         return obs
 
     def _locate_victims(self) -> None:

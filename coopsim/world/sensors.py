@@ -121,6 +121,12 @@ def matrix_rpy(R: np.ndarray) -> tuple[float, float, float]:
     return roll, pitch, yaw
 
 
+def clip(x: Any, lo: Any, hi: Any) -> Any:
+    """``np.clip(x, lo, hi)`` for the small arrays of a reading: the same values and dtype (NaN kept),
+    without np.clip's dispatch (~5 us a call, ~300 calls a tick in a 16-robot env)."""
+    return np.minimum(np.maximum(x, lo), hi)
+
+
 def wrap_angle(a: float | np.ndarray) -> Any:
     """Wrap to [-π, π)."""
     return (np.asarray(a) + math.pi) % (2 * math.pi) - math.pi
@@ -385,7 +391,7 @@ class Laser(Sensor):
         hit = frac < 1.0
         if c.sigma > 0:
             r = np.where(hit, r + self.rng.normal(0.0, c.sigma, r.shape), r)
-        return {"ranges": np.clip(r, 0.0, c.max_range).astype(np.float32)}
+        return {"ranges": clip(r, 0.0, c.max_range).astype(np.float32)}
 
 
 class SonarRing(Sensor):
@@ -460,7 +466,7 @@ class SonarRing(Sensor):
         if c.sigma > 0:
             valid = r < c.max_range
             r = np.where(valid, r + self.rng.normal(0.0, c.sigma, r.shape), r)
-        return {"ranges": np.clip(r, c.min_range, c.max_range).astype(np.float32)}
+        return {"ranges": clip(r, c.min_range, c.max_range).astype(np.float32)}
 
 
 class Camera(Sensor):
@@ -847,7 +853,7 @@ class Gps(Sensor):
             return {"position": np.zeros(3), "valid": np.int64(0), "satellites": np.int64(min(sats, 3))}
         sigma = c.sigma * (1.0 + 2.0 * (1.0 - openness))
         noise = self.rng.normal(0.0, 1.0, 3) * np.array([sigma, sigma, 2 * sigma])
-        out = np.clip(pos + noise, -self.bounds, self.bounds)
+        out = clip(pos + noise, -self.bounds, self.bounds)
         return {"position": out, "valid": np.int64(1), "satellites": np.int64(sats)}
 
 
@@ -877,7 +883,7 @@ class Compass(Sensor):
         if self.cfg.sigma_deg > 0:
             yaw += self.rng.normal(0.0, math.radians(self.cfg.sigma_deg))
         y = float(wrap_angle(yaw))
-        return {"yaw": np.array([np.clip(y, -math.pi, math.pi)], dtype=np.float32)}
+        return {"yaw": np.array([clip(y, -math.pi, math.pi)], dtype=np.float32)}
 
 
 class Imu(Sensor):
@@ -908,7 +914,7 @@ class Imu(Sensor):
         rpy[2] += self._yaw_drift
         if c.sigma_deg > 0:
             rpy = rpy + self.rng.normal(0.0, math.radians(c.sigma_deg), 3)
-        rpy[1] = np.clip(rpy[1], -math.pi / 2, math.pi / 2)
+        rpy[1] = clip(rpy[1], -math.pi / 2, math.pi / 2)
         rpy[0] = wrap_angle(rpy[0])
         rpy[2] = wrap_angle(rpy[2])
         _, w = frames.base_velocity(self.mount.body)
@@ -916,8 +922,8 @@ class Imu(Sensor):
         if c.rate_sigma_deg_s > 0:
             rates = rates + self.rng.normal(0.0, math.radians(c.rate_sigma_deg_s), 3)
         return {
-            "rpy": np.clip(rpy, -math.pi, math.pi).astype(np.float32),
-            "rates": np.clip(rates, -RATE_MAX, RATE_MAX).astype(np.float32),
+            "rpy": clip(rpy, -math.pi, math.pi).astype(np.float32),
+            "rates": clip(rates, -RATE_MAX, RATE_MAX).astype(np.float32),
         }
 
 
@@ -988,11 +994,11 @@ class Odometry(Sensor):
 
     def _measure(self, t: float, frames: FrameCache) -> dict[str, Any]:
         ws = SPEED_MAX / self.cfg.wheel_radius
-        pose = np.clip(self.pose, [-POS_MAX, -POS_MAX, -math.pi], [POS_MAX, POS_MAX, math.pi])
+        pose = clip(self.pose, [-POS_MAX, -POS_MAX, -math.pi], [POS_MAX, POS_MAX, math.pi])
         return {
             "pose": pose.astype(np.float64),
-            "velocity": np.clip([self.v, self.omega], -SPEED_MAX, SPEED_MAX).astype(np.float32),
-            "wheel_speeds": np.clip(self.wheels, -ws, ws).astype(np.float32),
+            "velocity": clip([self.v, self.omega], -SPEED_MAX, SPEED_MAX).astype(np.float32),
+            "wheel_speeds": clip(self.wheels, -ws, ws).astype(np.float32),
         }
 
 
@@ -1020,7 +1026,7 @@ class Barometer(Sensor):
             self.drift += self.rng.normal(0.0, c.drift_sigma * math.sqrt(dt))
         pos, _ = frames.mount_frame(self.mount)
         alt = pos[2] + self.drift + (self.rng.normal(0.0, c.sigma) if c.sigma > 0 else 0.0)
-        return {"altitude": np.array([np.clip(alt, self.ALT_MIN, self.ALT_MAX)], dtype=np.float32)}
+        return {"altitude": np.array([clip(alt, self.ALT_MIN, self.ALT_MAX)], dtype=np.float32)}
 
 
 # ---------------------------------------------------------------------------------------------- suite
