@@ -1,15 +1,18 @@
 """Scale benchmarks (issue 14): team size (env cost per tick) and map size (topological core).
 
     python benchmarks/bench_scale.py [--only teams|maps] [--teams 1,2,4,8,16,32,64] [--steps 48]
-                                     [--states 5000] [--quick]
+                                     [--states 5000] [--quick] [--kind-rates atrv_jr.camera=1,...]
+                                     [--sections]
 
 **Teams.** Scenarios with N robots are built programmatically from ``scenarios/earthquake.toml``:
 its robots (an ATRV-Jr and a blimp, with every sensor at its scenario settings and default rates)
 are repeated N/2 times each at start points spread over the site (drawn from a seeded generator,
 redrawn until the scenario's own checks accept them). The env is stepped with constant actions and
 the CPU time per tick (this process, ``time.process_time``) is printed with the real-time factor
-(control period / CPU time per tick) and the ratio to the 2-robot team, once with the render culling
-of ``coopsim.world.sensors`` and once without (the baseline, same process).
+(control period / CPU time per tick) and the ratio to the 2-robot team, for the current settings
+(render culling of ``coopsim.world.sensors``, ``coopsim.world.world.SOLVER_ITERATIONS``) and two
+baselines in the same process: 50 solver iterations (PyBullet's default, the physics before issue
+14), and 50 iterations without culling.
 
 **Maps.** A map of N states (default 5 000) in 8 feature dimensions, the states on a 2-D grid
 embedded in feature space, each linked to its grid neighbours (<= 9 non-zero a_ij per row, <= 20
@@ -28,6 +31,7 @@ previous code in the same process:
 from __future__ import annotations
 
 import argparse
+import contextlib
 import copy
 import math
 import time
@@ -41,6 +45,7 @@ from coopsim.topo import navigation as nav
 from coopsim.topo.map import initial_transition_matrix
 
 D_FEATURES = 8
+OLD_ITERATIONS = 50  # constraint-solver iterations before issue 14 (PyBullet's default)
 
 
 # ------------------------------------------------------------------------------------------- maps
@@ -240,8 +245,9 @@ def team_scenario(base_dict: dict, n: int, seed: int = 0):  # noqa: ANN201 - Sce
     return sc
 
 
-def env_cost(sc, steps: int) -> tuple[float, float]:  # noqa: ANN001
-    """(CPU s per tick, control period s) of the env with constant actions."""
+def env_cost(sc, steps: int, sections: dict[str, float] | None = None) -> tuple[float, float]:  # noqa: ANN001
+    """(CPU s per tick, control period s) of the env with constant actions; with ``sections``, the
+    CPU s per tick of its parts are added to it (:func:`_timed_sections`)."""
     from coopsim.env import parallel_env
 
     acts = {"atrvjr": np.array([0.6, 0.1, 0.0], np.float32), "blimp": np.array([0.3, 0.3, 0.18], np.float32)}
@@ -250,36 +256,126 @@ def env_cost(sc, steps: int) -> tuple[float, float]:  # noqa: ANN001
         env.reset()
         a = {x: acts[x.split("_")[0]] for x in env.agents}
         env.step(a)
-        c0 = time.process_time()
-        for _ in range(steps):
-            env.step(a)
-        return (time.process_time() - c0) / steps, env.world.dt_control
+        with _timed_sections(sections) as acc:
+            c0 = time.process_time()
+            for _ in range(steps):
+                env.step(a)
+            total = time.process_time() - c0
+        if sections is not None:
+            for k, v in acc.items():
+                sections[k] = v / steps
+        return total / steps, env.world.dt_control
     finally:
         env.close()
 
 
-def bench_teams(sizes: list[int], steps: int) -> None:
+SECTIONS = (
+    ("physics", "coopsim.world.world", "World", "step"),
+    ("  stepSimulation", "pybullet", None, "stepSimulation"),
+    ("cameras", "coopsim.world.sensors", "Camera", "_measure"),
+    ("  render", "coopsim.world.sensors", None, "_render"),
+    ("laser", "coopsim.world.sensors", "Laser", "_measure"),
+    ("sonar", "coopsim.world.sensors", "SonarRing", "_measure"),
+    ("all sensors", "coopsim.world.sensors", "SensorSuite", "step"),
+)
+
+
+@contextlib.contextmanager
+def _timed_sections(sections: dict | None):  # noqa: ANN202
+    """Wrap the functions of :data:`SECTIONS` with CPU-time accumulators while the block runs (the
+    wrappers cost ~1 us a call); yields label -> CPU s. ``stepSimulation`` is timed as the world calls
+    it (``coopsim.world.world.p``)."""
+    import importlib
+
+    acc: dict[str, float] = {}
+    if sections is None:
+        yield acc
+        return
+    saved = []
+    for label, mod, cls, name in SECTIONS:
+        owner = (
+            importlib.import_module("coopsim.world.world").p
+            if mod == "pybullet"
+            else importlib.import_module(mod)
+        )
+        if cls is not None:
+            owner = getattr(owner, cls)
+        fn = getattr(owner, name)
+        acc[label] = 0.0
+
+        def timed(*args, _fn=fn, _label=label, **kw):  # noqa: ANN002, ANN003, ANN202
+            c0 = time.process_time()
+            try:
+                return _fn(*args, **kw)
+            finally:
+                acc[_label] += time.process_time() - c0
+
+        saved.append((owner, name, fn))
+        setattr(owner, name, timed)
+    try:
+        yield acc
+    finally:
+        for owner, name, fn in reversed(saved):
+            setattr(owner, name, fn)
+
+
+def bench_teams(sizes: list[int], steps: int, kind_rates: str = "", sections: bool = False) -> None:
     from coopsim.resources import scenario_path
     from coopsim.scenario import load
     from coopsim.scenario.io import to_dict
     from coopsim.world import sensors as S
+    from coopsim.world import world as W
 
     base = to_dict(load(scenario_path("earthquake")))
-    print("\nTeams: earthquake site, N robots (half ATRV-Jr, half blimp), all sensors at default rates")
-    print(f"{'N':>4}{'ms/tick':>10}{'RTF':>8}{'/2-robot':>10}{'no-cull ms':>12}{'RTF':>8}{'/2-robot':>10}")
-    ref: dict[bool, float] = {}
-    for n in sizes:
-        sc = team_scenario(base, n)
-        row = []
-        for cull in (True, False):
-            S.RENDER_CULLING = cull
-            c, dt = env_cost(sc, steps)
-            if n == 2:
-                ref[cull] = c
-            row.append((c, dt / c, c / ref[cull] if cull in ref else math.nan))
-        S.RENDER_CULLING = True
-        (c1, r1, q1), (c2, r2, q2) = row
-        print(f"{n:>4}{c1 * 1e3:>10.1f}{r1:>8.2f}{q1:>10.2f}{c2 * 1e3:>12.1f}{r2:>8.2f}{q2:>10.2f}")
+    iters = W.SOLVER_ITERATIONS
+    rates = "all sensors at default rates"
+    if kind_rates:  # e.g. "atrv_jr.camera=1,blimp.down_camera=0.5": [kind_sensors.<kind>.<sensor>] rate_hz
+        ks = base.setdefault("kind_sensors", {})
+        for item in kind_rates.split(","):
+            where, hz = item.split("=")
+            kind, sensor = where.split(".")
+            ks.setdefault(kind, {}).setdefault(sensor, {})["rate_hz"] = float(hz)
+        rates = f"kind rates {kind_rates}, other sensors at default rates"
+    print(f"\nTeams: earthquake site, N robots (half ATRV-Jr, half blimp), {rates}")
+    print(
+        f"now: render culling, {iters} solver iterations; baselines in this process: {OLD_ITERATIONS} "
+        f"iterations (the previous physics), and {OLD_ITERATIONS} iterations without culling"
+    )
+    head = f"{'N':>4}{'ms/tick':>9}{'RTF':>7}{'/2-robot':>9}"
+    print(head + f"{'50-it ms':>10}{'RTF':>7}{'/2-robot':>9}{'no-cull ms':>12}{'RTF':>7}{'/2-robot':>9}")
+    variants = ((True, iters), (True, OLD_ITERATIONS), (False, OLD_ITERATIONS))
+    ref: dict[tuple, float] = {}
+    try:
+        for n in sizes:
+            sc = team_scenario(base, n)
+            line = f"{n:>4}"
+            for v in variants:
+                S.RENDER_CULLING, W.SOLVER_ITERATIONS = v
+                c, dt = env_cost(sc, steps)
+                if n == 2:
+                    ref[v] = c
+                q = c / ref[v] if v in ref else math.nan
+                w = 9 if v == variants[0] else (10 if v == variants[1] else 12)
+                line += f"{c * 1e3:>{w}.1f}{dt / c:>7.2f}{q:>9.2f}"
+            print(line, flush=True)
+        if sections:  # where the time goes, current settings, a separate timed run per team
+            print(
+                f"\nCPU ms per tick by section (current settings; wrappers add ~1 us a call), {steps} ticks:"
+            )
+            rows = {}
+            for n in sizes:
+                parts: dict[str, float] = {}
+                S.RENDER_CULLING, W.SOLVER_ITERATIONS = variants[0]
+                c, _ = env_cost(team_scenario(base, n), steps, parts)
+                rows[n] = (c, parts)
+            print(f"{'section':<18}" + "".join(f"{f'N={n}':>10}" for n in sizes))
+            print(f"{'total':<18}" + "".join(f"{rows[n][0] * 1e3:>10.1f}" for n in sizes))
+            for label, *_ in SECTIONS:
+                print(f"{label:<18}" + "".join(f"{rows[n][1][label] * 1e3:>10.1f}" for n in sizes))
+            rest = [rows[n][0] - rows[n][1]["physics"] - rows[n][1]["all sensors"] for n in sizes]
+            print(f"{'env (rest)':<18}" + "".join(f"{r * 1e3:>10.1f}" for r in rest))
+    finally:
+        S.RENDER_CULLING, W.SOLVER_ITERATIONS = True, iters
     print("targets: 16 robots <= 5x the 2-robot cost and >= 6x real time; 64 robots >= 1.5x real time")
 
 
@@ -291,13 +387,19 @@ def main() -> None:
     ap.add_argument("--states", type=int, default=5000)
     ap.add_argument("--dense-n", type=int, default=800)
     ap.add_argument("--quick", action="store_true", help="teams 2,16 and 1000 states")
+    ap.add_argument("--sections", action="store_true", help="teams: CPU time per tick by section")
+    ap.add_argument(
+        "--kind-rates",
+        default="",
+        help="per-kind sensor rates for the teams, e.g. atrv_jr.camera=1,blimp.down_camera=0.5 (Hz)",
+    )
     a = ap.parse_args()
     if a.quick:
         a.teams, a.states, a.steps, a.dense_n = "2,16", 1000, 16, 400
     if a.only in (None, "maps"):
         bench_maps(a.states, min(a.dense_n, a.states))
     if a.only in (None, "teams"):
-        bench_teams([int(v) for v in a.teams.split(",")], a.steps)
+        bench_teams([int(v) for v in a.teams.split(",")], a.steps, a.kind_rates, a.sections)
 
 
 if __name__ == "__main__":
