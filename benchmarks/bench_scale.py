@@ -8,7 +8,8 @@
 its robots (an ATRV-Jr and a blimp, with every sensor at its scenario settings and default rates)
 are repeated N/2 times each at start points spread over the site (drawn from a seeded generator,
 redrawn until the scenario's own checks accept them). The env is stepped with constant actions and
-the CPU time per tick (this process, ``time.process_time``) is printed with the real-time factor
+the CPU time per tick (this process, ``time.process_time``; the best of three rounds of ``--steps``
+ticks, as the other processes of a shared machine inflate CPU time too) is printed with the real-time factor
 (control period / CPU time per tick) and the ratio to the 2-robot team, for the current settings
 (render culling of ``coopsim.world.sensors``, ``coopsim.world.world.SOLVER_ITERATIONS``) and two
 baselines in the same process: 50 solver iterations (PyBullet's default, the physics before issue
@@ -246,8 +247,9 @@ def team_scenario(base_dict: dict, n: int, seed: int = 0):  # noqa: ANN201 - Sce
 
 
 def env_cost(sc, steps: int, sections: dict[str, float] | None = None) -> tuple[float, float]:  # noqa: ANN001
-    """(CPU s per tick, control period s) of the env with constant actions; with ``sections``, the
-    CPU s per tick of its parts are added to it (:func:`_timed_sections`)."""
+    """(CPU s per tick, control period s) of the env with constant actions: the best of three rounds
+    of ``steps`` ticks; with ``sections``, one round, and the CPU s per tick of its parts are added to
+    it (:func:`_timed_sections`)."""
     from coopsim.env import parallel_env
 
     acts = {"atrvjr": np.array([0.6, 0.1, 0.0], np.float32), "blimp": np.array([0.3, 0.3, 0.18], np.float32)}
@@ -264,7 +266,16 @@ def env_cost(sc, steps: int, sections: dict[str, float] | None = None) -> tuple[
         if sections is not None:
             for k, v in acc.items():
                 sections[k] = v / steps
-        return total / steps, env.world.dt_control
+            return total / steps, env.world.dt_control
+        # the other processes of a shared machine inflate CPU time too (caches, SMT): the best of
+        # three rounds of ``steps`` ticks
+        best = total
+        for _ in range(2):
+            c0 = time.process_time()
+            for _ in range(steps):
+                env.step(a)
+            best = min(best, time.process_time() - c0)
+        return best / steps, env.world.dt_control
     finally:
         env.close()
 
