@@ -312,3 +312,17 @@ def test_two_worlds_do_not_interfere_and_runs_are_deterministic() -> None:
             w.close()
     with pytest.raises(RuntimeError, match="closed"):
         a.step({})
+
+
+def test_solver_iterations_setting() -> None:
+    """The world runs SOLVER_ITERATIONS constraint-solver iterations per step (docs/world.md, "Physics
+    settings"), or the ``solver_iterations`` it is given; the fixed step follows physics_hz."""
+    from coopsim.world.world import SOLVER_ITERATIONS
+
+    sc = flat(ATRV_AT_CENTRE)
+    with World(sc, seed=0) as w, World(sc, seed=0, solver_iterations=50, physics_hz=120.0) as v:
+        got = p.getPhysicsEngineParameters(physicsClientId=w.client)
+        assert got["numSolverIterations"] == SOLVER_ITERATIONS == 10
+        assert got["fixedTimeStep"] == pytest.approx(1 / 240) and w.n_substeps == 30
+        got = p.getPhysicsEngineParameters(physicsClientId=v.client)
+        assert got["numSolverIterations"] == 50 and v.n_substeps == 15
