@@ -1,6 +1,7 @@
 """Issue 12, case 3 over the network: `coopsim serve --credentials` (TLS server identity pinned by the
-robots' CA, usrpwd robot passwords, per-robot Zenoh ACL). A spoofing peer, a wrong password and a
-squatting server get nowhere; the legitimate robot is acked."""
+robots' CA, usrpwd robot passwords, message codes binding each robot id to its password, Zenoh ACL).
+A spoofing peer (refused `forbidden` and counted), a wrong password and a squatting server get
+nowhere; the legitimate robot is acked."""
 
 from __future__ import annotations
 
@@ -17,7 +18,15 @@ from test_server_zenoh import _serve as _serve_insecure
 from coopsim.cli import main
 from coopsim.server import RobotClient, Store, connect
 from coopsim.server import messages as M
-from coopsim.server.auth import CredentialsError, acl, load_credentials, write_local_credentials
+from coopsim.server.auth import (
+    CredentialsError,
+    acl,
+    load_credentials,
+    mac_key,
+    sign,
+    verify,
+    write_local_credentials,
+)
 
 zenoh = pytest.importorskip("zenoh")
 pytest.importorskip("cryptography")
@@ -81,17 +90,19 @@ def test_credentials_bind_robot_ids_and_pin_the_server(tmp_path, pki):
             c.add_observation(0.125 * i, rng.normal(size=4))
         assert _wait(lambda: c.unacked == 0, 30, c.step), (tmp_path / "serve.log").read_text()
 
-        # a peer logged in as blimp_0 speaks for atrvjr_0: Zenoh's ACL drops it at the server
+        # a peer logged in as blimp_0 speaks for atrvjr_0, without a code or with its own: the server
+        # refuses it `forbidden` before decoding and counts it
         spy = _raw_session(address, "blimp_0", "air-secret", pki / "server_ca.pem")
         pub = spy.declare_publisher("coopsim/up/atrvjr_0")
         fake = M.make_batch(
             "atrvjr_0", "atrv_jr", GROUND, range(20, 120), 10 + np.arange(100.0), np.zeros((100, 4))
         )
         hello = M.Hello("atrvjr_0", "blimp", NAMES[2:])
+        own_key = mac_key("blimp_0", "air-secret")
         time.sleep(1.0)
         for _ in range(5):
             pub.put(M.encode(hello))
-            pub.put(M.encode(fake))
+            pub.put(M.encode(fake), attachment=sign(own_key, M.encode(fake)))
             time.sleep(0.1)
         spy.close()
 
@@ -105,6 +116,9 @@ def test_credentials_bind_robot_ids_and_pin_the_server(tmp_path, pki):
             c.add_observation(0.125 * i + 100, rng.normal(size=4))
         assert _wait(lambda: c.unacked == 0, 30, c.step)
         assert _stop(proc) == 0
+        stopped = [ln for ln in (tmp_path / "serve.log").read_text().splitlines() if "stopped:" in ln]
+        assert "'forbidden': 10" in stopped[-1], stopped
+        assert not c.stats.errors  # the refusals were not replied to the robot the spoofer named
         store = Store(db, NAMES)
         assert store.seqs_of("atrvjr_0") == list(range(40))  # none of the spoofed seqs 20..119 first
         assert store.robots()["atrvjr_0"].kind == "atrv_jr"  # the spoofed hello did not re-register it
@@ -196,4 +210,25 @@ def test_acl_allows_each_robot_only_its_own_keys():
             for k in by_id[rid]["key_exprs"]
             if "put" in by_id[rid]["messages"] and "ingress" in by_id[rid]["flows"]
         ]
-        assert puts == [f"coopsim/up/{robot}", f"coopsim/down/{robot}"]
+        # puts under any robot's key reach the server, which checks the message code (below)
+        assert puts == ["coopsim/up/*"]
+        subs = [
+            k
+            for rid in pol[sid]
+            for k in by_id[rid]["key_exprs"]
+            if "declare_subscriber" in by_id[rid]["messages"] and "ingress" in by_id[rid]["flows"]
+        ]
+        assert sorted(subs) == sorted(
+            ["coopsim/query/map", "coopsim/map", f"coopsim/up/{robot}", f"coopsim/down/{robot}"]
+        )
+
+
+def test_message_codes_bind_a_robot_id_to_its_password():
+    key = mac_key("atrvjr_0", "ground-secret")
+    data = b'{"type": "hello"}'
+    code = sign(key, data)
+    assert verify(key, data, code)
+    assert not verify(key, data + b" ", code)  # another message
+    assert not verify(mac_key("blimp_0", "ground-secret"), data, code)  # another robot, same password
+    assert not verify(mac_key("atrvjr_0", "guess"), data, code)  # another password
+    assert not verify(key, data, None) and not verify(key, data, code[:-1])

@@ -370,6 +370,101 @@ def test_peer_queue_token_bucket_refills_with_time():
     assert q.dropped["a"] == 30 and len(q) == 10
 
 
+def test_fair_queue_serves_the_sender_that_used_the_least_first():
+    """Start-time fair queuing over measured cost: a robot whose messages are cheap is served before
+    a peer with an expensive backlog, even when the robot has sent more messages than the peer."""
+    q = PeerQueue(queue=1000)
+    for k in range(50):
+        q.put(Envelope("hog", b"h%d" % k))
+    hog_before = []  # per robot message: hog messages handled between its arrival and its turn
+    robot_sent = hog_served = 0
+    waiting: list[int] = []
+    while True:
+        if robot_sent < 100:
+            q.put(Envelope("robot", b"r"))
+            robot_sent += 1
+            waiting.append(hog_served)
+        env = q.pop()
+        if env is None:
+            break
+        if env.sender == "robot":
+            hog_before.append(hog_served - waiting.pop(0))
+        else:
+            hog_served += 1
+        q.charge(env.sender, 0.05 if env.sender == "hog" else 0.001)  # 50 ms against 1 ms
+    assert len(hog_before) == 100 and max(hog_before) <= 1  # never behind the hog's backlog
+    assert hog_served == 50  # and the hog is not starved
+
+
+def test_fair_queue_is_round_robin_with_unit_costs():
+    q = PeerQueue(queue=1000)
+    for k in range(5):
+        q.put(Envelope("a", b"a"))
+        q.put(Envelope("b", b"b"))
+    order = []
+    while (env := q.pop()) is not None:
+        order.append(env.sender)
+        q.charge(env.sender, 1.0)
+    assert order == ["a", "b"] * 5
+
+
+def test_affordable_spends_nothing_so_a_spoofer_cannot_drain_a_robots_tokens():
+    now = [0.0]
+    q = PeerQueue(rate=10.0, burst=5, queue=100, clock=lambda: now[0])
+    assert all(q.affordable("atrvjr_0", 100) for _ in range(100))  # asked 100 times, nothing spent
+    assert sum(q.admit("atrvjr_0", 100) for _ in range(10)) == 5 and q.dropped["atrvjr_0"] == 5
+    assert not q.affordable("atrvjr_0", 100) and q.dropped["atrvjr_0"] == 5  # asking is not counted
+
+
+def test_group_commit_acks_only_after_the_commit():
+    """pump handles a queue of batches in one transaction (one commit) and sends their acks after it;
+    when the commit fails nothing of the group is acked (the senders get `unavailable`)."""
+    srv = _server(min_observations=10_000)  # no map update: its save would be a commit of its own
+    _hello(srv)
+    _hello(srv, robot="blimp_0", kind="blimp", names=AIR)
+    rng = np.random.default_rng(21)
+    envs = [Envelope("atrvjr_0", _batch([k], [k * 0.1], _rows(rng, 1))) for k in range(30)]
+    envs += [
+        Envelope(
+            "blimp_0", _batch([k], [k * 0.1], _rows(rng, 1, AIR), robot="blimp_0", kind="blimp", names=AIR)
+        )
+        for k in range(30)
+    ]
+    commits = []
+    srv.store.db.set_trace_callback(lambda sql: commits.append(sql) if sql == "COMMIT" else None)
+    ep = _Flood(envs)
+    assert srv.pump(ep) == 60
+    assert len(commits) == 1  # one fsync for 60 batches
+    assert sorted(s for r, m in ep.sent if isinstance(m, M.Ack) for s in m.seqs) == sorted(
+        list(range(30)) * 2
+    )
+    assert srv.store.count_observations() == 60
+
+    # a group whose commit fails: none of its batches is acked, all stay unstored, the server faults
+    class _FailingCommit:
+        def __init__(self, db):
+            self.db = db
+
+        def __getattr__(self, name):
+            return getattr(self.db, name)
+
+        def execute(self, sql, *a):
+            if sql == "COMMIT":
+                raise sqlite3.OperationalError("disk I/O error")
+            return self.db.execute(sql, *a)
+
+    srv.store.db = _FailingCommit(srv.store.db)
+    ep = _Flood([Envelope("atrvjr_0", _batch([k], [k * 0.1], _rows(rng, 1))) for k in range(30, 40)])
+    srv.pump(ep)
+    assert not [m for _, m in ep.sent if isinstance(m, M.Ack)]
+    assert [(r, m.code) for r, m in ep.sent] == [("atrvjr_0", "unavailable")]
+    assert (
+        srv.fault is not None
+        and srv.store.db.db.execute("SELECT COUNT(*) FROM observations").fetchone()[0] == 60
+    )
+    srv.close()
+
+
 # ---- case 7: storage faults ------------------------------------------------------------------------
 
 

@@ -7,11 +7,17 @@
 * **Robots authenticate with a password** (Zenoh ``usrpwd``: user = robot id). The server reads the
   users file (``robot_id:password`` per line, Zenoh's ``dictionary_file`` format) and refuses any
   session without a valid pair.
-* **Each robot id is bound to its credential by an access-control list** (Zenoh ``access_control``,
-  default deny) that the server builds from the users file: user ``R`` may put only on
-  ``<prefix>/up/R``, subscribe only to ``<prefix>/down/R`` and ``<prefix>/map``, query only
-  ``<prefix>/query/map``. A put under another robot's key is dropped by Zenoh before the server sees
-  it; the server still refuses a message whose ``robot_id`` differs from its key (``robot_mismatch``).
+* **Each robot id is bound to its credential by a message code**: a robot signs every message it
+  puts (HMAC-SHA256 keyed by its password and its id, the first ``MAC_BYTES`` bytes, in the Zenoh
+  attachment; :func:`sign`), and the server checks it against the password of the robot whose key
+  (``<prefix>/up/R``) it was put under before it copies anything further, decodes or queues it
+  (:func:`verify`). A put under robot R's key by any other peer is refused with the code
+  ``forbidden`` and counted (``ServerStats.errors["forbidden"]``), without a reply (R did not send
+  it). The server still refuses a message whose ``robot_id`` differs from its key
+  (``robot_mismatch``).
+* **An access-control list** (Zenoh ``access_control``, default deny) built from the users file lets
+  an authenticated robot put only under ``<prefix>/up/*`` (where the code above decides), subscribe
+  only to ``<prefix>/down/R`` and ``<prefix>/map``, query only ``<prefix>/query/map``.
 
 Credentials come from one TOML file named on the command line (``coopsim serve --credentials FILE``,
 ``coopsim run --server-credentials FILE``), paths relative to it, never from the code::
@@ -24,6 +30,8 @@ Credentials come from one TOML file named on the command line (``coopsim serve -
 
 from __future__ import annotations
 
+import hashlib
+import hmac
 import json
 import logging
 from dataclasses import dataclass, field
@@ -38,6 +46,27 @@ log = logging.getLogger(__name__)
 #: endpoint protocols that carry TLS (the server's certificate is checked by the robot)
 TLS_PROTOCOLS = ("tls", "quic")
 _KEYS = ("users", "certificate", "private_key", "ca_certificate")
+#: bytes of the message code a robot attaches to each message (truncated HMAC-SHA256)
+MAC_BYTES = 16
+_MAC_CONTEXT = b"coopsim-message-code-v1/"
+
+
+def mac_key(robot_id: str, password: str) -> bytes:
+    """The key robot ``robot_id`` signs its messages with (derived from its password and its id, so a
+    code made for one robot's key never verifies under another's)."""
+    return hmac.new(
+        password.encode("utf-8"), _MAC_CONTEXT + robot_id.encode("utf-8"), hashlib.sha256
+    ).digest()
+
+
+def sign(key: bytes, data: bytes) -> bytes:
+    """The message code of ``data`` (what the robot attaches to its put)."""
+    return hmac.digest(key, data, "sha256")[:MAC_BYTES]
+
+
+def verify(key: bytes, data: bytes, code: bytes | None) -> bool:
+    """Does ``code`` sign ``data`` with ``key``? (constant-time comparison)"""
+    return code is not None and len(code) == MAC_BYTES and hmac.compare_digest(sign(key, data), code)
 
 
 class CredentialsError(CoopsimError):
@@ -128,9 +157,11 @@ def check_tls_endpoints(endpoints: list[str], creds: Credentials) -> None:
 
 
 def acl(users: list[str], prefix: str) -> dict[str, Any]:
-    """Zenoh ``access_control`` for the server: default deny; robot R may put on up/R only,
-    subscribe to down/R and the map, query the map; the server's own declarations and replies flow
-    out to every authenticated robot."""
+    """Zenoh ``access_control`` for the server: default deny; an authenticated robot may put under
+    ``up/*`` (the server checks each message's code against the robot its key names, see the module
+    doc: a put under another robot's key is refused ``forbidden`` and counted, which a put dropped by
+    Zenoh could not be), subscribe to down/R and the map, query the map; the server's own
+    declarations and replies flow out to every authenticated robot."""
     rules: list[dict[str, Any]] = [
         {
             "id": "server_out",
@@ -146,20 +177,29 @@ def acl(users: list[str], prefix: str) -> dict[str, Any]:
             "permission": "allow",
             "key_exprs": [f"{prefix}/query/map", f"{prefix}/map"],
         },
+        {
+            "id": "up_put",
+            "messages": ["put"],
+            "flows": ["ingress"],
+            "permission": "allow",
+            "key_exprs": [f"{prefix}/up/*"],
+        },
     ]
     subjects, policies = [], []
     for k, r in enumerate(users):
         rules.append(
             {
                 "id": f"robot_{k}",
-                "messages": ["put", "declare_subscriber"],
+                "messages": ["declare_subscriber"],
                 "flows": ["ingress"],
                 "permission": "allow",
                 "key_exprs": [f"{prefix}/up/{r}", f"{prefix}/down/{r}"],
             }
         )
         subjects.append({"id": f"user_{k}", "usernames": [r]})
-        policies.append({"rules": ["server_out", "map_query", f"robot_{k}"], "subjects": [f"user_{k}"]})
+        policies.append(
+            {"rules": ["server_out", "map_query", "up_put", f"robot_{k}"], "subjects": [f"user_{k}"]}
+        )
     return {
         "enabled": True,
         "default_permission": "deny",

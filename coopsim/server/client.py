@@ -1,9 +1,16 @@
 """Robot side of the mapping-server protocol: buffer, send, resend until acked, apply map updates.
 
 :class:`RobotClient` numbers each observation (``seq``), keeps it until the server acks it and resends
-whatever was not acked within ``resend_after_s`` (at most ``max_in_flight`` observations sent and not
+whatever was not acked within its resend timeout (at most ``max_in_flight`` observations sent and not
 yet acked at a time, oldest first); so on a lossy link nothing is lost as long as the link comes back
-(the server deduplicates by (robot, seq)). The resend queue is bounded: beyond ``max_pending``
+(the server deduplicates by (robot, seq)). The resend timeout adapts to the measured ack round trip
+the way TCP's does (RFC 6298: ``srtt + 4 rttvar`` from acks of observations sent once, doubled at
+each tick that had to resend and back to it at the next such ack), never below ``resend_after_s``
+nor above ``max_resend_s``: when a loaded server answers slowly, the robot waits
+for the ack instead of resending everything every ``resend_after_s`` (duplicates that would load the
+server further: a congestion collapse); on a fast link it is ``resend_after_s`` exactly.
+
+The resend queue is bounded: beyond ``max_pending``
 unacked observations the oldest is dropped and counted (``stats.dropped``), and a tick costs O(what it
 sends): never-sent seqs wait in a FIFO, sent ones in a FIFO by send time, acked entries are skipped
 lazily when they reach the front.
@@ -79,6 +86,7 @@ class RobotClient:
         max_pending: int = 100_000,
         max_in_flight: int = 4096,
         clock: Callable[[], float] = _time.monotonic,
+        max_resend_s: float | None = None,
         start_seq: int = 0,
         on_map: Callable[[M.MapUpdate], None] | None = None,
     ) -> None:
@@ -91,6 +99,13 @@ class RobotClient:
         self.feature_names = tuple(feature_names)
         self.schema_id = M.schema_id(self.feature_names)
         self.resend_after_s = float(resend_after_s)
+        self.max_resend_s = float(max_resend_s) if max_resend_s is not None else 4.0 * self.resend_after_s
+        if not 0 < self.resend_after_s <= self.max_resend_s:
+            raise ValueError("resend_after_s must be > 0 and <= max_resend_s")
+        self._srtt: float | None = None  # smoothed ack round trip (acks of observations sent once)
+        self._rttvar = 0.0
+        self._backoff = 1.0  # doubled at each tick that resent, reset by a round-trip sample
+        self._t_poll: float | None = None  # "now" of the step that polls (RTT samples)
         self.max_batch = int(max_batch)
         self.max_pending = int(max_pending)
         self.max_in_flight = int(max_in_flight)
@@ -176,7 +191,7 @@ class RobotClient:
         self.endpoint.send(M.encode(M.Hello(self.robot_id, self.kind, self.feature_names)))
 
     def flush(self, now: float | None = None) -> int:
-        """Send observations never sent and resend those unacked for ``resend_after_s``; returns the
+        """Send observations never sent and resend those unacked for ``resend_timeout``; returns the
         number of batches sent. Before the server's Welcome, (re)sends the hello instead."""
         t = self._now(now)
         if not self.welcomed:
@@ -225,10 +240,12 @@ class RobotClient:
             if p is None or p.sends != k:  # acked, dropped, or sent again since
                 self._sent.popleft()
                 continue
-            if t - sent_at < self.resend_after_s:
+            if t - sent_at < self.resend_timeout:
                 break
             self._sent.popleft()
             expired.append(s)
+        if expired:  # no ack within the timeout: wait longer next time (until a round trip is seen)
+            self._backoff = min(64.0, 2.0 * self._backoff)
         while self._unsent and self._unsent[0] not in self.pending:
             self._unsent.popleft()
         in_flight = len(self.pending) - self._n_unsent - len(expired)
@@ -264,8 +281,26 @@ class RobotClient:
 
     def step(self, now: float | None = None, timeout: float = 0.0) -> None:
         """``poll`` then ``flush``: call once per control tick."""
-        self.poll(timeout)
+        self._t_poll = self._now(now)
+        try:
+            self.poll(timeout)
+        finally:
+            self._t_poll = None
         self.flush(now)
+
+    @property
+    def resend_timeout(self) -> float:
+        """Seconds an unacked observation waits before it is resent (see the module doc)."""
+        base = self.resend_after_s if self._srtt is None else self._srtt + 4.0 * self._rttvar
+        return min(self.max_resend_s, max(self.resend_after_s, base) * self._backoff)
+
+    def _rtt_sample(self, r: float) -> None:
+        self._backoff = 1.0
+        if self._srtt is None:
+            self._srtt, self._rttvar = r, r / 2.0
+        else:
+            self._rttvar = 0.75 * self._rttvar + 0.25 * abs(self._srtt - r)
+            self._srtt = 0.875 * self._srtt + 0.125 * r
 
     def handle(self, data: bytes) -> None:
         try:
@@ -276,9 +311,16 @@ class RobotClient:
         if isinstance(msg, M.Ack):
             if msg.robot_id != self.robot_id:
                 return
+            t = self._t_poll
+            sample = None
             for s in msg.seqs:
+                p = self.pending.get(s)
+                if t is not None and p is not None and p.sends == 1 and p.last_sent is not None:
+                    sample = t - p.last_sent  # Karn: only observations sent once give a round trip
                 if self._remove(s):
                     self.stats.acked += 1
+            if sample is not None and sample >= 0:
+                self._rtt_sample(sample)
         elif isinstance(msg, M.MapUpdate):
             self._apply_map(msg)
         elif isinstance(msg, M.Welcome):

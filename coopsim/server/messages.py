@@ -62,6 +62,7 @@ ERROR_CODES = (
     "out_of_order",  # seqs not increasing / times going backwards
     "unknown_robot",  # observations before hello
     "robot_mismatch",  # message robot id differs from the sender's address
+    "forbidden",  # put under a robot's key without that robot's credential (transport; never replied)
     "schema",  # batch schema differs from the one agreed at hello
     "unknown_feature",  # hello names a feature dimension the server does not know
     "unexpected",  # a server-to-robot message sent to the server

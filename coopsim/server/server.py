@@ -63,6 +63,18 @@ from coopsim.topo.map import TopologicalMap
 
 log = logging.getLogger(__name__)
 
+#: with a wall-clock budget, one pump handles messages for at most this long (then map and stats run)
+PUMP_SECONDS = 0.25
+#: one store transaction (group commit) takes at most this many messages, and with a wall clock at
+#: most about this long of handling: a message's ack waits for the rest of its group and one commit
+GROUP_MESSAGES = 64
+GROUP_SECONDS = 0.003
+#: with a wall clock, Error replies to one sender at most this many per second (burst as many): a
+#: flood of refused messages is counted in full but not answered in full
+ERROR_REPLIES_PER_S = 20.0
+#: senders whose queue-wait statistics are kept at most
+MAX_WAIT_SENDERS = 64
+
 
 @dataclass
 class ServerConfig:
@@ -171,6 +183,38 @@ class ServerStats:
     sightings_merged: int = 0  # a sighting in a cell that already has one
     sightings_dropped: int = 0  # over max_sightings
     dropped: Counter = field(default_factory=Counter)  # per sender: over its rate or queue limit
+    #: refused by the transport before decoding, by code (also in ``errors``): ``forbidden`` (a put
+    #: under a robot's key without that robot's credential), ``too_large``; never replied to
+    refused: Counter = field(default_factory=Counter)
+    #: Error replies not sent (over ``ERROR_REPLIES_PER_S`` for their sender; counted in ``errors``)
+    errors_unreplied: int = 0
+    #: per sender (at most MAX_WAIT_SENDERS): time from arrival to handling and handling time (wall)
+    waits: dict = field(default_factory=dict)
+
+
+@dataclass
+class WaitStats:
+    """Queue wait (arrival on the transport's thread -> start of handling) and handling time of one
+    sender's messages, in seconds (``coopsim serve`` logs them with the ingest statistics)."""
+
+    n: int = 0
+    wait_sum: float = 0.0
+    wait_max: float = 0.0
+    busy_sum: float = 0.0
+
+    def add(self, wait: float, busy: float) -> None:
+        self.n += 1
+        self.wait_sum += wait
+        self.wait_max = max(self.wait_max, wait)
+        self.busy_sum += busy
+
+    def summary(self) -> str:
+        if not self.n:
+            return "-"
+        return (
+            f"{self.n} msgs, wait mean {1000 * self.wait_sum / self.n:.1f} ms max "
+            f"{1000 * self.wait_max:.0f} ms, handling {1000 * self.busy_sum / self.n:.2f} ms/msg"
+        )
 
 
 @dataclass(eq=False)
@@ -266,6 +310,7 @@ class MappingServer:
         self._sightings: dict[tuple[int, int], _Sighting] = {}
         c = self.config
         self._queue = PeerQueue(c.peer_rate, c.peer_burst, c.peer_queue, time_share=c.peer_time_share)
+        self._error_replies: dict[str, list[float]] = {}
         #: set when the store failed (disk full, db vanished/replaced/read-only): ``serve`` stops
         self.fault: str | None = None
         self._restore(initial_map)
@@ -444,10 +489,10 @@ class MappingServer:
             raise M.MessageError("shape", f"batch has {msg.features.shape[1]} feature dims, hello had {D}")
         self.stats.batches += 1
         seqs = msg.seqs
-        known = self.store.known_seqs(rid, seqs.tolist())
+        last_seq, last_time = self._last.get(rid, (-1, -np.inf))
+        known = self._known_seqs(rid, seqs, last_seq)
         new = np.array([s not in known for s in seqs.tolist()], dtype=bool)
         rejected: list[int] = []
-        last_seq, last_time = self._last.get(rid, (-1, -np.inf))
         ahead = new & (seqs > max(last_seq, -1) + self.config.seq_window)
         far = [int(s) for s in seqs[ahead].tolist()]
         new &= ~ahead
@@ -533,6 +578,18 @@ class MappingServer:
                 )
             )
         return out
+
+    def _known_seqs(self, rid: str, seqs: np.ndarray, last_seq: int) -> set[int]:
+        """Which of a batch's (strictly increasing) seqs are stored. Cheap for the common cases: none
+        can be above the highest stored seq, and a run of consecutive seqs that is all stored is
+        answered by one index range count (a resent or replayed 9000-row batch costs one query, not
+        9000 lookups)."""
+        if len(seqs) == 0 or int(seqs[0]) > last_seq:
+            return set()
+        lo, top = int(seqs[0]), min(int(seqs[-1]), last_seq)
+        if int(seqs[-1]) - lo + 1 == len(seqs) and self.store.count_range(rid, lo, top) == top - lo + 1:
+            return set(range(lo, top + 1))
+        return self.store.known_seqs(rid, [s for s in seqs.tolist() if s <= last_seq])
 
     def _new_sightings(
         self, rid: str, msg: M.ObservationBatch, rows: np.ndarray
@@ -931,30 +988,112 @@ class MappingServer:
 
     # ---- transports --------------------------------------------------------------------------------
 
+    def _take(self, endpoint: ServerEndpoint, timeout: float, max_messages: int | None) -> None:
+        """Move what waits on ``endpoint`` into the fair queue (and the transport's own refusals into
+        the error counts)."""
+        for env in endpoint.receive(timeout=timeout, max_messages=max_messages):
+            if not self._queue.put(env, admitted=env.admitted):
+                self.stats.dropped[env.sender] += 1
+        take_refused = getattr(endpoint, "take_refused", None)  # endpoints before the gate lack it
+        for code, n in (take_refused() if take_refused is not None else {}).items():
+            self.stats.errors[code] += n
+            self.stats.refused[code] += n
+
     def pump(self, endpoint: ServerEndpoint, timeout: float = 0.0, max_messages: int | None = None) -> int:
         """Take every message waiting on ``endpoint`` (waiting up to ``timeout`` s for the first) into
         the fair queue (per-sender rate and queue limits: what is over them is dropped, counted in
-        ``stats.dropped``), handle the queued messages round-robin over the senders (at most
-        ``max_messages``), send the replies, then run a map update if due and publish it. Returns
-        the number of messages handled."""
-        for env in endpoint.receive(timeout=timeout, max_messages=max_messages):
-            if not self._queue.put(env):
-                self.stats.dropped[env.sender] += 1
+        ``stats.dropped``), handle the queued messages least-served sender first (at most
+        ``max_messages``; with a wall-clock budget, for at most ``PUMP_SECONDS``), taking new
+        arrivals into the queue after every message so a robot's message waits for at most the one
+        being handled, send the replies, then run a map update if due and publish it. Returns the
+        number of messages handled."""
+        wall = self.config.peer_time_share > 0
+        self._take(endpoint, timeout if len(self._queue) == 0 else 0.0, max_messages)
         n = 0
-        while max_messages is None or n < max_messages:
-            env = self._queue.pop()
-            if env is None:
+        t_end = _time.monotonic() + PUMP_SECONDS if wall else 0.0
+        while (max_messages is None or n < max_messages) and len(self._queue) and self.fault is None:
+            n += self._pump_group(
+                endpoint, wall, GROUP_MESSAGES if max_messages is None else max_messages - n
+            )
+            if wall and _time.monotonic() >= t_end:
                 break
+        while self.fault is not None and (max_messages is None or n < max_messages) and len(self._queue):
+            env = self._queue.pop()  # after a store fault: each is refused `unavailable`
             n += 1
-            t0 = _time.perf_counter() if self.config.peer_time_share > 0 else 0.0
             for reply in self.handle(env.data, env.sender):
                 endpoint.send(env.sender, reply)
-            if self.config.peer_time_share > 0:
-                self._queue.charge(env.sender, _time.perf_counter() - t0)
         upd = self.maybe_update_map()
         if upd is not None:
             endpoint.publish(upd)
         return n
+
+    def _pump_group(self, endpoint: ServerEndpoint, wall: bool, limit: int) -> int:
+        """Handle up to ``limit`` queued messages (with a wall clock: for at most ``GROUP_SECONDS``)
+        in one store transaction, then send their replies: one commit (one fsync) for all of them
+        instead of one each. Nothing is sent before the commit; if it fails, the group's senders get
+        ``unavailable`` (retryable) instead of its replies, and the server is in fault."""
+        out: list[tuple[str, list[bytes]]] = []
+        n = 0
+        t_group = _time.perf_counter() + GROUP_SECONDS
+        try:
+            with self.store.group():
+                while n < limit and self.fault is None:
+                    env = self._queue.pop()
+                    if env is None:
+                        break
+                    n += 1
+                    t0 = _time.perf_counter() if wall else 0.0
+                    out.append((env.sender, self.handle(env.data, env.sender)))
+                    if wall:
+                        t1 = _time.perf_counter()
+                        self._queue.charge(env.sender, t1 - t0)
+                        self._note_wait(env, t1 - t0)
+                        if t1 >= t_group:
+                            break
+                    else:
+                        self._queue.charge(env.sender, 1.0)  # deterministic runs: a unit per message
+                    self._take(endpoint, 0.0, None)  # new arrivals join before the next turn
+        except StoreFault as exc:
+            self._set_fault(str(exc))
+        if self.fault is not None:  # nothing of this group is acked: it may not be durable
+            err = M.MessageError("unavailable", f"not stored (nothing acked): {self.fault}")
+            for sender in dict.fromkeys(s for s, _ in out):
+                endpoint.send(sender, self._error(err, sender))
+            return n
+        if wall:  # the least-served senders' replies first: a robot's ack is not sent after a flood's
+            out.sort(key=lambda sr: self._queue.vtime(sr[0]))
+        for sender, replies in out:
+            for reply in replies:
+                if wall and reply.startswith(b'{"type":"error"') and not self._may_reply_error(sender):
+                    self.stats.errors_unreplied += 1
+                    continue
+                endpoint.send(sender, reply)
+        return n
+
+    def _may_reply_error(self, sender: str) -> bool:
+        """Token bucket of Error replies per sender (``ERROR_REPLIES_PER_S``, wall clock)."""
+        now = _time.monotonic()
+        b = self._error_replies.get(sender)
+        if b is None:
+            if len(self._error_replies) >= MAX_WAIT_SENDERS * 64:
+                self._error_replies.clear()
+            b = self._error_replies[sender] = [ERROR_REPLIES_PER_S, now]
+        b[0] = min(ERROR_REPLIES_PER_S, b[0] + (now - b[1]) * ERROR_REPLIES_PER_S)
+        b[1] = now
+        if b[0] < 1.0:
+            return False
+        b[0] -= 1.0
+        return True
+
+    def _note_wait(self, env, handling_s: float) -> None:
+        if env.received <= 0:
+            return
+        w = self.stats.waits.get(env.sender)
+        if w is None:
+            if len(self.stats.waits) >= MAX_WAIT_SENDERS:
+                return
+            w = self.stats.waits[env.sender] = WaitStats()
+        w.add(_time.monotonic() - env.received - handling_s, handling_s)
 
     def serve(
         self,
@@ -968,6 +1107,10 @@ class MappingServer:
         when the store failed (disk full, db vanished, replaced or read-only): what was acked is in
         the db, the failed message was refused ``unavailable`` (retryable) and nothing else is acked."""
         endpoint.set_query_handler(self.answer_query)
+        if hasattr(endpoint, "set_gate"):
+            endpoint.set_gate(
+                self._queue.admit, self._queue.affordable
+            )  # budgets checked on the receive thread, before any copy
         t_last, n_last, b_last = _time.monotonic(), self.stats.observations_new, self.stats.batches
         while not should_stop():
             if self.fault is not None:
@@ -978,7 +1121,8 @@ class MappingServer:
                 st = self.stats
                 log.info(
                     "server: ingest %.0f obs/s; %d stored, %d new, %d duplicates, %d batches, "
-                    "%d robots, map v%d, errors %s, dropped %d",
+                    "%d robots, map v%d, errors %s, dropped %d, error replies not sent %d, "
+                    "transport received %d; waits %s",
                     (st.observations_new - n_last) / (now - t_last),
                     self._n_stored,
                     st.observations_new,
@@ -988,7 +1132,11 @@ class MappingServer:
                     self.map_version,
                     dict(st.errors) or "none",
                     sum(st.dropped.values()),
+                    st.errors_unreplied,
+                    getattr(endpoint, "received", lambda: -1)(),
+                    "; ".join(f"{k}: {w.summary()}" for k, w in sorted(st.waits.items())) or "-",
                 )
+                st.waits.clear()
                 t_last, n_last, b_last = now, st.observations_new, st.batches
 
     def close(self) -> None:

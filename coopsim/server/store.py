@@ -112,6 +112,7 @@ class Store:
         if self.path != ":memory:" and mode.lower() != "wal":
             raise StoreError(f"database {self.path}: could not switch to WAL mode (got {mode})")
         self._identity = self._file_identity()
+        self._grouped = False
         self._check_meta()
 
     def _file_identity(self) -> tuple[int, int] | None:
@@ -198,12 +199,17 @@ class Store:
 
     class _Tx:
         """One write transaction; any SQLite failure (disk full, read-only, I/O) or a db file that is
-        not the one opened, before or after the commit, becomes a StoreFault."""
+        not the one opened, before or after the commit, becomes a StoreFault. Inside a
+        :meth:`Store.group` it is part of the group's transaction (committed with it)."""
 
         def __init__(self, store: Store) -> None:
             self.store = store
 
         def __enter__(self) -> sqlite3.Connection:
+            if self.store._grouped:
+                if not self.store.db.in_transaction:  # an earlier write of the group failed
+                    raise StoreFault(f"database {self.store.path}: the group's transaction failed")
+                return self.store.db
             self.store.check_file()
             try:
                 self.store.db.execute("BEGIN IMMEDIATE")
@@ -213,6 +219,13 @@ class Store:
 
         def __exit__(self, et: object, ev: object, tb: object) -> bool:
             db = self.store.db
+            if self.store._grouped:
+                if et is None:
+                    return False
+                self._rollback()  # the whole group is lost: its caller acks none of it
+                if isinstance(ev, sqlite3.Error):
+                    raise StoreFault(f"database {self.store.path}: cannot write ({ev})") from None
+                return False
             if et is None:
                 try:
                     db.execute("COMMIT")
@@ -235,6 +248,28 @@ class Store:
 
     def _tx(self) -> Store._Tx:
         return Store._Tx(self)
+
+    class _Group(_Tx):
+        """Group commit: the writes inside share one transaction, committed (one fsync) at the end."""
+
+        def __enter__(self) -> sqlite3.Connection:
+            if self.store._grouped:
+                raise RuntimeError("store groups do not nest")
+            db = Store._Tx.__enter__(self)
+            self.store._grouped = True
+            return db
+
+        def __exit__(self, et: object, ev: object, tb: object) -> bool:
+            self.store._grouped = False
+            if et is None and not self.store.db.in_transaction:  # a write inside failed (rolled back)
+                raise StoreFault(f"database {self.store.path}: the group's transaction failed")
+            return Store._Tx.__exit__(self, et, ev, tb)
+
+    def group(self) -> Store._Group:
+        """One transaction for several writes (``with store.group(): ...``): a write's method returns
+        before its rows are durable, and the group's exit commits them all at once or raises
+        StoreFault; the caller sends no ack for anything written in a group before its exit."""
+        return Store._Group(self)
 
     # ---- robots ------------------------------------------------------------------------------------
 
@@ -264,6 +299,13 @@ class Store:
             q = f"SELECT seq FROM observations WHERE robot_id=? AND seq IN ({','.join('?' * len(part))})"
             out.update(r[0] for r in self.db.execute(q, (robot_id, *part)))
         return out
+
+    def count_range(self, robot_id: str, lo: int, hi: int) -> int:
+        """How many of this robot's seqs lo..hi (inclusive) are stored (an index range count)."""
+        r = self.db.execute(
+            "SELECT COUNT(*) FROM observations WHERE robot_id=? AND seq BETWEEN ? AND ?", (robot_id, lo, hi)
+        ).fetchone()
+        return int(r[0])
 
     def neighbour_times(self, robot_id: str, seq: int) -> tuple[float | None, float | None]:
         """Times of the stored observations just before and just after ``seq`` (None if none)."""

@@ -20,7 +20,7 @@ from __future__ import annotations
 import logging
 import threading
 from abc import ABC, abstractmethod
-from collections import deque
+from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -39,10 +39,15 @@ class TransportError(CoopsimError):
 
 @dataclass(frozen=True)
 class Envelope:
-    """A message received by the server: the sending robot's id (transport-level) and the bytes."""
+    """A message received by the server: the sending robot's id (transport-level) and the bytes;
+    ``admitted``: the transport already charged it to the sender's budget (the gate of
+    :meth:`ServerEndpoint.set_gate`); ``received``: ``time.monotonic()`` when it arrived (0 = unknown),
+    for the server's queue-wait statistics."""
 
     sender: str
     data: bytes
+    admitted: bool = False
+    received: float = 0.0
 
 
 class ServerEndpoint(ABC):
@@ -62,6 +67,20 @@ class ServerEndpoint(ABC):
     def set_query_handler(self, fn: QueryHandler) -> None:
         """``fn(request_bytes) -> reply_bytes`` answers map queries; it may be called from another
         thread, so it must only read immutable state."""
+
+    def set_gate(  # noqa: B027 - optional
+        self, fn: Callable[[str, int], bool], affordable: Callable[[str, int], bool] | None = None
+    ) -> None:
+        """``fn(sender, size) -> admit?``: a transport that can, calls it on its receive thread before
+        it copies a message (thread-safe ``fn``); the envelopes it delivers are then marked
+        ``admitted``; ``affordable(sender, size)`` only asks (nothing charged), for checks made before
+        the transport knows who really sent it. The default does nothing: the server checks the
+        budget when it queues."""
+
+    def take_refused(self) -> Counter:
+        """Messages the transport refused itself since the last call, by error code (e.g.
+        ``forbidden``: a put under a robot's key without that robot's credential); never replied to."""
+        return Counter()
 
     def close(self) -> None:  # noqa: B027 - optional
         pass

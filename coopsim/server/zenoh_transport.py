@@ -38,13 +38,14 @@ import queue
 import re
 import threading
 import time
+from collections import Counter
 from collections.abc import Callable, Sequence
 from functools import partial
 from typing import Any
 
 from coopsim.server import auth
 from coopsim.server.auth import Credentials
-from coopsim.server.messages import NAME_RE
+from coopsim.server.messages import MAX_MESSAGE_BYTES, NAME_RE
 from coopsim.server.transport import ClientEndpoint, Envelope, QueryHandler, ServerEndpoint, TransportError
 
 log = logging.getLogger(__name__)
@@ -266,6 +267,16 @@ class ZenohServerEndpoint(ServerEndpoint):
         self._owner = _OwnedSession(listen, connect, setup)
         self.session = self._owner.session
         self._inbox = _Inbox()
+        #: robot id -> message-code key (with credentials: a put must be signed by the robot its key
+        #: names, else it is refused ``forbidden``)
+        self._macs: dict[str, bytes] | None = (
+            None if credentials is None else {r: auth.mac_key(r, pw) for r, pw in credentials.users.items()}
+        )
+        self._gate: Callable[[str, int], bool] | None = None
+        self._affordable: Callable[[str, int], bool] = lambda sender, size: True
+        self._refused: Counter = Counter()
+        self._n_samples = 0  # puts that reached the server's subscriber (before any check)
+        self._refused_lock = threading.Lock()
         self._handler: QueryHandler | None = None
         self._pubs: dict[str, object] = {}
         self._lock = threading.Lock()
@@ -275,12 +286,61 @@ class ZenohServerEndpoint(ServerEndpoint):
         self._owner.queryable(f"{prefix}/query/map", self._on_query)
         log.info("zenoh server endpoint on %s (prefix %s)", ", ".join(list(listen) + list(connect)), prefix)
 
+    def _refuse(self, code: str, sender: str) -> None:
+        with self._refused_lock:
+            self._refused[code] += 1
+            n = self._refused[code]
+        if n <= 20 or n % 1000 == 0:
+            log.warning("zenoh server: refused a put under %r: %s (%d so far)", sender, code, n)
+
     def _on_sample(self, sample) -> None:  # zenoh thread
+        """Cheap checks first, before the payload is copied into Python: the message code (with
+        credentials), the size, the sender's budget (the server's gate); then the inbox."""
+        self._n_samples += 1
         try:
             sender = str(sample.key_expr).rsplit("/", 1)[-1]
-            self._inbox.put(Envelope(sender, sample.payload.to_bytes()))
+            payload = sample.payload
+            size = len(payload)
+            if size > MAX_MESSAGE_BYTES:
+                self._refuse("too_large", sender)
+                return
+            data = None
+            gate = self._gate
+            if self._macs is not None:
+                if gate is not None and not self._affordable(sender, size):
+                    gate(sender, size)  # over budget before anything is copied: counted, dropped
+                    return
+                key = self._macs.get(sender)
+                att = sample.attachment
+                data = payload.to_bytes()
+                if key is None or not auth.verify(key, data, None if att is None else att.to_bytes()):
+                    self._refuse("forbidden", sender)
+                    return
+            if gate is not None and not gate(sender, size):
+                return  # over its budget: dropped and counted by the gate
+            if data is None:
+                data = payload.to_bytes()
+            self._inbox.put(Envelope(sender, data, admitted=gate is not None, received=time.monotonic()))
         except Exception:  # noqa: BLE001 - never raise into zenoh
             log.exception("zenoh server: bad sample")
+
+    def set_gate(
+        self, fn: Callable[[str, int], bool], affordable: Callable[[str, int], bool] | None = None
+    ) -> None:
+        """``fn`` charges and admits; ``affordable`` (optional) only asks, before the message code is
+        checked (so a put under robot R's key that R could not afford is dropped uncopied, and a
+        spoofer never spends R's tokens)."""
+        self._gate = fn
+        self._affordable = affordable or (lambda sender, size: True)
+
+    def take_refused(self) -> Counter:
+        with self._refused_lock:
+            out, self._refused = self._refused, Counter()
+        return out
+
+    def received(self) -> int:
+        """Puts that reached the server's subscriber so far (each robot's and every other peer's)."""
+        return self._n_samples
 
     def _on_query(self, query) -> None:  # zenoh thread
         try:
@@ -358,6 +418,8 @@ class ZenohClientEndpoint(ClientEndpoint):
         self.session = self._owner.session
         self._inbox = _Inbox()
         self._closed = False
+        #: the key this robot signs its messages with (credentials only; see coopsim.server.auth)
+        self._mac = None if credentials is None else auth.mac_key(robot_id, credentials.users[robot_id])
         self._pub = self._owner.publisher(f"{prefix}/up/{robot_id}")
         self._owner.subscriber(f"{prefix}/down/{robot_id}", self._on_sample)
         self._owner.subscriber(f"{prefix}/map", self._on_sample)
@@ -391,9 +453,16 @@ class ZenohClientEndpoint(ClientEndpoint):
             time.sleep(0.02)
         return self.server_matched()
 
+    def attachment(self, data: bytes) -> bytes | None:
+        """The message code this robot attaches to ``data`` (None without credentials)."""
+        return None if self._mac is None else auth.sign(self._mac, data)
+
     def send(self, data: bytes) -> None:
         self._usable()
-        self._pub.put(data)
+        if self._mac is None:
+            self._pub.put(data)
+        else:
+            self._pub.put(data, attachment=auth.sign(self._mac, data))
 
     def receive(self, timeout: float = 0.0) -> list[bytes]:
         self._usable()
