@@ -266,11 +266,37 @@ def _hostile_session(address: str, creds_path: str | None, victims: list[str]):
     return ep, msgs, own
 
 
+def _batch_template(rng):
+    """``fill(seq) -> bytes``: a valid one-row batch of ``hostile_0`` with these random features and
+    seq ``seq`` at time ``seq * 0.01`` (the encoding of M.make_batch, with the two arrays swapped in)."""
+    import base64
+    import struct
+
+    x = rng.normal(size=(1, 4))
+    data = M.encode(M.make_batch("hostile_0", "atrv_jr", KINDS["atrv_jr"], [7], [0.07], x))
+    s7 = base64.b64encode(struct.pack("<q", 7))
+    t7 = base64.b64encode(struct.pack("<d", 0.07))
+    assert data.count(s7) == 1 and data.count(t7) == 1
+    head, rest = data.split(s7)
+    mid, tail = rest.split(t7)
+
+    def fill(seq: int) -> bytes:
+        s = base64.b64encode(struct.pack("<q", seq))
+        t = base64.b64encode(struct.pack("<d", seq * 0.01))
+        return b"".join((head, s, mid, t, tail))
+
+    return fill
+
+
 def _hostile(
     address: str, creds_path: str | None, victims: list[str], rate: float, on, stop, sent, ready
 ) -> None:
     """The hostile peer's process: floods while ``on`` is set; reconnects when the server restarts."""
     rng = np.random.default_rng(99)
+    # pre-encoded pools, so this process (on a loaded machine) can keep up the rate: valid batches as
+    # templates whose seq and time are filled in per message, random byte strings
+    valid = [_batch_template(rng) for _ in range(64)]
+    noise = [bytes(rng.integers(0, 256, size=int(rng.integers(1, 4000)), dtype=np.uint8)) for _ in range(256)]
     ep, msgs, own = _hostile_session(address, creds_path, victims)
     ready.set()
     seq = n = 0
@@ -290,14 +316,11 @@ def _hostile(
         t0 = time.monotonic()
         for _ in range(int(rate // 20) + 1):
             r = rng.random()
-            if r < 0.5:  # valid one-row batches from our own id: the expensive kind (a commit each)
+            if r < 0.5:  # valid one-row batches from our own id: the expensive kind (each one stored)
                 seq += 1
-                x = rng.normal(size=(1, 4))
-                own.put(
-                    M.encode(M.make_batch("hostile_0", "atrv_jr", KINDS["atrv_jr"], [seq], [seq * 0.01], x))
-                )
+                own.put(valid[seq % len(valid)](seq))
             elif r < 0.55:
-                own.put(bytes(rng.integers(0, 256, size=int(rng.integers(1, 4000)), dtype=np.uint8)))
+                own.put(noise[int(rng.integers(len(noise)))])
             elif r < 0.6:
                 own.put(M.encode(M.Hello(f"fake_{int(rng.integers(10**6))}", "blimp", KINDS["blimp"])))
             else:

@@ -398,7 +398,7 @@ def test_fair_queue_serves_the_sender_that_used_the_least_first():
 
 def test_fair_queue_is_round_robin_with_unit_costs():
     q = PeerQueue(queue=1000)
-    for k in range(5):
+    for _ in range(5):
         q.put(Envelope("a", b"a"))
         q.put(Envelope("b", b"b"))
     order = []
@@ -579,6 +579,54 @@ def test_resend_queue_is_bounded_oldest_dropped_and_counted():
         c.add_observation(0.1 * i, x)
     assert c.unacked == 100 and c.stats.dropped == 150
     assert list(c.pending) == list(range(150, 250))
+
+
+class _SlowServer:
+    """A client endpoint whose server acks every batch ``delay`` s (sim time) after it was sent."""
+
+    def __init__(self, srv, robot_id, delay):
+        self.srv, self.robot_id, self.delay = srv, robot_id, delay
+        self.now, self.inflight, self.batches = 0.0, [], 0
+
+    def send(self, data):
+        self.batches += 1
+        self.inflight.append((self.now + self.delay, data))
+
+    def receive(self, timeout=0.0):
+        due = [d for t, d in self.inflight if t <= self.now]
+        self.inflight = [(t, d) for t, d in self.inflight if t > self.now]
+        return [r for d in due for r in self.srv.handle(d, self.robot_id)]
+
+    def query(self, data, timeout=1.0):
+        return None
+
+
+def _slow_run(delay, ticks=400):
+    srv = _server()
+    ep = _SlowServer(srv, "atrvjr_0", delay)
+    c = RobotClient(ep, "atrvjr_0", "atrv_jr", GROUND, resend_after_s=0.3, max_resend_s=5.0)
+    rng = np.random.default_rng(22)
+    for i, x in enumerate(_rows(rng, ticks)):
+        ep.now = 0.125 * i
+        c.add_observation(ep.now, x)
+        c.step(now=ep.now)
+    for k in range(200):  # drain
+        ep.now = 0.125 * (ticks + k)
+        c.step(now=ep.now)
+    assert c.unacked == 0 and srv.store.seqs_of("atrvjr_0") == list(range(ticks))
+    srv.close()
+    return c
+
+
+def test_resend_timeout_follows_the_ack_round_trip():
+    """A server that acks 1 s after each batch (a loaded server): with the fixed 0.3 s timeout every
+    observation would be resent about three times; the timeout that follows the measured round trip
+    resends a few at the start and then none (and stays at resend_after_s on a fast link)."""
+    slow = _slow_run(1.0)
+    assert slow.resend_timeout >= 1.0
+    assert slow.stats.resent < 0.1 * 400, slow.stats
+    fast = _slow_run(0.0)
+    assert fast.resend_timeout == 0.3 and fast.stats.resent == 0
 
 
 class _CountingDict(OrderedDict):
