@@ -5,22 +5,38 @@ Setup: `coopsim serve --credentials` on a loopback TLS port (a throw-away PKI,
 :func:`coopsim.server.auth.write_local_credentials`; ``--insecure`` runs it open), ``--robots`` robots
 (half ATRV-Jr, half blimp) in this process, each a :class:`RobotClient` behind a
 :class:`LossyClientEndpoint` (``--loss`` both ways) over Zenoh, producing one observation per 0.125 s
-of simulated time for ``--sim-minutes`` (the loop runs faster than real time; resends use wall time).
-The server is SIGKILLed ``--kills`` times at random ticks and restarted on the same db after
-``--down-s``. A hostile peer (its own process, authenticated as ``hostile_0``) sends at least
-``--hostile-rate`` messages/s during the odd half-minutes of simulated time (on/off windows): batches
-claiming other robots' ids (body and key), oversized batches, extreme values (1e300, seq 2^63-1,
-times 1e12), random bytes, hellos for fake ids and for the real robots with another kind.
+of simulated time for ``--sim-minutes`` at ``--ticks-per-s`` ticks per wall second (8 = real time;
+resends use wall time). The server is SIGKILLed ``--kills`` times at random ticks and restarted on
+the same db after ``--down-s``. A hostile peer (its own process, authenticated as ``hostile_0``)
+puts at least ``--hostile-rate`` messages/s during the odd half-minutes of simulated time (on/off
+windows, so both latencies are measured in one run under the same machine load): puts under the
+other robots' keys (unsigned or with its own message code: refused ``forbidden``) and batches in
+their names under its own key (``robot_mismatch``), oversized batches, extreme values (1e300, seq
+2^63-1, times 1e12), random bytes, hellos for fake ids and for the real robots with another kind,
+and valid one-row batches of its own (pre-encoded, so the hostile process keeps its rate on a loaded
+machine). ``--hostile-sink`` makes it flood a second server instead (a control: the same CPU load,
+none of the handling); ``--hostile-rate 0`` runs no hostile peer (a control of the windows).
 
-Checks (printed, exit 1 if one fails): every (robot, seq) a robot saw acked is in the db exactly once,
-and at the end every observation produced is stored; ``PRAGMA integrity_check`` is ok; the
-legitimate robots' median ack latency (first send -> ack, wall time) with the hostile peer active is
-at most 2x the median in the windows without it; the server's RSS stays bounded (max over the last
+Acks are stamped when they arrive (the loop polls every millisecond between ticks), so a latency is
+first send -> arrival of the ack, not rounded up to the next tick. Printed: per robot produced /
+acked / stored / acked-but-missing / duplicates; the hostile peer's rate and what the server refused
+(``forbidden``, ``robot_mismatch``, other codes, dropped over budget, error replies not sent, puts
+that reached it: summed over the server's lives from its statistics lines); the server's mean queue
+wait and handling time per sender; the median ack latency without / with the hostile peer over all
+acked observations and without the first ``--guard-s`` of each window and ``--kill-guard-s`` after a
+kill; CPU seconds per wall second of the server, the hostile peer and the robots in each kind of
+window, and the server's by thread (Zenoh's ``rx`` threads run the receive callbacks); RSS; the
+machine's load average.
+
+Checks (exit 1 if one fails): every (robot, seq) a robot saw acked is in the db exactly once, and at
+the end every observation produced is stored; ``PRAGMA integrity_check`` is ok; the hostile peer put
+at least 0.9 x min(1000, ``--hostile-rate``) messages/s; both latency ratios (with / without the
+hostile peer) are at most ``--latency-limit``; the server's RSS stays bounded (max over the last
 third of the run <= 1.5x the max over the first third + 20 MB, in runs of 10 simulated minutes or
 more; and <= 1 GB in any run).
 
-    python benchmarks/soak_server.py                      # 4 robots x 30 simulated minutes (the issue)
-    python benchmarks/soak_server.py --sim-minutes 1 --kills 1   # short (what the CI test runs)
+    python benchmarks/soak_server.py --ticks-per-s 8 --down-s 3   # the issue's soak, in real time
+    python benchmarks/soak_server.py --sim-minutes 1 --kills 1    # short (what the CI test runs)
 """
 
 from __future__ import annotations

@@ -80,7 +80,8 @@ def _client(address, robot, creds, names=GROUND, kind="atrv_jr"):
 def test_credentials_bind_robot_ids_and_pin_the_server(tmp_path, pki):
     address = f"tls/127.0.0.1:{_free_port()}"
     db = tmp_path / "s.db"
-    proc = _serve(address, db, tmp_path / "serve.log", pki / "server.toml")
+    # no map fit (not needed here): on a loaded machine its worker delays the shutdown past _stop's 10 s
+    proc = _serve(address, db, tmp_path / "serve.log", pki / "server.toml", "--min-observations", "100000")
     creds = load_credentials(pki / "robots.toml")
     try:
         ep, c = _client(address, "atrvjr_0", creds)

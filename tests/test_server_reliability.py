@@ -360,6 +360,40 @@ def test_case6_a_flooding_peer_is_rate_limited_and_queued_fairly():
     assert srv.store.count_observations("hostile_0") <= 64
 
 
+class _FloodThenRobot(_Flood):
+    """A flood queued first; the legitimate batch arrives while the server works through it (at the
+    sixth look at the inbox: the server has handled five flood messages)."""
+
+    def __init__(self, envs, late):
+        super().__init__(envs)
+        self.late, self.looks = late, 0
+
+    def receive(self, timeout=0.0, max_messages=None):
+        out = super().receive(timeout, max_messages)
+        self.looks += 1
+        if self.late is not None and self.looks > 5:
+            out, self.late = [*out, self.late], None
+        return out
+
+
+def test_case6_a_robot_arriving_during_a_flood_waits_for_one_message_not_the_backlog():
+    """The fair queue only helps if what arrives while the server works joins it: the server takes new
+    arrivals after every message (it used to drain the whole queue first: the robot waited for the
+    flood's backlog of peer_queue messages)."""
+    srv = _server(peer_rate=0.0, peer_queue=256, min_observations=10_000)
+    _hello(srv)
+    _hello(srv, robot="hostile_0")
+    rng = np.random.default_rng(23)
+    flood = [
+        Envelope("hostile_0", _batch([k], [k * 0.01], _rows(rng, 1), robot="hostile_0")) for k in range(200)
+    ]
+    ep = _FloodThenRobot(flood, Envelope("atrvjr_0", _batch([0], [0.0], _rows(rng, 1))))
+    srv.pump(ep)
+    order = [rid for rid, m in ep.sent if isinstance(m, M.Ack)]
+    assert len(order) == 201
+    assert order.index("atrvjr_0") <= 6, order.index("atrvjr_0")  # 5 handled, at most 1 more
+
+
 def test_peer_queue_token_bucket_refills_with_time():
     now = [0.0]
     q = PeerQueue(rate=10.0, burst=5, queue=100, clock=lambda: now[0])

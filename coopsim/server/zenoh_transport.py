@@ -274,7 +274,8 @@ class ZenohServerEndpoint(ServerEndpoint):
         )
         self._gate: Callable[[str, int], bool] | None = None
         self._affordable: Callable[[str, int], bool] = lambda sender, size: True
-        self._refused: Counter = Counter()
+        self._refused: Counter = Counter()  # since the last take_refused
+        self._refused_total: Counter = Counter()
         self._n_samples = 0  # puts that reached the server's subscriber (before any check)
         self._refused_lock = threading.Lock()
         self._handler: QueryHandler | None = None
@@ -289,7 +290,8 @@ class ZenohServerEndpoint(ServerEndpoint):
     def _refuse(self, code: str, sender: str) -> None:
         with self._refused_lock:
             self._refused[code] += 1
-            n = self._refused[code]
+            self._refused_total[code] += 1
+            n = self._refused_total[code]
         if n <= 20 or n % 1000 == 0:
             log.warning("zenoh server: refused a put under %r: %s (%d so far)", sender, code, n)
 
