@@ -273,7 +273,10 @@ def test_thirty_percent_loss_over_the_network_loses_nothing(server):
     for c in clients:
         assert c.stats.acked == n and c.stats.rejected == 0
         st = lossy[c.robot_id].stats
-        assert st["dropped_out"] > 0.2 * st["sent"] and st["dropped_in"] > 0
+        # the loss was applied: at least 3 sigma below the binomial mean (the client resends little,
+        # its timeout following the round trip, so a batch count of ~60 is enough here)
+        n_out = st["sent"]
+        assert st["dropped_out"] >= 0.3 * n_out - 3 * (0.21 * n_out) ** 0.5 and st["dropped_in"] > 0
     # counted in the server's store: every observation once
     store = Store(server[2], NAMES)
     for c in clients:

@@ -69,9 +69,10 @@ PUMP_SECONDS = 0.25
 #: most about this long of handling: a message's ack waits for the rest of its group and one commit
 GROUP_MESSAGES = 64
 GROUP_SECONDS = 0.003
-#: with a wall clock, Error replies to one sender at most this many per second (burst as many): a
-#: flood of refused messages is counted in full but not answered in full
-ERROR_REPLIES_PER_S = 20.0
+#: with a wall clock, Error replies to one sender at most this many per second (burst
+#: ERROR_REPLIES_BURST): a flood of refused messages is counted in full but not answered in full
+ERROR_REPLIES_PER_S = 50.0
+ERROR_REPLIES_BURST = 200.0
 #: senders whose queue-wait statistics are kept at most
 MAX_WAIT_SENDERS = 64
 
@@ -1077,8 +1078,8 @@ class MappingServer:
         if b is None:
             if len(self._error_replies) >= MAX_WAIT_SENDERS * 64:
                 self._error_replies.clear()
-            b = self._error_replies[sender] = [ERROR_REPLIES_PER_S, now]
-        b[0] = min(ERROR_REPLIES_PER_S, b[0] + (now - b[1]) * ERROR_REPLIES_PER_S)
+            b = self._error_replies[sender] = [ERROR_REPLIES_BURST, now]
+        b[0] = min(ERROR_REPLIES_BURST, b[0] + (now - b[1]) * ERROR_REPLIES_PER_S)
         b[1] = now
         if b[0] < 1.0:
             return False
