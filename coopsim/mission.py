@@ -564,6 +564,10 @@ class _Mission:
         self._victims_logged = (0, 0)
         self._score = (0, 0)
         self._link_up: dict[str, bool] = {}
+        #: the allocation trace (see _trace_goals)
+        self.goal_trace: list[tuple[float, str, int | None, float, float]] = []
+        self.goal_conflict_ticks = 0
+        self._goal_now: dict[str, tuple[int | None, float, float] | None] = {}
 
     # -- the rescue task ------------------------------------------------------------------------
     def _setup_rescue(self) -> tuple[Any, Any]:
@@ -616,10 +620,14 @@ class _Mission:
 
         if self.opts.server == "inproc":
             from coopsim.server import InProcessHub, MappingServer, ServerConfig
+            from coopsim.server.allocation import AllocationConfig
 
             self.hub = InProcessHub()
             cfg = self.opts.server_config or ServerConfig(
-                map_period_s=10.0, synchronous="NORMAL", random_state=self.opts.seed
+                map_period_s=10.0,
+                synchronous="NORMAL",
+                random_state=self.opts.seed,
+                allocation=AllocationConfig() if self.sc.mission.allocation == "hungarian" else None,
             )
             self.server = MappingServer(
                 global_feature_names(self.sc), cfg, db_path=":memory:", initial_map=self.initial_map
@@ -818,6 +826,7 @@ class _Mission:
             self.robots[a].tracker.update(self.obs[a])
         self._collect()
         self._check_reached()
+        self._trace_goals()
 
     def _pump_server(self) -> None:
         assert self.server is not None and self.server_endpoint is not None
@@ -831,6 +840,30 @@ class _Mission:
             self.radio.arrivals = []
 
     # -- bookkeeping ----------------------------------------------------------------------------
+    def _trace_goals(self) -> None:
+        """The ground robots' victim goals this tick (the allocation trace, docs/mission.md): a row
+        ``(t, robot, victim id or None, x, y)`` in :attr:`goal_trace` whenever a robot's goal changes,
+        and :attr:`goal_conflict_ticks` += 1 on a tick where two ground robots drive to goals within
+        ``mission.found_radius_m`` of each other (one victim chased twice)."""
+        goals = []
+        for a, r in self.robots.items():
+            if r.kind != "atrv_jr" or not r.alive:
+                continue
+            g = getattr(getattr(r.policy, "role", None), "goal", None)
+            cur = None if g is None or g.explore else (g.victim_id, float(g.xy[0]), float(g.xy[1]))
+            if self._goal_now.get(a) != cur:
+                self._goal_now[a] = cur
+                self.goal_trace.append((self.t, a, *(cur if cur is not None else (None, math.nan, math.nan))))
+            if cur is not None:
+                goals.append(cur)
+        rad = float(self.sc.mission.found_radius_m)
+        clash = any(
+            math.hypot(p[1] - q[1], p[2] - q[2]) <= rad or (p[0] is not None and p[0] == q[0])
+            for i, p in enumerate(goals)
+            for q in goals[i + 1 :]
+        )
+        self.goal_conflict_ticks += int(clash)
+
     def _collect(self) -> None:
         self.truth_t.append(self.t)
         for a in self.names:

@@ -221,6 +221,11 @@ def collect_metrics(run: Any) -> dict[str, Any]:
             [c for p in pols if (c := getattr(p, "plan_log", None)) is not None],
         )
     )
+    # the allocation trace (mission._trace_goals): ticks with one victim chased by two ground robots
+    m["goal_conflict_ticks"] = int(getattr(run, "goal_conflict_ticks", 0))
+    m["victim_goal_changes"] = sum(1 for row in getattr(run, "goal_trace", []) if math.isfinite(row[3]))
+    alloc = getattr(run.server, "allocator", None) if run.server is not None else None
+    m["allocation_solves"] = int(alloc.n_solves) if alloc is not None else 0
     m["map_updates"] = int(run.server.stats.map_updates) if run.server is not None else 0
     m["map_last_update_s"] = float(run.n_states_t[-1][0]) if run.n_states_t else float("nan")
     m["link_diff_mean"] = m["links_air_only"] = float("nan")
@@ -434,6 +439,10 @@ def write_report(run: Any, metrics: dict[str, Any], out_dir: Path) -> Path:
         "victims": victims_rows,
         "reports": [{"t": t, "x": x, "y": y, "robot": who} for t, x, y, who in run.reports],
         "events": [{"t": t, "kind": k, "text": s} for t, k, s in run.events()],
+        "goal_trace": [
+            {"t": t, "robot": a, "victim": v, "x": _jsonable(x), "y": _jsonable(y)}
+            for t, a, v, x, y in getattr(run, "goal_trace", [])
+        ],
         "plots": pngs,
         "recording": str(run.opts.record) if run.opts.record is not None else None,
         "interrupted": bool(getattr(run, "interrupted", False)),

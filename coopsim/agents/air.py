@@ -10,6 +10,15 @@ features (5.5). Then it follows the ground robot (:meth:`~coopsim.control.BlimpG
 ``relay_weight``), so that it keeps relaying the ground robot's radio and its down camera sees the
 ground robot's surroundings: the server joins those observations of one instant into co-observation
 rows (docs/mapping.md), the bridge between ground and air views of one place.
+
+**Teams of blimps** (issue 14, docs/mission.md "Large teams"): with n > 1 blimps the site is split into
+n strips of equal area across its longer side (:func:`~coopsim.control.assignment.strip_partition`),
+and each blimp flies the same footprint-aware coverage pattern over its own strip only. Strips go to
+blimps by the Hungarian method on the distance from each blimp's start to each strip's centre. Every
+blimp computes that partition itself from the scenario -- the mission plan every robot carries (the
+team and its start poses), not another robot's state -- so all blimps agree without a message.
+After coverage blimp k (in the blimps' order) follows ground robot k mod (number of ground robots),
+so a big team spreads its relays over the ground robots instead of stacking them over one.
 """
 
 from __future__ import annotations
@@ -29,6 +38,7 @@ from coopsim.control import (
     CoverageFlight,
     FormationConfig,
 )
+from coopsim.control.assignment import strip_partition
 from coopsim.scenario import Scenario
 
 __all__ = ["AirConfig", "AirRole"]
@@ -40,6 +50,7 @@ class AirConfig:
 
     coverage_altitude: float = 20.0
     coverage_overlap: float = 0.15
+    partition: bool = True  # with several blimps, each covers its own strip of the site
     blimp: BlimpGuidanceConfig = field(default_factory=lambda: BlimpGuidanceConfig(cruise=0.7))
     formation: FormationConfig = field(
         default_factory=lambda: FormationConfig(offset_xy=(-4.0, 0.0), altitude_above=15.0, relay_weight=0.5)
@@ -49,9 +60,45 @@ class AirConfig:
 class AirRole:
     """Coverage flight, then formation relay over the ground robot."""
 
-    def __init__(self, scenario: Scenario, config: AirConfig, dt: float) -> None:
+    def __init__(self, scenario: Scenario, config: AirConfig, dt: float, name: str | None = None) -> None:
         self.scenario, self.config, self.dt = scenario, config, dt
+        self.name = name
         self.covering = True
+        self._team_info = self._team()
+        self.area = self._coverage_area()
+
+    def _team(self) -> tuple[list[str], list[str], list[tuple[float, float]]]:
+        """(blimp agent names, ground agent names, blimp start xy) from the scenario's team."""
+        from coopsim.env import _agent_names
+
+        names = _agent_names(self.scenario)
+        blimps = [a for a, r in zip(names, self.scenario.robots, strict=True) if r.kind == "blimp"]
+        ground = [a for a, r in zip(names, self.scenario.robots, strict=True) if r.kind != "blimp"]
+        starts = [(r.start.x, r.start.y) for r in self.scenario.robots if r.kind == "blimp"]
+        return blimps, ground, starts
+
+    def _coverage_area(self) -> tuple[float, float, float, float]:
+        """This blimp's coverage rectangle: its strip of the site (several blimps), else the site."""
+        sx, sy = (float(v) for v in self.scenario.site.size)
+        site = (0.0, 0.0, sx, sy)
+        if not self.config.partition or self.name is None:
+            return site
+        blimps, _, starts = self._team_info
+        if len(blimps) < 2 or self.name not in blimps:
+            return site
+        return strip_partition(site, len(blimps), starts)[blimps.index(self.name)]
+
+    def _leader(self, view: RobotView) -> str | None:
+        """The ground robot this blimp follows: the k-th blimp follows ground robot k mod n."""
+        ground = sorted(n for n in view.teammates if not n.startswith("blimp"))
+        if not ground:
+            return None
+        blimps, team_ground, _ = self._team_info
+        if self.name in blimps and team_ground:
+            want = team_ground[blimps.index(self.name) % len(team_ground)]
+            if want in view.teammates:
+                return want
+        return ground[0]
 
     def _down_fov(self) -> float:
         for r in self.scenario.robots:
@@ -61,14 +108,11 @@ class AirRole:
 
     def reset(self, view: RobotView, rng: np.random.Generator) -> None:
         c = self.config
-        sx, sy = (float(v) for v in self.scenario.site.size)
         self.guidance = BlimpGuidance(c.blimp)
         cov = CoverageConfig(
             altitude=c.coverage_altitude, fov=math.radians(self._down_fov()), overlap=c.coverage_overlap
         )
-        self.coverage = CoverageFlight(
-            (0.0, 0.0, sx, sy), cov, start_xy=view.pose[:2], guidance=self.guidance
-        )
+        self.coverage = CoverageFlight(self.area, cov, start_xy=view.pose[:2], guidance=self.guidance)
         self.covering = True
 
     def act(self, obs: Mapping[str, Any], view: RobotView) -> np.ndarray:
@@ -80,8 +124,8 @@ class AirRole:
             if act is not None:
                 return np.asarray(act, dtype=np.float32)
             self.covering = False
-        ground = sorted(n for n in view.teammates if not n.startswith("blimp"))
-        if not ground:  # nobody to follow: hold over the site centre
+        leader = self._leader(view)
+        if leader is None:  # nobody to follow: hold over the site centre
             sx, sy = self.scenario.site.size
             act = self.guidance.go_to(
                 view.pose, z, view.vz, (sx / 2, sy / 2), c.coverage_altitude, self.dt, yaw_rate=rate
@@ -92,7 +136,7 @@ class AirRole:
             view.pose,
             z,
             view.vz,
-            view.teammates[ground[0]],
+            view.teammates[leader],
             self.dt,
             c.formation,
             base_xy=base,

@@ -54,6 +54,7 @@ import numpy as np
 
 from coopsim.agents.base import RobotView, laser_scan
 from coopsim.agents.map_client import MapClient
+from coopsim.agents.teamwork import SharedAllocation
 from coopsim.control import (
     BehaviorConfig,
     ExplorationConfig,
@@ -103,6 +104,7 @@ class GroundConfig:
     site_margin_m: float = 1.0
     choose_every: int = 8
     state_hold: int = 3
+    follow_allocation: bool = True  # drive only to the victim the server's allocation gives (teamwork.py)
 
     def __post_init__(self) -> None:
         if self.navigation not in ("topological", "bearing"):
@@ -121,6 +123,7 @@ class Goal:
     best_d: float = math.inf  # closest approach so far (m) and when
     t_best: float = 0.0
     stalls: int = 0
+    victim_id: int | None = None  # the server allocation's victim id (None without an allocation)
 
     @property
     def explore(self) -> bool:
@@ -158,6 +161,7 @@ class GroundNavigation:
         self._held: int | None = None  # the navigation's state (see _nav_state)
         self._candidate: tuple[int | None, int] = (None, 0)
         self._seen_obs = -1
+        self.allocation = SharedAllocation(name) if config.follow_allocation else None
 
     def reset(self, view: RobotView, rng: np.random.Generator) -> None:
         c = self.config
@@ -227,6 +231,7 @@ class GroundNavigation:
     # -------------------------------------------------------------------------------- the tick
     def act(self, obs: Mapping[str, Any], view: RobotView, mapc: MapClient, learning: bool) -> np.ndarray:
         self._tick += 1
+        self._check_allocation(view, mapc)
         self._visited.add(self._cell(view.pose[:2]))
         ranges, angles = laser_scan(obs)
         back = self._unstick(view, obs) if self.tilt.mode == "drive" else None  # the guard backs out itself
@@ -291,6 +296,11 @@ class GroundNavigation:
             self._give_up(view, "timeout")
             g = None
         if (g is None or g.explore) and self._tick % c.choose_every == 0:
+            if self.allocation is not None and self.allocation.active(mapc.map_update):
+                self._allocated_goal(view, mapc)  # the server's allocation names the only victim
+                if self.goal is None:
+                    self._choose_exploration(view, None)
+                return
             cands = self._victims(view, mapc)
             if cands:
                 cur = self._nav_state(mapc)
@@ -310,6 +320,47 @@ class GroundNavigation:
                 return
         if self.goal is None:
             self._choose_exploration(view, None)
+
+    def _check_allocation(self, view: RobotView, mapc: MapClient) -> None:
+        """Drop a victim goal the server's allocation no longer gives this robot, or whose lease has
+        ended on the robot's clock (every tick, before any other behaviour: teamwork.py)."""
+        g = self.goal
+        if self.allocation is None or g is None or g.explore:
+            return
+        if self.allocation.keep(mapc.map_update, view.t, g.victim_id):
+            return
+        self.events.append((view.t, "replan", f"{self.name}: victim {g.victim_id} no longer allocated to it"))
+        self.goal = None
+        if self.navigator is not None:
+            self.navigator.goal = None
+
+    def _allocated_goal(self, view: RobotView, mapc: MapClient) -> None:
+        """Adopt the victim the newest allocation gives this robot (unless reached or recently given
+        up by it); no goal when it gives none."""
+        assert self.allocation is not None
+        a = self.allocation.goal(mapc.map_update, view.t)
+        if a is None:
+            return
+        c = self.config
+        recent_fail = [p for p, t in self.failed if view.t - t < c.retry_s]
+        if any(np.linalg.norm(a.xy - p) <= c.confirm_radius_m for p in self.done + recent_fail):
+            return
+        sid = (
+            a.state_id if a.state_id is not None and mapc.map is not None and a.state_id in mapc.map else None
+        )
+        self.goal = Goal(a.xy, sid, view.t, t_best=view.t, victim_id=a.victim_id)
+        if sid is not None and self.navigator is not None:
+            self.navigator.set_goal(sid)
+        self.goal_log.append(
+            {"t": view.t, "kind": "victim", "xy": (float(a.xy[0]), float(a.xy[1])), "victim": a.victim_id}
+        )
+        self.events.append(
+            (
+                view.t,
+                "replan",
+                f"{self.name}: allocated victim {a.victim_id} at ({a.xy[0]:.1f}, {a.xy[1]:.1f})",
+            )
+        )
 
     def _give_up(self, view: RobotView, why: str) -> None:
         g = self.goal

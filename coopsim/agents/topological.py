@@ -151,7 +151,7 @@ class TopologicalAgent:
         self.events: list[tuple[float, str, str]] = []  # (t, kind, text) for the recorder
         self.role: GroundNavigation | AirRole | TeleopGround
         if kind == "blimp":
-            self.role = AirRole(scenario, self.config.air, self.dt)
+            self.role = AirRole(scenario, self.config.air, self.dt, name=robot)
         elif self.config.navigation == "teleop":  # the driven learning tour (agents/teleop.py)
             self.role = TeleopGround(self.config.teleop)
             self.role.events = self.events

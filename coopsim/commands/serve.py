@@ -213,6 +213,17 @@ def _limit_blas_threads(n: int | None) -> None:
         log.debug("numpy already loaded: BLAS thread settings may not apply")
 
 
+def _allocation(args: argparse.Namespace) -> object | None:
+    """The victim allocation of ``--scenario``'s ``mission.allocation`` (docs/mission.md, "Large
+    teams"); None without a scenario or with ``allocation = "none"``."""
+    if not getattr(args, "scenario", None):
+        return None
+    from coopsim.scenario import load
+    from coopsim.server.allocation import AllocationConfig
+
+    return AllocationConfig() if load(args.scenario).mission.allocation == "hungarian" else None
+
+
 def run(args: argparse.Namespace) -> int:
     _limit_blas_threads(args.blas_threads)
     from coopsim.server.server import MappingServer, ServerConfig
@@ -253,6 +264,7 @@ def run(args: argparse.Namespace) -> int:
         peer_burst=max(1, int(10 * peer_rate)),
         max_robots=args.max_robots,
         peer_time_share=args.peer_time_share,
+        allocation=_allocation(args),
     )
     # open the network endpoint first: a bad or busy address must not leave a new empty db behind
     endpoint = ZenohServerEndpoint(listen, connect, prefix=args.prefix, credentials=credentials)

@@ -539,6 +539,11 @@ class Mission(_Model):
     reach_radius_m: PosFloat = 3.0
     """a victim counts as reached (aid delivered) when a ground robot's true position comes within
     this distance of it (m, > 0)"""
+    allocation: Literal["none", "hungarian"] = "none"
+    """victim allocation among the ground robots: "hungarian" = the mapping server assigns each
+    victim on the shared map to at most one ground robot (Hungarian method on distances, leases
+    published with the map; docs/mission.md, "Large teams"); "none" = each ground robot picks its own
+    goal (the nearest by its plan)"""
 
 
 class RewardTerms(_Model):

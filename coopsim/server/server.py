@@ -48,6 +48,7 @@ import numpy as np
 
 from coopsim.errors import CoopsimError
 from coopsim.server import messages as M
+from coopsim.server.allocation import AllocationConfig, VictimAllocator
 from coopsim.server.builder import DynamicEMBuilder, MapBuilder, assign_states
 from coopsim.server.fairness import PeerQueue
 from coopsim.server.store import RobotRecord, Store, StoreFault
@@ -141,6 +142,9 @@ class ServerConfig:
     peer_burst: int = 200
     peer_queue: int = 256
     peer_time_share: float = 0.0
+    allocation: AllocationConfig | None = None
+    """victim allocation among the ground robots, published with every map update
+    (:mod:`coopsim.server.allocation`); None = none (each ground robot picks its own goal)"""
 
     def __post_init__(self) -> None:
         bad = [
@@ -309,6 +313,9 @@ class MappingServer:
         self._executor: ThreadPoolExecutor | None = None
         self._job: tuple | None = None
         self._sightings: dict[tuple[int, int], _Sighting] = {}
+        #: victim allocation (config.allocation), fed with the robots' positions as they arrive
+        self.allocator = VictimAllocator(self.config.allocation) if self.config.allocation else None
+        self._alloc_seen: dict[str, int] = {}
         c = self.config
         self._queue = PeerQueue(c.peer_rate, c.peer_burst, c.peer_queue, time_share=c.peer_time_share)
         self._error_replies: dict[str, list[float]] = {}
@@ -749,6 +756,8 @@ class MappingServer:
         if result is None:
             return None
         m, annotations, counted = result
+        if self.allocator is not None:
+            annotations = {**annotations, "allocation": self._allocate(annotations)}
         try:
             data = self._publish_map(
                 m, time=float(self._latest_time), annotations=annotations, consumed=consumed
@@ -768,6 +777,21 @@ class MappingServer:
             self.stats.last_map_seconds,
         )
         return data
+
+    def _allocate(self, annotations: dict) -> dict:
+        """The victim allocation of this map update (:mod:`coopsim.server.allocation`): the robots'
+        positions received since the last one, the sightings as annotated, one Hungarian re-solve at
+        the latest observation time."""
+        assert self.allocator is not None
+        rows = []
+        for r in self._recent:
+            if r.seq > self._alloc_seen.get(r.robot_id, -1):
+                rows.append((r.robot_id, r.kind, r.time, r.position))
+                self._alloc_seen[r.robot_id] = r.seq
+        self.allocator.set_sightings(annotations.get("victims", []))
+        self.allocator.add_positions(rows)
+        t = float(self._latest_time) if np.isfinite(self._latest_time) else 0.0
+        return self.allocator.update(t)
 
     # ---- co-observation rows -----------------------------------------------------------------------
 
