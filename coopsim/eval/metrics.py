@@ -55,7 +55,13 @@ METRICS: dict[str, str] = {
     "(a robot out of radio range, a stalled server) ends well before sim_time_s",
     "comms_delivered": "messages from the robots that reached the server",
     "comms_lost": "message transmissions lost on the way (per try)",
-    "comms_relayed": "transmissions that went through the blimp relay",
+    "comms_relayed": "transmissions that went through a blimp relay (any blimp in range of both ends)",
+    # large teams (issue 14): the server's victim allocation and the per-tick trace of the goals
+    "goal_conflict_ticks": "control ticks on which two ground robots drove to one victim (victim goals "
+    "within found_radius_m of each other, or the same allocated victim); 0 with the allocation",
+    "victim_goal_changes": "victim goals the ground robots adopted (rows of the report's goal_trace)",
+    "allocation_solves": "Hungarian re-solves of the server's victim allocation (one per map update; "
+    "0 with mission.allocation = none)",
     "comms_resent": "transmissions that were resends of an unacknowledged observation batch",
     "comms_dropped": "oldest unacknowledged observations a robot dropped from its bounded resend "
     "queue (RobotClient max_pending)",
