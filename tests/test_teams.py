@@ -329,14 +329,10 @@ def test_comms_relay_through_whichever_blimp_is_in_range():
 
 
 def test_large_site_scenarios_are_the_generators_output_and_pass_check(tmp_path):
-    import importlib.util
-
     from coopsim.scenario import load
+    from coopsim.scenario.large_site import main
 
-    spec = importlib.util.spec_from_file_location("large_site", ROOT / "scenarios" / "large_site.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    mod.main(tmp_path)
+    main(tmp_path)
     for n, pairs in ((8, 4), (16, 8)):
         name = f"large_site_{n}.toml"
         assert (ROOT / "scenarios" / name).read_text() == (tmp_path / name).read_text()
@@ -358,3 +354,46 @@ def test_blimps_of_the_large_team_cover_disjoint_strips_of_the_site():
     assert AirRole(sc, AirConfig(partition=False), 0.125, name="blimp_0").area == (0.0, 0.0, 140.0, 100.0)
     solo = load(ROOT / "scenarios" / "earthquake.toml")
     assert AirRole(solo, AirConfig(), 0.125, name="blimp_0").area == (0.0, 0.0, 100.0, 80.0)
+
+
+# ------------------------------------------------------------------------- a mission of 8 robots
+
+
+@pytest.mark.slow
+def test_eight_robot_mission_never_sends_two_ground_robots_to_one_victim(tmp_path):
+    """large_site_8 (4 ATRV-Jr + 4 blimps) for 120 s: the blimps' strips find victims, the server
+    allocates them, and at no tick do two ground robots drive to one victim (the report's goal trace,
+    checked here tick by tick, and the mission's own count)."""
+    import json
+
+    from coopsim.mission import MissionOptions, run_mission
+
+    res = run_mission(
+        ROOT / "scenarios" / "large_site_8.toml", MissionOptions(seed=0, time_limit_s=120.0, out_dir=tmp_path)
+    )
+    m = res.metrics
+    assert m["goal_conflict_ticks"] == 0
+    assert m["allocation_solves"] >= 5
+    assert m["victims_found"] >= 4
+    rep = json.loads((tmp_path / "report.json").read_text())
+    trace = rep["goal_trace"]
+    # replay the trace tick by tick (rows of one tick together): every robot's goal after each tick
+    now: dict[str, tuple] = {}
+    goal_robots = set()
+    ticks: dict[float, list] = {}
+    for row in trace:
+        ticks.setdefault(row["t"], []).append(row)
+    assert len(ticks) >= 3
+    for t in sorted(ticks):
+        for row in ticks[t]:
+            now[row["robot"]] = None if row["x"] is None else (row["victim"], row["x"], row["y"])
+            if row["x"] is not None:
+                goal_robots.add(row["robot"])
+        goals = [g for g in now.values() if g is not None]
+        ids = [g[0] for g in goals]
+        assert None not in ids  # with the allocation every victim goal is an allocated victim
+        assert len(ids) == len(set(ids)), (t, now)
+        for i, p in enumerate(goals):
+            for q in goals[i + 1 :]:
+                assert math.hypot(p[1] - q[1], p[2] - q[2]) > 5.0, (t, now)
+    assert len(goal_robots) >= 2  # several ground robots had victims at once or in turn: not vacuous
