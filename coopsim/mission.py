@@ -292,6 +292,18 @@ def _line_of_sight(world: Any) -> Any:
     return los
 
 
+def _touching(world: Any, name: str) -> str:
+    """What robot ``name`` is in contact with now (other robots by name, else "scenery"), for the
+    event of a flip or crash."""
+    import pybullet as p
+
+    robots = {r.body_id: a for a, r in world.robots.items()}
+    me = world.robots[name].body_id
+    hits = {c[2] for c in p.getContactPoints(bodyA=me, physicsClientId=world.client)} - {me}
+    names = sorted({robots.get(b, "scenery") for b in hits})
+    return ", ".join(names) if names else "nothing"
+
+
 def _static_shapes(world: Any) -> list[dict]:
     """The world's static primitives (``world.static_geometry``) as :meth:`Recorder.log_static_world`
     takes them."""
@@ -818,6 +830,7 @@ class _Mission:
                 self.flips += 1
                 what = "flipped" if self.kinds[a] == "atrv_jr" else "crashed"
                 self._event("mission", f"{a} terminated")
+                self._event("mission", f"{a} was touching {_touching(self.world, a)} when terminated")
                 if self.failure_reason is None:
                     self.failure_reason = f"{a} {what} at {self.t:.1f} s"
                     self.ended = "flip" if self.kinds[a] == "atrv_jr" else "crash"

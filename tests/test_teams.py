@@ -276,6 +276,46 @@ def test_mapping_server_publishes_the_allocation_with_the_map():
     assert set(a["assignment"]) == {"atrvjr_1"}
 
 
+def test_a_restarted_server_keeps_the_leases_it_gave(tmp_path):
+    db = tmp_path / "server.db"
+    cfg = ServerConfig(min_observations=40, map_every=10_000, map_period_s=1e9, allocation=AllocationConfig())
+    srv = MappingServer(NAMES, cfg, db_path=db)
+    rng = np.random.default_rng(6)
+    srv.handle(M.encode(M.Hello("atrvjr_0", "atrv_jr", GROUND)), "atrvjr_0")
+    data = M.make_batch(
+        "atrvjr_0",
+        "atrv_jr",
+        GROUND,
+        range(40),
+        0.5 * np.arange(40),
+        rng.normal(size=(40, 2)),
+        victim_sightings=[M.VictimSighting(1.0, (30.0, 0.0), "atrvjr_0", 1.0)],
+        positions=np.zeros((40, 2)),
+    )
+    srv.handle(M.encode(data), "atrvjr_0")
+    srv.update_map()
+    before = srv.map_update.annotations["allocation"]
+    assert before["assignment"]["atrvjr_0"]["victim"] == 0
+    srv.store.close()
+    again = MappingServer(NAMES, cfg, db_path=db)  # restart: a second robot, nearer, joins
+    assert again.allocator.leases == srv.allocator.leases
+    again.handle(M.encode(M.Hello("atrvjr_1", "atrv_jr", GROUND)), "atrvjr_1")
+    data = M.make_batch(
+        "atrvjr_1",
+        "atrv_jr",
+        GROUND,
+        range(40),
+        20.0 + 0.5 * np.arange(40),
+        rng.normal(size=(40, 2)),
+        positions=np.tile([26.0, 0.0], (40, 1)),
+    )
+    again.handle(M.encode(data), "atrvjr_1")
+    again.update_map()
+    after = again.map_update.annotations["allocation"]
+    assert after["assignment"]["atrvjr_0"]["victim"] == 0  # still robot 0's lease, renewed
+    assert "atrvjr_1" not in after["assignment"]
+
+
 def test_shared_allocation_hook_reads_only_its_own_entry():
     upd = M.MapUpdate(
         1,
@@ -354,6 +394,57 @@ def test_blimps_of_the_large_team_cover_disjoint_strips_of_the_site():
     assert AirRole(sc, AirConfig(partition=False), 0.125, name="blimp_0").area == (0.0, 0.0, 140.0, 100.0)
     solo = load(ROOT / "scenarios" / "earthquake.toml")
     assert AirRole(solo, AirConfig(), 0.125, name="blimp_0").area == (0.0, 0.0, 100.0, 80.0)
+
+
+# ------------------------------------------------------------------------ the mission's goal trace
+
+
+def test_goal_trace_counts_ticks_with_one_victim_chased_twice():
+    from types import SimpleNamespace as NS
+
+    from coopsim.agents.ground import Goal
+    from coopsim.mission import _Mission
+
+    def robot(kind, goal):
+        return NS(kind=kind, alive=True, policy=NS(role=NS(goal=goal)))
+
+    run = NS(
+        t=0.0,
+        robots={},
+        _goal_now={},
+        goal_trace=[],
+        goal_conflict_ticks=0,
+        sc=NS(mission=NS(found_radius_m=5.0)),
+    )
+    far = Goal(np.array([50.0, 0.0]), None, 0.0, victim_id=1)
+    run.robots = {
+        "atrvjr_0": robot("atrv_jr", Goal(np.array([10.0, 0.0]), None, 0.0, victim_id=0)),
+        "atrvjr_1": robot("atrv_jr", far),
+        "blimp_0": robot("blimp", None),
+    }
+    _Mission._trace_goals(run)
+    assert run.goal_conflict_ticks == 0 and len(run.goal_trace) == 2
+    run.t = 0.125  # robot 1 turns to a goal 4 m from robot 0's: one victim twice (no allocation ids)
+    run.robots["atrvjr_1"].policy.role.goal = Goal(np.array([13.0, 2.6]), None, 0.0)
+    _Mission._trace_goals(run)
+    assert run.goal_conflict_ticks == 1
+    run.t = 0.25  # the same allocated id, positions apart, also counts; an explore goal never does
+    run.robots["atrvjr_1"].policy.role.goal = Goal(np.array([40.0, 0.0]), None, 0.0, victim_id=0)
+    run.robots["blimp_0"].policy.role.goal = far
+    _Mission._trace_goals(run)
+    assert run.goal_conflict_ticks == 2
+    run.t = 0.375
+    run.robots["atrvjr_1"].policy.role.goal = Goal(np.array([10.0, 0.0]), None, 0.0, kind="explore")
+    _Mission._trace_goals(run)
+    assert run.goal_conflict_ticks == 2
+    assert [r[1:3] for r in run.goal_trace] == [
+        ("atrvjr_0", 0),
+        ("atrvjr_1", 1),
+        ("atrvjr_1", None),
+        ("atrvjr_1", 0),
+        ("atrvjr_1", None),
+    ]
+    assert math.isnan(run.goal_trace[-1][3])
 
 
 # ------------------------------------------------------------------------- a mission of 8 robots

@@ -18,14 +18,18 @@ blimps by the Hungarian method on the distance from each blimp's start to each s
 blimp computes that partition itself from the scenario -- the mission plan every robot carries (the
 team and its start poses), not another robot's state -- so all blimps agree without a message.
 After coverage blimp k (in the blimps' order) follows ground robot k mod (number of ground robots),
-so a big team spreads its relays over the ground robots instead of stacking them over one.
+so a big team spreads its relays over the ground robots instead of stacking them over one, each at its
+own altitude layer, above the coverage altitude (``coverage_altitude + (k + 1)·layer_m``: 23 to 44 m
+for eight blimps, against the single blimp's 15 m over its ground robot): ground robots that drive
+close together would otherwise bring their blimps into contact (a blimp touching anything faster than
+1 m/s is a crash), and a blimp done with its strip crosses the strips still being flown.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -51,6 +55,7 @@ class AirConfig:
     coverage_altitude: float = 20.0
     coverage_overlap: float = 0.15
     partition: bool = True  # with several blimps, each covers its own strip of the site
+    layer_m: float = 3.0  # in a team, blimp k follows and holds at coverage_altitude + (k + 1) * layer_m
     blimp: BlimpGuidanceConfig = field(default_factory=lambda: BlimpGuidanceConfig(cruise=0.7))
     formation: FormationConfig = field(
         default_factory=lambda: FormationConfig(offset_xy=(-4.0, 0.0), altitude_above=15.0, relay_weight=0.5)
@@ -66,6 +71,13 @@ class AirRole:
         self.covering = True
         self._team_info = self._team()
         self.area = self._coverage_area()
+        blimps = self._team_info[0]
+        self.layer: int | None = blimps.index(name) if name in blimps and len(blimps) > 1 else None
+        self.formation, self.hold_altitude = config.formation, config.coverage_altitude
+        if self.layer is not None:
+            alt = config.coverage_altitude + (self.layer + 1) * config.layer_m
+            self.formation = replace(config.formation, altitude_above=alt)
+            self.hold_altitude = alt
 
     def _team(self) -> tuple[list[str], list[str], list[tuple[float, float]]]:
         """(blimp agent names, ground agent names, blimp start xy) from the scenario's team."""
@@ -116,7 +128,6 @@ class AirRole:
         self.covering = True
 
     def act(self, obs: Mapping[str, Any], view: RobotView) -> np.ndarray:
-        c = self.config
         z = view.z
         rate = float(np.asarray(obs["imu"]["rates"]).reshape(-1)[2]) if obs.get("imu") else None
         if self.covering:
@@ -128,7 +139,7 @@ class AirRole:
         if leader is None:  # nobody to follow: hold over the site centre
             sx, sy = self.scenario.site.size
             act = self.guidance.go_to(
-                view.pose, z, view.vz, (sx / 2, sy / 2), c.coverage_altitude, self.dt, yaw_rate=rate
+                view.pose, z, view.vz, (sx / 2, sy / 2), self.hold_altitude, self.dt, yaw_rate=rate
             )
             return act.astype(np.float32)
         base = self.scenario.comms.base_station[:2] if self.scenario.comms is not None else None
@@ -138,7 +149,7 @@ class AirRole:
             view.vz,
             view.teammates[leader],
             self.dt,
-            c.formation,
+            self.formation,
             base_xy=base,
             yaw_rate=rate,
         )

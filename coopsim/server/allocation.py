@@ -227,7 +227,53 @@ class VictimAllocator:
                 for v in self.victims
             ],
             "assignment": assignment,
-            "held": {str(ls.victim): r for r, ls_ in sorted(self.leases.items()) for ls in ls_},
+            # the whole state, so that a restarted server resumes it from its last stored map (restore)
+            "leases": [
+                {
+                    "robot": r,
+                    "victim": ls.victim,
+                    "first": ls.first,
+                    "since": ls.since,
+                    "until": ls.until,
+                    "superseded": ls.superseded,
+                }
+                for r, ls_ in sorted(self.leases.items())
+                for ls in ls_
+            ],
+            "barred": [{"robot": r, "victim": v, "until": u} for (r, v), u in sorted(self.barred.items())],
+        }
+
+    def restore(self, annotation: Mapping[str, Any]) -> None:
+        """Resume from the ``allocation`` annotation of the last stored map update (a restarted
+        server keeps every lease it gave, so the no-two-holders rule survives the restart)."""
+        self.victims = [
+            _Victim(
+                int(v["id"]),
+                float(v["x"]),
+                float(v["y"]),
+                v.get("state_id"),
+                [],
+                v.get("attended_by"),
+                v.get("attended_t"),
+            )
+            for v in sorted(annotation.get("victims", []), key=lambda v: int(v["id"]))
+        ]
+        if [v.id for v in self.victims] != list(range(len(self.victims))):
+            raise ValueError("allocation annotation: victim ids must be 0..n-1")
+        for v in self.victims:  # the first sighting until the next set_sightings
+            v.sightings = [(v.x, v.y)]
+        self.leases = {}
+        for e in annotation.get("leases", []):
+            ls = Lease(
+                int(e["victim"]),
+                float(e["first"]),
+                float(e["since"]),
+                float(e["until"]),
+                bool(e.get("superseded", False)),
+            )
+            self.leases.setdefault(str(e["robot"]), []).append(ls)
+        self.barred = {
+            (str(e["robot"]), int(e["victim"])): float(e["until"]) for e in annotation.get("barred", [])
         }
 
     def holders(self, t: float) -> dict[int, list[str]]:

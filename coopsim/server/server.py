@@ -373,6 +373,15 @@ class MappingServer:
                     self._counted.setdefault(r.robot_id, set()).add(r.seq)
             self.map_version, self.map_update, self._map_bytes = version, upd, payload
             self.map_version = max(version, self.store.map_version_mark())
+            alloc = upd.annotations.get("allocation") if isinstance(upd.annotations, dict) else None
+            if self.allocator is not None and isinstance(alloc, dict):
+                try:
+                    self.allocator.restore(alloc)
+                except (KeyError, TypeError, ValueError) as exc:
+                    log.warning(
+                        "server: allocation of map v%d not resumed (%s): starting afresh", version, exc
+                    )
+                    self.allocator = VictimAllocator(self.config.allocation)
             self._last_map_time = upd.time
             self._new_since_map = max(0, self._n_stored - upd.n_observations)
             log.info(
