@@ -393,7 +393,14 @@ def test_blimps_of_the_large_team_cover_disjoint_strips_of_the_site():
     assert sum((x1 - x0) * (y1 - y0) for x0, y0, x1, y1 in areas) == pytest.approx(140.0 * 100.0)
     assert AirRole(sc, AirConfig(partition=False), 0.125, name="blimp_0").area == (0.0, 0.0, 140.0, 100.0)
     solo = load(ROOT / "scenarios" / "earthquake.toml")
-    assert AirRole(solo, AirConfig(), 0.125, name="blimp_0").area == (0.0, 0.0, 100.0, 80.0)
+    one = AirRole(solo, AirConfig(), 0.125, name="blimp_0")
+    assert one.area == (0.0, 0.0, 100.0, 80.0)
+    assert one.formation.altitude_above == AirConfig().formation.altitude_above  # a lone blimp: as before
+    # each blimp of the team follows on its own altitude layer, all above the strips' coverage flights
+    roles = [AirRole(sc, AirConfig(), 0.125, name=f"blimp_{k}") for k in range(8)]
+    alts = sorted(r.formation.altitude_above for r in roles)
+    assert min(alts) >= AirConfig().coverage_altitude + 3.0
+    assert all(b - a >= 3.0 for a, b in itertools.pairwise(alts))
 
 
 # ------------------------------------------------------------------------ the mission's goal trace
