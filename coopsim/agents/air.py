@@ -28,6 +28,7 @@ close together would otherwise bring their blimps into contact (a blimp touching
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -41,6 +42,7 @@ from coopsim.control import (
     CoverageConfig,
     CoverageFlight,
     FormationConfig,
+    formation_target,
 )
 from coopsim.control.assignment import strip_partition
 from coopsim.scenario import Scenario
@@ -60,6 +62,19 @@ class AirConfig:
     formation: FormationConfig = field(
         default_factory=lambda: FormationConfig(offset_xy=(-4.0, 0.0), altitude_above=15.0, relay_weight=0.5)
     )
+    #: the formation target is kept this far inside the site's edge (m); measured on earthquake, the
+    #: blimp overshoots a target near the edge by up to 2.3 m in the wind
+    site_inset_m: float = 7.0
+    #: edge guard (coverage and follow): when the blimp's own estimate, carried ``edge_lookahead_s``
+    #: ahead at its ground velocity (the estimate's displacement over the last 2 s), falls outside the
+    #: site shrunk by ``edge_margin_m``, the planar action is replaced by a turn toward the site's inside
+    #: with forward thrust braking the outward motion (measured on earthquake: the coverage turns
+    #: downwind at the east edge overshot the site by up to 8 m, 20 s outside)
+    edge_lookahead_s: float = 10.0
+    edge_margin_m: float = 1.0
+    #: a teammate whose pose estimate is more than this outside the site (m) is not followed: the blimp
+    #: holds its last target inside the site (a diverged estimate must not take the relay away)
+    follow_margin_m: float = 5.0
 
 
 class AirRole:
@@ -69,6 +84,10 @@ class AirRole:
         self.scenario, self.config, self.dt = scenario, config, dt
         self.name = name
         self.covering = True
+        self.held = 0
+        self.edge_guarded = 0
+        self._last_target: np.ndarray | None = None
+        self._track: deque[tuple[float, float, float]] = deque()
         self._team_info = self._team()
         self.area = self._coverage_area()
         blimps = self._team_info[0]
@@ -126,8 +145,64 @@ class AirRole:
         )
         self.coverage = CoverageFlight(self.area, cov, start_xy=view.pose[:2], guidance=self.guidance)
         self.covering = True
+        self.held = 0  # ticks the blimp held instead of following an estimate outside the site
+        self.edge_guarded = 0  # ticks the edge guard replaced the planar action
+        self._last_target = None
+        self._track = deque()
+
+    def guarded_target(self, mate_pose: Any, base_xy: Any) -> np.ndarray:
+        """The formation target over ``mate_pose`` (its estimate), clamped ``site_inset_m`` inside the
+        site; the last such target (at first the site centre) when the estimate is more than
+        ``follow_margin_m`` outside the site."""
+        c = self.config
+        sx, sy = (float(v) for v in self.scenario.site.size)
+        mx, my = float(mate_pose[0]), float(mate_pose[1])
+        m = c.follow_margin_m
+        if not (-m <= mx <= sx + m and -m <= my <= sy + m) or not (math.isfinite(mx) and math.isfinite(my)):
+            self.held += 1
+            return self._last_target if self._last_target is not None else np.array([sx / 2, sy / 2])
+        txy, _ = formation_target(mate_pose, self.formation, base_xy=base_xy)
+        i = min(c.site_inset_m, 0.5 * sx, 0.5 * sy)
+        self._last_target = np.clip(txy, [i, i], [sx - i, sy - i])
+        return self._last_target
+
+    def edge_guard(self, view: RobotView, act: np.ndarray, yaw_rate: float | None) -> np.ndarray:
+        """``act`` unless the blimp is about to leave the site (see ``AirConfig.edge_lookahead_s``); then
+        [brake or go inward, turn inward, ``act``'s vertical command]."""
+        c = self.config
+        sx, sy = (float(v) for v in self.scenario.site.size)
+        x, y, th = (float(v) for v in np.asarray(view.pose, dtype=float).reshape(3))
+        tr = self._track
+        tr.append((float(view.t), x, y))
+        while len(tr) > 2 and tr[1][0] <= view.t - 2.0:
+            tr.popleft()
+        dt = tr[-1][0] - tr[0][0]
+        v = np.array([(x - tr[0][1]) / dt, (y - tr[0][2]) / dt]) if dt > 0.5 else np.zeros(2)
+        ahead = np.array([x, y]) + v * c.edge_lookahead_s
+        m = c.edge_margin_m
+        if m <= ahead[0] <= sx - m and m <= ahead[1] <= sy - m:
+            return act
+        self.edge_guarded += 1
+        inward = np.clip(ahead, [m, m], [sx - m, sy - m]) - ahead  # points back into the site
+        err = math.atan2(inward[1], inward[0]) - th
+        err = math.atan2(math.sin(err), math.cos(err))
+        yaw = float(np.clip(2.0 * err / math.pi - 0.5 * (yaw_rate or 0.0), -1.0, 1.0))
+        v_fwd = float(v @ np.array([math.cos(th), math.sin(th)]))
+        if math.cos(err) > 0.5:  # facing inward: go
+            fwd = c.blimp.cruise * math.cos(err)
+        else:  # facing outward or across: brake what moves the envelope forward, turning at most 0.3
+            fwd = -min(1.0, 2.0 * v_fwd) if v_fwd > 0 else 0.0
+            yaw = float(np.clip(yaw, -0.3, 0.3))
+        lim = 1.0 - abs(yaw)
+        out = np.asarray(act, dtype=np.float32).copy()
+        out[0], out[1] = float(np.clip(fwd, -lim, lim)), yaw
+        return out
 
     def act(self, obs: Mapping[str, Any], view: RobotView) -> np.ndarray:
+        rate = float(np.asarray(obs["imu"]["rates"]).reshape(-1)[2]) if obs.get("imu") else None
+        return self.edge_guard(view, self._act(obs, view), rate)
+
+    def _act(self, obs: Mapping[str, Any], view: RobotView) -> np.ndarray:
         z = view.z
         rate = float(np.asarray(obs["imu"]["rates"]).reshape(-1)[2]) if obs.get("imu") else None
         if self.covering:
@@ -143,14 +218,8 @@ class AirRole:
             )
             return act.astype(np.float32)
         base = self.scenario.comms.base_station[:2] if self.scenario.comms is not None else None
-        act = self.guidance.follow(
-            view.pose,
-            z,
-            view.vz,
-            view.teammates[leader],
-            self.dt,
-            self.formation,
-            base_xy=base,
-            yaw_rate=rate,
+        txy = self.guarded_target(view.teammates[leader], base)
+        act = self.guidance.go_to(
+            view.pose, z, view.vz, txy, self.formation.altitude_above, self.dt, yaw_rate=rate
         )
         return act.astype(np.float32)
