@@ -189,6 +189,7 @@ def _run_processes(specs: list[RunSpec], target: str, workers: int) -> Iterator[
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"))
     todo = iter(specs)
     pending: set[Future] = set()
+    stopped = True  # until the loop ends normally: an interrupt or an error stops the workers at once
     try:
         while True:
             for s in todo:
@@ -200,13 +201,30 @@ def _run_processes(specs: list[RunSpec], target: str, workers: int) -> Iterator[
             done, pending = wait(pending, return_when=FIRST_COMPLETED)
             for fut in done:
                 yield fut.result()
+        stopped = False
     except BrokenProcessPool:
         raise EvalError(
             "a worker process died (killed, or out of memory); the finished runs are saved — run the same "
             "command again to do the rest"
         ) from None
     finally:
+        _shutdown(pool, stopped)
+
+
+def _shutdown(pool: ProcessPoolExecutor, stopped: bool) -> None:
+    """Shut the pool down; when ``stopped`` (Ctrl-C, an error) without waiting for the running runs:
+    their workers are terminated (a worker that took the SIGINT between two runs, or is busy in C code,
+    can otherwise hold ``shutdown(wait=True)`` for as long as its run lasts)."""
+    if not stopped:
         pool.shutdown(wait=True, cancel_futures=True)
+        return
+    procs = list((getattr(pool, "_processes", None) or {}).values())  # the pool's worker processes
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in procs:
+        if proc.is_alive():
+            proc.terminate()
+    for proc in procs:
+        proc.join(timeout=5.0)
 
 
 def check_ray_address(address: str, timeout_s: float = 5.0) -> None:
