@@ -35,7 +35,7 @@ import copy
 import logging
 import math
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -91,6 +91,8 @@ class MissionOptions:
     comms model (False: perfect links). record_every: log poses every n ticks (1: every control tick).
     policy_kwargs: extra keyword arguments of the policy factory
     (e.g. ``config=TopologicalConfig(learn_s=20)``).
+    on_tick: called with the running mission after every control tick (measurements of a long run,
+    ``coopsim.experiments.long_mission``); it must not change the mission.
     """
 
     seed: int | None = None
@@ -114,6 +116,7 @@ class MissionOptions:
     """keyword arguments of the ground policy's factory; None = ``policy_kwargs`` when the ground robots
     run ``policy``, else none"""
     stop_when_reached: bool = True
+    on_tick: Callable[[Any], None] | None = None
 
     def policy_for(self, kind: str) -> tuple[str, dict[str, Any]]:
         """(policy name, factory keyword arguments) of a robot of ``kind``."""
@@ -133,6 +136,10 @@ class MissionResult:
     trajectories: dict[str, np.ndarray] = field(default_factory=dict)
     map_path: Path | None = None
     """the final shared map, ``<out_dir>/map.topomap`` (a warm start's ``mission.map_file``)"""
+    report_cpu_s: float = 0.0
+    """CPU time (this thread) of the end-of-run work: the metrics, the report with its plots, the map"""
+    map_update_cpu: list[tuple[float, float]] = field(default_factory=list)
+    """(sim time, CPU time of this thread) of every in-process server pump that published a map"""
 
 
 # ------------------------------------------------------------------------------------------- radio
@@ -426,11 +433,13 @@ def run_mission(scenario: str | Path | Scenario, options: MissionOptions | None 
         log.warning("interrupted at t = %.1f s; writing the partial report to %s", run.t, opts.out_dir)
     finally:
         run.close()
+    c0 = time.thread_time()
     metrics = collect_metrics(run)
     report_path = map_path = None
     if opts.out_dir is not None:
         report_path = write_report(run, metrics, Path(opts.out_dir))
         map_path = _export_map(run, Path(opts.out_dir))
+    report_cpu = time.thread_time() - c0
     if run.interrupted:
         raise KeyboardInterrupt
     return MissionResult(
@@ -440,6 +449,8 @@ def run_mission(scenario: str | Path | Scenario, options: MissionOptions | None 
         reports=run.reports,
         trajectories={a: np.asarray(v) for a, v in run.truth_xy.items()},
         map_path=map_path,
+        report_cpu_s=report_cpu,
+        map_update_cpu=list(run.map_update_cpu),
     )
 
 
@@ -463,6 +474,39 @@ def _export_map(run: _Mission, out_dir: Path) -> Path | None:
     path = out_dir / "map.topomap"
     m.save(path)
     return path
+
+
+class Rows:
+    """Append-only rows of numbers in a doubling numpy buffer, for what a mission keeps per tick: 8 bytes
+    a value, where a list of float tuples costs about 100 bytes a row (a 2-hour mission has 57 600 ticks
+    a robot). ``np.asarray(rows)`` is the (n, width) array (1-D for ``width=None``); ``rows[-1]`` a
+    row as a tuple (a scalar for 1-D); iteration, ``len`` and truth as for a list."""
+
+    def __init__(self, width: int | None = None, dtype: Any = float) -> None:
+        self._a = np.empty((256,) if width is None else (256, width), dtype=dtype)
+        self._n = 0
+
+    def append(self, row: Any) -> None:
+        if self._n == len(self._a):
+            self._a = np.concatenate([self._a, np.empty_like(self._a)])
+        self._a[self._n] = row
+        self._n += 1
+
+    def __len__(self) -> int:
+        return self._n
+
+    def __array__(self, dtype: Any = None, copy: Any = None) -> np.ndarray:
+        a = self._a[: self._n]
+        return a.astype(dtype) if dtype is not None and np.dtype(dtype) != a.dtype else a.copy()
+
+    def __getitem__(self, k: Any) -> Any:
+        v = self._a[: self._n][k]
+        if isinstance(k, (int, np.integer)):
+            return tuple(v.tolist()) if self._a.ndim == 2 else v.item()
+        return v
+
+    def __iter__(self) -> Any:
+        return iter(self[k] for k in range(self._n))
 
 
 class _Mission:
@@ -538,13 +582,17 @@ class _Mission:
                 self.recorder.log_cameras(a, {k: CameraMount(**vars(c)) for k, c in r.cameras.items()})
         # what the metrics and the report need
         self.reports: list[tuple[float, float, float, str]] = []  # (t, x, y, robot)
-        self.truth_xy: dict[str, list[tuple[float, float]]] = {a: [] for a in self.names}
-        self.est_xy: dict[str, list[tuple[float, float]]] = {a: [] for a in self.names}
-        self.truth_t: list[float] = []
-        self.localization: dict[str, list[tuple[float, int, float, float]]] = {a: [] for a in self.names}
-        self.gps_fixes: dict[str, list[int]] = {a: [] for a in self.names}  # fused GPS fixes so far, per tick
+        # per tick (numpy-backed :class:`Rows`: a long mission keeps 57 600 ticks a robot in 2 hours)
+        self.truth_xy: dict[str, Rows] = {a: Rows(2) for a in self.names}
+        self.est_xy: dict[str, Rows] = {a: Rows(2) for a in self.names}
+        self.truth_t = Rows()
+        #: (t, most probable state id, true x, true y) at each localization step
+        self.localization: dict[str, Rows] = {a: Rows(4) for a in self.names}
+        self.gps_fixes: dict[str, Rows] = {a: Rows(dtype=np.int64) for a in self.names}  # fused fixes so far
         self.n_states_t: list[tuple[float, int]] = []
         self.map_latencies: list[float] = []
+        #: (t, CPU s of this thread) of each server pump that published a map (one per map period)
+        self.map_update_cpu: list[tuple[float, float]] = []
         self.collisions = 0
         self.t = 0.0
         self.steps = 0
@@ -737,6 +785,8 @@ class _Mission:
         ):  # log lines above the bar
             while self.env.agents and self.steps < n_steps:
                 self._tick()
+                if self.opts.on_tick is not None:
+                    self.opts.on_tick(self)
                 if bar is not None:
                     bar.update(1)
                     if self.steps % 40 == 0:
@@ -822,10 +872,13 @@ class _Mission:
     def _pump_server(self) -> None:
         assert self.server is not None and self.server_endpoint is not None
         before = self.server.map_version
+        c0 = time.thread_time()
         self.server.pump(self.server_endpoint)
+        cpu = time.thread_time() - c0
         if self.early_map is None and self.t >= EARLY_MAP_S and self.server.map is not None:
             self.early_map, self.early_map_t = copy.deepcopy(self.server.map), self.t
         if self.server.map_version != before:
+            self.map_update_cpu.append((self.t, cpu))
             now = time.perf_counter()
             self.map_latencies += [now - a for a in self.radio.arrivals]
             self.radio.arrivals = []

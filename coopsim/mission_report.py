@@ -271,6 +271,19 @@ def collect_metrics(run: Any) -> dict[str, Any]:
 # --------------------------------------------------------------------------------------------- report
 
 
+#: at most this many points of a trajectory or a localization series go into a plot (a 2-hour run has
+#: 57 600 ticks a robot; Agg draws a long polyline in time linear in its points: 25 s for 57 600)
+PLOT_POINTS = 4000
+
+
+def _thin(a: np.ndarray, n: int = PLOT_POINTS) -> np.ndarray:
+    """Every k-th row of ``a`` (and its last one) so that at most about ``n`` rows remain."""
+    if len(a) <= n:
+        return a
+    k = -(-len(a) // n)
+    return np.concatenate([a[::k], a[-1:]])
+
+
 def _jsonable(v: Any) -> Any:
     if isinstance(v, float) and not math.isfinite(v):
         return None
@@ -318,7 +331,7 @@ def write_report(run: Any, metrics: dict[str, Any], out_dir: Path) -> Path:
         draw_links(ax, xy, links)
     colors = {"atrv_jr": "tab:blue", "blimp": "tab:purple"}
     for a in run.names:
-        tr = np.asarray(run.truth_xy[a])
+        tr = _thin(np.asarray(run.truth_xy[a]))
         if len(tr):
             ax.plot(tr[:, 0], tr[:, 1], color=colors.get(run.kinds[a], "k"), lw=1.2, label=f"{a} (truth)")
     for k, v in enumerate(sc.victims):
@@ -338,8 +351,9 @@ def write_report(run: Any, metrics: dict[str, Any], out_dir: Path) -> Path:
             xytext=(5, 5),
             textcoords="offset points",
         )
-    for _, x, y, who in run.reports:
-        ax.plot(x, y, "x", color=colors.get(run.kinds.get(who, ""), "k"), ms=7)
+    for who in sorted({r[3] for r in run.reports}):  # one artist per robot (a long run reports often)
+        xy = np.array([(x, y) for _, x, y, w in run.reports if w == who])
+        ax.plot(xy[:, 0], xy[:, 1], "x", color=colors.get(run.kinds.get(who, ""), "k"), ms=7, ls="none")
     if ax.get_legend_handles_labels()[0]:
         ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7)
     ax.set_title(
@@ -357,7 +371,7 @@ def write_report(run: Any, metrics: dict[str, Any], out_dir: Path) -> Path:
         ax[0].step(ns[:, 0], ns[:, 1], where="post")
     ax[0].set(ylabel="states", title="number of map states over time (figure 5.9)")
     for a in run.names:
-        loc = np.asarray(run.localization[a]) if run.localization[a] else np.zeros((0, 4))
+        loc = _thin(np.asarray(run.localization[a])) if run.localization[a] else np.zeros((0, 4))
         if len(loc):
             ax[1].plot(loc[:, 0], loc[:, 1], ".", ms=2, label=a)
     ax[1].set(xlabel="sim time (s)", ylabel="most probable state", title="localization (argmax α_t)")

@@ -87,11 +87,12 @@ EVENT_KINDS = (
 )
 #: links with a_ij below this are not drawn (the (3.4) prior leaves ~0.02-0.05 on every pair of a small map)
 LINK_MIN = 0.05
-#: the SDK batcher: flush every 256 KiB or 512 rows, never on wall time (same run → same file, and the
-#: pending rows — each holds far more memory than its payload — stay few)
-BATCHER = rr.ChunkBatcherConfig(
-    flush_tick=timedelta(days=365), flush_num_bytes=256 * 1024, flush_num_rows=512
-)
+#: the SDK batcher: flush every 64 KiB or 64 rows, never on wall time (same run → same file, and the
+#: pending rows — each holds far more memory than its payload — stay few). Measured with
+#: benchmarks/bench_recorder_memory.py (a mission's logging mix, 12 simulated minutes): RSS +0.27 MB
+#: per simulated minute at 64 KiB / 64 rows, +2.6 at 128 KiB / 128, +3.7 at 256 KiB / 512 (the growth
+#: goes on for as long as measured, 40 minutes), for 2.3x the chunks of 256 KiB / 512 and 1.4x the size
+BATCHER = rr.ChunkBatcherConfig(flush_tick=timedelta(days=365), flush_num_bytes=64 * 1024, flush_num_rows=64)
 #: the dense per-tick series (poses, membership, lost flag) go out as one ``send_columns`` chunk per
 #: entity every this many rows, outside the batcher
 COLUMN_ROWS = 512

@@ -89,8 +89,18 @@ class PoseEKFConfig:
     sigma_gps: GPS noise per axis (m); gps_delay_s: its delay (s), 0 by default.
     gps_gate / compass_gate: Mahalanobis χ² gates on the innovation (None = accept all). The GPS
     default 13.8 is the 0.999 quantile of χ²(2): multipath outliers near buildings are rejected.
-    gps_max_rejects: after this many consecutive gated-out fixes the next fix is applied anyway, so a
-    filter that has drifted with an overconfident P recovers instead of rejecting GPS forever.
+    gps_max_rejects, gps_window: divergence test — when ``gps_max_rejects`` of the last ``gps_window``
+    fixes were gated out and the new one is too, the filter is taken as diverged (its P overconfident,
+    its estimate away from where GPS keeps putting it): that fix re-initialises the position — x, y :=
+    the fix, their variance := the fix's σ², their correlations with θ cleared, θ and its variance kept —
+    and is counted in ``n_reinit``. Not "in a row" only: near buildings the fixes are noisy enough that
+    one in a few lands inside the gate of a wrong estimate, and each of those would restart a count of
+    consecutive rejections (measured: an estimate held 11.6 m off for a minute that way). A lone
+    multipath outlier is one rejected fix in the window.
+    max_sigma_xy, max_sigma_theta: bounds on the standard deviations of the position (m) and heading
+    (rad) in P. A long GPS outage (a robot wedged beside a building with its wheels slipping) grows P
+    without limit otherwise; each bound is applied by scaling that row and column of P (a congruence,
+    so P stays symmetric positive definite) after every prediction.
     history_s: how far back the buffered history reaches (delay handling and smoothing).
     smooth_gps_fixes: the smoother window, in GPS fixes (B.3: "three different acquisitions").
     alpha: P(0|0) = α·I when no P0 is given (B.17).
@@ -107,6 +117,9 @@ class PoseEKFConfig:
     gps_gate: float | None = 13.8
     compass_gate: float | None = None
     gps_max_rejects: int = 3
+    gps_window: int = 6
+    max_sigma_xy: float = 100.0
+    max_sigma_theta: float = math.pi
     history_s: float = 10.0
     smooth_gps_fixes: int = 3
     alpha: float = 1.0
@@ -115,9 +128,11 @@ class PoseEKFConfig:
         for name in ("q_xy", "q_theta", "sigma_v", "sigma_omega", "compass_delay_s", "gps_delay_s"):
             if getattr(self, name) < 0:
                 raise ValueError(f"PoseEKFConfig.{name} must be >= 0, got {getattr(self, name)}")
-        for name in ("sigma_compass", "sigma_gps", "history_s", "alpha"):
+        for name in ("sigma_compass", "sigma_gps", "history_s", "alpha", "max_sigma_xy", "max_sigma_theta"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"PoseEKFConfig.{name} must be > 0, got {getattr(self, name)}")
+        if not 1 <= self.gps_max_rejects < self.gps_window:
+            raise ValueError("PoseEKFConfig: 1 <= gps_max_rejects < gps_window required")
         if self.smooth_gps_fixes < 1:
             raise ValueError("PoseEKFConfig.smooth_gps_fixes must be >= 1")
 
@@ -195,7 +210,9 @@ class PoseEKF:
     ) -> None:
         self.config = config if config is not None else PoseEKFConfig()
         self.n_rejected = 0
-        self._gps_rejects_in_row = 0
+        #: GPS re-initialisations after a detected divergence (``gps_max_rejects`` fixes gated out in a row)
+        self.n_reinit = 0
+        self._gps_log: deque[bool] = deque(maxlen=self.config.gps_window)  # True: that fix was gated out
         self.reset(x0, P0, t0)
 
     # ------------------------------------------------------------------ state
@@ -240,7 +257,17 @@ class PoseEKF:
         B = np.array([[dt * ct, 0.0], [dt * st, 0.0], [0.0, dt]])
         Q = np.diag([c.q_xy, c.q_xy, c.q_theta]) * dt + B @ np.diag([c.sigma_v**2, c.sigma_omega**2]) @ B.T
         P_new = F @ P @ F.T + Q  # (B.15), third line
-        return x_new, 0.5 * (P_new + P_new.T), F
+        return x_new, self._bound(0.5 * (P_new + P_new.T)), F
+
+    def _bound(self, P: NDArray[np.float64]) -> NDArray[np.float64]:
+        """P with its position and heading standard deviations capped (``max_sigma_xy``/``_theta``)."""
+        c = self.config
+        caps = (c.max_sigma_xy**2, c.max_sigma_xy**2, c.max_sigma_theta**2)
+        d = np.diag(P)
+        if np.all(d <= caps):
+            return P
+        s = np.sqrt(np.minimum(1.0, np.divide(caps, np.maximum(d, 1e-300))))
+        return P * np.outer(s, s)
 
     def predict(self, v: float, omega: float, dt: float) -> None:
         """Prediction step (B.14) with odometry V (m/s) and Ω (rad/s, CCW positive) over dt seconds."""
@@ -264,8 +291,8 @@ class PoseEKF:
         c = self.config
         if kind == "compass":
             return _H_COMPASS, np.array([[c.sigma_compass**2]]), z
-        if kind == "gps":
-            return _H_GPS, np.eye(2) * c.sigma_gps**2, z
+        if kind == "gps":  # z = (x, y, σ of this fix)
+            return _H_GPS, np.eye(2) * float(z[2]) ** 2, z[:2]
         raise ValueError(f"unknown measurement kind {kind!r}")
 
     def _innovation(self, kind: str, z: NDArray, x: NDArray, H: NDArray) -> NDArray:
@@ -275,10 +302,12 @@ class PoseEKF:
         return nu
 
     def _apply(self, x: NDArray, P: NDArray, kind: str, z: NDArray) -> tuple[NDArray, NDArray]:
-        if kind == "inflate":  # not a measurement: position covariance inflation (see gps_max_rejects)
-            P = P.copy()
-            P[0, 0] += z[0]
-            P[1, 1] += z[1]
+        if kind == "reinit":  # not a measurement: position re-initialised on a GPS fix (gps_max_rejects)
+            x, P = x.copy(), P.copy()
+            x[:2] = z[:2]
+            P[:2, :] = 0.0
+            P[:, :2] = 0.0
+            P[0, 0] = P[1, 1] = float(z[2]) ** 2
             return x, P
         H, R, z = self._measure(kind, z)
         nu = self._innovation(kind, z, x, H)
@@ -326,23 +355,26 @@ class PoseEKF:
             raise ValueError(f"measurement delay must be >= 0, got {delay}")
         k = self._index_at(self.t - delay)
         step = self._hist[k]
-        force = kind == "gps" and self._gps_rejects_in_row >= self.config.gps_max_rejects
-        if not force and not self._gate(step, kind, z):
+        passed = self._gate(step, kind, z)
+        force = not passed and kind == "gps" and sum(self._gps_log) >= self.config.gps_max_rejects
+        if not passed and not force:
             self.n_rejected += 1
             if kind == "gps":
-                self._gps_rejects_in_row += 1
+                self._gps_log.append(True)
             return False
         if kind == "gps":
+            self._gps_log.append(False)
             if force:
                 log.info(
-                    "PoseEKF: %d GPS fixes gated out in a row; re-initialising the position on the next",
-                    self._gps_rejects_in_row,
+                    "PoseEKF: %d of the last %d GPS fixes gated out, this one %.0f m from the estimate: "
+                    "diverged, position re-initialised from GPS",
+                    sum(self._gps_log),
+                    self._gps_log.maxlen,
+                    float(np.hypot(*(z[:2] - step.x_post[:2]))),
                 )
-                # inflate the position covariance by the squared innovation so the fix can pull it back
-                infl = np.square(z - step.x_post[:2])
-                step.meas.append(("inflate", infl))
-                step.x_post, step.P_post = self._apply(step.x_post, step.P_post, "inflate", infl)
-            self._gps_rejects_in_row = 0
+                self.n_reinit += 1
+                self._gps_log.clear()
+                kind = "reinit"
         step.meas.append((kind, z))
         step.x_post, step.P_post = self._apply(step.x_post, step.P_post, kind, z)
         # re-run the filter forward from step k with the stored inputs and measurements
@@ -365,8 +397,12 @@ class PoseEKF:
         d = self.config.compass_delay_s if delay is None else float(delay)
         return self._update("compass", np.array([float(theta_meas)]), d)
 
-    def update_gps(self, xy: ArrayLike | None, delay: float | None = None) -> bool:
+    def update_gps(
+        self, xy: ArrayLike | None, delay: float | None = None, sigma: float | None = None
+    ) -> bool:
         """GPS fix in local metres [x, y] (B.10). ``None`` or NaN = drop-out (no update, returns False).
+        ``sigma``: this fix's standard deviation per axis (m), e.g. from the receiver's satellite count
+        (its HDOP); default ``sigma_gps``.
 
         Returns True if the fix was applied, False when it was missing or rejected by the χ² gate."""
         if xy is None:
@@ -374,8 +410,11 @@ class PoseEKF:
         z = np.asarray(xy, dtype=float).reshape(-1)[:2]
         if z.shape != (2,) or not np.all(np.isfinite(z)):
             return False
+        sg = self.config.sigma_gps if sigma is None else float(sigma)
+        if not (math.isfinite(sg) and sg > 0):
+            raise ValueError(f"PoseEKF.update_gps: sigma must be finite and > 0, got {sigma}")
         d = self.config.gps_delay_s if delay is None else float(delay)
-        return self._update("gps", z, d)
+        return self._update("gps", np.array([z[0], z[1], sg]), d)
 
     # --------------------------------------------------------------- smoother
     def smooth(self, n_fixes: int | None = None) -> SmoothedTrack:
