@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 from datetime import timedelta
+from pathlib import Path
 
 import numpy as np
 import psutil
@@ -39,15 +40,23 @@ def main(argv: list[str] | None = None) -> int:
         )
     b = record.BATCHER
     print(f"batcher: {b.flush_num_bytes} bytes / {b.flush_num_rows} rows")
+    slope, size, n = run(args.minutes, args.out, verbose=True)
+    print(f"RSS slope after minute 5: {slope:.2f} MB per simulated minute")
+    print(f"file {size / 2**20:.1f} MB, {n} chunks")
+    return 0
+
+
+def run(minutes: int, out: str, verbose: bool = False) -> tuple[float, int, int]:
+    """(RSS slope after minute 5 in MB per simulated minute, file size in bytes, chunks)."""
     proc = psutil.Process()
     rng = np.random.default_rng(0)
     img = rng.integers(0, 255, (120, 160, 3), dtype=np.uint8)
     robots = {"atrvjr_0": "atrv_jr", "blimp_0": "blimp"}
-    rec = record.Recorder(args.out, robots=robots, run_id="bench", site_size=(100, 80))
+    rec = record.Recorder(out, robots=robots, run_id="bench", site_size=(100, 80))
     rss = []
     ids = list(range(8))
     A, th = np.full((8, 8), 1 / 8), np.zeros((8, 8))
-    for k in range(480 * args.minutes + 1):
+    for k in range(480 * minutes + 1):
         t = k / 8
         rec.set_time(k, t)
         for a in robots:
@@ -65,21 +74,17 @@ def main(argv: list[str] | None = None) -> int:
             rec.log_map(k, ids, rng.random((8, 3)) * 50, {"atrv_jr": (A, th), "blimp": (A, th)})
         if k % 480 == 0:
             rss.append(proc.memory_info().rss / 2**20)
-            if (k // 480) % 5 == 0:
+            if verbose and (k // 480) % 5 == 0:
                 print(f"  minute {k // 480:3d}: RSS {rss[-1]:.1f} MB", flush=True)
     rec.close()
     r = np.array(rss)
     m = np.arange(len(r))
-    slope = np.polyfit(m[5:], r[5:], 1)[0] if len(r) > 7 else float("nan")
-    print(f"RSS slope after minute 5: {slope:.2f} MB per simulated minute")
+    slope = float(np.polyfit(m[5:], r[5:], 1)[0]) if len(r) > 7 else float("nan")
     import rerun.chunk as rc
 
-    reader = rc.RrdReader(args.out)
+    reader = rc.RrdReader(out)
     n = len(reader.stream(store=reader.recordings()[0]).to_chunks())
-    from pathlib import Path
-
-    print(f"file {Path(args.out).stat().st_size / 2**20:.1f} MB, {n} chunks")
-    return 0
+    return slope, Path(out).stat().st_size, n
 
 
 if __name__ == "__main__":

@@ -208,3 +208,62 @@ def test_two_recordings_of_one_seed_hold_the_same_data(tmp_path: Path) -> None:
     assert a["chunks"] == b["chunks"] and a["chunks"] > 20
     assert a["content_sha256"] == b["content_sha256"]
     assert abs(a["size_bytes"] - b["size_bytes"]) <= 1e-3 * a["size_bytes"]
+
+
+@pytest.mark.slow
+def test_recorder_memory_flat_over_simulated_minutes(tmp_path: Path) -> None:
+    """The recorder alone on a mission's logging mix for 10 simulated minutes (benchmarks/
+    bench_recorder_memory.py): RSS grows at most 1 MB per simulated minute after minute 5 (measured
+    0.27 with the shipped 64 KiB / 64-row batcher, 3.7 with the former 256 KiB / 512)."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    import bench_recorder_memory
+
+    slope, size, chunks = bench_recorder_memory.run(10, str(tmp_path / "mem.rrd"))
+    assert slope <= 1.0, f"recorder RSS grows {slope:.2f} MB per simulated minute"
+    assert chunks > 100 and size > 1_000_000
+
+
+def test_mission_rows_behave_like_the_lists_they_replace() -> None:
+    """The per-tick series of a mission (:class:`coopsim.mission.Rows`) grow past their buffer and read
+    back as the list of tuples did: ``np.asarray``, ``[-1]``, ``len``, truth, iteration."""
+    from coopsim.mission import Rows
+
+    xy, t, n = Rows(2), Rows(), Rows(dtype=np.int64)
+    assert not xy and len(t) == 0 and np.asarray(xy, dtype=float).reshape(-1, 2).shape == (0, 2)
+    ref = [(0.5 * k, -1.0 * k) for k in range(1000)]
+    for k, row in enumerate(ref):
+        xy.append(row)
+        t.append(0.125 * k)
+        n.append(k // 8)
+    assert len(xy) == 1000 and xy and xy[-1] == ref[-1] and list(xy) == ref
+    np.testing.assert_array_equal(np.asarray(xy), np.array(ref))
+    np.testing.assert_array_equal(np.asarray(t, dtype=float), 0.125 * np.arange(1000))
+    assert t[-1] == 0.125 * 999 and n[-1] == 124 and np.asarray(n).dtype == np.int64
+    a = np.asarray(xy)
+    a[0, 0] = 99.0  # a copy: the series is not changed through it
+    assert xy[0] == ref[0]
+
+
+def test_blimp_edge_guard_brakes_and_turns_before_the_edge() -> None:
+    """Heading east at 1 m/s, 3 m from the east edge: the 10-s look-ahead point is outside the site, so
+    the planar action brakes (negative forward thrust) and turns (yaw command) toward the inside; the
+    vertical command is the role's own. In mid-site at the same speed the action is left alone."""
+    sc = load("earthquake")
+    sx, _ = sc.site.size
+    role = _air(sc)
+    act = np.array([0.7, 0.0, 0.3], dtype=np.float32)
+    out = None
+    for k in range(17):  # 2 s of track at 1 m/s east
+        pose = np.array([sx - 5.0 + k / 8, 40.0, 0.0])
+        view = RobotView("blimp_0", "blimp", k / 8, pose, sc, None, [], 20.0, 0.0, {})
+        out = role.edge_guard(view, act, 0.0)
+    assert role.edge_guarded >= 1
+    assert out[0] < 0.0 and abs(out[1]) > 0.5 and out[2] == pytest.approx(0.3)
+    role2 = _air(sc)
+    for k in range(17):
+        view = RobotView("blimp_0", "blimp", k / 8, np.array([40.0 + k / 8, 40.0, 0.0]), sc, None, [], 20.0)
+        out2 = role2.edge_guard(view, act, 0.0)
+    np.testing.assert_array_equal(out2, act)
+    assert role2.edge_guarded == 0

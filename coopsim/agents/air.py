@@ -15,6 +15,7 @@ rows (docs/mapping.md), the bridge between ground and air views of one place.
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -48,10 +49,13 @@ class AirConfig:
     #: the formation target is kept this far inside the site's edge (m); measured on earthquake, the
     #: blimp overshoots a target near the edge by up to 2.3 m in the wind
     site_inset_m: float = 7.0
-    #: the coverage pattern (lanes and turns) flies over the site shrunk by this much on every side (m):
-    #: its downwind turns overshoot by up to 4.5 m (earthquake, 0.5 m/s mean wind); the down camera's
-    #: footprint (±11 m across, ±8 m along the track at 20 m) still reaches the edges
-    coverage_inset_m: float = 5.0
+    #: edge guard (coverage and follow): when the blimp's own estimate, carried ``edge_lookahead_s``
+    #: ahead at its ground velocity (the estimate's displacement over the last 2 s), falls outside the
+    #: site shrunk by ``edge_margin_m``, the planar action is replaced by a turn toward the site's inside
+    #: with forward thrust braking the outward motion (measured on earthquake: the coverage turns
+    #: downwind at the east edge overshot the site by up to 8 m, 20 s outside)
+    edge_lookahead_s: float = 10.0
+    edge_margin_m: float = 1.0
     #: a teammate whose pose estimate is more than this outside the site (m) is not followed: the blimp
     #: holds its last target inside the site (a diverged estimate must not take the relay away)
     follow_margin_m: float = 5.0
@@ -64,7 +68,9 @@ class AirRole:
         self.scenario, self.config, self.dt = scenario, config, dt
         self.covering = True
         self.held = 0
+        self.edge_guarded = 0
         self._last_target: np.ndarray | None = None
+        self._track: deque[tuple[float, float, float]] = deque()
 
     def _down_fov(self) -> float:
         for r in self.scenario.robots:
@@ -79,13 +85,14 @@ class AirRole:
         cov = CoverageConfig(
             altitude=c.coverage_altitude, fov=math.radians(self._down_fov()), overlap=c.coverage_overlap
         )
-        i = min(c.coverage_inset_m, 0.25 * sx, 0.25 * sy)
         self.coverage = CoverageFlight(
-            (i, i, sx - i, sy - i), cov, start_xy=view.pose[:2], guidance=self.guidance
+            (0.0, 0.0, sx, sy), cov, start_xy=view.pose[:2], guidance=self.guidance
         )
         self.covering = True
         self.held = 0  # ticks the blimp held instead of following an estimate outside the site
+        self.edge_guarded = 0  # ticks the edge guard replaced the planar action
         self._last_target = None
+        self._track: deque[tuple[float, float, float]] = deque()
 
     def guarded_target(self, mate_pose: Any, base_xy: Any) -> np.ndarray:
         """The formation target over ``mate_pose`` (its estimate), clamped ``site_inset_m`` inside the
@@ -103,7 +110,44 @@ class AirRole:
         self._last_target = np.clip(txy, [i, i], [sx - i, sy - i])
         return self._last_target
 
+    def edge_guard(self, view: RobotView, act: np.ndarray, yaw_rate: float | None) -> np.ndarray:
+        """``act`` unless the blimp is about to leave the site (see ``AirConfig.edge_lookahead_s``); then
+        [brake or go inward, turn inward, ``act``'s vertical command]."""
+        c = self.config
+        sx, sy = (float(v) for v in self.scenario.site.size)
+        x, y, th = (float(v) for v in np.asarray(view.pose, dtype=float).reshape(3))
+        tr = self._track
+        tr.append((float(view.t), x, y))
+        while len(tr) > 2 and tr[1][0] <= view.t - 2.0:
+            tr.popleft()
+        dt = tr[-1][0] - tr[0][0]
+        v = np.array([(x - tr[0][1]) / dt, (y - tr[0][2]) / dt]) if dt > 0.5 else np.zeros(2)
+        ahead = np.array([x, y]) + v * c.edge_lookahead_s
+        m = c.edge_margin_m
+        if m <= ahead[0] <= sx - m and m <= ahead[1] <= sy - m:
+            return act
+        self.edge_guarded += 1
+        i = min(c.site_inset_m, 0.5 * sx, 0.5 * sy)
+        inner = np.clip(ahead, [i, i], [sx - i, sy - i])
+        err = math.atan2(inner[1] - y, inner[0] - x) - th
+        err = math.atan2(math.sin(err), math.cos(err))
+        yaw = float(np.clip(2.0 * err / math.pi - 0.5 * (yaw_rate or 0.0), -1.0, 1.0))
+        v_fwd = float(v @ np.array([math.cos(th), math.sin(th)]))
+        if math.cos(err) > 0.5:  # facing inward: go
+            fwd = c.blimp.cruise * math.cos(err)
+        else:  # facing outward or across: brake what moves the envelope forward, turning at most 0.6
+            fwd = -min(1.0, 2.0 * v_fwd) if v_fwd > 0 else 0.0
+            yaw = float(np.clip(yaw, -0.6, 0.6))
+        lim = 1.0 - abs(yaw)
+        out = np.asarray(act, dtype=np.float32).copy()
+        out[0], out[1] = float(np.clip(fwd, -lim, lim)), yaw
+        return out
+
     def act(self, obs: Mapping[str, Any], view: RobotView) -> np.ndarray:
+        rate = float(np.asarray(obs["imu"]["rates"]).reshape(-1)[2]) if obs.get("imu") else None
+        return self.edge_guard(view, self._act(obs, view), rate)
+
+    def _act(self, obs: Mapping[str, Any], view: RobotView) -> np.ndarray:
         c = self.config
         z = view.z
         rate = float(np.asarray(obs["imu"]["rates"]).reshape(-1)[2]) if obs.get("imu") else None
