@@ -249,7 +249,8 @@ def test_mission_rows_behave_like_the_lists_they_replace() -> None:
 def test_blimp_edge_guard_brakes_and_turns_before_the_edge() -> None:
     """Heading east at 1 m/s, 3 m from the east edge: the 10-s look-ahead point is outside the site, so
     the planar action brakes (negative forward thrust) and turns (yaw command) toward the inside; the
-    vertical command is the role's own. In mid-site at the same speed the action is left alone."""
+    vertical command is the role's own. 15 m from the edge at 2 m/s (a downwind coverage leg) it brakes
+    too, rather than flying on toward the look-ahead point. In mid-site at 1 m/s the action is left alone."""
     sc = load("earthquake")
     sx, _ = sc.site.size
     role = _air(sc)
@@ -260,7 +261,12 @@ def test_blimp_edge_guard_brakes_and_turns_before_the_edge() -> None:
         view = RobotView("blimp_0", "blimp", k / 8, pose, sc, None, [], 20.0, 0.0, {})
         out = role.edge_guard(view, act, 0.0)
     assert role.edge_guarded >= 1
-    assert out[0] < 0.0 and abs(out[1]) > 0.5 and out[2] == pytest.approx(0.3)
+    assert out[0] < -0.5 and abs(out[1]) > 0.2 and out[2] == pytest.approx(0.3)
+    fast = _air(sc)
+    for k in range(17):  # 2 m/s east, 15 m from the edge at the end
+        view = RobotView("blimp_0", "blimp", k / 8, np.array([sx - 19.0 + k / 4, 8.0, 0.0]), sc, z=20.0)
+        out3 = fast.edge_guard(view, act, 0.0)
+    assert fast.edge_guarded >= 1 and out3[0] < -0.5
     role2 = _air(sc)
     for k in range(17):
         view = RobotView("blimp_0", "blimp", k / 8, np.array([40.0 + k / 8, 40.0, 0.0]), sc, None, [], 20.0)

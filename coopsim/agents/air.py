@@ -127,17 +127,16 @@ class AirRole:
         if m <= ahead[0] <= sx - m and m <= ahead[1] <= sy - m:
             return act
         self.edge_guarded += 1
-        i = min(c.site_inset_m, 0.5 * sx, 0.5 * sy)
-        inner = np.clip(ahead, [i, i], [sx - i, sy - i])
-        err = math.atan2(inner[1] - y, inner[0] - x) - th
+        inward = np.clip(ahead, [m, m], [sx - m, sy - m]) - ahead  # points back into the site
+        err = math.atan2(inward[1], inward[0]) - th
         err = math.atan2(math.sin(err), math.cos(err))
         yaw = float(np.clip(2.0 * err / math.pi - 0.5 * (yaw_rate or 0.0), -1.0, 1.0))
         v_fwd = float(v @ np.array([math.cos(th), math.sin(th)]))
         if math.cos(err) > 0.5:  # facing inward: go
             fwd = c.blimp.cruise * math.cos(err)
-        else:  # facing outward or across: brake what moves the envelope forward, turning at most 0.6
+        else:  # facing outward or across: brake what moves the envelope forward, turning at most 0.3
             fwd = -min(1.0, 2.0 * v_fwd) if v_fwd > 0 else 0.0
-            yaw = float(np.clip(yaw, -0.6, 0.6))
+            yaw = float(np.clip(yaw, -0.3, 0.3))
         lim = 1.0 - abs(yaw)
         out = np.asarray(act, dtype=np.float32).copy()
         out[0], out[1] = float(np.clip(fwd, -lim, lim)), yaw
