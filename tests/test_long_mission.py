@@ -274,3 +274,32 @@ def test_blimp_edge_guard_brakes_and_turns_before_the_edge() -> None:
         out2 = role2.edge_guard(view, act, 0.0)
     np.testing.assert_array_equal(out2, act)
     assert role2.edge_guarded == 0
+
+
+def test_long_mission_probe_counts_gps_ticks_and_inside_share() -> None:
+    """The measurement of coopsim.experiments.long_mission on a scripted run: the pose RMS counts only
+    the ticks within GPS_RECENT_S of a valid fix, the inside share the ticks inside the site."""
+    from types import SimpleNamespace as NS
+
+    from coopsim.experiments.long_mission import GPS_RECENT_S, Probe, figures
+
+    probe = Probe((100.0, 80.0))
+    tracker = NS(pose=np.zeros(3), n_reinit=0)
+    run = NS(names=["blimp_0"], kinds={"blimp_0": "blimp"}, robots={"blimp_0": NS(tracker=tracker)})
+    run.n_states_t, run.map_update_cpu = [(0.0, 4)], []
+    n = 8 * 120  # two minutes at 8 Hz
+    for k in range(n):
+        run.t = k / 8
+        valid = k < 8 * 30  # GPS for the first 30 s only
+        run.obs = {"blimp_0": {"gps": {"fresh": 1, "valid": int(valid)}}}
+        x = -5.0 if k >= n - 96 else 50.0  # the last 12 s outside the site (truth at x = -2)
+        run.infos = {"blimp_0": {"ground_truth": {"position": np.array([x + 3.0, 4.0, 20.0])}}}
+        tracker.pose = np.array([x, 0.0, 0.0])  # 5 m off everywhere
+        probe(run)
+    fig = figures(probe, [], 120.0)
+    r = fig["robots"]["blimp_0"]
+    assert r["pose_rms_gps_m"] == pytest.approx(5.0)
+    gps_ticks = 8 * 30 + int(GPS_RECENT_S * 8)
+    assert r["gps_tick_frac"] == pytest.approx(gps_ticks / n, abs=1.5 / n)
+    assert r["inside_site_frac"] == pytest.approx(1.0 - 96 / n)
+    assert fig["map_states_per_min"][0] == [0.0, 4]

@@ -15,7 +15,7 @@ same process:
   rectangle;
 * **server cost per map update**: the CPU time (``time.thread_time``, this thread: the in-process
   server runs in it) of the server pumps that published a map, the median over minutes 5–15 against
-  the median over the last 10 simulated minutes (ratio);
+  the median over the last 10 simulated minutes (ratio), beside the map's number of states each minute;
 * **memory**: the process RSS (psutil) every simulated minute; the growth per simulated minute is the
   least-squares slope after minute :data:`WARMUP_MIN` (the learning phase and the map's first growth
   come before) and the plain (end − warm-up) difference per minute;
@@ -88,6 +88,7 @@ class Probe:
         self.robots: dict[str, _RobotStats] = {}
         self.rss: list[tuple[float, float]] = []  # (sim minute, RSS MB)
         self.cpu: list[tuple[float, float]] = []  # (sim minute, process CPU s so far)
+        self.states: list[tuple[float, int]] = []  # (sim minute, map states)
         self._next_min = 0
 
     def __call__(self, run: Any) -> None:
@@ -117,6 +118,7 @@ class Probe:
         if t >= 60.0 * self._next_min:
             self.rss.append((t / 60.0, self.proc.memory_info().rss / 2**20))
             self.cpu.append((t / 60.0, time.process_time()))
+            self.states.append((t / 60.0, int(run.n_states_t[-1][1]) if run.n_states_t else 0))
             for st in self.robots.values():
                 if self._next_min > 0:
                     st.minute_rms.append(math.sqrt(st.minute_sq / st.minute_n) if st.minute_n else math.nan)
@@ -211,6 +213,8 @@ def figures(probe: Probe, map_update_cpu: list[tuple[float, float]], t_end: floa
     }
     cpu_m = np.diff(np.array([c for _, c in probe.cpu]))
     out["cpu_per_sim_minute_s"] = [round(float(v), 3) for v in cpu_m]
+    #: the map's states each simulated minute (the EM's cost per update grows with them)
+    out["map_states_per_min"] = [[round(tm, 2), n] for tm, n in probe.states]
     return out
 
 
