@@ -26,6 +26,7 @@ import time
 
 import numpy as np
 
+from coopsim.control import wrap_angle
 from coopsim.resources import scenario_path
 from coopsim.scenario import from_dict, load
 from coopsim.scenario.io import to_dict
@@ -45,10 +46,6 @@ def _flat(dx: float) -> object:
     )
 
 
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
-
-
 def run_flat(hz: float, iters: int, dx: float) -> dict[str, float]:
     with World(_flat(dx), seed=0, physics_hz=hz, solver_iterations=iters) as w:
         out: dict[str, float] = {}
@@ -62,7 +59,7 @@ def run_flat(hz: float, iters: int, dx: float) -> dict[str, float]:
                 if i >= n // 2:
                     vs.append(g["body_velocity"][0])
                     if prev is not None:
-                        turn += _wrap(g["rpy"][2] - prev)
+                        turn += wrap_angle(g["rpy"][2] - prev)
                     else:
                         t0 = w.time
                     prev = g["rpy"][2]
@@ -144,7 +141,7 @@ def main() -> None:
     for label, *_ in rows[1:]:
         f, r, b = res[label]
         de = math.hypot(f["x"] - f0["x"], f["y"] - f0["y"])
-        dy = math.degrees(abs(_wrap(f["yaw"] - f0["yaw"])))
+        dy = math.degrees(abs(wrap_angle(f["yaw"] - f0["yaw"])))
         dr = math.hypot(r["x"] - r0["x"], r["y"] - r0["y"])
         db = math.dist((b["x"], b["y"], b["z"]), (b0["x"], b0["y"], b0["z"]))
         print(
