@@ -370,6 +370,9 @@ class CoopsimEnv(ParallelEnv):
             elif key in ("camera", "down_camera"):
                 cfg = S.CameraConfig.from_settings(st)
                 suite.add(S.Camera(cfg, rng, mount(key), client, key=key))
+            elif key == "pano_camera":
+                pcfg = S.PanoCameraConfig.from_settings(st)
+                suite.add(S.PanoramaCamera(pcfg, rng, mount("camera"), client))
             elif key == "gps":
                 suite.add(S.Gps(S.GpsConfig.from_settings(st), rng, mount("gps"), self._blockers))
             elif key == "compass":

@@ -119,6 +119,28 @@ def test_saturated_and_variable_length_groups_are_not_mapped() -> None:
     assert info2["selected"] == ["sonar.free_area"]
 
 
+def test_the_panorama_replaces_the_forward_view_as_the_ground_place_group() -> None:
+    """With the panoramic camera's images in the samples, the learning phase maps with ``pano.hspca``
+    and leaves the forward camera's projection out of the default candidates (it is still selectable
+    by name); without them, the forward camera's projection is the place group as before."""
+    sc = load("earthquake")
+    samples = _samples(np.random.default_rng(5))
+    for k, s in enumerate(samples):
+        s["laser"] = (s["laser"][0] + 10.0, s["laser"][1])
+        pano = np.concatenate([np.roll(s["cam"], 7 * j, axis=1) for j in range(8)], axis=1)
+        pano[..., 2] = np.clip(pano[..., 2].astype(int) + int(50 * (1 + math.sin(k / 11))), 0, 255)
+        s["pano_cam"] = pano.astype(np.uint8)
+    _, info = learn_robot_model(samples, "atrv_jr", sc)
+    assert "pano.hspca" in info["selected"] and "cam.hspca" not in info["selected"]
+    assert "cam.hspca" not in info["groups"]  # not a default candidate beside the panorama
+    _, named = learn_robot_model(samples, "atrv_jr", override(sc, {"mission.features": ["cam.hspca"]}))
+    assert named["selected"] == ["cam.hspca"]
+    for s in samples:
+        del s["pano_cam"]
+    _, before = learn_robot_model(samples, "atrv_jr", sc)
+    assert "cam.hspca" in before["selected"] and "pano.hspca" not in before["selected"]
+
+
 def test_hybrid_map_shares_the_gps_scale() -> None:
     """``mission.features`` naming gps gives the documented hybrid map, with one site-wide GPS scale
     for both kinds (so their GPS dims mean the same)."""

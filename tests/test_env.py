@@ -222,7 +222,16 @@ def test_spaces_cached_and_ground_truth_only_in_infos(quake):
         assert quake.observation_space(a) is quake.observation_space(a)
         assert quake.action_space(a) is quake.action_space(a)
     obs, _, _, _, infos = quake.step({})
-    assert set(obs["atrvjr_0"]) == {"laser", "sonar", "camera", "gps", "compass", "imu", "odometry"}
+    assert set(obs["atrvjr_0"]) == {
+        "laser",
+        "sonar",
+        "camera",
+        "pano_camera",
+        "gps",
+        "compass",
+        "imu",
+        "odometry",
+    }
     assert set(obs["blimp_0"]) == {"down_camera", "gps", "compass", "imu", "barometer"}
     assert obs["atrvjr_0"]["camera"]["image"].shape == (12, 16, 3)
     assert "ground_truth" in infos["atrvjr_0"] and infos["atrvjr_0"]["ground_truth"]["position"].shape == (3,)

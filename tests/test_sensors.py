@@ -162,6 +162,44 @@ def test_camera_rejects_nan_pan(client):
         cam.set_pan_tilt(float("nan"), 0.0)
 
 
+def test_pano_camera_sees_each_wall_in_its_sector_and_refreshes_one_sector_per_frame(client):
+    """Four coloured walls around the robot: each lands in the sector that looks at it (sector k at
+    k·90° counter-clockwise from forward), whatever the robot's heading does to the forward camera."""
+    body = robot(client)
+    walls = {0: (1, 0, 0), 1: (0, 1, 0), 2: (0, 0, 1), 3: (1, 1, 0)}  # front, left, back, right
+    for k, rgb in walls.items():
+        a = k * math.pi / 2
+        orn = p.getQuaternionFromEuler((0, 0, a))
+        box(client, (0.1, 6, 3), (4 * math.cos(a), 4 * math.sin(a), 1), color=(*rgb, 1), orn=orn)
+    cfg = S.PanoCameraConfig(sectors=4, width=16, height=12, pixel_sigma=0.0, rate_hz=4.0)
+    cam = S.PanoramaCamera(cfg, np.random.default_rng(0), S.Mount(body, -1, (0.0, 0, 0.3)), client)
+    assert cam.space()["image"].shape == (12, 64, 3)
+    obs = run(cam, client)  # t = 0: the whole panorama
+    img = obs["image"]
+    assert img.shape == (12, 64, 3) and int(obs["sector"]) == 3
+    for k, rgb in walls.items():
+        mean = img[4:8, 16 * k : 16 * (k + 1)].reshape(-1, 3).mean(axis=0)
+        assert np.allclose(mean / mean.max(), rgb, atol=0.2), (k, mean)  # shaded: compare chromaticity
+    # afterwards one sector per frame, in turn; the others keep their pixels
+    p.resetBasePositionAndOrientation(
+        body, (0, 0, 0.25), p.getQuaternionFromEuler((0, 0, math.pi)), physicsClientId=client
+    )
+    obs2 = run(cam, client, t=0.25)
+    assert int(obs2["sector"]) == 0
+    new = obs2["image"]
+    front = new[4:8, 0:16].reshape(-1, 3).mean(axis=0)
+    assert np.allclose(
+        front / front.max(), walls[2], atol=0.2
+    )  # turned round: sector 0 now sees the blue wall
+    assert np.array_equal(new[:, 16:], img[:, 16:])
+
+
+def test_pano_camera_rejects_zero_sectors(client):
+    body = robot(client)
+    with pytest.raises(ValueError, match="sectors"):
+        S.PanoramaCamera(S.PanoCameraConfig(sectors=0), np.random.default_rng(0), S.Mount(body), client)
+
+
 # ----------------------------------------------------------------------------------------------- gps
 
 

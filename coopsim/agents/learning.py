@@ -165,6 +165,7 @@ def candidate_extractors(kind: str) -> list[FeatureExtractor]:
             FreeArea(FreeAreaConfig(max_range=5.0), "sonar"),
             RingFreeArea(),
             HSHistogramProjection(_HSPCA, "cam"),
+            HSHistogramProjection(_HSPCA, "pano", source="pano_cam"),
             HueHistogram(_HIST, "cam"),
             SaturationHistogram(_HIST, "cam"),
         ]
@@ -320,6 +321,10 @@ def learn_robot_model(
         pool = [e for e in cands if selected(e, selectors)]
     else:
         pool = [e for e in cands if _default_candidate(e)]
+        if any(s.get("pano_cam") is not None for s in samples):
+            # the panorama's projection supersedes the forward view's (docs/features.md, "Panoramic
+            # view": held-out place accuracy 0.86 against 0.47 at random points of the earthquake site)
+            pool = [e for e in pool if e.name != "cam.hspca"]
     use_gps = any(e.name == "gps" for e in pool)
     surface = next((e for e in pool if isinstance(e, GroundSurface)), None)
     if surface is not None and not selectors and not cfg.shared_surface:
@@ -448,4 +453,6 @@ def raw_inputs(obs: Mapping[str, Any], pose: Sequence[float]) -> dict[str, Any]:
         raw["cam"] = obs["camera"]["image"]
     if obs.get("down_camera"):
         raw["down_cam"] = obs["down_camera"]["image"]
+    if obs.get("pano_camera"):
+        raw["pano_cam"] = obs["pano_camera"]["image"]
     return raw

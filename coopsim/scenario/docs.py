@@ -41,6 +41,7 @@ SECTIONS: tuple[tuple[str, type[BaseModel]], ...] = (
     ("[robots.sensors.sonar]", m.Sonar),
     ("[robots.sensors.camera]", m.Camera),
     ("[robots.sensors.down_camera]", m.DownCamera),
+    ("[robots.sensors.pano_camera]", m.PanoCamera),
     ("[robots.sensors.gps]", m.Gps),
     ("[robots.sensors.compass]", m.Compass),
     ("[robots.sensors.imu]", m.Imu),

@@ -60,6 +60,7 @@ KIND_SENSORS: dict[str, dict[str, dict[str, Any]]] = {
         "laser": {},
         "sonar": {},
         "camera": {},
+        "pano_camera": {},
         "gps": {},
         "compass": {},
         "imu": {},
@@ -371,6 +372,19 @@ class DownCamera(_Sensor):
     """frame rate (Hz)"""
 
 
+class PanoCamera(_Sensor):
+    sectors: Annotated[int, Strict(), Field(ge=1, le=36)] = 8
+    """views of 360/sectors degrees tiling the circle; one is rendered per frame (1..36)"""
+    width: Annotated[int, Strict(), Field(ge=8, le=640)] = 40
+    """pixels per sector (8..640)"""
+    height: Annotated[int, Strict(), Field(ge=8, le=480)] = 30
+    """image height (pixels, 8..480)"""
+    tilt_deg: Annotated[float, Strict(), Field(ge=-60, le=60)] = 0.0
+    """tilt of every sector's view (deg, positive = up)"""
+    rate_hz: Annotated[float, Strict(), Field(gt=0, le=30)] = 4.0
+    """sectors rendered per second: the panorama is whole every sectors/rate_hz seconds"""
+
+
 class Gps(_Sensor):
     enabled: Bool = True
     """false removes the GPS receiver for the whole mission (a GPS-denied robot): the robot's
@@ -429,6 +443,9 @@ class Sensors(_Model):
     """pan-tilt colour camera facing forward (ATRV-Jr; optional forward camera on the blimp)"""
     down_camera: DownCamera | None = None
     """downward-looking camera (blimp)"""
+    pano_camera: PanoCamera | None = None
+    """panoramic colour camera on the camera mast (ATRV-Jr): the place-recognition view, a rolling
+    panorama of sectors around the robot (docs/env.md)"""
     gps: Gps | None = None
     """GPS receiver (both)"""
     compass: Compass | None = None

@@ -254,6 +254,22 @@ class CameraConfig(SensorConfig):
 
 
 @dataclass
+class PanoCameraConfig(SensorConfig):
+    """Panoramic camera: ``sectors`` views of ``360 / sectors`` degrees around the mount's z axis, one
+    rendered per measurement (``rate_hz`` sectors per second), stitched into one panorama."""
+
+    rate_hz: float = 4.0
+    sectors: int = 8
+    width: int = 40
+    """pixels per sector"""
+    height: int = 30
+    tilt_deg: float = 0.0
+    near: float = 0.05
+    far: float = 80.0
+    pixel_sigma: float = 2.0
+
+
+@dataclass
 class GpsConfig(SensorConfig):
     rate_hz: float = 1.0
     sigma: float = 2.0
@@ -524,6 +540,62 @@ class Camera(Sensor):
         if c.pixel_sigma > 0:
             img = add_pixel_noise(img, c.pixel_sigma, self.rng)
         return {"image": img}
+
+
+class PanoramaCamera(Camera):
+    """Omnidirectional colour camera (the panoramic images of place recognition the thesis cites, [43]
+    and [109] of section 2.2), modelled as a rotating head: ``sectors`` views of ``360 / sectors`` degrees
+    each tile the full circle around the mount's z axis; each measurement renders the next sector in turn
+    (sector k looks at pan ``k · 360 / sectors`` degrees, counter-clockwise from the robot's forward axis)
+    into a rolling panorama. At t = 0 every sector is rendered, so the panorama is whole from the first
+    observation; afterwards the panorama is refreshed one sector per measurement and spans the last
+    ``sectors / rate_hz`` seconds (2 s at the defaults). The image is ``height × (sectors · width)``,
+    sector 0 (forward) leftmost; ``sector`` is the index refreshed last. Costs one render per
+    measurement, as the pan-tilt camera."""
+
+    key = "pano_camera"
+
+    def __init__(self, cfg: PanoCameraConfig, rng: np.random.Generator, mount: Mount, client: int) -> None:
+        if cfg.sectors < 1:
+            raise ValueError(f"pano_camera: sectors must be >= 1, got {cfg.sectors}")
+        cam = CameraConfig(
+            rate_hz=cfg.rate_hz,
+            width=cfg.width,
+            height=cfg.height,
+            fov_deg=360.0 / cfg.sectors,
+            tilt_deg=cfg.tilt_deg,
+            near=cfg.near,
+            far=cfg.far,
+            pixel_sigma=cfg.pixel_sigma,
+        )
+        super().__init__(cam, rng, mount, client, key="pano_camera")
+        self.sectors = int(cfg.sectors)
+        self._pano = np.zeros((cfg.height, cfg.width * cfg.sectors, 3), dtype=np.uint8)
+        self._next = 0
+
+    def _data_space(self) -> dict[str, spaces.Space]:
+        c = self.cfg
+        return {
+            "image": spaces.Box(0, 255, shape=(c.height, c.width * self.sectors, 3), dtype=np.uint8),
+            "sector": spaces.Discrete(self.sectors),
+        }
+
+    def _sector(self, k: int, t: float, frames: FrameCache) -> None:
+        self.pan = float(wrap_angle(2.0 * math.pi * k / self.sectors))
+        w = self.cfg.width
+        self._pano[:, k * w : (k + 1) * w] = super()._measure(t, frames)["image"]
+
+    def _measure(self, t: float, frames: FrameCache) -> dict[str, Any]:
+        if t <= 0.0:
+            for k in range(self.sectors):
+                self._sector(k, t, frames)
+            k = self.sectors - 1
+            self._next = 0
+        else:
+            k = self._next
+            self._sector(k, t, frames)
+            self._next = (k + 1) % self.sectors
+        return {"image": self._pano.copy(), "sector": np.int64(k)}
 
 
 @functools.lru_cache(maxsize=16)
@@ -1065,5 +1137,18 @@ def sensor_rng(seed: int, robot_index: int, sensor_index: int) -> np.random.Gene
     )
 
 
-SENSOR_ORDER = ("laser", "sonar", "camera", "down_camera", "gps", "compass", "imu", "odometry", "barometer")
+SENSOR_ORDER = (
+    "laser",
+    "sonar",
+    "camera",
+    "down_camera",
+    "gps",
+    "compass",
+    "imu",
+    "odometry",
+    "barometer",
+    "pano_camera",
+)
+"""Sensor build order; a sensor's noise stream is drawn from its index here (new sensors go last, so
+adding one never changes another's stream)."""
 """Observation keys in a robot's dict, in this order (absent / disabled sensors are left out)."""
