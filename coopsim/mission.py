@@ -683,12 +683,23 @@ class _Mission:
             from coopsim.server.allocation import AllocationConfig
 
             self.hub = InProcessHub()
-            cfg = self.opts.server_config or ServerConfig(
-                map_period_s=10.0,
-                synchronous="NORMAL",
-                random_state=self.opts.seed,
-                allocation=AllocationConfig() if self.sc.mission.allocation == "hungarian" else None,
-            )
+            cfg = self.opts.server_config
+            if cfg is None or isinstance(cfg, Mapping):  # the mission's defaults, with a dict's changes
+                changes = dict(cfg or {})
+                try:
+                    cfg = ServerConfig(
+                        **{
+                            "map_period_s": 10.0,
+                            "synchronous": "NORMAL",
+                            "random_state": self.opts.seed,
+                            "allocation": AllocationConfig()
+                            if self.sc.mission.allocation == "hungarian"
+                            else None,
+                            **changes,
+                        }
+                    )
+                except (TypeError, ValueError, CoopsimError) as exc:
+                    raise MissionError(f"server_config {changes}: {exc}") from None
             self.server = MappingServer(
                 global_feature_names(self.sc), cfg, db_path=":memory:", initial_map=self.initial_map
             )

@@ -4,6 +4,8 @@ place. Synthetic streams through the real MappingServer (in-process, no transpor
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -194,6 +196,49 @@ def test_coobservation_rows_put_ground_and_air_views_of_a_place_in_one_state(see
     off, Xg, Xa, g_place, a_place = _coobs_server(seed, radius=0.0)
     assert not any(len(e.members) == 2 for e in off.em_rows(list(off._recent)))
     assert len(_shared_places(off, Xg, Xa, g_place, a_place)) < 2
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_views_of_one_place_taken_at_different_times_join_by_default(seed):
+    """The blimp flies over every place, but never while the ATRV-Jr is there (it runs two places
+    ahead). With the default ``coobs_dt_s`` (any time) the two views of each place join, and at all
+    four places the ATRV-Jr's rows and the blimp's rows belong to one state; with the same-instant
+    rule (0.3 s) nothing joins and the kinds' states are unrelated."""
+    rng = np.random.default_rng(seed)
+    dwell, cycles = 30, 4
+    g_place = np.tile(np.repeat(np.arange(4), dwell), cycles)
+    a_place = (g_place + 2) % 4
+    n = len(g_place)
+    Xg = G_MU[g_place] + rng.normal(0.0, 0.4, (n, 2))
+    Xa = A_MU[a_place] + rng.normal(0.0, 0.4, (n, 2))
+    Pg = XY[g_place] + rng.normal(0.0, 1.0, (n, 2))
+    Pa = XY[a_place] + rng.normal(0.0, 1.0, (n, 2))
+    t = 0.125 * np.arange(n)
+    shared = {}
+    for dt in (ServerConfig().coobs_dt_s, 0.3):
+        cfg = ServerConfig(
+            min_observations=60, map_every=10**6, map_period_s=1e9, random_state=seed, coobs_dt_s=dt
+        )
+        srv = MappingServer(NAMES, cfg)
+        _feed(srv, "atrvjr_0", "atrv_jr", GROUND, Xg, t, Pg)
+        _feed(srv, "blimp_0", "blimp", AIR, Xa, t, Pa)
+        assert srv.update_map() is not None
+        joined = [e for e in srv.em_rows(list(srv._recent)) if len(e.members) == 2]
+        m = srv.map
+        g, a = np.full((n, 4), np.nan), np.full((n, 4), np.nan)
+        g[:, :2], a[:, 2:] = Xg, Xa
+        sg, sa = assign_states(m, g)[1], assign_states(m, a)[1]
+        same = [
+            p
+            for p in range(4)
+            if np.bincount(sg[g_place == p]).argmax() == np.bincount(sa[a_place == p]).argmax()
+        ]
+        shared[dt] = (len(joined), same)
+    assert ServerConfig().coobs_dt_s == math.inf
+    n_any, places_any = shared[math.inf]
+    assert n_any == n and places_any == [0, 1, 2, 3]  # every row has a partner of the other kind there
+    n_now, places_now = shared[0.3]
+    assert n_now == 0 and len(places_now) < 4
 
 
 def test_coobservation_needs_the_same_instant_and_place():

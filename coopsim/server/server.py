@@ -12,21 +12,21 @@ Message handling (see ``docs/protocol.md``):
 * Anything malformed, foreign, out of order or unexpected gets an ``Error`` reply and a log line; the
   server never raises out of :meth:`MappingServer.handle`.
 
-Mapping runs at a low rate (figure 2.3): when ``map_every`` new observations arrived or
-``map_period_s`` of sim time passed since the last map (and at least ``min_observations`` exist). It
-builds the rows the EM fits from the bounded buffer -- a blimp's observation and the ground robot's of
-the same instant (``coobs_dt_s``) within ``coobs_radius_m`` of each other (their own position
-estimates, metadata only) are joined into one **co-observation row** with both kinds' feature blocks,
-replacing the two single rows -- and feeds the new ones to the map builder (dynamic EM on a bounded
-buffer with sufficient statistics of the rows that left it). Then it learns each robot's links A,
-theta with the temporal model (:func:`coopsim.topo.links.learn_stream_links`: Baum-Welch expected
-transition counts of a forward-backward over the robot's own seq-ordered stream, marginal over its
-own dims, with the (3.4) prior of weight ``link_prior_weight``), counting only the transitions not
-counted before and adding them to the robot's counts carried over from the previous map (by state
-id), so the counts cover the robot's whole history; pools them per kind (``"kind:<kind>"``);
-annotates states with victim sightings (the state of the robot's observation nearest in time to the
-sighting) and with visits per robot kind (a co-observation row counts for both kinds); stores the new
-map version and returns it for broadcast. See ``docs/mapping.md``.
+Mapping runs at a low rate (figure 2.3): when ``map_every`` new observations arrived or ``map_period_s``
+of sim time passed since the last map (and at least ``min_observations`` exist). It builds the rows the
+EM fits from the bounded buffer -- a blimp's observation and the ground robot's of one place (their own
+position estimates, metadata only, within ``coobs_radius_m``; taken at most ``coobs_dt_s`` apart, any
+time by default) are joined into one **co-observation row** with both kinds' feature blocks, replacing
+the two single rows -- and feeds the new ones to the map builder (dynamic EM on a bounded buffer with
+sufficient statistics of the rows that left it). Then it learns each robot's links A, theta with the
+temporal model (:func:`coopsim.topo.links.learn_stream_links`: Baum-Welch expected transition counts of
+a forward-backward over the robot's own seq-ordered stream, marginal over its own dims, with the (3.4)
+prior of weight ``link_prior_weight``), counting only the transitions not counted before and adding them
+to the robot's counts carried over from the previous map (by state id), so the counts cover the robot's
+whole history; pools them per kind (``"kind:<kind>"``); annotates states with victim sightings (the
+state of the robot's observation nearest in time to the sighting) and with visits per robot kind (a
+co-observation row counts for both kinds); stores the new map version and returns it for broadcast. See
+``docs/mapping.md``.
 
 Everything is deterministic given the sequence of messages (no wall clock, seeded builder), so the
 in-process transport gives reproducible runs. ``coopsim serve`` sets ``background_mapping``: the fit
@@ -37,6 +37,7 @@ first ``pump`` after it finishes.
 from __future__ import annotations
 
 import logging
+import math
 import time as _time
 from collections import Counter, deque
 from collections.abc import Callable, Sequence
@@ -98,8 +99,11 @@ class ServerConfig:
         default 8 m, the half-width of the blimp's down-camera footprint at the formation altitude
         (15 m above the ATRV-Jr with a 60 deg camera: 15 tan 30 deg = 8.7 m, so the ATRV-Jr is in the
         image). 0 disables co-observation rows.
-    coobs_dt_s: "the same instant": at most this many seconds apart (in-process runs tick in
-        lock-step, so times match exactly; 0.3 s allows one 8 Hz tick of skew).
+    coobs_dt_s: at most this many seconds apart. Default ``inf``: the two views of **one place**
+        join whenever they were taken, the blimp's down camera having seen the ground the ATRV-Jr
+        stands on (the site is static; among the partners in range the one nearest in time is taken,
+        each observation in one row at most); 0.3 s is "the same instant" only (in-process runs tick
+        in lock-step; 0.3 s allows one 8 Hz tick of skew), the rule before docs/evaluation.md "v5".
     synchronous: SQLite synchronous mode, FULL (default) or NORMAL (WAL: still safe against a crash
         of the server process, not against power loss).
     random_state: seed of the map builder.
@@ -129,7 +133,7 @@ class ServerConfig:
     link_tol: float = 1e-3
     link_overlap: int = 20
     coobs_radius_m: float = 8.0
-    coobs_dt_s: float = 0.3
+    coobs_dt_s: float = math.inf
     synchronous: str = "FULL"
     random_state: int = 0
     keep_maps: int = 20
