@@ -170,3 +170,29 @@ def test_beyond_the_site_edge_the_robot_heads_back_onto_the_site() -> None:
     # north of the site facing south (toward it): straight on, no turn
     act = nav.act(_obs(51.125), _view(51.125, xy=(50.0, 85.0), yaw=-math.pi / 2), mapc, False)
     assert nav.steer_counts["keep_inside"] == 2 and abs(act[1]) < 0.1
+
+
+def test_link_trail_leads_back_point_by_point_until_the_link_returns() -> None:
+    """Campus_loop seed 2 froze the map: the robot drove back to where the last ack came in, the link
+    was still down there, and it stopped trying. The trail goes on to the points before."""
+    from coopsim.agents.ground import LinkTrail
+
+    trail = LinkTrail(np.array([0.0, 0.0]), spacing_m=5.0, reach_m=2.0)
+    for x in np.arange(0.0, 31.0, 1.0):  # acks all along the way out to x = 30
+        trail.good(np.array([x, 0.0]))
+    assert len(trail.points) == 7 and np.allclose(trail.points[-1], [30.0, 0.0])
+    here = np.array([45.0, 0.0])  # out of range
+    assert np.allclose(trail.target(here), [30.0, 0.0])
+    # at 30 m the link is still down: the next target is the point before, and so on to the start
+    assert np.allclose(trail.target(np.array([30.5, 0.0])), [25.0, 0.0])
+    assert np.allclose(trail.target(np.array([25.0, 1.0])), [20.0, 0.0])
+    for x in (20.0, 15.0, 10.0, 5.0):
+        trail.target(np.array([x, 0.0]))
+    assert trail.target(np.array([0.5, 0.0])) is None  # on the start, the trail is used up
+    assert len(trail.points) == 1  # the start stays
+    # a long trail is thinned but keeps its first and latest points
+    long = LinkTrail(np.array([0.0, 0.0]), spacing_m=1.0, max_points=16)
+    for x in range(1, 200):
+        long.good(np.array([float(x), 0.0]))
+        assert len(long.points) <= 16
+    assert np.allclose(long.points[0], [0.0, 0.0]) and np.allclose(long.points[-1], [199.0, 0.0])

@@ -38,7 +38,8 @@ the plan's current link is marked failed for this robot (:meth:`~coopsim.topo.Na
 and it re-plans; after ``max_stalls`` the goal is given up and may be retried after ``retry_s``.
 When the robot has not moved ``unstick_m`` in ``unstick_s`` it backs out (``unstick``). When its
 unacked observations pile up (``comms_backlog``, out of radio range: the map would freeze) it drives
-back to where the server last acknowledged it (``comms_return``).
+back along its trail of places where the server acknowledged it (``comms_return``, :class:`LinkTrail`):
+to the latest, and when the link is still down there, on to the one before, toward where it came from.
 """
 
 from __future__ import annotations
@@ -135,6 +136,36 @@ def _rpy(obs: Mapping[str, Any]) -> Any:
     return obs["imu"]["rpy"] if obs.get("imu") else None
 
 
+class LinkTrail:
+    """Where the radio link was good: the positions at which acks came in, at least ``spacing_m``
+    apart, latest last (at most ``max_points``; the oldest, nearest the start, are kept and the
+    middle thinned when it is full). :meth:`target` is where to go when the link is lost: the latest
+    point, and once the robot is within ``reach_m`` of it with the link still down, the one before
+    (that point did not bring the link back), and so on toward the start."""
+
+    def __init__(
+        self, start: np.ndarray, spacing_m: float = 5.0, reach_m: float = 2.0, max_points: int = 256
+    ):
+        self.points: list[np.ndarray] = [np.asarray(start, dtype=float).copy()]
+        self.spacing_m, self.reach_m, self.max_points = spacing_m, reach_m, max_points
+
+    def good(self, xy: np.ndarray) -> None:
+        """The link is good at ``xy`` (kept when ``spacing_m`` from the latest point)."""
+        if np.linalg.norm(self.points[-1] - xy) >= self.spacing_m:
+            self.points.append(np.asarray(xy, dtype=float).copy())
+            if len(self.points) > self.max_points:  # thin the middle; keep the first and the latest
+                self.points = [self.points[0], *self.points[1:-1:2], self.points[-1]]
+
+    def target(self, xy: np.ndarray) -> np.ndarray | None:
+        """The point to drive to with the link down (None: the trail is used up, or only the start is
+        left and the robot is on it)."""
+        while self.points and np.linalg.norm(self.points[-1] - xy) < self.reach_m:
+            if len(self.points) == 1:
+                return None
+            self.points.pop()
+        return self.points[-1] if self.points else None
+
+
 class GroundNavigation:
     """The ATRV-Jr's role: reach the victims on the shared map (see the module docstring)."""
 
@@ -153,7 +184,7 @@ class GroundNavigation:
         self._motion_ref: tuple[float, np.ndarray, np.ndarray | None] | None = None
         self._reverse_until = -1.0
         self._reverse_turn = 0.0
-        self._last_link: np.ndarray | None = None
+        self._trail: LinkTrail | None = None
         self._last_unacked = 0
         self._tick = -1
         self._nav_map_version = -1
@@ -177,7 +208,7 @@ class GroundNavigation:
         self.tilt = TiltGuard()  # one guard for both controllers: the ramp edges of 6.2 (docs/tilt_guard.md)
         self.explorer = RandomExplorer(ex, rng, theta0=float(view.pose[2]), tilt=self.tilt)
         self.controller = BehaviorController(c.behavior, tilt=self.tilt)
-        self._last_link = np.asarray(view.pose[:2], dtype=float).copy()
+        self._trail = LinkTrail(np.asarray(view.pose[:2], dtype=float))
 
     # ---------------------------------------------------------------------------------- helpers
     def _count(self, source: str) -> None:
@@ -618,11 +649,11 @@ class GroundNavigation:
         """Where to drive to get the radio back, when the unacked observations pile up (else None)."""
         n = mapc.unacked()
         xy = np.asarray(view.pose[:2], dtype=float)
+        if self._trail is None:
+            self._trail = LinkTrail(xy)
         if n < self._last_unacked or n <= 2:  # acks are coming in: here the link is good
-            self._last_link = xy.copy()
+            self._trail.good(xy)
         self._last_unacked = n
-        if n < self.config.comms_backlog or self._last_link is None:
+        if n < self.config.comms_backlog:
             return None
-        if np.linalg.norm(self._last_link - xy) < 2.0:
-            return None
-        return self._last_link
+        return self._trail.target(xy)
