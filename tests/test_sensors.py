@@ -8,6 +8,7 @@ import numpy as np
 import pybullet as p
 import pytest
 
+from coopsim.control.geometry import wrap_angle
 from coopsim.world import sensors as S
 
 
@@ -273,7 +274,7 @@ def test_compass_is_delayed(client):
         comp.step(k * dt, dt, frames)
         got = float(comp.observation()["yaw"][0])
         want = yaws[max(0, k - 4)]  # 0.5 s = 4 ticks ago
-        assert got == pytest.approx(float(S.wrap_angle(want)), abs=1e-5)
+        assert got == pytest.approx(float(wrap_angle(want)), abs=1e-5)
 
 
 def test_imu_pitch_reads_ramp_slope(client):
@@ -306,7 +307,7 @@ def test_imu_rates_bias_and_yaw_drift(client):
     o = imu.observation()
     assert np.allclose(o["rates"], imu.bias, atol=1e-6)  # body at rest: rates are the bias
     # yaw drifted by the integrated z bias over 10 s
-    assert float(o["rpy"][2]) == pytest.approx(float(S.wrap_angle(imu.bias[2] * 81 * 0.125)), abs=1e-5)
+    assert float(o["rpy"][2]) == pytest.approx(float(wrap_angle(imu.bias[2] * 81 * 0.125)), abs=1e-5)
 
 
 def test_imu_body_rates_in_body_frame(client):

@@ -32,7 +32,7 @@ Noise models (all draws from the ``numpy.random.Generator`` each sensor is given
   anywhere; between ``dropout_near_m`` and twice that the noise grows to 3σ (multipath).
   ``satellites`` (0..12) reports how open the sky is. :func:`sky_blockers` builds the blockers and
   zones of a scenario. A robot whose ``sensors.gps.enabled = false`` has no GPS at all.
-- compass: yaw (rad, REP 103: counter-clockwise from east, wrapped to [-π, π)) + Gaussian σ, delayed
+- compass: yaw (rad, REP 103: counter-clockwise from east, wrapped to (-π, π]) + Gaussian σ, delayed
   by ``delay_s`` (the reading at t is the heading at t − delay_s, to the control-tick resolution).
 - IMU (DMU): roll, pitch, yaw (rad; ZYX Euler angles of the body, REP 103: pitch is positive nose
   *down*) with Gaussian σ; the yaw drifts with the integrated z gyro bias; body rates (rad/s, body frame)
@@ -60,7 +60,7 @@ import numpy as np
 import pybullet as p
 from gymnasium import spaces
 
-from coopsim.control.geometry import rot_x, rot_y, rot_z
+from coopsim.control.geometry import rot_x, rot_y, rot_z, wrap_angle
 
 log = logging.getLogger(__name__)
 
@@ -125,11 +125,6 @@ def clip(x: Any, lo: Any, hi: Any) -> Any:
     """``np.clip(x, lo, hi)`` for the small arrays of a reading: the same values and dtype (NaN kept),
     without np.clip's dispatch (~5 us a call, ~300 calls a tick in a 16-robot env)."""
     return np.minimum(np.maximum(x, lo), hi)
-
-
-def wrap_angle(a: float | np.ndarray) -> Any:
-    """Wrap to [-π, π)."""
-    return (np.asarray(a) + math.pi) % (2 * math.pi) - math.pi
 
 
 class FrameCache:
