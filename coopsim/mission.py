@@ -1027,6 +1027,9 @@ class _Mission:
                 d = obs.get(key)
                 if d and bool(np.asarray(d.get("fresh", 0))):
                     rec.log_image(a, key, np.asarray(d["image"]))
+            d = obs.get("pano_camera")
+            if d and bool(np.asarray(d.get("fresh", 0))) and int(d["sector"]) == 0:  # once a sweep
+                rec.log_image(a, "pano_camera", np.asarray(d["image"]))
             est = getattr(r.policy, "estimate", None)
             if est is not None and self._logged_estimate.get(a) is not est:
                 self._logged_estimate[a] = est

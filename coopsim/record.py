@@ -9,7 +9,8 @@ sets ``step = 0, sim_time = 0`` before anything else, so nothing but the scenery
 (which never change) is static — a static row would hide every timed row of its entity.
 
 Entity layout (read back by :mod:`coopsim.review`; keep the two in step). ``<r>`` is an agent name
-(``atrvjr_0``), ``<kind>`` a robot kind (``atrv_jr``, ``blimp``), ``<cam>`` ``camera`` or ``down_camera``.
+(``atrvjr_0``), ``<kind>`` a robot kind (``atrv_jr``, ``blimp``), ``<cam>`` ``camera``, ``down_camera`` or
+``pano_camera`` (the ATRV-Jr's panorama, once per sweep).
 
 ========================================  ==================================================================
 ``/coopsim``                              static ``TextDocument``: the schema (:data:`SCHEMA`)
@@ -221,7 +222,7 @@ def default_blueprint(
     cams = [
         rrb.Spatial2DView(name=f"{r} {cam}", origin=f"/world/robots/{r}/{cam}")
         for r in robots
-        for cam in ("camera", "down_camera")
+        for cam in ("camera", "down_camera", "pano_camera")
     ]
     keyframes = rrb.Spatial2DView(name="detections (keyframes)", origin="/robots")
     whole = rrb.VisibleTimeRange(
