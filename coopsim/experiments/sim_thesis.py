@@ -157,7 +157,7 @@ class Drive:
 
 def _sensor_overrides(kind_sensors: Sequence[str]) -> dict[str, dict[str, dict[str, bool]]]:
     """Switch off every ATRV-Jr sensor not in ``kind_sensors`` (the cameras cost the most)."""
-    every = ("laser", "sonar", "camera", "gps", "compass", "imu", "odometry")
+    every = ("laser", "sonar", "camera", "pano_camera", "gps", "compass", "imu", "odometry")
     return {"atrv_jr": {k: {"enabled": k in kind_sensors} for k in every}}
 
 
