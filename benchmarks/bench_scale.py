@@ -2,6 +2,7 @@
 
     python benchmarks/bench_scale.py [--only teams|maps] [--teams 1,2,4,8,16,32,64] [--steps 48]
                                      [--states 5000] [--quick] [--kind-rates atrv_jr.camera=1,...]
+                                     [--camera-size 80x60] [--physics-hz 120] [--no-baselines]
                                      [--sections]
 
 **Teams.** Scenarios with N robots are built programmatically from ``scenarios/earthquake.toml``:
@@ -11,9 +12,12 @@ redrawn until the scenario's own checks accept them). The env is stepped with co
 the CPU time per tick (this process, ``time.process_time``; the best of three rounds of ``--steps``
 ticks, as the other processes of a shared machine inflate CPU time too) is printed with the real-time factor
 (control period / CPU time per tick) and the ratio to the 2-robot team, for the current settings
-(render culling of ``coopsim.world.sensors``, ``coopsim.world.world.SOLVER_ITERATIONS``) and two
-baselines in the same process: 50 solver iterations (PyBullet's default, the physics before issue
-14), and 50 iterations without culling.
+(render culling and ground fill of ``coopsim.world.sensors``, ``coopsim.world.world.SOLVER_ITERATIONS``)
+and three baselines in the same process: without the ground fill; 50 solver iterations (PyBullet's
+default, the physics before issue 14); 50 iterations without culling nor ground fill
+(``--no-baselines``: the current settings only).
+``--kind-rates``, ``--camera-size`` (every camera of the team) and ``--physics-hz`` change the team's
+scenario: what-ifs that show what the default settings cost (they are not the defaults).
 
 **Maps.** A map of N states (default 5 000) in 8 feature dimensions, the states on a 2-D grid
 embedded in feature space, each linked to its grid neighbours (<= 9 non-zero a_ij per row, <= 20
@@ -26,8 +30,9 @@ previous code in the same process:
   same localizer on dense steps (one pass over 40 steps: ~1.5 s a step);
 * ``Navigator.plan`` (variable Delta, L = 16) over the sparse planning matrix vs the dense DP on the
   same planning matrix;
-* ``recognisability()`` (pruned, cached per version) time and peak memory (tracemalloc) vs the
-  dense N x N computation at ``--dense-n`` states (the dense one needs O(N^2) memory).
+* ``recognisability()`` (pruned, cached per states version) time of the first call of a version
+  and peak memory (tracemalloc), vs the previous code in the same process (:func:`old_recognisability`),
+  and vs the dense N x N computation at ``--dense-n`` states (the dense one needs O(N^2) memory).
 """
 
 from __future__ import annotations
@@ -104,6 +109,43 @@ def old_build_cost(means: np.ndarray, covs: np.ndarray) -> float:
     return time.process_time() - c0
 
 
+def old_recognisability(m: TopologicalMap) -> np.ndarray:
+    """The previous ``recognisability()`` (before this benchmark's last change), cold: per-state means
+    and concatenations, ``np.linalg.inv`` of the Cholesky factors, ``eigvalsh`` for lambda_max and one
+    k-d ball list per component; the same compiled sums over the pairs."""
+    import itertools
+
+    from scipy.spatial import cKDTree
+
+    from coopsim.topo import _kernels
+
+    states = m.states()
+    N = len(states)
+    X = m.state_means()
+    logp = m._log_state_priors()
+    mu = np.concatenate([s.means for s in states])
+    R = np.concatenate([s.covariances for s in states])
+    logk = np.log(np.concatenate([s.weights for s in states]))
+    owner = np.repeat(np.arange(N), np.array([s.n_components for s in states]))
+    L = np.linalg.cholesky(R)
+    logdet = 2.0 * np.log(np.diagonal(L, axis1=1, axis2=2)).sum(axis=1)
+    Linv = np.linalg.inv(L)
+    wconst = logk - 0.5 * (m.n_features * math.log(2 * math.pi) + logdet) + logp[owner]
+    z = np.einsum("pij,pj->pi", Linv, X[owner] - mu)
+    num = np.full(N, -np.inf)
+    np.logaddexp.at(num, owner, wconst - 0.5 * np.einsum("pi,pi->p", z, z))
+    lam = np.linalg.eigvalsh(np.concatenate([s.covariances for s in states]))[:, -1]
+    log_tol = math.log(1e-16 / owner.size)
+    r2 = 2.0 * lam * (wconst - float(num.min()) - log_tol)
+    den = num.copy()
+    sel = np.flatnonzero(r2 > 0)
+    hits = cKDTree(X).query_ball_point(mu[sel], np.sqrt(r2[sel]), return_sorted=False)
+    lens = np.fromiter((len(h) for h in hits), dtype=np.intp, count=sel.size)
+    l_all = np.fromiter(itertools.chain.from_iterable(hits), dtype=np.intp, count=int(lens.sum()))
+    _kernels.add_pair_terms(den, np.repeat(sel, lens), l_all, X, mu, Linv, wconst, lam, owner, num + log_tol)
+    return np.exp(num - den)
+
+
 def per_call(fn, repeats: int) -> tuple[float, object]:  # noqa: ANN001
     """Best CPU time of one call over ``repeats`` and the last result."""
     best, out = math.inf, None
@@ -132,10 +174,12 @@ def bench_maps(n: int, dense_n: int, seed: int = 0) -> None:
     # recognisability: pruned at n (time, peak memory), dense at dense_n
     small, _ = build_map(means[:dense_n], covs[:dense_n])
     t_pr, r_pr = per_call(small._recognisability_pruned, 3)  # (loads the compiled kernels too)
-    m._cache_version = -1  # forget the cached factors and value: time the first call of a version
-    c0 = time.process_time()
-    rec = m.recognisability()
-    t_rec = time.process_time() - c0
+
+    def first_call() -> np.ndarray:
+        m._cache_version = -1  # forget the cached factors and value: the first call of a version
+        return m.recognisability()
+
+    t_rec, rec = per_call(first_call, 3)  # the best of three (the shared machine's load)
     c0 = time.process_time()
     m.recognisability()
     t_hit = time.process_time() - c0
@@ -149,9 +193,11 @@ def bench_maps(n: int, dense_n: int, seed: int = 0) -> None:
     small.recognisability_dense()
     peak_dn = tracemalloc.get_traced_memory()[1] / 1e6
     tracemalloc.stop()
+    t_old, r_old = per_call(lambda: old_recognisability(m), 3)
     print(
         f"  recognisability        {t_rec * 1e3:8.1f} ms, peak {peak:6.1f} MB (targets 200 ms, 200 MB); "
-        f"cached {t_hit * 1e6:.0f} us; min {rec.min():.3g}"
+        f"cached {t_hit * 1e6:.0f} us; min {rec.min():.3g}; the previous code {t_old * 1e3:.1f} ms "
+        f"(ratio {t_old / t_rec:.2f}x), max |diff| {np.abs(r_old - rec).max():.1e}"
     )
     print(
         f"    at {dense_n}: pruned {t_pr * 1e3:.1f} ms vs dense {t_dn * 1e3:.1f} ms, {peak_dn:.0f} MB "
@@ -295,7 +341,7 @@ SECTIONS = (
     ("physics", "coopsim.world.world", "World", "step"),
     ("  stepSimulation", "pybullet", None, "stepSimulation"),
     ("cameras", "coopsim.world.sensors", "Camera", "_measure"),
-    ("  render", "coopsim.world.sensors", None, "_render"),
+    ("  render", "coopsim.world.sensors", None, "_render_depth"),
     ("laser", "coopsim.world.sensors", "Laser", "_measure"),
     ("sonar", "coopsim.world.sensors", "SonarRing", "_measure"),
     ("all sensors", "coopsim.world.sensors", "SensorSuite", "step"),
@@ -341,7 +387,15 @@ def _timed_sections(sections: dict | None):  # noqa: ANN202
             setattr(owner, name, fn)
 
 
-def bench_teams(sizes: list[int], steps: int, kind_rates: str = "", sections: bool = False) -> None:
+def bench_teams(
+    sizes: list[int],
+    steps: int,
+    kind_rates: str = "",
+    sections: bool = False,
+    camera_size: str = "",
+    physics_hz: float | None = None,
+    baselines: bool = True,
+) -> None:
     from coopsim.resources import scenario_path
     from coopsim.scenario import load
     from coopsim.scenario.io import to_dict
@@ -351,6 +405,17 @@ def bench_teams(sizes: list[int], steps: int, kind_rates: str = "", sections: bo
     base = to_dict(load(scenario_path("earthquake")))
     iters = W.SOLVER_ITERATIONS
     rates = "all sensors at default rates"
+    what_if = []
+    if camera_size:  # every camera of the team at W x H
+        cw, ch = (int(v) for v in camera_size.lower().split("x"))
+        for r in base["robots"]:
+            for key in ("camera", "down_camera"):
+                if key in r.get("sensors", {}):
+                    r["sensors"][key].update(width=cw, height=ch)
+        what_if.append(f"every camera {cw}x{ch}")
+    if physics_hz:
+        base["mission"]["physics_hz"] = float(physics_hz)
+        what_if.append(f"physics {physics_hz:g} Hz")
     if kind_rates:  # e.g. "atrv_jr.camera=1,blimp.down_camera=0.5": [kind_sensors.<kind>.<sensor>] rate_hz
         ks = base.setdefault("kind_sensors", {})
         for item in kind_rates.split(","):
@@ -358,27 +423,44 @@ def bench_teams(sizes: list[int], steps: int, kind_rates: str = "", sections: bo
             kind, sensor = where.split(".")
             ks.setdefault(kind, {}).setdefault(sensor, {})["rate_hz"] = float(hz)
         rates = f"kind rates {kind_rates}, other sensors at default rates"
+    if what_if:
+        rates += "; what-if: " + ", ".join(what_if)
     print(f"\nTeams: earthquake site, N robots (half ATRV-Jr, half blimp), {rates}")
     print(
-        f"now: render culling, {iters} solver iterations; baselines in this process: {OLD_ITERATIONS} "
-        f"iterations (the previous physics), and {OLD_ITERATIONS} iterations without culling"
+        f"now: render culling and ground fill, {iters} solver iterations"
+        + (
+            f"; baselines in this process: no ground fill; {OLD_ITERATIONS} iterations (the previous "
+            f"physics); {OLD_ITERATIONS} iterations without culling (nor ground fill)"
+            if baselines
+            else ""
+        )
     )
-    head = f"{'N':>4}{'ms/tick':>9}{'RTF':>7}{'/2-robot':>9}"
-    print(head + f"{'50-it ms':>10}{'RTF':>7}{'/2-robot':>9}{'no-cull ms':>12}{'RTF':>7}{'/2-robot':>9}")
-    variants = ((True, iters), (True, OLD_ITERATIONS), (False, OLD_ITERATIONS))
+    # (render culling, ground fill, solver iterations), column label
+    variants: list[tuple[tuple[bool, bool, int], str]] = [((True, True, iters), "ms/tick")]
+    if baselines:
+        variants += [
+            ((True, False, iters), "no-fill ms"),
+            ((True, True, OLD_ITERATIONS), "50-it ms"),
+            ((False, False, OLD_ITERATIONS), "no-cull ms"),
+        ]
+    head = f"{'N':>4}" + "".join(f"{label:>12}{'RTF':>7}{'/2-robot':>9}" for _, label in variants)
+    print(head)
+
+    def setting(v: tuple[bool, bool, int]) -> None:
+        S.RENDER_CULLING, S.GROUND_FILL, W.SOLVER_ITERATIONS = v
+
     ref: dict[tuple, float] = {}
     try:
         for n in sizes:
             sc = team_scenario(base, n)
             line = f"{n:>4}"
-            for v in variants:
-                S.RENDER_CULLING, W.SOLVER_ITERATIONS = v
+            for v, _ in variants:
+                setting(v)
                 c, dt = env_cost(sc, steps)
                 if n == 2:
                     ref[v] = c
                 q = c / ref[v] if v in ref else math.nan
-                w = 9 if v == variants[0] else (10 if v == variants[1] else 12)
-                line += f"{c * 1e3:>{w}.1f}{dt / c:>7.2f}{q:>9.2f}"
+                line += f"{c * 1e3:>12.1f}{dt / c:>7.2f}{q:>9.2f}"
             print(line, flush=True)
         if sections:  # where the time goes, current settings, a separate timed run per team
             print(
@@ -387,7 +469,7 @@ def bench_teams(sizes: list[int], steps: int, kind_rates: str = "", sections: bo
             rows = {}
             for n in sizes:
                 parts: dict[str, float] = {}
-                S.RENDER_CULLING, W.SOLVER_ITERATIONS = variants[0]
+                setting(variants[0][0])
                 c, _ = env_cost(team_scenario(base, n), steps, parts)
                 rows[n] = (c, parts)
             print(f"{'section':<18}" + "".join(f"{f'N={n}':>10}" for n in sizes))
@@ -397,7 +479,7 @@ def bench_teams(sizes: list[int], steps: int, kind_rates: str = "", sections: bo
             rest = [rows[n][0] - rows[n][1]["physics"] - rows[n][1]["all sensors"] for n in sizes]
             print(f"{'env (rest)':<18}" + "".join(f"{r * 1e3:>10.1f}" for r in rest))
     finally:
-        S.RENDER_CULLING, W.SOLVER_ITERATIONS = True, iters
+        setting((True, True, iters))
     print("targets: 16 robots <= 5x the 2-robot cost and >= 6x real time; 64 robots >= 1.5x real time")
 
 
@@ -410,6 +492,9 @@ def main() -> None:
     ap.add_argument("--dense-n", type=int, default=800)
     ap.add_argument("--quick", action="store_true", help="teams 2,16 and 1000 states")
     ap.add_argument("--sections", action="store_true", help="teams: CPU time per tick by section")
+    ap.add_argument("--camera-size", default="", help="teams what-if: every camera WxH, e.g. 80x60")
+    ap.add_argument("--physics-hz", type=float, default=None, help="teams what-if: the physics rate (Hz)")
+    ap.add_argument("--no-baselines", action="store_true", help="teams: the current settings only")
     ap.add_argument(
         "--kind-rates",
         default="",
@@ -421,7 +506,15 @@ def main() -> None:
     if a.only in (None, "maps"):
         bench_maps(a.states, min(a.dense_n, a.states))
     if a.only in (None, "teams"):
-        bench_teams([int(v) for v in a.teams.split(",")], a.steps, a.kind_rates, a.sections)
+        bench_teams(
+            [int(v) for v in a.teams.split(",")],
+            a.steps,
+            a.kind_rates,
+            a.sections,
+            a.camera_size,
+            a.physics_hz,
+            not a.no_baselines,
+        )
 
 
 if __name__ == "__main__":

@@ -22,7 +22,9 @@ Noise models (all draws from the ``numpy.random.Generator`` each sensor is given
   with ``crosstalk_prob`` a transducer hears a neighbour's (ring index ±1) echo first and reports
   ``min(own, neighbour)``. Gaussian noise σ; clipped to [min_range, max_range].
 - camera / down camera: ``getCameraImage`` (TinyRenderer, or EGL on request: :func:`select_renderer`;
-  robots outside the camera's frustum are left out, :class:`RenderCuller`); H×W×3 uint8; optional Gaussian
+  robots outside the camera's frustum are left out, :class:`RenderCuller`; a view that lies wholly on
+  the ground is rendered without the ground visual and filled, :class:`GroundFill`: the same image);
+  H×W×3 uint8; optional Gaussian
   pixel noise σ (grey levels, rounded, clipped to [0, 255]; :func:`add_pixel_noise`). The ATRV-Jr
   camera has pan/tilt (pan positive to the left, tilt positive up) relative to its mount.
 - GPS: antenna position (ENU metres, site frame) + Gaussian σ per horizontal axis (2σ vertical). No fix
@@ -135,10 +137,13 @@ class FrameCache:
         self._frames: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
         self._inertial_inv: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._base_vel: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self.generation = 0
+        """bumped by :meth:`invalidate`: a key for what callers derive from this tick's frames"""
 
     def invalidate(self) -> None:
         self._frames.clear()
         self._base_vel.clear()
+        self.generation += 1
 
     def link_frame(self, body: int, link: int) -> tuple[np.ndarray, np.ndarray]:
         """(position (3,), rotation matrix (3, 3)) of the URDF frame of ``link`` (−1: base link frame)."""
@@ -502,6 +507,18 @@ class Camera(Sensor):
         self._tan_h = math.tan(math.radians(cfg.fov_deg) / 2)
         self._tan_v = math.tan(math.radians(vfov) / 2)
 
+    def _pixel_tangents(self) -> tuple[np.ndarray, np.ndarray]:
+        """(x (W,), y (H,)): the ray of pixel (row i, column j) is fwd + x[j]·right + y[i]·up, at the
+        pixel's sample point as TinyRenderer rasterises it (integer coordinates, rows flipped: NDC
+        (2j/W - 1, 1 - 2(i+1)/H); measured against its depth buffer to 1e-4 m)."""
+        hit = getattr(self, "_tangents", None)
+        if hit is None:
+            c = self.cfg
+            x = (2.0 * np.arange(c.width) / c.width - 1.0) * self._tan_h
+            y = (1.0 - 2.0 * np.arange(1, c.height + 1) / c.height) * self._tan_v  # rows flipped
+            hit = self._tangents = (x, y)
+        return hit
+
     def set_pan_tilt(self, pan_rad: float, tilt_rad: float) -> None:
         """Point the camera (pan positive to the left, tilt positive up, relative to the mount)."""
         if not (math.isfinite(pan_rad) and math.isfinite(tilt_rad)):
@@ -526,12 +543,18 @@ class Camera(Sensor):
             eye.tolist(), (eye + fwd).tolist(), up.tolist(), physicsClientId=self.client
         )
         culler = _CULLERS.get(self.client)
+        fill = None
         if culler is not None:
             if RENDER_CULLING:
                 culler.cull(frames, eye, fwd, up, self._tan_h, self._tan_v, c.near, c.far)
+                fill = culler.ground_fill(self, eye, fwd, up)
             else:
                 culler.show_all()
-        img = _render(self.client, c.width, c.height, view, self._proj)
+        if fill is None:
+            img = _render(self.client, c.width, c.height, view, self._proj)
+        else:
+            img, depth = _render_depth(self.client, c.width, c.height, view, self._proj)
+            fill.apply(img, depth, self, eye, fwd, up)
         if c.pixel_sigma > 0:
             img = add_pixel_noise(img, c.pixel_sigma, self.rng)
         return {"image": img}
@@ -611,8 +634,10 @@ def add_pixel_noise(img: np.ndarray, sigma: float, rng: np.random.Generator) -> 
     lookup from 16-bit uniform integers (5× cheaper than ``rng.normal`` on an image; same distribution up
     to the 2⁻¹⁶ grid of its probabilities)."""
     u = rng.integers(0, 65536, size=img.shape, dtype=np.uint16)
-    noisy = img.astype(np.int16) + _rounded_normal_table(float(sigma))[u]
-    return np.clip(noisy, 0, 255).astype(np.uint8)
+    noisy = img.astype(np.int16)
+    noisy += np.take(_rounded_normal_table(float(sigma)), u)  # take: 2.5x cheaper than table[u]
+    np.clip(noisy, 0, 255, out=noisy)
+    return noisy.astype(np.uint8)
 
 
 RENDER_CULLING = True
@@ -628,29 +653,161 @@ class _CullBody:
     hidden: bool = False
 
 
+GROUND_FILL = True
+"""Let a camera whose whole view lies on the ground plane render without the ground visual and fill
+the pixels the ground would show (:class:`GroundFill`; tests switch it off for the reference)."""
+
+
+def _ground_colour(rgba: Sequence[float], mesh: tuple[np.ndarray, ...]) -> np.ndarray | None:
+    """The RGB TinyRenderer shades the ground mesh with (uint8 (3,)), from a render of the mesh alone
+    in a client of its own (its shading is the same at every pixel and from every view: a constant
+    normal, a light fixed in the world); None if that render is not uniform."""
+    v, n, idx = mesh
+    cid = p.connect(p.DIRECT)
+    try:
+        vis = p.createVisualShape(
+            p.GEOM_MESH,
+            vertices=v.tolist(),
+            indices=np.asarray(idx).tolist(),
+            normals=n.tolist(),
+            rgbaColor=list(rgba),
+            physicsClientId=cid,
+        )
+        p.createMultiBody(0, -1, vis, physicsClientId=cid)
+        c = v.mean(axis=0)
+        view = p.computeViewMatrix([c[0], c[1], 5.0], [c[0], c[1] + 1e-3, 0.0], [0.0, 1.0, 0.0])
+        proj = p.computeProjectionMatrixFOV(20.0, 4 / 3, 0.05, 80.0)
+        out = p.getCameraImage(
+            8,
+            6,
+            viewMatrix=view,
+            projectionMatrix=proj,
+            shadow=0,
+            renderer=p.ER_TINY_RENDERER,
+            flags=p.ER_NO_SEGMENTATION_MASK,
+            physicsClientId=cid,
+        )
+        rgb = np.asarray(out[2], dtype=np.uint8).reshape(6, 8, 4)[:, :, :3].reshape(-1, 3)
+        depth = np.asarray(out[3]).reshape(-1)
+    finally:
+        p.disconnect(cid)
+    if not (depth < 1.0).all() or (rgb != rgb[0]).any():
+        return None
+    return rgb[0].copy()
+
+
+@dataclass
+class GroundFill:
+    """The ground visual (the plane z = 0 over ``[0, size_x] × [0, size_y]``, one body) left out of the
+    renders whose whole view it fills.
+
+    When the four corner rays of a camera's frustum all go down and meet the plane inside the site
+    (``margin`` from its edges) between the near and the far plane (``margin`` from each), the ground
+    covers every pixel of the image (the footprint is convex, inside the convex site); the ground's
+    own corners must lie in front of the near plane too (no near-plane clipping of its triangles,
+    whose depths TinyRenderer then gets wrong). The camera then
+    renders without it and sets to the ground's colour every pixel whose depth is at or behind the
+    plane (nothing drawn, or only geometry below the ground: sunk rubble, a wheel's contact): exactly
+    the pixels where the full render shows the ground (drawn opaque, nearest there). The ground's
+    shading is one colour (:func:`_ground_colour`). A down-looking image skips rasterising its
+    biggest surface (≈ half of its cost: benchmarks/scale_floor.py); other views render as before.
+    """
+
+    body: int
+    rgba: tuple[float, ...]
+    colour: np.ndarray
+    size: tuple[float, float]
+    margin: float = 0.5
+    behind_m: float = 1e-3
+    """geometry more than this behind the plane (m, along the view axis) is taken as hidden by it"""
+    applied: int = 0
+    """renders filled so far (benchmarks, tests)"""
+
+    def covers(self, cam: Camera, eye: np.ndarray, fwd: np.ndarray, up: np.ndarray) -> bool:
+        c = cam.cfg
+        if eye[2] <= 0.0:
+            return False
+        m = self.margin
+        # the ground's corners in front of the near plane: TinyRenderer does not clip its triangles
+        # (a near-clipped ground triangle gets depths that can cover nearer geometry: a full render
+        # there is not what the fill reproduces)
+        sx, sy = self.size
+        corners = np.array([[0.0, 0.0, 0.0], [sx, 0.0, 0.0], [sx, sy, 0.0], [0.0, sy, 0.0]])
+        if ((corners - eye) @ fwd).min() < c.near + m:
+            return False
+        right = np.cross(fwd, up)
+        for sx in (-1.0, 1.0):
+            for sy in (-1.0, 1.0):
+                d = fwd + (sx * cam._tan_h) * right + (sy * cam._tan_v) * up
+                if d[2] >= -1e-9:
+                    return False
+                t = -eye[2] / d[2]  # the view-axis depth of the hit (d has a unit component on fwd)
+                x, y = eye[0] + t * d[0], eye[1] + t * d[1]
+                if not (m <= x <= self.size[0] - m and m <= y <= self.size[1] - m):
+                    return False
+                if not (c.near + m <= t <= c.far - m):
+                    return False
+        return True
+
+    def apply(
+        self,
+        img: np.ndarray,
+        depth: np.ndarray,
+        cam: Camera,
+        eye: np.ndarray,
+        fwd: np.ndarray,
+        up: np.ndarray,
+    ) -> None:
+        """Fill ``img`` in place where ``depth`` (the render without the ground) is at or behind it."""
+        c = cam.cfg
+        xs, ys = cam._pixel_tangents()
+        right = np.cross(fwd, up)
+        dz = fwd[2] + xs[None, :] * right[2] + ys[:, None] * up[2]  # (H, W) z of each pixel's ray
+        t_ground = -eye[2] / dz  # view-axis depth of the plane at each pixel
+        # linear depth of what was drawn: PyBullet's depth buffer z_b -> far near / (far - (far - near) z_b)
+        t_drawn = c.far * c.near / (c.far - (c.far - c.near) * depth.astype(np.float64))
+        # the depth buffer is float32: its resolution in linear depth grows as t^2 (2^-24 of z_b)
+        tol = self.behind_m + 4.0 * 2.0**-24 * t_ground * t_ground * (c.far - c.near) / (c.far * c.near)
+        hidden = (depth >= 1.0) | (t_drawn > t_ground + tol)
+        img[hidden] = self.colour
+        self.applied += 1
+
+
 class RenderCuller:
     """Bodies of one client that a camera need not rasterise when they are outside its frustum.
 
     TinyRenderer's cost grows with every shape in the scene, visible or not (DESIGN.md §10); a camera
-    render hides the registered bodies whose bounding sphere lies wholly outside the view frustum
-    (behind the near plane, beyond the far plane, or outside a side plane) by setting their visual
-    alpha to 0, which TinyRenderer skips. Hidden bodies are shown again, with their own colours,
-    before any render that needs them (another camera's, an env frame). Bodies outside the frustum
-    cannot change a pixel (no shadows, no reflections), so the image is the same as without culling.
+    render hides the registered bodies whose bounding sphere (around the base frame origin, the point
+    :meth:`FrameCache.link_frame` gives) lies wholly outside the view frustum (behind the near plane,
+    beyond the far plane, or outside a side plane) by setting their visual alpha to 0, which
+    TinyRenderer skips. Hidden bodies are shown again, with their own colours, before any render that
+    needs them (another camera's, an env frame). Bodies outside the frustum cannot change a pixel (no
+    shadows, no reflections), so the image is the same as without culling. The test is vectorised
+    over the bodies (their positions gathered once per tick) and only the bodies whose state changes
+    are touched: O(N) numpy work and O(changes) PyBullet calls per render.
     """
 
     def __init__(self, client: int) -> None:
         self.client = client
         self.bodies: dict[int, _CullBody] = {}
+        self._ids = np.zeros(0, dtype=np.int64)
+        self._radii = np.zeros(0)
+        self._pos_key: tuple[int, int] | None = None  # (id of the FrameCache, its generation)
+        self._pos = np.zeros((0, 3))
+        self._index: dict[int, int] = {}
+        self._hidden = np.zeros(0, dtype=bool)  # the bodies' ``hidden``, in ``_ids`` order
+        self.ground: GroundFill | None = None
+        self.ground_hidden = False
 
     def add(self, body: int) -> None:
         cid = self.client
-        base = np.asarray(p.getBasePositionAndOrientation(body, physicsClientId=cid)[0])
+        base = FrameCache(cid).link_frame(body, -1)[0]  # the centre cull() uses
         corners = []
         for link in range(-1, p.getNumJoints(body, physicsClientId=cid)):
             lo, hi = p.getAABB(body, link, physicsClientId=cid)
             corners += [lo, hi]
         c = np.asarray(corners)
+        # the farthest corner of the AABBs (which contain the body, at any pose) from the centre
         radius = float(np.linalg.norm(np.maximum(np.abs(c.min(0) - base), np.abs(c.max(0) - base))))
         shapes, count = [], {}
         for v in p.getVisualShapeData(body, physicsClientId=cid):
@@ -659,6 +816,11 @@ class RenderCuller:
             count[link] = k + 1
             shapes.append((link, k, tuple(float(x) for x in v[7])))
         self.bodies[body] = _CullBody(radius, sorted(count), shapes)
+        self._ids = np.fromiter(self.bodies, dtype=np.int64, count=len(self.bodies))
+        self._radii = np.array([b.radius for b in self.bodies.values()])
+        self._index = {int(b): k for k, b in enumerate(self._ids)}
+        self._hidden = np.array([b.hidden for b in self.bodies.values()], dtype=bool)
+        self._pos_key = None
 
     def _set(self, body: int, b: _CullBody, hidden: bool) -> None:
         cid = self.client
@@ -669,11 +831,40 @@ class RenderCuller:
             for link, k, rgba in b.shapes:
                 p.changeVisualShape(body, link, shapeIndex=k, rgbaColor=rgba, physicsClientId=cid)
         b.hidden = hidden
+        self._hidden[self._index[body]] = hidden
 
     def show_all(self) -> None:
-        for body, b in self.bodies.items():
-            if b.hidden:
-                self._set(body, b, False)
+        for k in np.flatnonzero(self._hidden).tolist():
+            body = int(self._ids[k])
+            self._set(body, self.bodies[body], False)
+        self._show_ground(True)
+
+    def _show_ground(self, on: bool) -> None:
+        g = self.ground
+        if g is not None and self.ground_hidden == on:
+            rgba = list(g.rgba) if on else [1.0, 1.0, 1.0, 0.0]
+            p.changeVisualShape(g.body, -1, rgbaColor=rgba, physicsClientId=self.client)
+            self.ground_hidden = not on
+
+    def ground_fill(self, cam: Camera, eye: np.ndarray, fwd: np.ndarray, up: np.ndarray) -> GroundFill | None:
+        """The :class:`GroundFill` to apply after this camera's render (the ground visual hidden), or
+        None (the ground visual shown): :data:`GROUND_FILL` on, TinyRenderer, the view on the ground."""
+        g = self.ground
+        use = (
+            g is not None
+            and GROUND_FILL
+            and renderer_for(self.client) == p.ER_TINY_RENDERER
+            and g.covers(cam, eye, fwd, up)
+        )
+        self._show_ground(not use)
+        return g if use else None
+
+    def _positions(self, frames: FrameCache) -> np.ndarray:
+        key = (id(frames), frames.generation)
+        if key != self._pos_key:
+            self._pos = np.array([frames.link_frame(int(b), -1)[0] for b in self._ids]).reshape(-1, 3)
+            self._pos_key = key
+        return self._pos
 
     def cull(
         self,
@@ -689,9 +880,8 @@ class RenderCuller:
         """Hide the bodies wholly outside the frustum (tangents of the half fields of view), show the rest."""
         if not self.bodies:
             return
-        ids = list(self.bodies)
-        r = np.array([self.bodies[b].radius for b in ids])
-        v = np.array([frames.link_frame(b, -1)[0] for b in ids]) - eye
+        r = self._radii
+        v = self._positions(frames) - eye
         z = v @ fwd
         sec_h, sec_v = math.sqrt(1 + tan_h * tan_h), math.sqrt(1 + tan_v * tan_v)
         outside = (
@@ -700,10 +890,9 @@ class RenderCuller:
             | (np.abs(v @ np.cross(fwd, up)) > z * tan_h + r * sec_h)
             | (np.abs(v @ up) > z * tan_v + r * sec_v)
         )
-        for body, out in zip(ids, outside.tolist(), strict=True):
-            b = self.bodies[body]
-            if out != b.hidden:
-                self._set(body, b, out)
+        for k in np.flatnonzero(outside != self._hidden).tolist():
+            body = int(self._ids[k])
+            self._set(body, self.bodies[body], bool(outside[k]))
 
 
 _CULLERS: dict[int, RenderCuller] = {}
@@ -714,6 +903,22 @@ def register_cullable(client: int, bodies: Sequence[int]) -> None:
     culler = _CULLERS.setdefault(client, RenderCuller(client))
     for b in bodies:
         culler.add(b)
+
+
+def register_ground(
+    client: int, body: int, rgba: Sequence[float], mesh: tuple[np.ndarray, ...], size: Sequence[float]
+) -> bool:
+    """Let cameras on ``client`` leave the ground visual ``body`` (the plane z = 0 over
+    ``[0, size[0]] × [0, size[1]]``, drawn with ``rgba`` from ``mesh`` = (vertices, normals, indices))
+    out of the renders it fills (:class:`GroundFill`). False (nothing registered) if its shading
+    cannot be taken as one colour."""
+    colour = _ground_colour(rgba, mesh)
+    if colour is None:
+        log.info("ground fill off on client %d: the ground's shading is not uniform", client)
+        return False
+    culler = _CULLERS.setdefault(client, RenderCuller(client))
+    culler.ground = GroundFill(body, tuple(float(x) for x in rgba), colour, (float(size[0]), float(size[1])))
+    return True
 
 
 def unregister_client(client: int) -> None:
@@ -779,6 +984,13 @@ def render(client: int, width: int, height: int, view: Sequence[float], proj: Se
 
 
 def _render(client: int, width: int, height: int, view: Sequence[float], proj: Sequence[float]) -> np.ndarray:
+    return _render_depth(client, width, height, view, proj)[0]
+
+
+def _render_depth(
+    client: int, width: int, height: int, view: Sequence[float], proj: Sequence[float]
+) -> tuple[np.ndarray, np.ndarray]:
+    """(H×W×3 uint8 image, H×W depth buffer in [0, 1], 1 where nothing was drawn)."""
     out = p.getCameraImage(
         width,
         height,
@@ -790,7 +1002,7 @@ def _render(client: int, width: int, height: int, view: Sequence[float], proj: S
         physicsClientId=client,
     )
     rgba = np.asarray(out[2], dtype=np.uint8).reshape(height, width, 4)
-    return np.ascontiguousarray(rgba[:, :, :3])
+    return np.ascontiguousarray(rgba[:, :, :3]), np.asarray(out[3]).reshape(height, width)
 
 
 @dataclass(frozen=True)
