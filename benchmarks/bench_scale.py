@@ -29,8 +29,9 @@ previous code in the same process:
   same localizer on dense steps (one pass over 40 steps: ~1.5 s a step);
 * ``Navigator.plan`` (variable Delta, L = 16) over the sparse planning matrix vs the dense DP on the
   same planning matrix;
-* ``recognisability()`` (pruned, cached per version) time and peak memory (tracemalloc) vs the
-  dense N x N computation at ``--dense-n`` states (the dense one needs O(N^2) memory).
+* ``recognisability()`` (pruned, cached per states version) time of the first call of a version
+  and peak memory (tracemalloc), vs the previous code in the same process (:func:`old_recognisability`),
+  and vs the dense N x N computation at ``--dense-n`` states (the dense one needs O(N^2) memory).
 """
 
 from __future__ import annotations
@@ -107,6 +108,43 @@ def old_build_cost(means: np.ndarray, covs: np.ndarray) -> float:
     return time.process_time() - c0
 
 
+def old_recognisability(m: TopologicalMap) -> np.ndarray:
+    """The previous ``recognisability()`` (before this benchmark's last change), cold: per-state means
+    and concatenations, ``np.linalg.inv`` of the Cholesky factors, ``eigvalsh`` for lambda_max and one
+    k-d ball list per component; the same compiled sums over the pairs."""
+    import itertools
+
+    from scipy.spatial import cKDTree
+
+    from coopsim.topo import _kernels
+
+    states = m.states()
+    N = len(states)
+    X = m.state_means()
+    logp = m._log_state_priors()
+    mu = np.concatenate([s.means for s in states])
+    R = np.concatenate([s.covariances for s in states])
+    logk = np.log(np.concatenate([s.weights for s in states]))
+    owner = np.repeat(np.arange(N), np.array([s.n_components for s in states]))
+    L = np.linalg.cholesky(R)
+    logdet = 2.0 * np.log(np.diagonal(L, axis1=1, axis2=2)).sum(axis=1)
+    Linv = np.linalg.inv(L)
+    wconst = logk - 0.5 * (m.n_features * math.log(2 * math.pi) + logdet) + logp[owner]
+    z = np.einsum("pij,pj->pi", Linv, X[owner] - mu)
+    num = np.full(N, -np.inf)
+    np.logaddexp.at(num, owner, wconst - 0.5 * np.einsum("pi,pi->p", z, z))
+    lam = np.linalg.eigvalsh(np.concatenate([s.covariances for s in states]))[:, -1]
+    log_tol = math.log(1e-16 / owner.size)
+    r2 = 2.0 * lam * (wconst - float(num.min()) - log_tol)
+    den = num.copy()
+    sel = np.flatnonzero(r2 > 0)
+    hits = cKDTree(X).query_ball_point(mu[sel], np.sqrt(r2[sel]), return_sorted=False)
+    lens = np.fromiter((len(h) for h in hits), dtype=np.intp, count=sel.size)
+    l_all = np.fromiter(itertools.chain.from_iterable(hits), dtype=np.intp, count=int(lens.sum()))
+    _kernels.add_pair_terms(den, np.repeat(sel, lens), l_all, X, mu, Linv, wconst, lam, owner, num + log_tol)
+    return np.exp(num - den)
+
+
 def per_call(fn, repeats: int) -> tuple[float, object]:  # noqa: ANN001
     """Best CPU time of one call over ``repeats`` and the last result."""
     best, out = math.inf, None
@@ -135,10 +173,12 @@ def bench_maps(n: int, dense_n: int, seed: int = 0) -> None:
     # recognisability: pruned at n (time, peak memory), dense at dense_n
     small, _ = build_map(means[:dense_n], covs[:dense_n])
     t_pr, r_pr = per_call(small._recognisability_pruned, 3)  # (loads the compiled kernels too)
-    m._cache_version = -1  # forget the cached factors and value: time the first call of a version
-    c0 = time.process_time()
-    rec = m.recognisability()
-    t_rec = time.process_time() - c0
+
+    def first_call() -> np.ndarray:
+        m._cache_version = -1  # forget the cached factors and value: the first call of a version
+        return m.recognisability()
+
+    t_rec, rec = per_call(first_call, 3)  # the best of three (the shared machine's load)
     c0 = time.process_time()
     m.recognisability()
     t_hit = time.process_time() - c0
@@ -152,9 +192,11 @@ def bench_maps(n: int, dense_n: int, seed: int = 0) -> None:
     small.recognisability_dense()
     peak_dn = tracemalloc.get_traced_memory()[1] / 1e6
     tracemalloc.stop()
+    t_old, r_old = per_call(lambda: old_recognisability(m), 3)
     print(
         f"  recognisability        {t_rec * 1e3:8.1f} ms, peak {peak:6.1f} MB (targets 200 ms, 200 MB); "
-        f"cached {t_hit * 1e6:.0f} us; min {rec.min():.3g}"
+        f"cached {t_hit * 1e6:.0f} us; min {rec.min():.3g}; the previous code {t_old * 1e3:.1f} ms "
+        f"(ratio {t_old / t_rec:.2f}x), max |diff| {np.abs(r_old - rec).max():.1e}"
     )
     print(
         f"    at {dense_n}: pruned {t_pr * 1e3:.1f} ms vs dense {t_dn * 1e3:.1f} ms, {peak_dn:.0f} MB "
