@@ -204,3 +204,56 @@ def test_cull_spheres_contain_the_robots_around_their_frame_origin():
         assert culler._hidden.all()
         culler.show_all()
         assert not any(b.hidden for b in culler.bodies.values()) and not culler._hidden.any()
+
+
+def _ground_images(sc, fill: bool, ticks: int, monkeypatch, tilt: float = 0.0) -> tuple[list[dict], int]:
+    monkeypatch.setattr(S, "GROUND_FILL", fill)
+    env = parallel_env(sc, seed=0)
+    try:
+        env.reset()
+        for a in env.agents:
+            cam = env.suites[a].sensors.get("camera")
+            if cam is not None and tilt:
+                cam.set_pan_tilt(0.3, tilt)
+        act = {
+            "atrvjr": np.array([0.8, 0.4, 0.0], np.float32),
+            "blimp": np.array([0.5, 0.3, 0.0], np.float32),
+        }
+        out = []
+        for _ in range(ticks):
+            obs, *_ = env.step({a: act[a.split("_")[0]] for a in env.agents})
+            out.append(
+                {(a, k): o[k]["image"] for a, o in obs.items() for k in ("camera", "down_camera") if k in o}
+            )
+        ground = S._CULLERS[env.world.client].ground
+        return out, 0 if ground is None else ground.applied
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize("tilt", [0.0, -0.9])
+def test_ground_fill_keeps_images_identical(tilt, monkeypatch):
+    """Down cameras (and ATRV-Jr cameras tilted down) render without the ground visual and fill what it
+    shows: the images equal the full renders, on the earthquake site whose rubble is partly sunk below
+    the ground, with robots driving on it."""
+    sc = _team(8, seed=5)
+    filled, n = _ground_images(sc, True, 17, monkeypatch, tilt)
+    full, n0 = _ground_images(sc, False, 17, monkeypatch, tilt)
+    assert n >= 8 and n0 == 0  # the fill served renders (the down cameras), only when switched on
+    for a, b in zip(filled, full, strict=True):
+        assert a.keys() == b.keys()
+        for k in a:
+            assert np.array_equal(a[k], b[k]), f"{k}: {(a[k] != b[k]).any(axis=2).sum()} pixels differ"
+
+
+def test_ground_fill_only_when_the_ground_fills_the_view():
+    with World(_team(2)) as w:
+        g = S._CULLERS[w.client].ground
+        assert g is not None and g.colour.dtype == np.uint8 and g.size == (100.0, 80.0)
+        cam = S.Camera(S.CameraConfig(fov_deg=60.0), np.random.default_rng(0), S.Mount(-1), w.client)
+        down, north = np.array([0.0, 0.0, -1.0]), np.array([0.0, 1.0, 0.0])
+        assert g.covers(cam, np.array([50.0, 40.0, 12.0]), down, north)
+        assert not g.covers(cam, np.array([3.0, 40.0, 12.0]), down, north)  # the view leaves the site
+        assert not g.covers(cam, np.array([50.0, 40.0, 100.0]), down, north)  # beyond the far plane
+        fwd = np.array([1.0, 0.0, 0.0])
+        assert not g.covers(cam, np.array([50.0, 40.0, 0.6]), fwd, np.array([0.0, 0.0, 1.0]))  # sky

@@ -394,6 +394,9 @@ class Scenery:
         self.victim_bodies: dict[str, int] = {}
         self.movers: list[Mover] = []
         self._invisible = -1  # the transparent visual shape of the collision-only bodies
+        #: (body, rgba, (vertices, normals, indices)) of the ground visual (the plane z = 0 over the site)
+        #: when it is a body of its own, so that cameras may leave it out of their renders; else None
+        self.ground_visual: tuple[int, tuple[float, ...], tuple[np.ndarray, ...]] | None = None
         self._build()
 
     # -- public -------------------------------------------------------------------------------------
@@ -675,11 +678,19 @@ class Scenery:
         # TinyRenderer draws bodies in creation order and skips shading a pixel that fails the depth test:
         # the big background meshes (terrain, then the ground) go last, so the obstacles standing on them
         # are drawn first and the background fills only what stays visible (-25 % per image from above)
+        bodies: dict[tuple[float, ...], list[int]] = defaultdict(list)
         for color in sorted(by_color, key=lambda c: rank[c]):
             for chunk in _chunks(by_color[color]):  # big groups: PyBullet caps the vertices of one shape
-                self._visual_body(chunk, color)
+                bodies[color].append(self._visual_body(chunk, color))
+        # the ground visual, when it is a body of its own (no other shape has its colour): cameras may
+        # leave it out of a render and fill what it would show (sensors.GroundFill)
+        ground = [s for s in self.static_geometry if s.role == "ground"]
+        same = [s for s in self.static_geometry if ground and s.color == ground[0].color]
+        if len(ground) == 1 and len(same) == 1 and len(bodies[ground[0].color]) == 1:
+            g = ground[0]
+            self.ground_visual = (bodies[g.color][0], g.color, by_color[g.color][0])
 
-    def _visual_body(self, parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]], color: tuple) -> None:
+    def _visual_body(self, parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]], color: tuple) -> int:
         verts, norms, idx = [], [], []
         off = 0
         for v, n, i in parts:
@@ -697,6 +708,7 @@ class Scenery:
             physicsClientId=self.client,
         )
         self.visual_bodies.append(p.createMultiBody(0, -1, vis, physicsClientId=self.client))
+        return self.visual_bodies[-1]
 
     def _build_victims(self) -> None:
         for v in self.scenario.victims:

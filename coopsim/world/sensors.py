@@ -510,6 +510,18 @@ class Camera(Sensor):
         self._tan_h = math.tan(math.radians(cfg.fov_deg) / 2)
         self._tan_v = math.tan(math.radians(vfov) / 2)
 
+    def _pixel_tangents(self) -> tuple[np.ndarray, np.ndarray]:
+        """(x (W,), y (H,)): the ray of pixel (row i, column j) is fwd + x[j]·right + y[i]·up, at the
+        pixel's sample point as TinyRenderer rasterises it (integer coordinates, rows flipped: NDC
+        (2j/W - 1, 1 - 2(i+1)/H); measured against its depth buffer to 1e-4 m)."""
+        hit = getattr(self, "_tangents", None)
+        if hit is None:
+            c = self.cfg
+            x = (2.0 * np.arange(c.width) / c.width - 1.0) * self._tan_h
+            y = (1.0 - 2.0 * np.arange(1, c.height + 1) / c.height) * self._tan_v  # rows flipped
+            hit = self._tangents = (x, y)
+        return hit
+
     def set_pan_tilt(self, pan_rad: float, tilt_rad: float) -> None:
         """Point the camera (pan positive to the left, tilt positive up, relative to the mount)."""
         if not (math.isfinite(pan_rad) and math.isfinite(tilt_rad)):
@@ -534,12 +546,18 @@ class Camera(Sensor):
             eye.tolist(), (eye + fwd).tolist(), up.tolist(), physicsClientId=self.client
         )
         culler = _CULLERS.get(self.client)
+        fill = None
         if culler is not None:
             if RENDER_CULLING:
                 culler.cull(frames, eye, fwd, up, self._tan_h, self._tan_v, c.near, c.far)
+                fill = culler.ground_fill(self, eye, fwd, up)
             else:
                 culler.show_all()
-        img = _render(self.client, c.width, c.height, view, self._proj)
+        if fill is None:
+            img = _render(self.client, c.width, c.height, view, self._proj)
+        else:
+            img, depth = _render_depth(self.client, c.width, c.height, view, self._proj)
+            fill.apply(img, depth, self, eye, fwd, up)
         if c.pixel_sigma > 0:
             img = add_pixel_noise(img, c.pixel_sigma, self.rng)
         return {"image": img}
@@ -638,6 +656,126 @@ class _CullBody:
     hidden: bool = False
 
 
+GROUND_FILL = True
+"""Let a camera whose whole view lies on the ground plane render without the ground visual and fill
+the pixels the ground would show (:class:`GroundFill`; tests switch it off for the reference)."""
+
+
+def _ground_colour(rgba: Sequence[float], mesh: tuple[np.ndarray, ...]) -> np.ndarray | None:
+    """The RGB TinyRenderer shades the ground mesh with (uint8 (3,)), from a render of the mesh alone
+    in a client of its own (its shading is the same at every pixel and from every view: a constant
+    normal, a light fixed in the world); None if that render is not uniform."""
+    v, n, idx = mesh
+    cid = p.connect(p.DIRECT)
+    try:
+        vis = p.createVisualShape(
+            p.GEOM_MESH,
+            vertices=v.tolist(),
+            indices=np.asarray(idx).tolist(),
+            normals=n.tolist(),
+            rgbaColor=list(rgba),
+            physicsClientId=cid,
+        )
+        p.createMultiBody(0, -1, vis, physicsClientId=cid)
+        c = v.mean(axis=0)
+        view = p.computeViewMatrix([c[0], c[1], 5.0], [c[0], c[1] + 1e-3, 0.0], [0.0, 1.0, 0.0])
+        proj = p.computeProjectionMatrixFOV(20.0, 4 / 3, 0.05, 80.0)
+        out = p.getCameraImage(
+            8,
+            6,
+            viewMatrix=view,
+            projectionMatrix=proj,
+            shadow=0,
+            renderer=p.ER_TINY_RENDERER,
+            flags=p.ER_NO_SEGMENTATION_MASK,
+            physicsClientId=cid,
+        )
+        rgb = np.asarray(out[2], dtype=np.uint8).reshape(6, 8, 4)[:, :, :3].reshape(-1, 3)
+        depth = np.asarray(out[3]).reshape(-1)
+    finally:
+        p.disconnect(cid)
+    if not (depth < 1.0).all() or (rgb != rgb[0]).any():
+        return None
+    return rgb[0].copy()
+
+
+@dataclass
+class GroundFill:
+    """The ground visual (the plane z = 0 over ``[0, size_x] × [0, size_y]``, one body) left out of the
+    renders whose whole view it fills.
+
+    When the four corner rays of a camera's frustum all go down and meet the plane inside the site
+    (``margin`` from its edges) between the near and the far plane (``margin`` from each), the ground
+    covers every pixel of the image (the footprint is convex, inside the convex site); the ground's
+    own corners must lie in front of the near plane too (no near-plane clipping of its triangles,
+    whose depths TinyRenderer then gets wrong). The camera then
+    renders without it and sets to the ground's colour every pixel whose depth is at or behind the
+    plane (nothing drawn, or only geometry below the ground: sunk rubble, a wheel's contact): exactly
+    the pixels where the full render shows the ground (drawn opaque, nearest there). The ground's
+    shading is one colour (:func:`_ground_colour`). A down-looking image skips rasterising its
+    biggest surface (≈ half of its cost: benchmarks/scale_floor.py); other views render as before.
+    """
+
+    body: int
+    rgba: tuple[float, ...]
+    colour: np.ndarray
+    size: tuple[float, float]
+    margin: float = 0.5
+    behind_m: float = 1e-3
+    """geometry more than this behind the plane (m, along the view axis) is taken as hidden by it"""
+    applied: int = 0
+    """renders filled so far (benchmarks, tests)"""
+
+    def covers(self, cam: Camera, eye: np.ndarray, fwd: np.ndarray, up: np.ndarray) -> bool:
+        c = cam.cfg
+        if eye[2] <= 0.0:
+            return False
+        m = self.margin
+        # the ground's corners in front of the near plane: TinyRenderer does not clip its triangles
+        # (a near-clipped ground triangle gets depths that can cover nearer geometry: a full render
+        # there is not what the fill reproduces)
+        sx, sy = self.size
+        corners = np.array([[0.0, 0.0, 0.0], [sx, 0.0, 0.0], [sx, sy, 0.0], [0.0, sy, 0.0]])
+        if ((corners - eye) @ fwd).min() < c.near + m:
+            return False
+        right = np.cross(fwd, up)
+        for sx in (-1.0, 1.0):
+            for sy in (-1.0, 1.0):
+                d = fwd + (sx * cam._tan_h) * right + (sy * cam._tan_v) * up
+                if d[2] >= -1e-9:
+                    return False
+                t = -eye[2] / d[2]  # the view-axis depth of the hit (d has a unit component on fwd)
+                x, y = eye[0] + t * d[0], eye[1] + t * d[1]
+                if not (m <= x <= self.size[0] - m and m <= y <= self.size[1] - m):
+                    return False
+                if not (c.near + m <= t <= c.far - m):
+                    return False
+        return True
+
+    def apply(
+        self,
+        img: np.ndarray,
+        depth: np.ndarray,
+        cam: Camera,
+        eye: np.ndarray,
+        fwd: np.ndarray,
+        up: np.ndarray,
+    ) -> None:
+        """Fill ``img`` in place where ``depth`` (the render without the ground) is at or behind it."""
+        c = cam.cfg
+        xs, ys = cam._pixel_tangents()
+        right = np.cross(fwd, up)
+        dz = fwd[2] + xs[None, :] * right[2] + ys[:, None] * up[2]  # (H, W) z of each pixel's ray
+        t_ground = -eye[2] / dz  # view-axis depth of the plane at each pixel
+        # linear depth of what was drawn: PyBullet's depth buffer z_b -> far near / (far - (far - near) z_b)
+        t_drawn = c.far * c.near / (c.far - (c.far - c.near) * depth.astype(np.float64))
+        # the depth buffer is float32: its resolution in linear depth grows as t^2 (2^-24 of z_b)
+        tol = self.behind_m + 4.0 * 2.0**-24 * t_ground * t_ground * (c.far - c.near) / (c.far * c.near)
+        hidden = (depth >= 1.0) | (t_drawn > t_ground + tol)
+        img[hidden] = self.colour
+        self.applied += 1
+
+
 class RenderCuller:
     """Bodies of one client that a camera need not rasterise when they are outside its frustum.
 
@@ -661,6 +799,8 @@ class RenderCuller:
         self._pos = np.zeros((0, 3))
         self._index: dict[int, int] = {}
         self._hidden = np.zeros(0, dtype=bool)  # the bodies' ``hidden``, in ``_ids`` order
+        self.ground: GroundFill | None = None
+        self.ground_hidden = False
 
     def add(self, body: int) -> None:
         cid = self.client
@@ -700,6 +840,27 @@ class RenderCuller:
         for k in np.flatnonzero(self._hidden).tolist():
             body = int(self._ids[k])
             self._set(body, self.bodies[body], False)
+        self._show_ground(True)
+
+    def _show_ground(self, on: bool) -> None:
+        g = self.ground
+        if g is not None and self.ground_hidden == on:
+            rgba = list(g.rgba) if on else [1.0, 1.0, 1.0, 0.0]
+            p.changeVisualShape(g.body, -1, rgbaColor=rgba, physicsClientId=self.client)
+            self.ground_hidden = not on
+
+    def ground_fill(self, cam: Camera, eye: np.ndarray, fwd: np.ndarray, up: np.ndarray) -> GroundFill | None:
+        """The :class:`GroundFill` to apply after this camera's render (the ground visual hidden), or
+        None (the ground visual shown): :data:`GROUND_FILL` on, TinyRenderer, the view on the ground."""
+        g = self.ground
+        use = (
+            g is not None
+            and GROUND_FILL
+            and renderer_for(self.client) == p.ER_TINY_RENDERER
+            and g.covers(cam, eye, fwd, up)
+        )
+        self._show_ground(not use)
+        return g if use else None
 
     def _positions(self, frames: FrameCache) -> np.ndarray:
         key = (id(frames), frames.generation)
@@ -745,6 +906,22 @@ def register_cullable(client: int, bodies: Sequence[int]) -> None:
     culler = _CULLERS.setdefault(client, RenderCuller(client))
     for b in bodies:
         culler.add(b)
+
+
+def register_ground(
+    client: int, body: int, rgba: Sequence[float], mesh: tuple[np.ndarray, ...], size: Sequence[float]
+) -> bool:
+    """Let cameras on ``client`` leave the ground visual ``body`` (the plane z = 0 over
+    ``[0, size[0]] × [0, size[1]]``, drawn with ``rgba`` from ``mesh`` = (vertices, normals, indices))
+    out of the renders it fills (:class:`GroundFill`). False (nothing registered) if its shading
+    cannot be taken as one colour."""
+    colour = _ground_colour(rgba, mesh)
+    if colour is None:
+        log.info("ground fill off on client %d: the ground's shading is not uniform", client)
+        return False
+    culler = _CULLERS.setdefault(client, RenderCuller(client))
+    culler.ground = GroundFill(body, tuple(float(x) for x in rgba), colour, (float(size[0]), float(size[1])))
+    return True
 
 
 def unregister_client(client: int) -> None:
@@ -810,6 +987,13 @@ def render(client: int, width: int, height: int, view: Sequence[float], proj: Se
 
 
 def _render(client: int, width: int, height: int, view: Sequence[float], proj: Sequence[float]) -> np.ndarray:
+    return _render_depth(client, width, height, view, proj)[0]
+
+
+def _render_depth(
+    client: int, width: int, height: int, view: Sequence[float], proj: Sequence[float]
+) -> tuple[np.ndarray, np.ndarray]:
+    """(H×W×3 uint8 image, H×W depth buffer in [0, 1], 1 where nothing was drawn)."""
     out = p.getCameraImage(
         width,
         height,
@@ -821,7 +1005,7 @@ def _render(client: int, width: int, height: int, view: Sequence[float], proj: S
         physicsClientId=client,
     )
     rgba = np.asarray(out[2], dtype=np.uint8).reshape(height, width, 4)
-    return np.ascontiguousarray(rgba[:, :, :3])
+    return np.ascontiguousarray(rgba[:, :, :3]), np.asarray(out[3]).reshape(height, width)
 
 
 @dataclass(frozen=True)

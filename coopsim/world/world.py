@@ -242,6 +242,9 @@ class World:
         self._aeros = [r.aero for r in self.robots.values() if r.aero is not None]
         self._drives = [r.drive for r in self.robots.values() if r.drive is not None]
         S.register_cullable(cid, [r.body_id for r in self.robots.values()])
+        if self.scenery.ground_visual is not None:
+            body, rgba, mesh = self.scenery.ground_visual
+            S.register_ground(cid, body, rgba, mesh, scenario.site.size)
         self._terrain = set([self.scenery.ground_body, *self.scenery.terrain_bodies])
         # let the robots settle on the ground (ATRV-Jr) before t = 0; blimps are held still meanwhile
         for _ in range(int(0.25 * self.physics_hz)):
