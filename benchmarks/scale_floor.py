@@ -11,7 +11,8 @@ CPU time of this process (``time.process_time``), best of three where noted:
 * **Scene parts.** In the ``--team`` earthquake team of benchmarks/bench_scale.py (after reset),
   every camera's render (the env's culling on) with the full scene, with only the ground visual
   (the other static visuals hidden), without the ground visual, and without any static visual: mean
-  ms per image by camera kind.
+  ms per image by camera kind; then each camera's own measurement (``Camera._measure``: culling, the
+  ground fill where its view lies on the ground, pixel noise) with ``sensors.GROUND_FILL`` off and on.
 * **Physics.** Raw ``stepSimulation`` of the same site with the team's ATRV-Jrs only, and with the
   first robot only: us per sub-step, and per ATRV-Jr sub-step.
 """
@@ -99,6 +100,7 @@ def scene_parts(team: int, renders: int) -> None:
     try:
         env.reset()
         cid = env.world.client
+        S._CULLERS[cid].show_all()  # the robots and the ground visual as a full render draws them
         vis = env.world.scenery.visual_bodies
         ground = vis[-1:]  # the background meshes go last (scenery._build_visuals); the ground last
         colours = {b: p.getVisualShapeData(b, physicsClientId=cid)[0][7] for b in vis}
@@ -132,6 +134,18 @@ def scene_parts(team: int, renders: int) -> None:
             hide(hidden, False)
             a, b = (np.mean(per_kind[k]) * 1e3 for k in ("camera", "down_camera"))
             print(f"  {label:<22}{a:>16.2f}{b:>19.2f}")
+        # the cameras' own measurement (culling, ground fill where the view lies on the ground, noise)
+        for fill in (False, True):
+            S.GROUND_FILL = fill
+            per_kind = {"camera": [], "down_camera": []}
+            for _, cam in cams:
+                c0 = time.process_time()
+                for _ in range(renders):
+                    cam._measure(0.0, env.frames)
+                per_kind[cam.key].append((time.process_time() - c0) / renders)
+            a, b = (np.mean(per_kind[k]) * 1e3 for k in ("camera", "down_camera"))
+            print(f"  {'Camera._measure, fill ' + ('on' if fill else 'off'):<22}{a:>16.2f}{b:>19.2f}")
+        S.GROUND_FILL = True
     finally:
         env.close()
 
