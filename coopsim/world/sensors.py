@@ -22,7 +22,9 @@ Noise models (all draws from the ``numpy.random.Generator`` each sensor is given
   with ``crosstalk_prob`` a transducer hears a neighbour's (ring index ±1) echo first and reports
   ``min(own, neighbour)``. Gaussian noise σ; clipped to [min_range, max_range].
 - camera / down camera: ``getCameraImage`` (TinyRenderer, or EGL on request: :func:`select_renderer`;
-  robots outside the camera's frustum are left out, :class:`RenderCuller`); H×W×3 uint8; optional Gaussian
+  robots outside the camera's frustum are left out, :class:`RenderCuller`; a view that lies wholly on
+  the ground is rendered without the ground visual and filled, :class:`GroundFill`: the same image);
+  H×W×3 uint8; optional Gaussian
   pixel noise σ (grey levels, rounded, clipped to [0, 255]; :func:`add_pixel_noise`). The ATRV-Jr
   camera has pan/tilt (pan positive to the left, tilt positive up) relative to its mount.
 - GPS: antenna position (ENU metres, site frame) + Gaussian σ per horizontal axis (2σ vertical). No fix
