@@ -68,7 +68,11 @@ def main() -> None:
             for tilt in (0.0, -0.7):
                 filled, n = images(sc, True, a.ticks, tilt)
                 full, _ = images(sc, False, a.ticks, tilt)
-                bad = sum(int((x[k] != y[k]).any(axis=2).sum()) for x, y in zip(filled, full) for k in x)
+                bad = sum(
+                    int((x[k] != y[k]).any(axis=2).sum())
+                    for x, y in zip(filled, full, strict=True)
+                    for k in x
+                )
                 images_n = sum(len(x) for x in full)
                 total_n, total_bad = total_n + n, total_bad + bad
                 print(
