@@ -12,9 +12,10 @@ redrawn until the scenario's own checks accept them). The env is stepped with co
 the CPU time per tick (this process, ``time.process_time``; the best of three rounds of ``--steps``
 ticks, as the other processes of a shared machine inflate CPU time too) is printed with the real-time factor
 (control period / CPU time per tick) and the ratio to the 2-robot team, for the current settings
-(render culling of ``coopsim.world.sensors``, ``coopsim.world.world.SOLVER_ITERATIONS``) and two
-baselines in the same process: 50 solver iterations (PyBullet's default, the physics before issue
-14), and 50 iterations without culling (``--no-baselines``: the current settings only).
+(render culling and ground fill of ``coopsim.world.sensors``, ``coopsim.world.world.SOLVER_ITERATIONS``)
+and three baselines in the same process: without the ground fill; 50 solver iterations (PyBullet's
+default, the physics before issue 14); 50 iterations without culling nor ground fill
+(``--no-baselines``: the current settings only).
 ``--kind-rates``, ``--camera-size`` (every camera of the team) and ``--physics-hz`` change the team's
 scenario: what-ifs that show what the default settings cost (they are not the defaults).
 
@@ -340,7 +341,7 @@ SECTIONS = (
     ("physics", "coopsim.world.world", "World", "step"),
     ("  stepSimulation", "pybullet", None, "stepSimulation"),
     ("cameras", "coopsim.world.sensors", "Camera", "_measure"),
-    ("  render", "coopsim.world.sensors", None, "_render"),
+    ("  render", "coopsim.world.sensors", None, "_render_depth"),
     ("laser", "coopsim.world.sensors", "Laser", "_measure"),
     ("sonar", "coopsim.world.sensors", "SonarRing", "_measure"),
     ("all sensors", "coopsim.world.sensors", "SensorSuite", "step"),
@@ -426,34 +427,40 @@ def bench_teams(
         rates += "; what-if: " + ", ".join(what_if)
     print(f"\nTeams: earthquake site, N robots (half ATRV-Jr, half blimp), {rates}")
     print(
-        f"now: render culling, {iters} solver iterations"
+        f"now: render culling and ground fill, {iters} solver iterations"
         + (
-            f"; baselines in this process: {OLD_ITERATIONS} iterations (the previous physics), and "
-            f"{OLD_ITERATIONS} iterations without culling"
+            f"; baselines in this process: no ground fill; {OLD_ITERATIONS} iterations (the previous "
+            f"physics); {OLD_ITERATIONS} iterations without culling (nor ground fill)"
             if baselines
             else ""
         )
     )
-    head = f"{'N':>4}{'ms/tick':>9}{'RTF':>7}{'/2-robot':>9}"
+    # (render culling, ground fill, solver iterations), column label
+    variants: list[tuple[tuple[bool, bool, int], str]] = [((True, True, iters), "ms/tick")]
     if baselines:
-        head += f"{'50-it ms':>10}{'RTF':>7}{'/2-robot':>9}{'no-cull ms':>12}{'RTF':>7}{'/2-robot':>9}"
+        variants += [
+            ((True, False, iters), "no-fill ms"),
+            ((True, True, OLD_ITERATIONS), "50-it ms"),
+            ((False, False, OLD_ITERATIONS), "no-cull ms"),
+        ]
+    head = f"{'N':>4}" + "".join(f"{label:>12}{'RTF':>7}{'/2-robot':>9}" for _, label in variants)
     print(head)
-    variants: tuple[tuple[bool, int], ...] = ((True, iters),)
-    if baselines:
-        variants += ((True, OLD_ITERATIONS), (False, OLD_ITERATIONS))
+
+    def setting(v: tuple[bool, bool, int]) -> None:
+        S.RENDER_CULLING, S.GROUND_FILL, W.SOLVER_ITERATIONS = v
+
     ref: dict[tuple, float] = {}
     try:
         for n in sizes:
             sc = team_scenario(base, n)
             line = f"{n:>4}"
-            for v in variants:
-                S.RENDER_CULLING, W.SOLVER_ITERATIONS = v
+            for v, _ in variants:
+                setting(v)
                 c, dt = env_cost(sc, steps)
                 if n == 2:
                     ref[v] = c
                 q = c / ref[v] if v in ref else math.nan
-                w = 9 if v == variants[0] else (10 if v == variants[1] else 12)
-                line += f"{c * 1e3:>{w}.1f}{dt / c:>7.2f}{q:>9.2f}"
+                line += f"{c * 1e3:>12.1f}{dt / c:>7.2f}{q:>9.2f}"
             print(line, flush=True)
         if sections:  # where the time goes, current settings, a separate timed run per team
             print(
@@ -462,7 +469,7 @@ def bench_teams(
             rows = {}
             for n in sizes:
                 parts: dict[str, float] = {}
-                S.RENDER_CULLING, W.SOLVER_ITERATIONS = variants[0]
+                setting(variants[0][0])
                 c, _ = env_cost(team_scenario(base, n), steps, parts)
                 rows[n] = (c, parts)
             print(f"{'section':<18}" + "".join(f"{f'N={n}':>10}" for n in sizes))
@@ -472,7 +479,7 @@ def bench_teams(
             rest = [rows[n][0] - rows[n][1]["physics"] - rows[n][1]["all sensors"] for n in sizes]
             print(f"{'env (rest)':<18}" + "".join(f"{r * 1e3:>10.1f}" for r in rest))
     finally:
-        S.RENDER_CULLING, W.SOLVER_ITERATIONS = True, iters
+        setting((True, True, iters))
     print("targets: 16 robots <= 5x the 2-robot cost and >= 6x real time; 64 robots >= 1.5x real time")
 
 
