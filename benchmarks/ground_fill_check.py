@@ -6,7 +6,8 @@
 For each scenario and seed, a ``--team``-robot team (benchmarks/bench_scale.py's ``team_scenario``:
 the scenario's robots repeated at seeded start points over the site) is stepped ``--ticks`` ticks
 twice, with ``sensors.GROUND_FILL`` on and off, the ATRV-Jr cameras level and then tilted down
-(-0.7 rad, pan 0.3), and every camera image of every tick is compared. Prints the renders the fill
+(-0.7 rad, pan 0.3), and every camera image (cameras, down cameras, panoramas) of every tick is
+compared. Prints the renders the fill
 served and the pixels that differ (0 expected).
 """
 
@@ -42,7 +43,12 @@ def images(sc, fill: bool, ticks: int, tilt: float) -> tuple[list[dict], int]:  
         for _ in range(ticks):
             obs, *_ = env.step({a: act[a.split("_")[0]] for a in env.agents})
             out.append(
-                {(a, k): o[k]["image"] for a, o in obs.items() for k in ("camera", "down_camera") if k in o}
+                {
+                    (a, k): o[k]["image"]
+                    for a, o in obs.items()
+                    for k in ("camera", "down_camera", "pano_camera")
+                    if k in o
+                }
             )
         ground = S._CULLERS[env.world.client].ground
         return out, 0 if ground is None else ground.applied

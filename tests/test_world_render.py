@@ -223,7 +223,12 @@ def _ground_images(sc, fill: bool, ticks: int, monkeypatch, tilt: float = 0.0) -
         for _ in range(ticks):
             obs, *_ = env.step({a: act[a.split("_")[0]] for a in env.agents})
             out.append(
-                {(a, k): o[k]["image"] for a, o in obs.items() for k in ("camera", "down_camera") if k in o}
+                {
+                    (a, k): o[k]["image"]
+                    for a, o in obs.items()
+                    for k in ("camera", "down_camera", "pano_camera")
+                    if k in o
+                }
             )
         ground = S._CULLERS[env.world.client].ground
         return out, 0 if ground is None else ground.applied
