@@ -7,8 +7,7 @@ For each scenario and seed, a ``--team``-robot team (benchmarks/bench_scale.py's
 the scenario's robots repeated at seeded start points over the site) is stepped ``--ticks`` ticks
 twice, with ``sensors.GROUND_FILL`` on and off, the ATRV-Jr cameras level and then tilted down
 (-0.7 rad, pan 0.3), and every camera image (cameras, down cameras, panoramas) of every tick is
-compared. Prints the renders the fill
-served and the pixels that differ (0 expected).
+compared. Prints the renders the fill served and the pixels that differ (0 expected).
 """
 
 from __future__ import annotations
