@@ -116,7 +116,12 @@ def scene_parts(team: int, renders: int) -> None:
             "without the ground": ground,
             "no static visual": vis,
         }
-        cams = [(a, c) for a in env.agents for k, c in env.suites[a].sensors.items() if k.endswith("camera")]
+        cams = [
+            (a, c)
+            for a in env.agents
+            for k, c in env.suites[a].sensors.items()
+            if k in ("camera", "down_camera")
+        ]
         print(f"\nScene parts: {team}-robot earthquake team, every camera, CPU ms per image ({renders} each)")
         print(f"  {'case':<22}{'ATRV-Jr camera':>16}{'blimp down camera':>19}")
         for label, hidden in cases.items():
