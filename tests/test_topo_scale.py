@@ -334,3 +334,60 @@ def test_add_state_after_removal_without_links_then_with_links():
     ref = np.vstack([np.hstack([old, col[:n, None]]), A0[n][None]])
     ref /= ref.sum(axis=1, keepdims=True)
     assert np.abs(m.links["r"].A - ref).max() < 1e-12
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+@pytest.mark.parametrize("mixture", [False, True])
+def test_recognisability_pruned_paths_equal_dense(compiled, mixture, monkeypatch):
+    """One-component states take the unordered-pairs search (centres = the tree's points), a map with a
+    mixture state the grouped search; compiled and numpy sums; priors with a zero, a few broad states
+    (radii over two bands), two states at the same mean (distance 0 between different states)."""
+    monkeypatch.setattr(_kernels, "AVAILABLE", compiled)
+    rng = np.random.default_rng(11)
+    D = 5
+    m = TopologicalMap([f"f{k}" for k in range(D)])
+    for k in range(300):
+        Q = rng.normal(size=(D, D)) * 0.5
+        R = Q @ Q.T + (0.2 + 2.0 * (k % 7 == 0)) * np.eye(D)  # a few broad states: radii over 2 bands
+        m.add_state(rng.uniform(-10, 10, D), R)
+    m.add_state(m.state(m.state_ids[3]).means[0], np.eye(D))  # same mean as state 3
+    if mixture:
+        m.add_state(rng.uniform(-10, 10, (2, D)), np.stack([np.eye(D), 3 * np.eye(D)]), weights=[0.3, 0.7])
+    p = rng.random(m.n_states)
+    p[7] = 0.0
+    m.set_priors(p / p.sum())
+    dense = m.recognisability_dense()
+    pruned = m._recognisability_pruned()
+    assert np.abs(dense - pruned).max() < 1e-12 and pruned[7] == 0.0
+    assert 0.0 < pruned[3] < 0.9  # the twin states share their mean: neither is recognisable alone
+
+
+def test_lambda_max_bound_is_an_upper_bound_within_its_slack():
+    from coopsim.topo.map import lambda_max_bound
+
+    rng = np.random.default_rng(12)
+    for d in (1, 2, 8, 30):
+        Q = rng.normal(size=(200, d, d))
+        R = np.einsum("nij,nkj->nik", Q, Q) + 1e-3 * np.eye(d)
+        R[0] = np.eye(d)  # all eigenvalues equal: the worst case of the bound
+        lam = np.linalg.eigvalsh(R)[:, -1]
+        b = lambda_max_bound(R)
+        assert np.all(b >= lam) and np.all(b <= 1.1 * lam * (1 + 1e-8))
+
+
+def test_recognisability_cache_survives_annotations_and_links_not_state_changes():
+    rng = np.random.default_rng(13)
+    m = TopologicalMap(["a", "b"])
+    for _ in range(300):
+        m.add_state(rng.uniform(-20, 20, 2), np.eye(2))
+    r0 = m.recognisability()
+    hit = m._cache[b"recognisability"]
+    v = m.version
+    m.annotate(m.state_ids[0], victim=True)
+    m.set_links("atrvjr_0", Links.from_A(np.eye(m.n_states)))
+    assert m.version == v + 2 and m._cache.get(b"recognisability") is hit  # kept, not recomputed
+    m.update_state(m.state_ids[0], means=m.state(m.state_ids[1]).means[0])
+    r1 = m.recognisability()
+    assert m._cache.get(b"recognisability") is not hit and r1[0] < r0[0]
+    m.set_priors(np.r_[0.0, np.ones(m.n_states - 1)])
+    assert m.recognisability()[0] == 0.0

@@ -506,7 +506,6 @@ def online_step(
 def add_pair_terms(
     den: np.ndarray,
     comps: np.ndarray,
-    lens: np.ndarray,
     states: np.ndarray,
     X: np.ndarray,
     mu: np.ndarray,
@@ -516,38 +515,52 @@ def add_pair_terms(
     owner: np.ndarray,
     floor: np.ndarray,
 ) -> None:
-    """den[l] = logaddexp(den[l], wconst_c - |Linv_c (X_l - mu_c)|^2 / 2) for the candidate pairs:
-    component ``comps[k]`` with the ``lens[k]`` states of ``states`` (consecutive), skipping a state's
-    own components and the pairs whose bound wconst_c - |X_l - mu_c|^2 / (2 lam_c) is below
-    ``floor[l]`` (the recognisability sums of :class:`coopsim.topo.map.TopologicalMap`)."""
+    """den[l] = logaddexp(den[l], wconst_c - |Linv_c (X_l - mu_c)|^2 / 2) for the candidate pairs
+    (``comps[q]``, ``states[q]``), skipping a state's own components and the pairs whose bound
+    wconst_c - |X_l - mu_c|^2 / (2 lam_c) is below ``floor[l]`` (the recognisability sums of
+    :class:`coopsim.topo.map.TopologicalMap`)."""
     d = X.shape[1]
     z = np.empty(d)
-    pos = 0
-    for k in range(comps.size):
-        c = comps[k]
-        for q in range(pos, pos + lens[k]):
-            ll = states[q]
-            if owner[c] == ll:
-                continue
-            d2 = 0.0
-            for i in range(d):
-                z[i] = X[ll, i] - mu[c, i]
-                d2 += z[i] * z[i]
-            if wconst[c] - 0.5 * d2 / lam[c] < floor[ll]:
-                continue
-            m2 = 0.0
-            for i in range(d):
-                acc = 0.0
-                for j in range(i + 1):
-                    acc += Linv[c, i, j] * z[j]
-                m2 += acc * acc
-            t = wconst[c] - 0.5 * m2
-            a = den[ll]
-            if a >= t:
-                den[ll] = a + math.log1p(math.exp(t - a))
-            else:
-                den[ll] = t + math.log1p(math.exp(a - t))
-        pos += lens[k]
+    for q in range(comps.size):
+        c = comps[q]
+        ll = states[q]
+        if owner[c] == ll:
+            continue
+        d2 = 0.0
+        for i in range(d):
+            z[i] = X[ll, i] - mu[c, i]
+            d2 += z[i] * z[i]
+        if wconst[c] - 0.5 * d2 / lam[c] < floor[ll]:
+            continue
+        m2 = 0.0
+        for i in range(d):
+            acc = 0.0
+            for j in range(i + 1):
+                acc += Linv[c, i, j] * z[j]
+            m2 += acc * acc
+        t = wconst[c] - 0.5 * m2
+        a = den[ll]
+        if a >= t:
+            den[ll] = a + math.log1p(math.exp(t - a))
+        else:
+            den[ll] = t + math.log1p(math.exp(a - t))
+
+
+@_jit
+def lower_inverse(L: np.ndarray) -> np.ndarray:
+    """Inverses of lower-triangular matrices ``L`` (K, d, d) with non-zero diagonals, by forward
+    substitution column by column (lower triangular; the strict upper part exactly 0)."""
+    K, d, _ = L.shape
+    out = np.zeros((K, d, d))
+    for k in range(K):
+        for j in range(d):
+            out[k, j, j] = 1.0 / L[k, j, j]
+            for i in range(j + 1, d):
+                s = 0.0
+                for m in range(j, i):
+                    s += L[k, i, m] * out[k, m, j]
+                out[k, i, j] = -s / L[k, i, i]
+    return out
 
 
 @_jit

@@ -18,7 +18,6 @@ from __future__ import annotations
 import copy
 import hashlib
 import io
-import itertools
 import json
 import logging
 import math
@@ -203,6 +202,67 @@ def _as_float_array(x: Any, name: str) -> np.ndarray:
     return arr
 
 
+def lambda_max_bound(R: np.ndarray, slack: float = 1.1) -> np.ndarray:
+    """An upper bound of the largest eigenvalue of each SPD matrix of ``R`` (K, d, d), within a factor
+    ``slack`` of it: ``(trace(R^m))^(1/m) >= lambda_max`` (the trace sums the m-th powers of the
+    eigenvalues) and ``<= d^(1/m) lambda_max``; m, a power of two with ``d^(1/m) <= slack``, is
+    reached by repeated squaring of ``R / trace(R)`` (eigenvalues in (0, 1], the largest >= 1/d: no
+    underflow).  A few batched products instead of an eigen-decomposition per matrix (5x cheaper at
+    d = 8); the result is raised by 1e-9 relative against the products' rounding."""
+    R = np.asarray(R, dtype=float)
+    if R.shape[0] == 0:
+        return np.zeros(0)
+    d = R.shape[-1]
+    t = np.trace(R, axis1=1, axis2=2)
+    M = R / t[:, None, None]
+    m = 1
+    while d ** (1.0 / m) > slack:
+        M = M @ M
+        m *= 2
+    tr = np.maximum(np.trace(M, axis1=1, axis2=2), 0.0)
+    return t * tr ** (1.0 / m) * (1.0 + 1e-9)
+
+
+def _weighted_rows(k: np.ndarray, mu: np.ndarray, owner: np.ndarray, n: int) -> np.ndarray:
+    """(n, D): row l is sum over the rows c with owner[c] == l of k[c] mu[c] (the mixtures' means)."""
+    km = k[:, None] * mu
+    return np.stack([np.bincount(owner, weights=km[:, j], minlength=n) for j in range(mu.shape[1])], axis=1)
+
+
+def _pairs_within(
+    tree: Any, centres: np.ndarray, radius: np.ndarray, use: np.ndarray
+) -> tuple[np.ndarray, ...]:
+    """(c, l) index arrays of the points l of ``tree`` within ``radius[c]`` of ``centres[c]`` (for the c
+    with ``use[c]``), possibly with a few pairs a little beyond it (the callers test each pair's bound).
+    The centres are grouped by radius (within a factor 2 per group) and each group's pairs found at
+    once by ``sparse_distance_matrix`` at the group's largest radius: flat arrays, no per-centre lists."""
+    from scipy.spatial import cKDTree
+
+    sel = np.flatnonzero(use & (radius > 0))
+    if not sel.size:
+        return np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.intp)
+    if centres.shape == tree.data.shape and np.array_equal(centres, tree.data):
+        # the centres are the tree's points (one-component states): the unordered pairs within the
+        # largest radius, both ways (3x cheaper than sparse_distance_matrix per pair)
+        pairs = tree.query_pairs(float(radius[sel].max()), output_type="ndarray").astype(np.intp)
+        i, j = pairs[:, 0], pairs[:, 1]
+        c, ll = np.concatenate([i, j, sel]), np.concatenate([j, i, sel])
+        keep = use[c]
+        return c[keep], ll[keep]
+    band = np.floor(np.log2(radius[sel] / radius[sel].min())).astype(np.intp)
+    cs, ls = [], []
+    for b in np.unique(band):
+        grp = sel[band == b]
+        r = float(radius[grp].max())
+        pairs = cKDTree(centres[grp]).sparse_distance_matrix(tree, r, output_type="ndarray")
+        i = pairs["i"].astype(np.intp)
+        j = pairs["j"].astype(np.intp)
+        keep = pairs["v"] <= radius[grp][i]
+        cs.append(grp[i[keep]])
+        ls.append(j[keep])
+    return np.concatenate(cs), np.concatenate(ls)
+
+
 class TopologicalMap:
     """States with stable ids, each a Gaussian mixture over named feature dimensions, and links.
 
@@ -222,6 +282,9 @@ class TopologicalMap:
         self.metadata: dict[str, Any] = {}
         self._states: dict[int, StateModel] = {}  # insertion order = state_ids order
         self._next_id: int = 0
+        #: bumped by the changes of the states' mixtures and priors only (not by annotations or links):
+        #: the emission factors and the recognisability are cached per states version
+        self._states_version: int = 0
         self._cache_version = -1
         self._cache: dict[bytes, Any] = {}
         #: (version, row sums of the distance matrix of the state means, the means) kept by add_state
@@ -285,8 +348,12 @@ class TopologicalMap:
     def priors(self) -> np.ndarray:
         return np.array([s.prior for s in self._states.values()], dtype=float)
 
-    def _touch(self) -> None:
+    def _touch(self, states: bool = True) -> None:
+        """Bump ``version``; ``states`` False for a change that leaves every state's mixture and prior
+        as they were (annotations, links): the per-states caches stay valid."""
         self.version += 1
+        if states:
+            self._states_version += 1
 
     # ---- states -----------------------------------------------------------------------------------
 
@@ -449,7 +516,7 @@ class TopologicalMap:
         except (TypeError, ValueError) as exc:
             raise MapError(f"state {state_id}: annotations must be JSON-serialisable: {exc}") from None
         st.annotations = merged
-        self._touch()
+        self._touch(states=False)
 
     def set_priors(self, priors: Any) -> None:
         p = _as_float_array(priors, "priors").reshape(-1)
@@ -484,7 +551,7 @@ class TopologicalMap:
             raise MapError("links key must be a non-empty string")
         links.validate(self.n_states, where=f"links[{key!r}]")
         self.links[key] = links.copy()
-        self._touch()
+        self._touch(states=False)
 
     def get_links(self, key: str, kind: str | None = None) -> Links:
         """Links of ``key``; else of ``"kind:<kind>"`` when given; else the (3.4) initial links."""
@@ -496,30 +563,55 @@ class TopologicalMap:
 
     # ---- likelihoods ------------------------------------------------------------------------------
 
-    def _pattern_factors(self, observed: np.ndarray) -> tuple[np.ndarray, ...]:
-        """Stacked components of all states marginalised on the observed dims (cached per version)."""
-        if self._cache_version != self.version:
+    def _check_cache(self) -> None:
+        if self._cache_version != self._states_version:
             self._cache = {}
-            self._cache_version = self.version
+            self._cache_version = self._states_version
+
+    def _stacked(self) -> tuple[np.ndarray, ...]:
+        """(weights (K,), means (K, D), covariances (K, D, D), owner state index (K,), slot in its
+        state (K,)) of every state component, stacked in state order (cached per states version;
+        read-only)."""
+        self._check_cache()
+        hit = self._cache.get(b"stacked")
+        if hit is not None:
+            return hit
+        states = list(self._states.values())
+        D = self.n_features
+        if states:
+            k = np.concatenate([s.weights for s in states])
+            mu = np.concatenate([s.means for s in states])
+            R = np.concatenate([s.covariances for s in states])
+        else:
+            k, mu, R = np.zeros(0), np.zeros((0, D)), np.zeros((0, D, D))
+        sizes = np.fromiter((s.weights.shape[0] for s in states), dtype=np.intp, count=len(states))
+        owner = np.repeat(np.arange(len(states)), sizes)
+        slot = np.arange(owner.size) - np.repeat(np.cumsum(sizes) - sizes, sizes)
+        hit = (k, mu, R, owner, slot)
+        for a in hit:
+            a.flags.writeable = False
+        self._cache[b"stacked"] = hit
+        return hit
+
+    def _pattern_factors(self, observed: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Stacked components of all states marginalised on the observed dims (cached per states
+        version)."""
+        self._check_cache()
         key = observed.tobytes()
         hit = self._cache.get(key)
         if hit is not None:
             return hit
         o = np.flatnonzero(observed)
-        states = list(self._states.values())
-        mu = np.concatenate([s.means for s in states])
-        R = np.concatenate([s.covariances for s in states])
+        k, mu, R, owner_a, slot = self._stacked()
         if o.size < self.n_features:
             mu = mu[:, o]
             R = R[:, o][:, :, o]
         with np.errstate(divide="ignore"):
-            logk = np.log(np.concatenate([s.weights for s in states]))
-        sizes = np.array([s.n_components for s in states])
-        owner_a = np.repeat(np.arange(len(states)), sizes)
-        slot = np.arange(owner_a.size) - np.repeat(np.cumsum(sizes) - sizes, sizes)
+            logk = np.log(k)
         L = np.linalg.cholesky(R)  # (K, d, d)
         logdet = 2.0 * np.log(np.diagonal(L, axis1=1, axis2=2)).sum(axis=1)
-        Linv = np.linalg.inv(L)  # triangular inverse, small d
+        # triangular inverse, small d: forward substitution (compiled), else LAPACK's general inverse
+        Linv = _kernels.lower_inverse(L) if _kernels.AVAILABLE and L.shape[0] else np.linalg.inv(L)
         const = logk - 0.5 * (len(o) * _LOG_2PI + logdet)
         hit = (mu, Linv, const, owner_a, slot, o)
         self._cache[key] = hit
@@ -590,13 +682,12 @@ class TopologicalMap:
         """P(q = s_l | o = mu_l) for every state l, from the map's emissions at the state means.
 
         Uses the state priors when they sum to > 0, else uniform priors (Bayes rule on (3.6)).
-        Cached per map version.  Up to :data:`RECOGNISABILITY_DENSE_N` states all N x N emissions
-        are evaluated (:meth:`recognisability_dense`); above, only the (state component, state mean)
-        pairs that can weigh at all (:meth:`_recognisability_pruned`), the same value to rounding.
+        Cached per states version (a change of annotations or links keeps it).  Up to
+        :data:`RECOGNISABILITY_DENSE_N` states all N x N emissions are evaluated
+        (:meth:`recognisability_dense`); above, only the (state component, state mean) pairs that
+        can weigh at all (:meth:`_recognisability_pruned`), the same value to rounding.
         """
-        if self._cache_version != self.version:
-            self._cache = {}
-            self._cache_version = self.version
+        self._check_cache()
         hit = self._cache.get(b"recognisability")
         if hit is None:
             if self.n_states <= RECOGNISABILITY_DENSE_N or self.n_features == 0:
@@ -629,18 +720,22 @@ class TopologicalMap:
         """:meth:`recognisability` over the pairs (component c, mean mu_l) that can matter.
 
         The term of component c (of state j) at mean mu_l is bounded by p_j k_c N(mu_l; mu_c, R_c)
-        <= exp(wconst_c - |mu_l - mu_c|^2 / (2 lambda_max(R_c))).  Terms whose bound is below
-        1e-16 / K of the smallest numerator p_l b_l(mu_l) are left out of the denominators (together
-        less than 1e-16 of any denominator: rounding); the others are found with a k-d tree on the
-        means (each component's ball) and evaluated exactly.  Time O(K D^3 + N k D^2) for k pairs per
-        state, memory O(N k + chunk D); it degrades to O(N^2) only for a map whose states all overlap.
+        <= exp(wconst_c - |mu_l - mu_c|^2 / (2 lambda_c)) for any lambda_c >= lambda_max(R_c) (here
+        :func:`lambda_max_bound`, within 10 % of it).  Terms whose bound is below 1e-16 / K of the
+        smallest numerator p_l b_l(mu_l) are left out of the denominators (together less than 1e-16
+        of any denominator: rounding); the others are found with k-d trees on the means (the pairs
+        within each component's ball, components grouped by radius) and evaluated exactly.  Time
+        O(K D^3 + N k D^2) for k pairs per state, memory O(N k + chunk D); it degrades to O(N^2) only
+        for a map whose states all overlap.
         """
         from scipy.spatial import cKDTree
 
         N = self.n_states
-        X = self.state_means()
         logp = self._log_state_priors()
         mu, Linv, const, owner, _slot, _o = self._pattern_factors(np.ones(self.n_features, dtype=bool))
+        k, _mu, R, _owner, _ = self._stacked()
+        # the state means sum_c k_c mu_c (as state_means(), without the per-state calls)
+        X = mu.copy() if owner.size == N else _weighted_rows(k, mu, owner, N)
         wconst = const + logp[owner]  # log p_j k_c (2 pi)^(-d/2) |R_c|^(-1/2)
 
         def log_terms(c: np.ndarray, ll: np.ndarray) -> np.ndarray:
@@ -659,23 +754,19 @@ class TopologicalMap:
         finite = np.isfinite(num)
         if not finite.any():
             return self.recognisability_dense()
-        lam = np.linalg.eigvalsh(np.concatenate([s.covariances for s in self._states.values()]))[:, -1]
+        lam = lambda_max_bound(R)
         # pair (c, l) can weigh only if wconst_c - |mu_l - mu_c|^2 / (2 lam_c) >= num_l + log(tol):
         # search each component's ball of the radius that bound gives with the smallest numerator
         log_tol = math.log(1e-16 / owner.size)  # all left-out terms together < 1e-16 of a numerator
         with np.errstate(invalid="ignore"):
             r2 = 2.0 * lam * (wconst - float(num[finite].min()) - log_tol)
         den = num.copy()
-        sel = np.flatnonzero(r2 > 0)
-        if sel.size:
-            hits = cKDTree(X).query_ball_point(mu[sel], np.sqrt(r2[sel]), return_sorted=False)
-            lens = np.fromiter((len(h) for h in hits), dtype=np.intp, count=sel.size)
-            l_all = np.fromiter(itertools.chain.from_iterable(hits), dtype=np.intp, count=int(lens.sum()))
+        c_all, l_all = _pairs_within(cKDTree(X), mu, np.sqrt(np.where(r2 > 0, r2, 0.0)), r2 > 0)
+        if c_all.size:
             if _kernels.AVAILABLE:  # the same sums in one compiled pass over the pairs
-                _kernels.add_pair_terms(den, sel, lens, l_all, X, mu, Linv, wconst, lam, owner, num + log_tol)
+                _kernels.add_pair_terms(den, c_all, l_all, X, mu, Linv, wconst, lam, owner, num + log_tol)
                 with np.errstate(invalid="ignore"):
                     return np.where(np.isfinite(num), np.exp(num - den), 0.0)
-            c_all = np.repeat(sel, lens)
             d2 = ((X[l_all] - mu[c_all]) ** 2).sum(axis=1)
             keep = (owner[c_all] != l_all) & (wconst[c_all] - 0.5 * d2 / lam[c_all] >= num[l_all] + log_tol)
             c_all, l_all = c_all[keep], l_all[keep]
