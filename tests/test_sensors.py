@@ -453,3 +453,13 @@ def test_pixel_noise_is_rounded_gaussian_and_clipped():
     assert edges.dtype == np.uint8 and edges[..., 0].max() > 0 and edges[..., 1].min() < 255
     same = [S.add_pixel_noise(img[:4], sigma, np.random.default_rng(9)) for _ in range(2)]
     assert np.array_equal(*same)  # seeded
+
+
+def test_pixel_noise_equals_the_table_formula_bit_for_bit():
+    """add_pixel_noise (np.take, in place) = clip(img + table[u]) on the same uniform draws."""
+    img = np.random.default_rng(3).integers(0, 256, (60, 80, 3), dtype=np.uint8)
+    for sigma in (0.7, 2.0, 9.0):
+        got = S.add_pixel_noise(img, sigma, np.random.default_rng(5))
+        u = np.random.default_rng(5).integers(0, 65536, size=img.shape, dtype=np.uint16)
+        ref = np.clip(img.astype(np.int16) + S._rounded_normal_table(sigma)[u], 0, 255).astype(np.uint8)
+        assert got.dtype == np.uint8 and np.array_equal(got, ref)

@@ -177,3 +177,30 @@ def test_camera_rates_per_kind_from_the_scenario():
         env.close()
     with pytest.raises(ScenarioError, match="kind_sensors.blimp.laser: a blimp has no laser"):
         loads(text.replace("[kind_sensors.blimp.down_camera]", "[kind_sensors.blimp.laser]"), source="t.toml")
+
+
+def test_cull_spheres_contain_the_robots_around_their_frame_origin():
+    """The culling sphere of every robot (centred where cull() looks: the base frame origin) reaches
+    every face of the robot's AABBs (each face touches the body) at poses it reaches after the start,
+    and the vectorised state follows the bodies."""
+    with World(_team(6)) as w:
+        culler = S._CULLERS[w.client]
+        acts = {"atrv_jr": np.array([1.0, 0.6]), "blimp": np.array([0.6, 0.5, 0.3])}
+        for _ in range(24):
+            w.step({n: acts[r.kind] for n, r in w.robots.items()})
+        frames = S.FrameCache(w.client)
+        for body, b in culler.bodies.items():
+            origin = frames.link_frame(body, -1)[0]
+            for link in range(-1, p.getNumJoints(body, physicsClientId=w.client)):
+                lo, hi = p.getAABB(body, link, physicsClientId=w.client)
+                assert np.all(np.asarray(hi) - origin <= b.radius) and np.all(
+                    origin - np.asarray(lo) <= b.radius
+                )
+        eye = np.array([50.0, 40.0, 200.0])
+        culler.cull(
+            frames, eye, np.array([0.0, 0.0, -1.0]), np.array([1.0, 0.0, 0.0]), 0.05, 0.04, 0.05, 80.0
+        )
+        assert all(b.hidden for b in culler.bodies.values())  # all beyond the far plane
+        assert culler._hidden.all()
+        culler.show_all()
+        assert not any(b.hidden for b in culler.bodies.values()) and not culler._hidden.any()

@@ -140,10 +140,13 @@ class FrameCache:
         self._frames: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
         self._inertial_inv: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._base_vel: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self.generation = 0
+        """bumped by :meth:`invalidate`: a key for what callers derive from this tick's frames"""
 
     def invalidate(self) -> None:
         self._frames.clear()
         self._base_vel.clear()
+        self.generation += 1
 
     def link_frame(self, body: int, link: int) -> tuple[np.ndarray, np.ndarray]:
         """(position (3,), rotation matrix (3, 3)) of the URDF frame of ``link`` (−1: base link frame)."""
@@ -544,8 +547,10 @@ def add_pixel_noise(img: np.ndarray, sigma: float, rng: np.random.Generator) -> 
     lookup from 16-bit uniform integers (5× cheaper than ``rng.normal`` on an image; same distribution up
     to the 2⁻¹⁶ grid of its probabilities)."""
     u = rng.integers(0, 65536, size=img.shape, dtype=np.uint16)
-    noisy = img.astype(np.int16) + _rounded_normal_table(float(sigma))[u]
-    return np.clip(noisy, 0, 255).astype(np.uint8)
+    noisy = img.astype(np.int16)
+    noisy += np.take(_rounded_normal_table(float(sigma)), u)  # take: 2.5x cheaper than table[u]
+    np.clip(noisy, 0, 255, out=noisy)
+    return noisy.astype(np.uint8)
 
 
 RENDER_CULLING = True
@@ -565,25 +570,35 @@ class RenderCuller:
     """Bodies of one client that a camera need not rasterise when they are outside its frustum.
 
     TinyRenderer's cost grows with every shape in the scene, visible or not (DESIGN.md §10); a camera
-    render hides the registered bodies whose bounding sphere lies wholly outside the view frustum
-    (behind the near plane, beyond the far plane, or outside a side plane) by setting their visual
-    alpha to 0, which TinyRenderer skips. Hidden bodies are shown again, with their own colours,
-    before any render that needs them (another camera's, an env frame). Bodies outside the frustum
-    cannot change a pixel (no shadows, no reflections), so the image is the same as without culling.
+    render hides the registered bodies whose bounding sphere (around the base frame origin, the point
+    :meth:`FrameCache.link_frame` gives) lies wholly outside the view frustum (behind the near plane,
+    beyond the far plane, or outside a side plane) by setting their visual alpha to 0, which
+    TinyRenderer skips. Hidden bodies are shown again, with their own colours, before any render that
+    needs them (another camera's, an env frame). Bodies outside the frustum cannot change a pixel (no
+    shadows, no reflections), so the image is the same as without culling. The test is vectorised
+    over the bodies (their positions gathered once per tick) and only the bodies whose state changes
+    are touched: O(N) numpy work and O(changes) PyBullet calls per render.
     """
 
     def __init__(self, client: int) -> None:
         self.client = client
         self.bodies: dict[int, _CullBody] = {}
+        self._ids = np.zeros(0, dtype=np.int64)
+        self._radii = np.zeros(0)
+        self._pos_key: tuple[int, int] | None = None  # (id of the FrameCache, its generation)
+        self._pos = np.zeros((0, 3))
+        self._index: dict[int, int] = {}
+        self._hidden = np.zeros(0, dtype=bool)  # the bodies' ``hidden``, in ``_ids`` order
 
     def add(self, body: int) -> None:
         cid = self.client
-        base = np.asarray(p.getBasePositionAndOrientation(body, physicsClientId=cid)[0])
+        base = FrameCache(cid).link_frame(body, -1)[0]  # the centre cull() uses
         corners = []
         for link in range(-1, p.getNumJoints(body, physicsClientId=cid)):
             lo, hi = p.getAABB(body, link, physicsClientId=cid)
             corners += [lo, hi]
         c = np.asarray(corners)
+        # the farthest corner of the AABBs (which contain the body, at any pose) from the centre
         radius = float(np.linalg.norm(np.maximum(np.abs(c.min(0) - base), np.abs(c.max(0) - base))))
         shapes, count = [], {}
         for v in p.getVisualShapeData(body, physicsClientId=cid):
@@ -592,6 +607,11 @@ class RenderCuller:
             count[link] = k + 1
             shapes.append((link, k, tuple(float(x) for x in v[7])))
         self.bodies[body] = _CullBody(radius, sorted(count), shapes)
+        self._ids = np.fromiter(self.bodies, dtype=np.int64, count=len(self.bodies))
+        self._radii = np.array([b.radius for b in self.bodies.values()])
+        self._index = {int(b): k for k, b in enumerate(self._ids)}
+        self._hidden = np.array([b.hidden for b in self.bodies.values()], dtype=bool)
+        self._pos_key = None
 
     def _set(self, body: int, b: _CullBody, hidden: bool) -> None:
         cid = self.client
@@ -602,11 +622,19 @@ class RenderCuller:
             for link, k, rgba in b.shapes:
                 p.changeVisualShape(body, link, shapeIndex=k, rgbaColor=rgba, physicsClientId=cid)
         b.hidden = hidden
+        self._hidden[self._index[body]] = hidden
 
     def show_all(self) -> None:
-        for body, b in self.bodies.items():
-            if b.hidden:
-                self._set(body, b, False)
+        for k in np.flatnonzero(self._hidden).tolist():
+            body = int(self._ids[k])
+            self._set(body, self.bodies[body], False)
+
+    def _positions(self, frames: FrameCache) -> np.ndarray:
+        key = (id(frames), frames.generation)
+        if key != self._pos_key:
+            self._pos = np.array([frames.link_frame(int(b), -1)[0] for b in self._ids]).reshape(-1, 3)
+            self._pos_key = key
+        return self._pos
 
     def cull(
         self,
@@ -622,9 +650,8 @@ class RenderCuller:
         """Hide the bodies wholly outside the frustum (tangents of the half fields of view), show the rest."""
         if not self.bodies:
             return
-        ids = list(self.bodies)
-        r = np.array([self.bodies[b].radius for b in ids])
-        v = np.array([frames.link_frame(b, -1)[0] for b in ids]) - eye
+        r = self._radii
+        v = self._positions(frames) - eye
         z = v @ fwd
         sec_h, sec_v = math.sqrt(1 + tan_h * tan_h), math.sqrt(1 + tan_v * tan_v)
         outside = (
@@ -633,10 +660,9 @@ class RenderCuller:
             | (np.abs(v @ np.cross(fwd, up)) > z * tan_h + r * sec_h)
             | (np.abs(v @ up) > z * tan_v + r * sec_v)
         )
-        for body, out in zip(ids, outside.tolist(), strict=True):
-            b = self.bodies[body]
-            if out != b.hidden:
-                self._set(body, b, out)
+        for k in np.flatnonzero(outside != self._hidden).tolist():
+            body = int(self._ids[k])
+            self._set(body, self.bodies[body], bool(outside[k]))
 
 
 _CULLERS: dict[int, RenderCuller] = {}
