@@ -2,6 +2,7 @@
 
     python benchmarks/bench_scale.py [--only teams|maps] [--teams 1,2,4,8,16,32,64] [--steps 48]
                                      [--states 5000] [--quick] [--kind-rates atrv_jr.camera=1,...]
+                                     [--camera-size 80x60] [--physics-hz 120] [--no-baselines]
                                      [--sections]
 
 **Teams.** Scenarios with N robots are built programmatically from ``scenarios/earthquake.toml``:
@@ -13,7 +14,9 @@ ticks, as the other processes of a shared machine inflate CPU time too) is print
 (control period / CPU time per tick) and the ratio to the 2-robot team, for the current settings
 (render culling of ``coopsim.world.sensors``, ``coopsim.world.world.SOLVER_ITERATIONS``) and two
 baselines in the same process: 50 solver iterations (PyBullet's default, the physics before issue
-14), and 50 iterations without culling.
+14), and 50 iterations without culling (``--no-baselines``: the current settings only).
+``--kind-rates``, ``--camera-size`` (every camera of the team) and ``--physics-hz`` change the team's
+scenario: what-ifs that show what the default settings cost (they are not the defaults).
 
 **Maps.** A map of N states (default 5 000) in 8 feature dimensions, the states on a 2-D grid
 embedded in feature space, each linked to its grid neighbours (<= 9 non-zero a_ij per row, <= 20
@@ -341,7 +344,15 @@ def _timed_sections(sections: dict | None):  # noqa: ANN202
             setattr(owner, name, fn)
 
 
-def bench_teams(sizes: list[int], steps: int, kind_rates: str = "", sections: bool = False) -> None:
+def bench_teams(
+    sizes: list[int],
+    steps: int,
+    kind_rates: str = "",
+    sections: bool = False,
+    camera_size: str = "",
+    physics_hz: float | None = None,
+    baselines: bool = True,
+) -> None:
     from coopsim.resources import scenario_path
     from coopsim.scenario import load
     from coopsim.scenario.io import to_dict
@@ -351,6 +362,17 @@ def bench_teams(sizes: list[int], steps: int, kind_rates: str = "", sections: bo
     base = to_dict(load(scenario_path("earthquake")))
     iters = W.SOLVER_ITERATIONS
     rates = "all sensors at default rates"
+    what_if = []
+    if camera_size:  # every camera of the team at W x H
+        cw, ch = (int(v) for v in camera_size.lower().split("x"))
+        for r in base["robots"]:
+            for key in ("camera", "down_camera"):
+                if key in r.get("sensors", {}):
+                    r["sensors"][key].update(width=cw, height=ch)
+        what_if.append(f"every camera {cw}x{ch}")
+    if physics_hz:
+        base["mission"]["physics_hz"] = float(physics_hz)
+        what_if.append(f"physics {physics_hz:g} Hz")
     if kind_rates:  # e.g. "atrv_jr.camera=1,blimp.down_camera=0.5": [kind_sensors.<kind>.<sensor>] rate_hz
         ks = base.setdefault("kind_sensors", {})
         for item in kind_rates.split(","):
@@ -358,14 +380,25 @@ def bench_teams(sizes: list[int], steps: int, kind_rates: str = "", sections: bo
             kind, sensor = where.split(".")
             ks.setdefault(kind, {}).setdefault(sensor, {})["rate_hz"] = float(hz)
         rates = f"kind rates {kind_rates}, other sensors at default rates"
+    if what_if:
+        rates += "; what-if: " + ", ".join(what_if)
     print(f"\nTeams: earthquake site, N robots (half ATRV-Jr, half blimp), {rates}")
     print(
-        f"now: render culling, {iters} solver iterations; baselines in this process: {OLD_ITERATIONS} "
-        f"iterations (the previous physics), and {OLD_ITERATIONS} iterations without culling"
+        f"now: render culling, {iters} solver iterations"
+        + (
+            f"; baselines in this process: {OLD_ITERATIONS} iterations (the previous physics), and "
+            f"{OLD_ITERATIONS} iterations without culling"
+            if baselines
+            else ""
+        )
     )
     head = f"{'N':>4}{'ms/tick':>9}{'RTF':>7}{'/2-robot':>9}"
-    print(head + f"{'50-it ms':>10}{'RTF':>7}{'/2-robot':>9}{'no-cull ms':>12}{'RTF':>7}{'/2-robot':>9}")
-    variants = ((True, iters), (True, OLD_ITERATIONS), (False, OLD_ITERATIONS))
+    if baselines:
+        head += f"{'50-it ms':>10}{'RTF':>7}{'/2-robot':>9}{'no-cull ms':>12}{'RTF':>7}{'/2-robot':>9}"
+    print(head)
+    variants: tuple[tuple[bool, int], ...] = ((True, iters),)
+    if baselines:
+        variants += ((True, OLD_ITERATIONS), (False, OLD_ITERATIONS))
     ref: dict[tuple, float] = {}
     try:
         for n in sizes:
@@ -410,6 +443,9 @@ def main() -> None:
     ap.add_argument("--dense-n", type=int, default=800)
     ap.add_argument("--quick", action="store_true", help="teams 2,16 and 1000 states")
     ap.add_argument("--sections", action="store_true", help="teams: CPU time per tick by section")
+    ap.add_argument("--camera-size", default="", help="teams what-if: every camera WxH, e.g. 80x60")
+    ap.add_argument("--physics-hz", type=float, default=None, help="teams what-if: the physics rate (Hz)")
+    ap.add_argument("--no-baselines", action="store_true", help="teams: the current settings only")
     ap.add_argument(
         "--kind-rates",
         default="",
@@ -421,7 +457,15 @@ def main() -> None:
     if a.only in (None, "maps"):
         bench_maps(a.states, min(a.dense_n, a.states))
     if a.only in (None, "teams"):
-        bench_teams([int(v) for v in a.teams.split(",")], a.steps, a.kind_rates, a.sections)
+        bench_teams(
+            [int(v) for v in a.teams.split(",")],
+            a.steps,
+            a.kind_rates,
+            a.sections,
+            a.camera_size,
+            a.physics_hz,
+            not a.no_baselines,
+        )
 
 
 if __name__ == "__main__":
