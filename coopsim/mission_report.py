@@ -399,7 +399,7 @@ def write_report(run: Any, metrics: dict[str, Any], out_dir: Path) -> Path:
                 im = ax[0, i].imshow(final.links[f"kind:{k}"].A, vmin=0, vmax=1, cmap="viridis")
                 ax[0, i].set(title=f"A^({k}) (final map)", xlabel="to state", ylabel="from state")
                 labels = [f"s{sid}" for sid in final.state_ids]  # the state ids used everywhere
-                step = max(1, len(labels) // 30)
+                step = max(1, -(-len(labels) // 16))  # <= 16 labels an axis (a tick: ~7 ms of text layout)
                 ticks = range(0, len(labels), step)
                 ax[0, i].set_xticks(ticks, labels[::step], fontsize=6, rotation=90)
                 ax[0, i].set_yticks(ticks, labels[::step], fontsize=6)
