@@ -94,9 +94,9 @@ class ServerConfig:
         cost per update does not grow with the map (docs/mapping.md "Streams"); 0 = no bound.
     blas_threads: BLAS threads of a map update (threadpoolctl), 0 = the library's default. The EM's
         products are small (buffer rows x states x d(d+1)/2); OpenBLAS's 2 threads on a busy 2-core
-        machine made one 2000 x 15 x 171 product 36 ms of CPU instead of 0.85 (measured; the cost per
-        update then grew with the map faster than its size, as larger products cross OpenBLAS's
-        threading threshold).
+        machine made one 2000 x 15 x 171 product 25 ms of CPU instead of 1.1
+        (benchmarks/bench_blas_threads.py); the cost per update then grew with the map faster than its
+        size, as larger products cross OpenBLAS's threading threshold.
     link_prior_weight: strength kappa of the (3.4) initial model, a Dirichlet prior of that many
         pseudo-transitions per row added to the expected transition counts.
     link_iterations: Baum-Welch iterations per map update at most (E-step with the current A, A
