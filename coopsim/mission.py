@@ -93,6 +93,9 @@ class MissionOptions:
     (e.g. ``config=TopologicalConfig(learn_s=20)``).
     on_tick: called with the running mission after every control tick (measurements of a long run,
     ``coopsim.experiments.long_mission``); it must not change the mission.
+    blas_threads: BLAS threads while the mission runs and reports (threadpoolctl; 0 = the library's
+    default). Every matrix in a mission is small; OpenBLAS's threads on a busy machine cost more CPU than
+    they save (``benchmarks/bench_blas_threads.py``: a typical EM product 22x the CPU of one thread).
     """
 
     seed: int | None = None
@@ -117,6 +120,7 @@ class MissionOptions:
     run ``policy``, else none"""
     stop_when_reached: bool = True
     on_tick: Callable[[Any], None] | None = None
+    blas_threads: int = 1
 
     def policy_for(self, kind: str) -> tuple[str, dict[str, Any]]:
         """(policy name, factory keyword arguments) of a robot of ``kind``."""
@@ -140,6 +144,9 @@ class MissionResult:
     """CPU time (this thread) of the end-of-run work: the metrics, the report with its plots, the map"""
     map_update_cpu: list[tuple[float, float]] = field(default_factory=list)
     """(sim time, CPU time of this thread) of every in-process server pump that published a map"""
+    close_cpu_s: float = 0.0
+    """process CPU time of closing the run: the recording's flush and deterministic re-encoding
+    (:mod:`coopsim.record_canon`), the world"""
 
 
 # ------------------------------------------------------------------------------------------- radio
@@ -401,7 +408,6 @@ def _warm_start_map(sc: Scenario, server: str) -> Any:
 
 def run_mission(scenario: str | Path | Scenario, options: MissionOptions | None = None) -> MissionResult:
     """Run one mission to its end (time limit, or every robot done) and return its metrics."""
-    from coopsim.mission_report import collect_metrics, write_report
 
     opts = options if options is not None else MissionOptions()
     sc = scenario if isinstance(scenario, Scenario) else load(scenario)
@@ -421,6 +427,17 @@ def run_mission(scenario: str | Path | Scenario, options: MissionOptions | None 
             parse_address(opts.server)
         except CoopsimError as exc:
             raise MissionError(f"--server {opts.server}: {exc}") from None
+    if opts.blas_threads < 0:
+        raise MissionError(f"blas_threads must be >= 0, got {opts.blas_threads}")
+    from coopsim.server.server import _blas_limit
+
+    with _blas_limit(opts.blas_threads):
+        return _run_mission(sc, opts)
+
+
+def _run_mission(sc: Scenario, opts: MissionOptions) -> MissionResult:
+    from coopsim.mission_report import collect_metrics, write_report
+
     limit = float(sc.mission.time_limit_s)
     if opts.time_limit_s is not None:
         if not opts.time_limit_s > 0:
@@ -444,7 +461,9 @@ def run_mission(scenario: str | Path | Scenario, options: MissionOptions | None 
         run.ended = "interrupted"
         log.warning("interrupted at t = %.1f s; writing the partial report to %s", run.t, opts.out_dir)
     finally:
+        p0 = time.process_time()
         run.close()
+        close_cpu = time.process_time() - p0
     c0 = time.thread_time()
     metrics = collect_metrics(run)
     report_path = map_path = None
@@ -463,6 +482,7 @@ def run_mission(scenario: str | Path | Scenario, options: MissionOptions | None 
         map_path=map_path,
         report_cpu_s=report_cpu,
         map_update_cpu=list(run.map_update_cpu),
+        close_cpu_s=close_cpu,
     )
 
 

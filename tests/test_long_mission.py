@@ -187,10 +187,11 @@ def test_blimp_follow_action_with_a_diverged_teammate_is_the_held_one() -> None:
 @pytest.mark.slow
 def test_two_recordings_of_one_seed_hold_the_same_data(tmp_path: Path) -> None:
     """Two 40-s earthquake missions with seed 3, recorded: every chunk's entity, static flag and columns
-    other than the SDK's row ids are equal, in the same order (``recording_digest``; ``rerun rrd
-    compare`` agrees). Not byte-identical: rerun 0.41 draws its row ids and chunk ids (TUIDs: wall-clock
-    nanoseconds + a random increment) and the blueprint store's id itself, with no API to seed them, so the
-    LZ4-compressed size differs by tens of bytes in a MB; the sizes are checked to 0.1 %."""
+    other than the row ids are equal, in the same order (``recording_digest``; ``rerun rrd compare``
+    agrees), and their bytes up to the footer are equal once the blueprint store's id is masked (the
+    recorder re-encodes the SDK's random ids away on close, coopsim.record_canon; before, the
+    LZ4-compressed random ids made the sizes differ by tens of bytes). The footer, the SDK's manifest,
+    may still differ in length by tens of bytes (its column order is the SDK's own)."""
     from coopsim.experiments.long_mission import recording_digest
     from coopsim.mission import MissionOptions, run_mission
 
@@ -207,7 +208,8 @@ def test_two_recordings_of_one_seed_hold_the_same_data(tmp_path: Path) -> None:
     a, b = digests
     assert a["chunks"] == b["chunks"] and a["chunks"] > 20
     assert a["content_sha256"] == b["content_sha256"]
-    assert abs(a["size_bytes"] - b["size_bytes"]) <= 1e-3 * a["size_bytes"]
+    assert a["stream_sha256"] == b["stream_sha256"]  # every message, byte for byte
+    assert abs(a["size_bytes"] - b["size_bytes"]) <= 256  # the footer's manifest column order (SDK's own)
 
 
 @pytest.mark.slow
@@ -274,6 +276,28 @@ def test_blimp_edge_guard_brakes_and_turns_before_the_edge() -> None:
         out2 = role2.edge_guard(view, act, 0.0)
     np.testing.assert_array_equal(out2, act)
     assert role2.edge_guarded == 0
+
+
+def test_blimp_edge_guard_backs_into_the_site_when_stopped_facing_out() -> None:
+    """Stopped (no ground speed) 1 m inside the east edge, inside the 3-m margin: facing out (east) the
+    guard thrusts in reverse, toward the inside (a guard that only braked forward motion gave 0 thrust
+    here, and the wind carried the blimp out while it turned); facing across (north) it turns with more
+    than the 0.3 yaw it allows when facing out."""
+    sc = load("earthquake")
+    sx, _ = sc.site.size
+    act = np.array([0.7, 0.0, 0.3], dtype=np.float32)
+    for heading, check in ((0.0, "out"), (math.pi / 2, "across")):
+        role = _air(sc)
+        out = None
+        for k in range(17):  # 2 s standing still
+            view = RobotView("blimp_0", "blimp", k / 8, np.array([sx - 1.0, 40.0, heading]), sc, z=20.0)
+            out = role.edge_guard(view, act, 0.0)
+        assert role.edge_guarded == 17
+        if check == "out":
+            assert out[0] < -0.5 and 0.2 < abs(out[1]) <= 0.3
+        else:
+            assert out[1] > 0.5  # turn left (counter-clockwise) toward the west, inside
+    assert out[2] == pytest.approx(0.3)
 
 
 def test_long_mission_probe_counts_gps_ticks_and_inside_share() -> None:
