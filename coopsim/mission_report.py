@@ -301,10 +301,7 @@ def _jsonable(v: Any) -> Any:
 
 def write_report(run: Any, metrics: dict[str, Any], out_dir: Path) -> Path:
     """Write report.json, report.md and the PNG plots into ``out_dir``; returns the report.json path."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # no pyplot: no global figure state, 0.1 s less to import
     from matplotlib.ticker import FuncFormatter, MaxNLocator
 
     from coopsim.agents.topological import state_positions
@@ -318,7 +315,11 @@ def write_report(run: Any, metrics: dict[str, Any], out_dir: Path) -> Path:
     found_t = dict(zip(score.found, score.found_times, strict=True))
     pngs = []
     # trajectories with victims found / missed
-    fig, ax = plt.subplots(figsize=(10, 8))
+    # fixed margins, no tight_layout / bbox_inches="tight": each measures every text extent with an extra
+    # draw, 0.6 of the report's 1.0 s of plotting (docs/mission.md "Long missions")
+    fig = Figure(figsize=(10, 8))
+    ax = fig.subplots()
+    fig.subplots_adjust(left=0.07, right=0.80, bottom=0.06, top=0.94)
     draw_site_plan(ax, site_plan(sc))
     final = run.server.map if run.server is not None else run._current_map()
     if final is not None and final.n_states:
@@ -363,14 +364,15 @@ def write_report(run: Any, metrics: dict[str, Any], out_dir: Path) -> Path:
         ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7)
     ax.set_title(
         f"{sc.name} seed {run.opts.seed}: {score.n_found}/{score.n_victims} victims found "
-        f"(filled: found, red: missed, hollow: covered; x: reports)"
+        f"(filled: found, red: missed, hollow: covered; x: reports)",
+        fontsize=10,
     )
-    fig.tight_layout()
-    fig.savefig(out_dir / "trajectories.png", dpi=100, bbox_inches="tight")
-    plt.close(fig)
+    fig.savefig(out_dir / "trajectories.png", dpi=100)
     pngs.append("trajectories.png")
     # number of states over time (figure 5.9) and localization
-    fig, ax = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
+    fig = Figure(figsize=(10, 6))
+    ax = fig.subplots(2, 1, sharex=True)
+    fig.subplots_adjust(left=0.08, right=0.98, bottom=0.09, top=0.94, hspace=0.25)
     if run.n_states_t:
         ns = np.asarray(run.n_states_t)
         ax[0].step(ns[:, 0], ns[:, 1], where="post")
@@ -384,15 +386,15 @@ def write_report(run: Any, metrics: dict[str, Any], out_dir: Path) -> Path:
     ax[1].yaxis.set_major_formatter(FuncFormatter(lambda v, _pos: f"s{int(v)}"))
     if ax[1].get_legend_handles_labels()[0]:  # no localization yet: no legend (matplotlib warns)
         ax[1].legend(fontsize=7)
-    fig.tight_layout()
     fig.savefig(out_dir / "states.png", dpi=100)
-    plt.close(fig)
     pngs.append("states.png")
     # transition matrices per kind
     if final is not None and final.n_states:
         kinds = [k for k in ("atrv_jr", "blimp") if f"kind:{k}" in final.links]
         if kinds:
-            fig, ax = plt.subplots(1, len(kinds), figsize=(5.5 * len(kinds), 5), squeeze=False)
+            fig = Figure(figsize=(5.5 * len(kinds), 5))
+            ax = fig.subplots(1, len(kinds), squeeze=False)
+            fig.subplots_adjust(left=0.08, right=0.96, bottom=0.12, top=0.93, wspace=0.3)
             for i, k in enumerate(kinds):
                 im = ax[0, i].imshow(final.links[f"kind:{k}"].A, vmin=0, vmax=1, cmap="viridis")
                 ax[0, i].set(title=f"A^({k}) (final map)", xlabel="to state", ylabel="from state")
@@ -402,9 +404,7 @@ def write_report(run: Any, metrics: dict[str, Any], out_dir: Path) -> Path:
                 ax[0, i].set_xticks(ticks, labels[::step], fontsize=6, rotation=90)
                 ax[0, i].set_yticks(ticks, labels[::step], fontsize=6)
                 fig.colorbar(im, ax=ax[0, i], fraction=0.046)
-            fig.tight_layout()
             fig.savefig(out_dir / "links.png", dpi=100)
-            plt.close(fig)
             pngs.append("links.png")
     rs = rescue_score(run)
     victims_rows = []
