@@ -50,8 +50,10 @@ Entity layout (read back by :mod:`coopsim.review`; keep the two in step). ``<r>`
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import math
+import uuid
 from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -236,7 +238,7 @@ def default_blueprint(
         look_target=[0.5 * sx, 0.45 * sy, 0.0],
         eye_up=[0, 0, 1],
     )
-    return rrb.Blueprint(
+    bp = rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(
                 rrb.Spatial3DView(name="site", origin="/world", eye_controls=eye),
@@ -254,6 +256,17 @@ def default_blueprint(
         rrb.SelectionPanel(state="collapsed"),
         rrb.TimePanel(timeline="sim_time", state="collapsed"),
     )
+    _fixed_ids(bp.root_container, "coopsim")
+    return bp
+
+
+def _fixed_ids(node: Any, path: str) -> None:
+    """Give every container and view of a blueprint an id derived from its place in the tree (the SDK
+    draws uuid4s, which are entity paths of the blueprint store: two runs of one seed would differ)."""
+    node.id = uuid.UUID(bytes=hashlib.sha256(path.encode()).digest()[:16], version=4)
+    for k, sub in enumerate(getattr(node, "contents", None) or ()):
+        if hasattr(sub, "id"):
+            _fixed_ids(sub, f"{path}/{k}")
 
 
 def _rgb8(color: Sequence[float]) -> list[int]:
@@ -312,6 +325,10 @@ class Recorder:
         keep one camera frame in ``image_every`` per camera (the detection keyframes are always kept).
     jpeg_quality:
         quality of the encoded frames (0–100).
+    canonical:
+        on :meth:`close`, re-encode the file so that its bytes depend only on its content
+        (:func:`coopsim.record_canon.canonicalize`: the SDK's random row, chunk and store ids replaced by
+        ones derived from the log order; two runs of one seed write the same file).
     """
 
     def __init__(
@@ -323,6 +340,7 @@ class Recorder:
         site_size: Sequence[float] | None = None,
         image_every: int = 4,
         jpeg_quality: int = 80,
+        canonical: bool = True,
     ) -> None:
         if image_every < 1:
             raise ValueError("image_every must be >= 1")
@@ -343,6 +361,7 @@ class Recorder:
         self.rec.save(self.path, default_blueprint=default_blueprint(list(self.robots), kinds, site_size))
         self.image_every = image_every
         self.jpeg_quality = int(jpeg_quality)
+        self.canonical = bool(canonical)
         self._image_count: dict[str, int] = {}
         self._trails: dict[str, deque] = {r: deque() for r in self.robots}
         self._last_trail: dict[str, float] = {}
@@ -781,6 +800,13 @@ class Recorder:
         self.rec.flush()
         self.rec.disconnect()
         self._closed = True
+        if self.canonical:
+            from coopsim.record_canon import CanonError, canonicalize
+
+            try:
+                canonicalize(self.path)
+            except CanonError as exc:  # the SDK's file stays: same data, ids drawn at random
+                log.warning("recording kept as the SDK wrote it: %s", exc)
         log.info("recording written to %s", self.path)
 
     def __enter__(self) -> Recorder:

@@ -225,18 +225,38 @@ def _content(path: Path) -> list:
 
 
 def test_same_run_same_file(tmp_path):
-    """No wall time in the file (log_time off, the batcher flushes by size and rows only): the same calls
-    give the same chunks with the same rows (issue 14: the size depended on the machine's speed). Only
-    the SDK's row ids are random (16 bytes a row), so the compressed size may differ by a few bytes."""
+    """No wall time in the file (log_time off, the batcher flushes by size and rows only) and the SDK's
+    random ids replaced on close (coopsim.record_canon): the same calls give the same chunks with the
+    same rows, files of the same size, and the same bytes up to the footer once the blueprint store's
+    id (the one id the SDK draws that cannot be rewritten) is masked (issue 14: the size depended on the
+    machine's speed, then on the SDK's random ids)."""
     import time
+
+    from coopsim.record_canon import content_digest, message_stream
 
     _make(tmp_path / "a.rrd")
     time.sleep(0.3)  # past the SDK's default 200-ms wall-clock flush tick
     _make(tmp_path / "b.rrd")
     a, b = _content(tmp_path / "a.rrd"), _content(tmp_path / "b.rrd")
     assert len(a) == len(b) and a == b
-    sa, sb = (tmp_path / "a.rrd").stat().st_size, (tmp_path / "b.rrd").stat().st_size
-    assert abs(sa - sb) <= 0.005 * sa
+    assert (tmp_path / "a.rrd").stat().st_size == (tmp_path / "b.rrd").stat().st_size
+    assert message_stream(tmp_path / "a.rrd") == message_stream(tmp_path / "b.rrd")
+    assert content_digest(tmp_path / "a.rrd") == content_digest(tmp_path / "b.rrd")
+
+
+def test_sdk_file_without_canonical_differs_in_bytes(tmp_path):
+    """The control for the test above: with ``canonical=False`` (the file as the SDK writes it) the same
+    calls give the same content but different bytes (random row ids, chunk ids, log times)."""
+    from coopsim.record_canon import content_digest, message_stream
+
+    for name in ("a", "b"):
+        with Recorder(tmp_path / f"{name}.rrd", robots={"atrvjr_0": "atrv_jr"}, canonical=False) as rec:
+            for k in range(30):
+                rec.set_time(k, 0.125 * k)
+                rec.log_pose("atrvjr_0", [0.1 * k, 0, 0.2, 0, 0, 0])
+                rec.log_score(k, 0)
+    assert content_digest(tmp_path / "a.rrd") == content_digest(tmp_path / "b.rrd")
+    assert message_stream(tmp_path / "a.rrd") != message_stream(tmp_path / "b.rrd")
 
 
 def test_flushes_do_not_depend_on_wall_time(tmp_path):

@@ -71,7 +71,7 @@ class AirConfig:
     #: with forward thrust braking the outward motion (measured on earthquake: the coverage turns
     #: downwind at the east edge overshot the site by up to 8 m, 20 s outside)
     edge_lookahead_s: float = 10.0
-    edge_margin_m: float = 1.0
+    edge_margin_m: float = 3.0
     #: a teammate whose pose estimate is more than this outside the site (m) is not followed: the blimp
     #: holds its last target inside the site (a diverged estimate must not take the relay away)
     follow_margin_m: float = 5.0
@@ -188,11 +188,17 @@ class AirRole:
         err = math.atan2(math.sin(err), math.cos(err))
         yaw = float(np.clip(2.0 * err / math.pi - 0.5 * (yaw_rate or 0.0), -1.0, 1.0))
         v_fwd = float(v @ np.array([math.cos(th), math.sin(th)]))
-        if math.cos(err) > 0.5:  # facing inward: go
-            fwd = c.blimp.cruise * math.cos(err)
-        else:  # facing outward or across: brake what moves the envelope forward, turning at most 0.3
-            fwd = -min(1.0, 2.0 * v_fwd) if v_fwd > 0 else 0.0
+        # thrust along the heading, signed so that its inward component cruise cos²(err) is never negative:
+        # forward when facing inward, in reverse when facing outward (the blimp backs into the site while
+        # it turns). Braking only the forward motion and then coasting let the wind carry a stopped blimp
+        # out during its slow turn (earthquake: 15 s, 3.8 m outside at the first east-edge coverage turn)
+        fwd = c.blimp.cruise * math.cos(err)
+        if math.cos(err) < -0.5:  # facing outward: keep the reverse thrust's authority, turn at most 0.3
             yaw = float(np.clip(yaw, -0.3, 0.3))
+            if v_fwd > 0:  # moving outward: brake at least by the forward speed
+                fwd = min(fwd, -min(1.0, 2.0 * v_fwd))
+        # across (|cos err| <= 0.5) thrust cannot help: the full yaw command turns the blimp to face
+        # inward fast (with a turn limited to 0.3 the wind carried it 3.7 m out during the turn)
         lim = 1.0 - abs(yaw)
         out = np.asarray(act, dtype=np.float32).copy()
         out[0], out[1] = float(np.clip(fwd, -lim, lim)), yaw

@@ -87,6 +87,9 @@ class ServerConfig:
     map_every: or after this many new observations, whichever comes first.
     min_observations: no map before this many observations are stored.
     buffer_size: bounded buffer of recent observations (the EM's rows, links, visits).
+    em_max_work: at most this many row x state Gaussian evaluations in one map update's EM
+        (``DynamicEM.partial_max_work``: EM iterations <= em_max_work / (buffer rows x states)), so the
+        cost per update does not grow with the map (docs/mapping.md "Streams"); 0 = no bound.
     link_prior_weight: strength kappa of the (3.4) initial model, a Dirichlet prior of that many
         pseudo-transitions per row added to the expected transition counts.
     link_iterations: Baum-Welch iterations per map update at most (E-step with the current A, A
@@ -128,6 +131,7 @@ class ServerConfig:
     map_every: int = 400
     min_observations: int = 30
     buffer_size: int = 2000
+    em_max_work: int = 400_000
     link_prior_weight: float = 1.0
     link_iterations: int = 20
     link_tol: float = 1e-3
@@ -157,6 +161,7 @@ class ServerConfig:
                 ("map_period_s", self.map_period_s, self.map_period_s > 0, "> 0"),
                 ("map_every", self.map_every, self.map_every >= 1, ">= 1"),
                 ("buffer_size", self.buffer_size, self.buffer_size >= 2, ">= 2"),
+                ("em_max_work", self.em_max_work, self.em_max_work >= 0, ">= 0"),
                 ("min_observations", self.min_observations, self.min_observations >= 1, ">= 1"),
                 ("link_prior_weight", self.link_prior_weight, self.link_prior_weight >= 0, ">= 0"),
                 ("link_iterations", self.link_iterations, self.link_iterations >= 1, ">= 1"),
@@ -297,6 +302,7 @@ class MappingServer:
             random_state=self.config.random_state,
             min_observations=self.config.min_observations,
             buffer_size=self.config.buffer_size,
+            partial_max_work=self.config.em_max_work or None,
         )
         self.stats = ServerStats()
         self.robots: dict[str, RobotRecord] = self.store.robots()

@@ -114,7 +114,13 @@ class DynamicEM:
     Streams: :meth:`partial_fit` keeps a fixed-size **recency buffer** (ring buffer, the last
     ``buffer_size`` observations) and refits on it warm-started from the current states, with at
     most ``partial_max_iter`` EM iterations per stage and ``partial_max_add_attempts`` additions, so
-    its cost depends on ``buffer_size`` and not on the length of the stream.  With
+    its cost depends on ``buffer_size`` and not on the length of the stream.  An EM iteration costs
+    n x N Gaussian evaluations (rows x states), so with a fixed buffer the cost still grows with the
+    map; ``partial_max_work`` (None: no bound) caps a call's EM iterations, over all its stages, at
+    ``partial_max_work / (n N)`` (at least L + 1, so that convergence can be seen): the cost per call
+    is then flat in N too.  The fit is warm-started, so a stage cut short goes on at the next call
+    from where it stopped (every iteration raises the likelihood), and a call whose budget ran out
+    tries no addition (the map grows only when its EM has settled).  With
     ``keep_statistics`` (default) a row that leaves the buffer is not forgotten: under the model of
     that moment its expected sufficient statistics -- w_ij, w_ij E[o | o^obs, s_j],
     w_ij E[o o^T | o^obs, s_j] (missing dimensions completed as in the M-step) and w_ij log w_ij --
@@ -165,6 +171,7 @@ class DynamicEM:
         buffer_size: int = 5000,
         partial_max_iter: int = 30,
         partial_max_add_attempts: int = 1,
+        partial_max_work: int | None = None,
         match_threshold: float = 2.0,
         history_size: int = 100_000,
         keep_statistics: bool = True,
@@ -188,6 +195,7 @@ class DynamicEM:
         self.buffer_size = buffer_size
         self.partial_max_iter = partial_max_iter
         self.partial_max_add_attempts = partial_max_add_attempts
+        self.partial_max_work = partial_max_work
         self.match_threshold = match_threshold
         self.history_size = history_size
         self.keep_statistics = keep_statistics
@@ -214,6 +222,7 @@ class DynamicEM:
         "buffer_size",
         "partial_max_iter",
         "partial_max_add_attempts",
+        "partial_max_work",
         "match_threshold",
         "history_size",
         "keep_statistics",
@@ -249,6 +258,8 @@ class DynamicEM:
             raise ValueError("L, max_iter and partial_max_iter must be >= 1")
         if self.buffer_size < 2:
             raise ValueError("buffer_size must be >= 2")
+        if self.partial_max_work is not None and self.partial_max_work < 1:
+            raise ValueError(f"partial_max_work must be >= 1 or None, got {self.partial_max_work}")
         if self.reg_covar < 0 or self.tol <= 0:
             raise ValueError("reg_covar must be >= 0 and tol > 0")
         if self.improvement not in ("bic", "none"):
@@ -381,7 +392,12 @@ class DynamicEM:
                 self._absorb(leaving)
             old = (self.means_.copy(), self.covariances_.copy(), self.state_ids_.copy())
             self.state_ids_ = self.state_ids_.copy()
-            self._run(PatternData(B), rng, self.partial_max_iter, self.partial_max_add_attempts, old=old)
+            data = PatternData(B)
+            total = None
+            if self.partial_max_work is not None:  # EM iterations this call may spend: work / (n N)
+                per_iter = data.n * max(1, self.means_.shape[0])
+                total = max(self.L + 1, int(self.partial_max_work) // per_iter)
+            self._run(data, rng, self.partial_max_iter, self.partial_max_add_attempts, old=old, total=total)
         finally:
             self._params_from_z()
         return self
@@ -916,12 +932,14 @@ class DynamicEM:
         max_iter: int,
         max_attempts: int,
         old: tuple[np.ndarray, np.ndarray, np.ndarray] | None,
+        total: int | None = None,
     ) -> None:
-        """Figure 5.4: EM stages, entropy test, pruning and additions; then id matching."""
+        """Figure 5.4: EM stages, entropy test, pruning and additions; then id matching. ``total``: EM
+        iterations this call may spend at most (besides ``max_total_iter``)."""
         self.n_iter_ = 0
         self.events_: list[tuple] = []
         self.tests_: list[dict] = []
-        budget = [self.max_total_iter]
+        budget = [self.max_total_iter if total is None else min(self.max_total_iter, total)]
         es = self._em(data, max_iter, budget)
         snap: tuple | None = None
         snap_es: EStepResult | None = None
