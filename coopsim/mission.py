@@ -140,6 +140,9 @@ class MissionResult:
     """CPU time (this thread) of the end-of-run work: the metrics, the report with its plots, the map"""
     map_update_cpu: list[tuple[float, float]] = field(default_factory=list)
     """(sim time, CPU time of this thread) of every in-process server pump that published a map"""
+    close_cpu_s: float = 0.0
+    """process CPU time of closing the run: the recording's flush and deterministic re-encoding
+    (:mod:`coopsim.record_canon`), the world"""
 
 
 # ------------------------------------------------------------------------------------------- radio
@@ -444,7 +447,9 @@ def run_mission(scenario: str | Path | Scenario, options: MissionOptions | None 
         run.ended = "interrupted"
         log.warning("interrupted at t = %.1f s; writing the partial report to %s", run.t, opts.out_dir)
     finally:
+        p0 = time.process_time()
         run.close()
+        close_cpu = time.process_time() - p0
     c0 = time.thread_time()
     metrics = collect_metrics(run)
     report_path = map_path = None
@@ -463,6 +468,7 @@ def run_mission(scenario: str | Path | Scenario, options: MissionOptions | None 
         map_path=map_path,
         report_cpu_s=report_cpu,
         map_update_cpu=list(run.map_update_cpu),
+        close_cpu_s=close_cpu,
     )
 
 

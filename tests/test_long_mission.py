@@ -187,10 +187,11 @@ def test_blimp_follow_action_with_a_diverged_teammate_is_the_held_one() -> None:
 @pytest.mark.slow
 def test_two_recordings_of_one_seed_hold_the_same_data(tmp_path: Path) -> None:
     """Two 40-s earthquake missions with seed 3, recorded: every chunk's entity, static flag and columns
-    other than the SDK's row ids are equal, in the same order (``recording_digest``; ``rerun rrd
-    compare`` agrees). Not byte-identical: rerun 0.41 draws its row ids and chunk ids (TUIDs: wall-clock
-    nanoseconds + a random increment) and the blueprint store's id itself, with no API to seed them, so the
-    LZ4-compressed size differs by tens of bytes in a MB; the sizes are checked to 0.1 %."""
+    other than the row ids are equal, in the same order (``recording_digest``; ``rerun rrd compare``
+    agrees), and their bytes up to the footer are equal once the blueprint store's id is masked (the
+    recorder re-encodes the SDK's random ids away on close, coopsim.record_canon; before, the
+    LZ4-compressed random ids made the sizes differ by tens of bytes). The footer, the SDK's manifest,
+    may still differ in length by tens of bytes (its column order is the SDK's own)."""
     from coopsim.experiments.long_mission import recording_digest
     from coopsim.mission import MissionOptions, run_mission
 
@@ -207,7 +208,8 @@ def test_two_recordings_of_one_seed_hold_the_same_data(tmp_path: Path) -> None:
     a, b = digests
     assert a["chunks"] == b["chunks"] and a["chunks"] > 20
     assert a["content_sha256"] == b["content_sha256"]
-    assert abs(a["size_bytes"] - b["size_bytes"]) <= 1e-3 * a["size_bytes"]
+    assert a["stream_sha256"] == b["stream_sha256"]  # every message, byte for byte
+    assert abs(a["size_bytes"] - b["size_bytes"]) <= 256  # the footer's manifest column order (SDK's own)
 
 
 @pytest.mark.slow

@@ -68,8 +68,11 @@ class AirConfig:
     #: edge guard (coverage and follow): when the blimp's own estimate, carried ``edge_lookahead_s``
     #: ahead at its ground velocity (the estimate's displacement over the last 2 s), falls outside the
     #: site shrunk by ``edge_margin_m``, the planar action is replaced by a turn toward the site's inside
-    #: with forward thrust braking the outward motion (measured on earthquake: the coverage turns
-    #: downwind at the east edge overshot the site by up to 8 m, 20 s outside)
+    #: (full yaw when across, at most 0.3 when facing out) with thrust along the heading signed to push
+    #: inward: forward when facing in, in reverse when facing out (at least braking the outward speed).
+    #: Measured on earthquake: the coverage turns downwind at the east edge overshot the site by up to
+    #: 8 m, 20 s outside, with no guard; 3.8 m, 15 s with a brake-only guard and a 1-m margin (the wind
+    #: carried the stopped blimp out during its slow turn); none in 8 minutes with this one
     edge_lookahead_s: float = 10.0
     edge_margin_m: float = 3.0
     #: a teammate whose pose estimate is more than this outside the site (m) is not followed: the blimp

@@ -21,8 +21,11 @@ same process:
   come before) and the plain (end − warm-up) difference per minute;
 * **report**: CPU time of the end-of-run work (metrics, report.json/.md with plots, map export);
 * **recording**: its size, and with ``--repeat-minutes M`` two more runs of M minutes with the same seed
-  compared for size and content (:func:`recording_digest`: every chunk's entity, static flag and columns
-  but the SDK's row ids, which are random). ``--repeat-minutes 0`` skips the pair.
+  compared for size, content (:func:`recording_digest`: every chunk's entity, static flag and columns
+  but the row ids) and bytes up to the footer with the blueprint store's random id masked
+  (:func:`coopsim.record_canon.message_stream`). ``--repeat-minutes 0`` skips the pair.
+* **closing**: process CPU time of closing the run (the recording's flush and deterministic
+  re-encoding, :mod:`coopsim.record_canon`), reported beside the report's.
 
 Writes the results as JSON (``--out``; default ``docs/results/long_mission/long_mission_<min>min.json``)
 and prints a summary with the issue's acceptance limits beside each figure.
@@ -143,8 +146,9 @@ class Probe:
 
 def recording_digest(path: Path) -> dict[str, Any]:
     """Size (bytes), number of chunks and a SHA-256 over every chunk's (entity, static, columns other
-    than ``rerun.controls.RowId``), in file order. Two recordings with equal digests hold the same data
-    at the same times in the same chunks; only the SDK's random row ids (16 bytes a row) may differ."""
+    than ``rerun.controls.RowId``), in file order, and a SHA-256 of the bytes up to the footer with the
+    blueprint store's id masked (``stream_sha256``). Two recordings with equal content digests hold the
+    same data at the same times in the same chunks; equal stream digests, the same bytes but that id."""
     import rerun.chunk as rc
 
     reader = rc.RrdReader(str(path))
@@ -156,7 +160,15 @@ def recording_digest(path: Path) -> dict[str, Any]:
         h.update(f"{ch.entity_path}|{ch.is_static}|{'|'.join(rb.schema.names)}|".encode())
         h.update(rb.serialize().to_pybytes())  # the batch's buffers (no schema metadata: no chunk id)
         n += 1
-    return {"size_bytes": path.stat().st_size, "chunks": n, "content_sha256": h.hexdigest()}
+    from coopsim.record_canon import message_stream
+
+    return {
+        "size_bytes": path.stat().st_size,
+        "chunks": n,
+        "content_sha256": h.hexdigest(),
+        # the bytes up to the footer, the blueprint store's random id masked (coopsim.record_canon)
+        "stream_sha256": hashlib.sha256(message_stream(path)).hexdigest(),
+    }
 
 
 def _slope(xy: list[tuple[float, float]], after: float) -> float:
@@ -256,6 +268,7 @@ def run_once(scenario: str, minutes: float, seed: int, folder: Path) -> dict[str
         "cpu_s": cpu,
         "real_time_factor_cpu": float(m["sim_time_s"]) / cpu if cpu > 0 else math.nan,
         "report_cpu_s": res.report_cpu_s,
+        "close_cpu_s": res.close_cpu_s,
         "robots": {},
     }
     out.update(figures(probe, res.map_update_cpu, float(m["sim_time_s"])))
@@ -327,7 +340,10 @@ def _summary(res: dict[str, Any]) -> str:
         f"  RSS {mm['rss_at_warmup_mb']:.0f} MB at {mm['warmup_min']:.0f} min -> {mm['rss_end_mb']:.0f} MB: "
         f"{mm['rss_mb_per_min_slope']:.3f} MB per simulated minute (slope; limit {LIMITS['rss_mb_per_min']})"
     )
-    lines.append(f"  report {res['report_cpu_s']:.2f} s CPU (limit {LIMITS['report_s']})")
+    lines.append(
+        f"  report {res['report_cpu_s']:.2f} s CPU (limit {LIMITS['report_s']}); closing the run "
+        f"(recording flush and re-encoding) {res.get('close_cpu_s', math.nan):.2f} s CPU"
+    )
     rc = res["recording"]
     lines.append(f"  recording {rc['size_bytes'] / 2**20:.1f} MB, {rc['chunks']} chunks")
     return "\n".join(lines)
@@ -363,11 +379,13 @@ def main(argv: list[str] | None = None) -> int:
             "b": rb,
             "same_size": ra["size_bytes"] == rb["size_bytes"],
             "same_content": ra["content_sha256"] == rb["content_sha256"],
+            "same_stream_bytes": ra["stream_sha256"] == rb["stream_sha256"],
         }
         print(
             f"  same seed, {args.repeat_minutes:g} min twice: sizes {ra['size_bytes']} / "
             f"{rb['size_bytes']} bytes, "
-            f"content {'equal' if out['pair']['same_content'] else 'DIFFERENT'}"
+            f"content {'equal' if out['pair']['same_content'] else 'DIFFERENT'}, bytes up to the footer "
+            f"{'equal' if out['pair']['same_stream_bytes'] else 'DIFFERENT'}"
         )
     ok = _check(res)
     if "pair" in out:

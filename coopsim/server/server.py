@@ -36,6 +36,7 @@ first ``pump`` after it finishes.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import time as _time
@@ -44,6 +45,7 @@ from collections.abc import Callable, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -90,6 +92,11 @@ class ServerConfig:
     em_max_work: at most this many row x state Gaussian evaluations in one map update's EM
         (``DynamicEM.partial_max_work``: EM iterations <= em_max_work / (buffer rows x states)), so the
         cost per update does not grow with the map (docs/mapping.md "Streams"); 0 = no bound.
+    blas_threads: BLAS threads of a map update (threadpoolctl), 0 = the library's default. The EM's
+        products are small (buffer rows x states x d(d+1)/2); OpenBLAS's 2 threads on a busy 2-core
+        machine made one 2000 x 15 x 171 product 36 ms of CPU instead of 0.85 (measured; the cost per
+        update then grew with the map faster than its size, as larger products cross OpenBLAS's
+        threading threshold).
     link_prior_weight: strength kappa of the (3.4) initial model, a Dirichlet prior of that many
         pseudo-transitions per row added to the expected transition counts.
     link_iterations: Baum-Welch iterations per map update at most (E-step with the current A, A
@@ -132,6 +139,7 @@ class ServerConfig:
     min_observations: int = 30
     buffer_size: int = 2000
     em_max_work: int = 400_000
+    blas_threads: int = 1
     link_prior_weight: float = 1.0
     link_iterations: int = 20
     link_tol: float = 1e-3
@@ -162,6 +170,7 @@ class ServerConfig:
                 ("map_every", self.map_every, self.map_every >= 1, ">= 1"),
                 ("buffer_size", self.buffer_size, self.buffer_size >= 2, ">= 2"),
                 ("em_max_work", self.em_max_work, self.em_max_work >= 0, ">= 0"),
+                ("blas_threads", self.blas_threads, self.blas_threads >= 0, ">= 0"),
                 ("min_observations", self.min_observations, self.min_observations >= 1, ">= 1"),
                 ("link_prior_weight", self.link_prior_weight, self.link_prior_weight >= 0, ">= 0"),
                 ("link_iterations", self.link_iterations, self.link_iterations >= 1, ">= 1"),
@@ -256,6 +265,15 @@ class _EMRow:
     @property
     def new(self) -> bool:
         return any(not r.fed for r in self.members)
+
+
+def _blas_limit(threads: int) -> Any:
+    """A context limiting the BLAS libraries to ``threads`` threads (0: no limit)."""
+    if threads <= 0:
+        return contextlib.nullcontext()
+    from threadpoolctl import threadpool_limits
+
+    return threadpool_limits(limits=threads, user_api="blas")
 
 
 def _position(p: np.ndarray) -> tuple[float, float] | None:
@@ -748,12 +766,13 @@ class MappingServer:
         sightings: list[_Sighting],
     ) -> tuple[TopologicalMap, dict, dict[str, set[int]]] | None:
         """One map update (EM fit, links, annotations) on snapshots: runs in the worker thread with
-        ``background_mapping``, so acks never wait for it."""
-        m = self.builder.update(X_new, X_recent)
-        if m is None:
-            return None
-        m = m.copy()
-        annotations = self._links_and_annotations(m, recent, em_rows, prev, counted, robots, sightings)
+        ``background_mapping``, so acks never wait for it; with ``config.blas_threads`` BLAS threads."""
+        with _blas_limit(self.config.blas_threads):
+            m = self.builder.update(X_new, X_recent)
+            if m is None:
+                return None
+            m = m.copy()
+            annotations = self._links_and_annotations(m, recent, em_rows, prev, counted, robots, sightings)
         return m, annotations, counted
 
     def _finish_map_job(self) -> bytes | None:
