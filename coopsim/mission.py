@@ -93,6 +93,10 @@ class MissionOptions:
     (e.g. ``config=TopologicalConfig(learn_s=20)``).
     on_tick: called with the running mission after every control tick (measurements of a long run,
     ``coopsim.experiments.long_mission``); it must not change the mission.
+    blas_threads: BLAS threads while the mission runs and reports (threadpoolctl; 0 = the library's
+    default). Every matrix in a mission is small; OpenBLAS's threads on a busy machine cost more CPU than
+    they save (``benchmarks/bench_blas_threads.py``: a typical EM product 22x the CPU of one thread; the
+    report's plots 1.7 s instead of 1.0 s after a 5-min run).
     """
 
     seed: int | None = None
@@ -117,6 +121,7 @@ class MissionOptions:
     run ``policy``, else none"""
     stop_when_reached: bool = True
     on_tick: Callable[[Any], None] | None = None
+    blas_threads: int = 1
 
     def policy_for(self, kind: str) -> tuple[str, dict[str, Any]]:
         """(policy name, factory keyword arguments) of a robot of ``kind``."""
@@ -404,7 +409,6 @@ def _warm_start_map(sc: Scenario, server: str) -> Any:
 
 def run_mission(scenario: str | Path | Scenario, options: MissionOptions | None = None) -> MissionResult:
     """Run one mission to its end (time limit, or every robot done) and return its metrics."""
-    from coopsim.mission_report import collect_metrics, write_report
 
     opts = options if options is not None else MissionOptions()
     sc = scenario if isinstance(scenario, Scenario) else load(scenario)
@@ -424,6 +428,17 @@ def run_mission(scenario: str | Path | Scenario, options: MissionOptions | None 
             parse_address(opts.server)
         except CoopsimError as exc:
             raise MissionError(f"--server {opts.server}: {exc}") from None
+    if opts.blas_threads < 0:
+        raise MissionError(f"blas_threads must be >= 0, got {opts.blas_threads}")
+    from coopsim.server.server import _blas_limit
+
+    with _blas_limit(opts.blas_threads):
+        return _run_mission(sc, opts)
+
+
+def _run_mission(sc: Scenario, opts: MissionOptions) -> MissionResult:
+    from coopsim.mission_report import collect_metrics, write_report
+
     limit = float(sc.mission.time_limit_s)
     if opts.time_limit_s is not None:
         if not opts.time_limit_s > 0:

@@ -547,3 +547,31 @@ def test_n_init_keeps_the_lowest_bic_run_and_is_deterministic():
     np.testing.assert_array_equal(three.means_, again.means_)
     assert three._bic(len(Xh)) <= one._bic(len(Xh)) + 1e-6  # the first run is one of the three
     assert three.state_ids_.tolist() == list(range(three.n_states_))  # ids of the kept run, none wasted
+
+
+def test_partial_max_work_bounds_the_iterations_per_call():
+    """partial_max_work caps a partial_fit's EM iterations at work / (buffer rows x states), at least
+    L + 1, over all its stages (no addition is tried once it is spent); without it the same call runs
+    more. Warm-started, the capped fit goes on at the next calls toward the uncapped one."""
+    X, _ = places(4, K=4, n=150)
+    n = X.shape[0]
+    rng = np.random.default_rng(2)
+    shifted = X[: n // 2] + rng.normal(scale=0.6, size=(n // 2, X.shape[1]))  # moves the states
+    runs = {}
+    for capped in (False, True):
+        em = DynamicEM(random_state=0, buffer_size=n).fit(X)
+        if capped:
+            em.partial_max_work = 5 * n * em.n_states_  # 5 iterations at this size
+        em.partial_fit(shifted)
+        runs[capped] = em
+    free, cap = runs[False], runs[True]
+    assert cap.n_iter_ <= max(cap.L + 1, cap.partial_max_work // (n * cap.n_states_)) == 5
+    assert free.n_iter_ > 2 * cap.n_iter_
+    assert not [e for e in cap.events_ if e[0] == "add"]
+    gap0 = abs(cap.lower_bound_ - free.lower_bound_)
+    for _ in range(10):
+        cap.partial_fit(shifted[:5])
+        free.partial_fit(shifted[:5])
+    assert abs(cap.lower_bound_ - free.lower_bound_) < max(0.5 * gap0, 1e-3)
+    with pytest.raises(ValueError, match="partial_max_work"):
+        DynamicEM(partial_max_work=0).fit(X)

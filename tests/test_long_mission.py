@@ -278,6 +278,28 @@ def test_blimp_edge_guard_brakes_and_turns_before_the_edge() -> None:
     assert role2.edge_guarded == 0
 
 
+def test_blimp_edge_guard_backs_into_the_site_when_stopped_facing_out() -> None:
+    """Stopped (no ground speed) 1 m inside the east edge, inside the 3-m margin: facing out (east) the
+    guard thrusts in reverse, toward the inside (a guard that only braked forward motion gave 0 thrust
+    here, and the wind carried the blimp out while it turned); facing across (north) it turns with more
+    than the 0.3 yaw it allows when facing out."""
+    sc = load("earthquake")
+    sx, _ = sc.site.size
+    act = np.array([0.7, 0.0, 0.3], dtype=np.float32)
+    for heading, check in ((0.0, "out"), (math.pi / 2, "across")):
+        role = _air(sc)
+        out = None
+        for k in range(17):  # 2 s standing still
+            view = RobotView("blimp_0", "blimp", k / 8, np.array([sx - 1.0, 40.0, heading]), sc, z=20.0)
+            out = role.edge_guard(view, act, 0.0)
+        assert role.edge_guarded == 17
+        if check == "out":
+            assert out[0] < -0.5 and 0.2 < abs(out[1]) <= 0.3
+        else:
+            assert out[1] > 0.5  # turn left (counter-clockwise) toward the west, inside
+    assert out[2] == pytest.approx(0.3)
+
+
 def test_long_mission_probe_counts_gps_ticks_and_inside_share() -> None:
     """The measurement of coopsim.experiments.long_mission on a scripted run: the pose RMS counts only
     the ticks within GPS_RECENT_S of a valid fix, the inside share the ticks inside the site."""
