@@ -22,7 +22,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import solve_triangular
 
 from coopsim.errors import CoopsimError
 
@@ -364,14 +363,15 @@ def bhattacharyya(mu1: np.ndarray, R1: np.ndarray, mu2: np.ndarray, R2: np.ndarr
     distance used to match old and new states by ``linear_sum_assignment``).
     """
     n1, n2 = mu1.shape[0], mu2.shape[0]
-    out = np.empty((n1, n2))
-    ld1 = np.array([np.linalg.slogdet(R)[1] for R in R1])
-    ld2 = np.array([np.linalg.slogdet(R)[1] for R in R2])
-    for a in range(n1):
-        for b in range(n2):
-            R = 0.5 * (R1[a] + R2[b])
-            L = _chol(R)
-            z = solve_triangular(L, mu1[a] - mu2[b], lower=True, check_finite=False)
-            ld = 2.0 * np.log(np.diagonal(L)).sum()
-            out[a, b] = 0.125 * float(z @ z) + 0.5 * (ld - 0.5 * (ld1[a] + ld2[b]))
+    if n1 == 0 or n2 == 0:
+        return np.empty((n1, n2))
+    ld1 = np.linalg.slogdet(R1)[1]
+    ld2 = np.linalg.slogdet(R2)[1]
+    # every pair at once (was a Python double loop: 70 ms for 17 x 17 states, the server's id matching)
+    R = 0.5 * (R1[:, None] + R2[None, :]).reshape(n1 * n2, *R1.shape[1:])
+    L = _batched_chol(R)
+    d = (mu1[:, None, :] - mu2[None, :, :]).reshape(n1 * n2, -1)
+    z = np.linalg.solve(L, d[:, :, None])[:, :, 0]  # L z = d (L lower triangular)
+    ld = 2.0 * np.log(np.diagonal(L, axis1=1, axis2=2)).sum(axis=1)
+    out = (0.125 * (z * z).sum(axis=1) + 0.5 * ld).reshape(n1, n2) - 0.25 * (ld1[:, None] + ld2[None, :])
     return out
