@@ -95,8 +95,7 @@ class MissionOptions:
     ``coopsim.experiments.long_mission``); it must not change the mission.
     blas_threads: BLAS threads while the mission runs and reports (threadpoolctl; 0 = the library's
     default). Every matrix in a mission is small; OpenBLAS's threads on a busy machine cost more CPU than
-    they save (``benchmarks/bench_blas_threads.py``: a typical EM product 22x the CPU of one thread; the
-    report's plots 1.7 s instead of 1.0 s after a 5-min run).
+    they save (``benchmarks/bench_blas_threads.py``: a typical EM product 22x the CPU of one thread).
     """
 
     seed: int | None = None

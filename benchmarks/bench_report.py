@@ -1,0 +1,67 @@
+"""CPU time of a mission's end-of-run work: the metrics, the report with its plots, the recording's
+deterministic re-encoding.
+
+    python benchmarks/bench_report.py [--minutes 5] [--scenario earthquake] [--seed 0]
+
+Runs the mission (recording on, no early stop), then times in this process (CPU time of this thread,
+``time.thread_time``; the re-encoding with ``time.process_time``, the SDK writes on its own threads):
+``collect_metrics`` and ``write_report`` with the BLAS library's default threads and with one thread
+(twice each, alternating), and ``coopsim.record_canon.canonicalize`` on a copy of the recording.
+docs/mission.md ("Long missions", Report) cites it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--minutes", type=float, default=5.0)
+    ap.add_argument("--scenario", default="earthquake")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args(argv)
+    from threadpoolctl import threadpool_limits
+
+    from coopsim.mission import MissionOptions, _Mission
+    from coopsim.mission_report import collect_metrics, write_report
+    from coopsim.record_canon import canonicalize
+    from coopsim.scenario import load, override
+
+    tmp = Path(tempfile.mkdtemp(prefix="bench_report_"))
+    try:
+        sc = override(load(args.scenario), {"mission.time_limit_s": 60.0 * args.minutes})
+        rec = tmp / "run.rrd"
+        opts = MissionOptions(seed=args.seed, record=rec, out_dir=tmp / "report", stop_when_reached=False)
+        run = _Mission(sc, opts)
+        run.loop()
+        run.close()
+        print(f"{args.scenario} seed {args.seed}, {args.minutes:g} simulated minutes")
+        for limit in (None, 1, None, 1):
+            with threadpool_limits(limits=limit, user_api="blas"):
+                c0 = time.thread_time()
+                m = collect_metrics(run)
+                c1 = time.thread_time()
+                write_report(run, m, tmp / "report")
+                c2 = time.thread_time()
+            label = "default BLAS threads" if limit is None else "one BLAS thread     "
+            print(f"  {label}: metrics {c1 - c0:.3f} s, report with plots {c2 - c1:.3f} s CPU")
+        copy = tmp / "copy.rrd"
+        shutil.copy(rec, copy)
+        p0 = time.process_time()
+        canonicalize(copy)
+        print(
+            f"  re-encoding the recording ({rec.stat().st_size / 2**20:.1f} MB): "
+            f"{time.process_time() - p0:.2f} s CPU"
+        )
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
