@@ -25,9 +25,9 @@ data but differed by a few hundred bytes in 2 MB.
 What stays random: the blueprint store's id (``rec_`` + 32 hex digits, drawn by ``new_blueprint``;
 it is also in the footer, whose checksum we cannot recompute), the same length in every file; and the
 footer's chunk manifest, whose 300-odd columns the SDK encodes in an order of its own (a hash map), so
-its length varies by tens of bytes (0 or 64 bytes between two files in our trials). So two runs of one
-seed give the same bytes up to the footer once that id is masked (:func:`message_stream`;
-``tests/test_record_canon.py``), and sizes equal but for the footer. Writing no footer would make
+its length varies by tens of bytes. So two runs of one seed give the same bytes up to the footer
+once that id is masked (:func:`message_stream`; ``tests/test_record_canon.py``), and sizes equal but
+for the footer. Writing no footer would make
 the sizes equal too, but ``rerun rrd verify`` refuses such a file and random access in the viewer
 needs the manifest. The blueprint's views and containers get fixed ids at the source
 (:func:`coopsim.record.default_blueprint`).
