@@ -119,8 +119,9 @@ class DynamicEM:
     map; ``partial_max_work`` (None: no bound) caps a call's EM iterations, over all its stages, at
     ``partial_max_work / (n N)`` (at least L + 1, so that convergence can be seen): the cost per call
     is then flat in N too.  The fit is warm-started, so a stage cut short goes on at the next call
-    from where it stopped (every iteration raises the likelihood), and a call whose budget ran out
-    tries no addition (the map grows only when its EM has settled).  With
+    from where it stopped (every iteration raises the likelihood); an addition is tried only on a
+    converged fit, and one whose EM has not converged when the budget runs out is undone untested
+    (the map grows only when its EM has settled).  With
     ``keep_statistics`` (default) a row that leaves the buffer is not forgotten: under the model of
     that moment its expected sufficient statistics -- w_ij, w_ij E[o | o^obs, s_j],
     w_ij E[o o^T | o^obs, s_j] (missing dimensions completed as in the M-step) and w_ij log w_ij --
@@ -945,6 +946,12 @@ class DynamicEM:
         snap_es: EStepResult | None = None
         rejections = 0
         while True:
+            if snap is not None and total is not None and budget[0] <= 0 and not self.converged_:
+                # the budget ran out before the addition's EM settled: its test would judge an unfinished
+                # fit (and accept more states than a converged one would), so it is undone, untested
+                self._restore(snap)
+                es, snap = snap_es, None
+                break
             occ, h, empty, amb = self._assess(es, data.n)
             N = self.means_.shape[0]
             worse = snap is not None and not (empty or amb) and not self._improved(es, snap_es, data)
@@ -985,6 +992,8 @@ class DynamicEM:
                 rejections = 0
             N = self.means_.shape[0]
             if N >= self.max_states or rejections >= max_attempts or budget[0] <= 0 or N >= data.n:
+                break
+            if total is not None and not self.converged_:  # with a budget: add only to a settled fit
                 break
             snap, snap_es = self._snapshot(), es
             method = self.init_methods[rejections % len(self.init_methods)]
