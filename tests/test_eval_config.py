@@ -161,6 +161,23 @@ def test_options_checked_against_mission_options(tmp_path):
             load_config(_write(tmp_path, base + bad))
 
 
+def test_server_config_options_are_checked_at_load_time(tmp_path):
+    """``options.server_config`` is a table of ServerConfig changes, refused at load time when a field
+    is unknown, of the wrong type, out of range or not finite (the mission would fail much later)."""
+    base = 'scenarios = ["earthquake"]\n[variants.a]\n'
+    ok = load_config(_write(tmp_path, base + "options = { server_config = { coobs_dt_s = 0.3 } }\n"))
+    assert ok.specs()[0].overrides["server_config"] == {"coobs_dt_s": 0.3}
+    for bad, word in (
+        ("{ nope = 1 }", "unknown fields"),
+        ("{ coobs_dt_s = -1.0 }", "coobs_dt_s"),
+        ("{ coobs_dt_s = inf }", "finite"),
+        ("{ coobs_dt_s = [1] }", "coobs_dt_s"),
+        ("3", "table"),
+    ):
+        with pytest.raises(ConfigError, match=word):
+            load_config(_write(tmp_path, base + f"options = {{ server_config = {bad} }}\n"))
+
+
 def test_horizon_variants_configure_the_topological_policy(tmp_path, monkeypatch):
     import coopsim.mission
     from coopsim.eval import runs

@@ -321,7 +321,38 @@ def mission_options(cfg: EvalConfig, v: Variant, base: Path | None) -> dict[str,
     bad = sorted(set(v.options) - allowed)
     if bad:
         raise ValueError(f"options: unknown or batch-owned {bad}; allowed: {', '.join(sorted(allowed))}")
+    if "server_config" in v.options:
+        _check_server_config(v.options["server_config"])
     return {**opts, **v.options}
+
+
+def _check_server_config(changes: Any) -> None:
+    """``options.server_config``: a table of :class:`coopsim.server.ServerConfig` fields, checked here
+    (at load time) as the mission will build it."""
+    from dataclasses import fields
+
+    from coopsim.errors import CoopsimError
+    from coopsim.server import ServerConfig
+
+    if not isinstance(changes, dict):
+        raise ValueError(
+            f"options.server_config must be a table of ServerConfig fields, got {changes!r}"[:160]
+        )
+    names = {f.name for f in fields(ServerConfig)}
+    unknown = sorted(set(changes) - names)
+    if unknown:
+        raise ValueError(f"options.server_config: unknown fields {unknown}")
+    for key, value in changes.items():
+        if not isinstance(value, int | float | str):
+            raise ValueError(
+                f"options.server_config.{key}: expected a number or a string, got {value!r}"[:160]
+            )
+        if isinstance(value, float) and not math.isfinite(value):  # a default's inf is left out, not written
+            raise ValueError(f"options.server_config.{key}: must be finite, got {value!r}")
+    try:
+        ServerConfig(**changes)
+    except (TypeError, ValueError, CoopsimError) as exc:
+        raise ValueError(f"options.server_config: {exc}") from None
 
 
 def _describe(exc: ValidationError) -> list[tuple[str, str]]:
