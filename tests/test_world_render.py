@@ -6,6 +6,7 @@ from __future__ import annotations
 import copy
 import logging
 import xml.etree.ElementTree as ET
+from pathlib import Path
 
 import numpy as np
 import pybullet as p
@@ -207,33 +208,16 @@ def test_cull_spheres_contain_the_robots_around_their_frame_origin():
 
 
 def _ground_images(sc, fill: bool, ticks: int, monkeypatch, tilt: float = 0.0) -> tuple[list[dict], int]:
-    monkeypatch.setattr(S, "GROUND_FILL", fill)
-    env = parallel_env(sc, seed=0)
-    try:
-        env.reset()
-        for a in env.agents:
-            cam = env.suites[a].sensors.get("camera")
-            if cam is not None and tilt:
-                cam.set_pan_tilt(0.3, tilt)
-        act = {
-            "atrvjr": np.array([0.8, 0.4, 0.0], np.float32),
-            "blimp": np.array([0.5, 0.3, 0.0], np.float32),
-        }
-        out = []
-        for _ in range(ticks):
-            obs, *_ = env.step({a: act[a.split("_")[0]] for a in env.agents})
-            out.append(
-                {
-                    (a, k): o[k]["image"]
-                    for a, o in obs.items()
-                    for k in ("camera", "down_camera", "pano_camera")
-                    if k in o
-                }
-            )
-        ground = S._CULLERS[env.world.client].ground
-        return out, 0 if ground is None else ground.applied
-    finally:
-        env.close()
+    """Every camera image of ``ticks`` steps with the ground fill on or off (the benchmark's own
+    driver, ``benchmarks/ground_fill_check.py``, so test and benchmark compare the same images)."""
+    import sys
+
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    sys.modules.pop("ground_fill_check", None)
+    import ground_fill_check
+
+    monkeypatch.setattr(S, "GROUND_FILL", fill)  # restored after the test whatever the driver does
+    return ground_fill_check.images(sc, fill, ticks, tilt)
 
 
 @pytest.mark.parametrize("tilt", [0.0, -0.9])
