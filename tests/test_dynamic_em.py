@@ -575,3 +575,49 @@ def test_partial_max_work_bounds_the_iterations_per_call():
     assert abs(cap.lower_bound_ - free.lower_bound_) < max(0.5 * gap0, 1e-3)
     with pytest.raises(ValueError, match="partial_max_work"):
         DynamicEM(partial_max_work=0).fit(X)
+
+
+# ---- the structure search with missing data (docs/mapping.md, "The BIC price with missing data") -----
+
+
+def _informed(X: np.ndarray, resp: np.ndarray) -> list[float]:
+    from coopsim.topo.em_core import EStepResult
+
+    data = PatternData(X)
+    n, N = resp.shape
+    es = EStepResult(np.zeros((n, N)), np.zeros(n), resp, [])
+    return [DynamicEM()._informed_parameters(es, data, j) for j in range(N)]
+
+
+def test_bic_price_counts_the_parameters_a_states_rows_inform():
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(6, 5))
+    assert _informed(X, np.ones((6, 1))) == [5 + 15 + 1]  # complete data: D + D(D+1)/2 + 1
+    X[:3, 3:] = np.nan  # kind A observes dims 0, 1, 2
+    X[3:, :2] = np.nan  # kind B observes dims 2, 3, 4 (dim 2 is shared)
+    resp = np.zeros((6, 3))
+    resp[:3, 0] = 1.0  # a state of kind A's rows only
+    resp[:, 1] = 0.5  # a state of both kinds' rows (no row observes dims 0 and 3 together)
+    resp[:3, 2], resp[3:, 2] = 1.0, 0.01  # kind A's rows and a trace of kind B's (< 5 % of n_j)
+    a_only = 3 + 6 + 1
+    both = 5 + (6 + 6 - 1) + 1  # the two blocks' pairs, the shared (2, 2) once; no cross pairs
+    assert _informed(X, resp) == [a_only, both, a_only]
+
+
+def test_missing_aware_search_keeps_more_states_on_mission_rows():
+    """On the rows a default earthquake mission stored (ATRV-Jr and blimp blocks meet only in the
+    ground surface; tests/data/earthquake_seed2_rows.npz, ``coopsim.experiments.map_rows dump``), the
+    missing-data-aware structure search keeps more states than the full-price ablation, which charges
+    a single-kind state for the other kind's dims, and its partition is no less pure (the figures:
+    docs/results/missing_aware_rows.json, docs/mapping.md "The BIC price with missing data")."""
+    from pathlib import Path
+
+    from coopsim.experiments.map_rows import fit_scores
+
+    with np.load(Path(__file__).parent / "data" / "earthquake_seed2_rows.npz") as f:
+        data = {k: f[k] for k in f.files}
+    aware = [fit_scores(data, True, s) for s in (0, 1, 2)]
+    full = [fit_scores(data, False, s) for s in (0, 1, 2)]
+    assert sum(a["states"] for a in aware) >= sum(f["states"] for f in full) + 6, (aware, full)
+    purity = [np.mean([r["purity_pooled"] for r in rs]) for rs in (aware, full)]
+    assert purity[0] >= purity[1] - 0.02, (aware, full)

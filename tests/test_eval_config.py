@@ -167,11 +167,15 @@ def test_server_config_options_are_checked_at_load_time(tmp_path):
     base = 'scenarios = ["earthquake"]\n[variants.a]\n'
     ok = load_config(_write(tmp_path, base + "options = { server_config = { coobs_dt_s = 0.3 } }\n"))
     assert ok.specs()[0].overrides["server_config"] == {"coobs_dt_s": 0.3}
+    off = load_config(_write(tmp_path, base + "options = { server_config = { em_missing_aware = false } }\n"))
+    assert off.specs()[0].overrides["server_config"] == {"em_missing_aware": False}
     for bad, word in (
         ("{ nope = 1 }", "unknown fields"),
         ("{ coobs_dt_s = -1.0 }", "coobs_dt_s"),
         ("{ coobs_dt_s = inf }", "finite"),
         ("{ coobs_dt_s = [1] }", "coobs_dt_s"),
+        ('{ em_missing_aware = "no" }', "em_missing_aware"),
+        ("{ em_missing_aware = 0 }", "em_missing_aware"),
         ("3", "table"),
     ):
         with pytest.raises(ConfigError, match=word):

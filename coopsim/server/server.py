@@ -117,6 +117,10 @@ class ServerConfig:
     synchronous: SQLite synchronous mode, FULL (default) or NORMAL (WAL: still safe against a crash
         of the server process, not against power loss).
     random_state: seed of the map builder.
+    em_missing_aware: the dynamic EM's structure search prices a new state by the parameters its
+        rows inform and seeds its covariance with missing dims counted as distance 1
+        (``DynamicEM.missing_aware``; False = the ablation, the rule before docs/mapping.md "The BIC
+        price with missing data").
     keep_maps: how many map versions the store keeps (0 = all).
     background_mapping: run the map update (EM fit, links, annotations) in a worker thread so ingest
         and acks continue meanwhile (``coopsim serve``); off by default, because then runs depend on
@@ -148,6 +152,7 @@ class ServerConfig:
     coobs_dt_s: float = math.inf
     synchronous: str = "FULL"
     random_state: int = 0
+    em_missing_aware: bool = True
     keep_maps: int = 20
     background_mapping: bool = False
     seq_window: int = 1_000_000
@@ -186,6 +191,7 @@ class ServerConfig:
                 ("peer_burst", self.peer_burst, self.peer_burst >= 1, ">= 1"),
                 ("peer_queue", self.peer_queue, self.peer_queue >= 1, ">= 1"),
                 ("peer_time_share", self.peer_time_share, 0 <= self.peer_time_share <= 1, "in [0, 1]"),
+                ("em_missing_aware", self.em_missing_aware, isinstance(self.em_missing_aware, bool), "true or false"),
             )
             if not ok
         ]
@@ -321,6 +327,7 @@ class MappingServer:
             min_observations=self.config.min_observations,
             buffer_size=self.config.buffer_size,
             partial_max_work=self.config.em_max_work or None,
+            missing_aware=self.config.em_missing_aware,
         )
         self.stats = ServerStats()
         self.robots: dict[str, RobotRecord] = self.store.robots()

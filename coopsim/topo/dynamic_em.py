@@ -135,6 +135,16 @@ class DynamicEM:
     Without ``keep_statistics`` a place that is no longer observed loses its rows from the buffer
     and its state is pruned as empty (a map that follows a changing world).
 
+    Missing data in the structure search (``missing_aware``, default): heterogeneous robots' rows
+    share few dims (the ATRV-Jr's and the blimp's blocks meet only in the ground surface), so a
+    state that owns one kind's rows has no data on the other block. The BIC price of an addition
+    then counts only the parameters the new state's rows inform (:meth:`_informed_parameters`), and
+    the covariance of a new state comes from its nearest rows with a dim a row does not observe
+    counting as distance 1 (:meth:`_local_covariance`). With ``missing_aware=False`` (the ablation,
+    the rule before docs/mapping.md "The BIC price with missing data") the price is that of all D
+    dims and neighbours are ranked on their observed dims only: on the earthquake mission's rows the
+    map then stopped at about half the states each kind's rows support alone.
+
     State ids are stable: after each fit the new states are matched to the states before it by
     ``scipy.optimize.linear_sum_assignment`` on the Bhattacharyya distance; pairs closer than
     ``match_threshold`` keep the old id, the others get fresh ids; an id is never reused.
@@ -176,6 +186,7 @@ class DynamicEM:
         match_threshold: float = 2.0,
         history_size: int = 100_000,
         keep_statistics: bool = True,
+        missing_aware: bool = True,
         random_state: int | np.random.Generator | None = None,
     ):
         self.n_init_states = n_init_states
@@ -198,6 +209,7 @@ class DynamicEM:
         self.partial_max_add_attempts = partial_max_add_attempts
         self.partial_max_work = partial_max_work
         self.match_threshold = match_threshold
+        self.missing_aware = missing_aware
         self.history_size = history_size
         self.keep_statistics = keep_statistics
         self.random_state = random_state
@@ -227,6 +239,7 @@ class DynamicEM:
         "match_threshold",
         "history_size",
         "keep_statistics",
+        "missing_aware",
         "random_state",
     )
 
@@ -864,12 +877,21 @@ class DynamicEM:
         return cent[int(np.argmin(spread))]
 
     def _local_covariance(self, data: PatternData, mu: np.ndarray) -> np.ndarray:
-        """Covariance of the k observations nearest to mu (standardised distance on observed dims)."""
+        """Covariance of the k observations nearest to mu: mean squared standardised distance over all
+        dims, a dim the row does not observe counting 1 (the least a standardised value's squared
+        distance to mu is expected to be). Averaged over the observed dims only, a row of another
+        robot kind that shares a few dims with mu (the ground surface) and is close on them would
+        count as near as a row of the seed's own kind close on all of them, and the new state would
+        start as a blend of both kinds' rows that EM then drains (docs/mapping.md, "The BIC price
+        with missing data")."""
         X = data.X
         k = int(min(data.n, max(2 * self._thresholds(data.n), 4 * (X.shape[1] + 1))))
         z = (X - mu) / np.sqrt(self._var)
         obs = ~np.isnan(z)
-        d2 = np.where(obs, z * z, 0.0).sum(axis=1) / np.maximum(obs.sum(axis=1), 1)
+        if self.missing_aware:
+            d2 = np.where(obs, z * z, 1.0).mean(axis=1)
+        else:
+            d2 = np.where(obs, z * z, 0.0).sum(axis=1) / np.maximum(obs.sum(axis=1), 1)
         near = X[np.argpartition(d2, k - 1)[:k]]
         seen = (~np.isnan(near)).sum(axis=0)
         ctr = np.where(seen > 0, np.nansum(near, axis=0) / np.maximum(seen, 1), mu)
@@ -1013,9 +1035,41 @@ class DynamicEM:
         exceed 1/2 (number of parameters of a state) log t; always true when improvement="none"."""
         if self.improvement == "none":
             return True
-        D = self.n_features_in_
-        p = D + D * (D + 1) / 2 + 1
+        if self.missing_aware:
+            p = self._informed_parameters(es, data, es.resp.shape[1] - 1)
+        else:
+            D = self.n_features_in_
+            p = D + D * (D + 1) / 2 + 1
         return es.log_likelihood - before.log_likelihood > 0.5 * p * np.log(data.n)
+
+    #: a dimension (or a pair of dimensions) of a state counts in its BIC price when the rows observing
+    #: it carry at least this share of the state's occupancy n_j
+    INFORMED_SHARE = 0.05
+
+    def _informed_parameters(self, es: EStepResult, data: PatternData, j: int) -> float:
+        """Free parameters of state ``j`` that its rows determine: the means and variances of the
+        dims, and the covariances of the dim pairs, observed together by rows holding at least
+        :attr:`INFORMED_SHARE` of its occupancy, plus its weight.
+
+        With complete data this is the usual D + D(D+1)/2 + 1.  With missing data (heterogeneous
+        robots: the ATRV-Jr's and the blimp's blocks share few dims) a state that owns one kind's rows
+        has the other block's mean and covariance, and the cross covariances, left where its
+        initialisation put them -- no data fits them -- so charging them would price every
+        single-kind state as if it spanned both kinds, and the map would stop growing at about half
+        the states each kind's rows support alone (docs/mapping.md, "The BIC price with missing
+        data")."""
+        w = es.resp[:, j]
+        n_j = float(w.sum())
+        D = data.D
+        pair = np.zeros((D, D))
+        for pat in data.patterns:
+            m = float(w.sum()) if pat.rows is None else float(w[pat.rows].sum())
+            if m > 0:
+                pair[np.ix_(pat.obs, pat.obs)] += m
+        informed = pair >= self.INFORMED_SHARE * max(n_j, 1e-300)
+        d = int(np.count_nonzero(np.diagonal(informed)))
+        pairs = int(np.count_nonzero(np.triu(informed)))
+        return float(d + pairs + 1)
 
     def _assign_ids(self, old: tuple[np.ndarray, np.ndarray, np.ndarray] | None) -> None:
         """Match new states to the previous ones (linear_sum_assignment on Bhattacharyya distance)."""

@@ -1,0 +1,131 @@
+"""The rows a mission's mapping server stored, with each row's true place, for offline map studies
+(docs/mapping.md, "The BIC price with missing data").
+
+``dump``: runs one mission (the ``coopsim run`` defaults, no early stop, no recording) and writes an
+npz: ``X`` (rows x the final map's dims; NaN = not observed), ``names``, ``robot``, ``kind``, ``t``,
+``place`` (index into ``places``; -1 outside every place), ``xy`` (the robot's true position) —
+every ``--every``-th row of those in some place.
+
+``compare``: fits :class:`~coopsim.topo.dynamic_em.DynamicEM` on such a file's rows with the
+missing-data-aware structure search and without it (``missing_aware``), for a few seeds, and reports
+the states and each kind's purity and NMI against the true places (the pooled ones beside them).
+
+Run: ``python -m coopsim.experiments.map_rows dump earthquake --seed 2 --every 2 --out
+tests/data/earthquake_seed2_rows.npz`` (one mission, a few CPU minutes), then ``python -m
+coopsim.experiments.map_rows compare tests/data/earthquake_seed2_rows.npz --out
+docs/results/missing_aware_rows.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from coopsim.eval.map_measures import partition_scores
+from coopsim.topo.dynamic_em import DynamicEM
+
+log = logging.getLogger(__name__)
+
+
+def dump(scenario: str, seed: int, out: Path, every: int = 1) -> dict[str, Any]:
+    """Run the mission and write its stored rows (see the module docstring); returns what was written."""
+    from coopsim.eval import map_measures as mm
+    from coopsim.mission import MissionOptions, _Mission
+    from coopsim.scenario import load
+
+    sc = load(scenario)
+    run = _Mission(sc, MissionOptions(seed=seed, stop_when_reached=False))
+    try:
+        run.loop()
+    finally:
+        run.close()
+    rows = mm._stored_rows(run)
+    if rows is None:
+        raise RuntimeError(f"{scenario} seed {seed}: the server built no map")
+    places = [p.polygon for p in sc.places]
+    lab = mm._true_places(run, rows["robot"], rows["t"], places)
+    keep = np.flatnonzero(lab >= 0)[::every]
+    out_d = {
+        "X": rows["X"][keep],
+        "names": np.array(list(rows["map"].feature_names)),
+        "robot": rows["robot"][keep],
+        "kind": np.array([run.kinds.get(str(r), "") for r in rows["robot"][keep]]),
+        "t": rows["t"][keep],
+        "place": lab[keep],
+        "places": np.array([p.name for p in sc.places]),
+    }
+    out.parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(out, **out_d)
+    return out_d
+
+
+def fit_scores(data: Any, missing_aware: bool, random_state: int) -> dict[str, float]:
+    """One DynamicEM fit on the rows of ``data`` (a :func:`dump` file's arrays): states, pooled and
+    per-kind purity / NMI of the rows' most probable states against their places."""
+    X, kind, place = np.asarray(data["X"]), np.asarray(data["kind"]), np.asarray(data["place"])
+    em = DynamicEM(random_state=random_state, missing_aware=missing_aware).fit(X)
+    states = em.predict(X)
+    out: dict[str, float] = {"states": int(em.n_states_)}
+    for k, sel in (("pooled", np.ones(len(X), dtype=bool)), *((str(k), kind == k) for k in np.unique(kind))):
+        s = partition_scores(states[sel], place[sel])
+        out[f"purity_{k}"], out[f"nmi_{k}"] = round(s["purity"], 3), round(s["nmi"], 3)
+    return out
+
+
+def compare(path: Path, seeds: Sequence[int]) -> dict[str, Any]:
+    """:func:`fit_scores` with and without the missing-data-aware search, per seed."""
+    with np.load(path) as f:
+        data = {k: f[k] for k in f.files}
+    res: dict[str, Any] = {"file": str(path), "rows": int(len(data["X"])), "fits": []}
+    for seed in seeds:
+        for aware in (True, False):
+            r = {"random_state": int(seed), "missing_aware": aware, **fit_scores(data, aware, seed)}
+            log.info("%s", r)
+            res["fits"].append(r)
+    return res
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    d = sub.add_parser("dump", help="run a mission, write its stored rows")
+    d.add_argument("scenario")
+    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--every", type=int, default=1, help="keep every n-th row (default 1)")
+    d.add_argument("--out", type=Path, required=True)
+    c = sub.add_parser("compare", help="DynamicEM with and without the missing-data-aware search")
+    c.add_argument("rows", type=Path)
+    c.add_argument("--seeds", default="0,1,2", help="comma-separated random states (default 0,1,2)")
+    c.add_argument("--out", type=Path, default=None, help="write the results as JSON here")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING)
+    if args.cmd == "dump":
+        if args.every < 1:
+            ap.error("--every must be >= 1")
+        got = dump(args.scenario, args.seed, args.out, args.every)
+        sys.stdout.write(f"wrote {len(got['X'])} rows x {got['X'].shape[1]} dims to {args.out}\n")
+        return 0
+    try:
+        seeds = [int(s) for s in args.seeds.split(",")]
+    except ValueError:
+        ap.error(f"--seeds: expected comma-separated integers, got {args.seeds!r}")
+    if not args.rows.is_file():
+        ap.error(f"{args.rows}: no such file")
+    res = compare(args.rows, seeds)
+    for r in res["fits"]:
+        sys.stdout.write(json.dumps(r) + "\n")
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(res, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
