@@ -191,7 +191,7 @@ class ServerConfig:
                 ("peer_burst", self.peer_burst, self.peer_burst >= 1, ">= 1"),
                 ("peer_queue", self.peer_queue, self.peer_queue >= 1, ">= 1"),
                 ("peer_time_share", self.peer_time_share, 0 <= self.peer_time_share <= 1, "in [0, 1]"),
-                ("em_missing_aware", self.em_missing_aware, isinstance(self.em_missing_aware, bool), "true or false"),
+                ("em_missing_aware", self.em_missing_aware, type(self.em_missing_aware) is bool, "a bool"),
             )
             if not ok
         ]
