@@ -30,6 +30,24 @@ def test_wrap_angle_edges() -> None:
     np.testing.assert_allclose(wrap_angle(np.array([0.1, 2 * math.pi + 0.1])), [0.1, 0.1])
 
 
+def test_wrap_angle_float_path_is_the_array_path_bit_for_bit() -> None:
+    """A float (Python or NumPy) takes the plain-float path: the same value as the 1-element array
+    path, bit for bit (the mission's trajectories depend on it), edges around every multiple of π."""
+    rng = np.random.default_rng(3)
+    edges = [k * math.pi + d for k in range(-40, 41) for d in (0.0, 1e-15, -1e-15)]
+    edges += [float(np.nextafter(k * math.pi, s)) for k in range(-40, 41) for s in (-np.inf, np.inf)]
+    vals = np.concatenate(
+        [rng.normal(0, 4, 20000), rng.normal(0, 1e4, 5000), rng.uniform(-7, 7, 20000), edges, [0.0, -0.0]]
+    )
+    arr = np.asarray(wrap_angle(vals[:, None])).reshape(-1)  # (n, 1): the array path
+    for v, want in zip(vals.tolist(), arr.tolist(), strict=True):
+        for x in (v, np.float64(v)):
+            got = wrap_angle(x)
+            assert type(got) is float
+            assert got == want and math.copysign(1.0, got) == math.copysign(1.0, want), (x, got, want)
+    assert math.isnan(wrap_angle(math.nan)) and math.isnan(float(wrap_angle(np.array(math.nan))))
+
+
 def _run(
     seed: int,
     steps: int = 480,

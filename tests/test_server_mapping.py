@@ -260,6 +260,48 @@ def test_coobservation_needs_the_same_instant_and_place():
     assert pairs == [(("atrvjr_0", 0.0), ("blimp_0", 0.2)), (("atrvjr_0", 2.0), ("blimp_1", 2.1))]
 
 
+def _coobs_partners_loop(ta, xa, tb, xb, dt_s, r2):
+    """The join as em_rows wrote it before the k-d tree version: every observation of A, in time order,
+    against the untaken ones of B in its time window (the oracle of the next test)."""
+    taken = np.zeros(len(tb), dtype=bool)
+    out = []
+    for t, pos in zip(ta, xa, strict=True):
+        lo = int(np.searchsorted(tb, t - dt_s, side="left"))
+        hi = int(np.searchsorted(tb, t + dt_s, side="right"))
+        cand = np.arange(lo, hi)[~taken[lo:hi]]
+        d2 = ((xb[cand] - tuple(pos)) ** 2).sum(axis=1)
+        cand, d2 = cand[d2 <= r2], d2[d2 <= r2]
+        if cand.size == 0:
+            out.append(-1)
+            continue
+        k = int(cand[np.lexsort((d2, np.abs(tb[cand] - t)))[0]])
+        taken[k] = True
+        out.append(k)
+    return out
+
+
+@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("dt_s", [math.inf, 0.3, 0.0])
+def test_kdtree_coobservation_join_equals_the_loop(seed, dt_s):
+    """server._coobs_partners (k-d tree, vectorised) gives the loop's partners exactly, ties included:
+    times on a 0.125-s grid with repeats, positions on a 1-m grid (equal distances, pairs exactly at the
+    radius), one empty side."""
+    from coopsim.server.server import _coobs_partners
+
+    rng = np.random.default_rng(seed)
+    n_a, n_b = rng.integers(1, 300, size=2)
+    ta = np.sort(0.125 * rng.integers(0, 200, n_a))
+    tb = np.sort(0.125 * rng.integers(0, 200, n_b))
+    xa = rng.integers(0, 12, (n_a, 2)).astype(float) + (0.0 if seed % 2 else rng.normal(0, 0.3, (n_a, 2)))
+    xb = rng.integers(0, 12, (n_b, 2)).astype(float)
+    r2 = 8.0**2 if seed < 3 else 2.0**2
+    want = _coobs_partners_loop(ta, xa, tb, xb, dt_s, r2)
+    got = _coobs_partners(ta, xa, tb, xb, dt_s, r2)
+    assert got == want
+    assert sum(k >= 0 for k in want) > 0 or dt_s == 0.0
+    assert _coobs_partners(ta, xa, tb[:0], xb[:0], dt_s, r2) == [-1] * n_a
+
+
 # ------------------------------------------------------------------------------ positions in the store
 
 
