@@ -575,3 +575,25 @@ def test_partial_max_work_bounds_the_iterations_per_call():
     assert abs(cap.lower_bound_ - free.lower_bound_) < max(0.5 * gap0, 1e-3)
     with pytest.raises(ValueError, match="partial_max_work"):
         DynamicEM(partial_max_work=0).fit(X)
+
+
+# ---- grouping rows by missingness pattern --------------------------------------------------------
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_unique_rows_is_numpys_unique_axis0(seed):
+    """em_core.unique_rows (bit-packed rows) gives np.unique(axis=0)'s rows, order and inverse exactly:
+    few patterns over many rows (the EM's case), random masks, widths across byte boundaries, one row."""
+    from coopsim.topo.em_core import unique_rows
+
+    rng = np.random.default_rng(seed)
+    for d in (1, 7, 8, 9, 16, 17, 60):
+        for n in (1, 2, 50, 1500):
+            few = (rng.random((5, d)) < 0.5)[rng.integers(0, 5, n)]
+            for m in (few, rng.random((n, d)) < 0.3, np.ones((n, d), bool), np.zeros((n, d), bool)):
+                want_u, want_i = np.unique(m, axis=0, return_inverse=True)
+                got_u, got_i = unique_rows(m)
+                assert got_u.dtype == bool and np.array_equal(got_u, want_u)
+                assert np.array_equal(got_i, want_i.reshape(-1)) and got_i.shape == (n,)
+    with pytest.raises(ValueError, match="2-D"):
+        unique_rows(np.zeros(3, bool))

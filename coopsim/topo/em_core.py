@@ -53,6 +53,25 @@ class Pattern:
         return int(self.X_obs.shape[0])
 
 
+def unique_rows(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``np.unique(mask, axis=0, return_inverse=True)`` for a boolean (n, d) mask (missingness
+    patterns): the same unique rows in the same (lexicographic) order and the same inverse (n,).
+
+    The rows are packed to bits, most significant first, so comparing the packed bytes orders them as
+    the rows; NumPy's ``axis=0`` path sorts a structured view of the bools instead, 36 ms against
+    0.4 ms for 2000 rows of 60 dims."""
+    m = np.ascontiguousarray(mask, dtype=bool)
+    if m.ndim != 2:
+        raise ValueError(f"unique_rows: a 2-D mask expected, got shape {m.shape}")
+    if m.shape[0] == 0 or m.shape[1] == 0:
+        uniq, inverse = np.unique(m, axis=0, return_inverse=True)
+        return uniq, inverse.reshape(-1)
+    packed = np.packbits(m, axis=1)
+    keys = packed.view(np.dtype((np.void, packed.shape[1]))).reshape(-1)
+    _, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
+    return m[first], inverse.reshape(-1)
+
+
 class PatternData:
     """A data set grouped by missingness pattern (built once, reused by every EM iteration)."""
 
@@ -64,8 +83,7 @@ class PatternData:
             allo = np.arange(self.D)
             self.patterns = [Pattern(None, allo, np.empty(0, dtype=int), X)]
             return
-        uniq, inverse = np.unique(missing, axis=0, return_inverse=True)
-        inverse = inverse.ravel()
+        uniq, inverse = unique_rows(missing)
         order = np.argsort(inverse, kind="stable")
         bounds = np.searchsorted(inverse[order], np.arange(len(uniq) + 1))
         self.patterns = []
