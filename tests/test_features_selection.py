@@ -261,3 +261,35 @@ def test_learn_feature_model_round_trip(route):
         )
     with pytest.raises(ValueError):
         FeatureModel.from_dict({"version": 0})
+
+
+def test_feature_model_reuses_an_image_extractors_output_only_for_the_same_image(route):
+    """FeatureModel.__call__ runs an image extractor again only when its input image changed (a robot
+    extracts at 2 Hz, its down camera renders at 1 Hz): the vectors equal a model without the memo's
+    state, bit for bit, over a stream that repeats images, alters one pixel, and changes shape."""
+    from coopsim.features import FeatureModel, FreeArea, HueHistogram, Standardizer
+    from coopsim.features.base import FeatureSpace
+
+    class CountingHue(HueHistogram):
+        calls = 0
+
+        def _extract(self, raw):
+            CountingHue.calls += 1
+            return super()._extract(raw)
+
+    images, _ = route
+    space = FeatureSpace([CountingHue(), FreeArea()])
+    st = Standardizer.fit(np.zeros((2, len(space.names))) + np.arange(2)[:, None], list(space.names))
+    model = FeatureModel(space, st)
+    angles = np.deg2rad(np.linspace(-90, 90, 61))
+    one_pixel = images[1].copy()
+    one_pixel[3, 4, 0] ^= 1
+    stream = [images[0], images[0], images[1], one_pixel, one_pixel, images[1], images[1][:-1], images[1]]
+    got, want = [], []
+    for k, im in enumerate(stream):
+        raw = {"cam": im.copy(), "laser": (np.full(61, 2.0 + 0.1 * k), angles)}
+        got.append(model(raw))
+        want.append(FeatureModel(space, st)(raw))  # a fresh model: no memo
+    assert CountingHue.calls == len(stream) + 6  # the fresh models: 8; the memo model: 6 distinct inputs
+    np.testing.assert_array_equal(np.stack(got), np.stack(want))
+    assert not np.array_equal(got[2], got[3])  # one pixel changed: extracted again

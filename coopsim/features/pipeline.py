@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
@@ -115,6 +115,10 @@ class FeatureModel:
 
     space: FeatureSpace
     standardizer: Standardizer
+    _memo: dict[int, tuple[tuple[Any, ...], np.ndarray]] = field(
+        default_factory=dict, init=False, repr=False, compare=False
+    )
+    """per image extractor: (its last input image's dtype, shape and bytes, its output)"""
 
     def __post_init__(self) -> None:
         if tuple(self.standardizer.names) != tuple(self.space.names):
@@ -129,8 +133,26 @@ class FeatureModel:
         return self.space.extract(raw)
 
     def __call__(self, raw: Mapping[str, Any]) -> np.ndarray:
-        """Standardised feature vector (NaN = missing)."""
-        return self.standardizer.transform(self.space.extract(raw))
+        """Standardised feature vector (NaN = missing).
+
+        An image extractor whose input image is byte for byte its last one gives its last output
+        without running again (the extractors are functions of their input, and the bases of a model
+        are fixed): a robot extracts at 2 Hz, its down camera renders at 1 Hz."""
+        outs = {}
+        for i, e in enumerate(self.space.extractors):
+            r = e.read(raw)
+            if type(r) is np.ndarray and r.dtype == np.uint8:
+                key = (r.dtype.str, r.shape, r.tobytes())
+                hit = self._memo.get(i)
+                if hit is not None and hit[0] == key:
+                    outs[e.name] = hit[1]
+                    continue
+                out = e(r)
+                self._memo[i] = (key, out.copy())
+            else:
+                out = e(r)
+            outs[e.name] = out
+        return self.standardizer.transform(self.space.assemble(outs))
 
     def to_dict(self) -> dict[str, Any]:
         return {

@@ -329,8 +329,20 @@ def decode_array(obj: Any, where: str) -> np.ndarray:
     return arr.astype(_ALLOWED_DTYPES[dtype]).copy()
 
 
+#: types :func:`to_jsonable` returns as they are (a float only when finite)
+_JSON_PLAIN = frozenset((str, int, bool, type(None)))
+
+
 def to_jsonable(obj: Any) -> Any:
     """Nested dicts/lists/tuples/arrays/scalars -> JSON-compatible structure (arrays base64-encoded)."""
+    t = type(obj)
+    if t in _JSON_PLAIN or (t is float and math.isfinite(obj)):  # the leaves of a map: no recursion
+        return obj
+    if t is list or t is tuple:
+        return [
+            v if type(v) in _JSON_PLAIN or (type(v) is float and math.isfinite(v)) else to_jsonable(v)
+            for v in obj
+        ]
     if isinstance(obj, np.ndarray):
         return encode_array(obj)
     if isinstance(obj, dict):
@@ -360,8 +372,10 @@ def from_jsonable(obj: Any, where: str = "map") -> Any:
         if set(obj) == {"__float__"} and obj["__float__"] in ("nan", "inf", "-inf"):
             return float(obj["__float__"])
         return {k: from_jsonable(v, f"{where}.{k}") for k, v in obj.items()}
-    if isinstance(obj, list):
-        return [from_jsonable(v, f"{where}[{i}]") for i, v in enumerate(obj)]
+    if isinstance(obj, list):  # a leaf is returned as it is: no recursion, no path string for it
+        return [
+            from_jsonable(v, f"{where}[{i}]") if isinstance(v, dict | list) else v for i, v in enumerate(obj)
+        ]
     return obj
 
 
