@@ -410,6 +410,10 @@ class Laser(Sensor):
         return {"ranges": clip(r, 0.0, c.max_range).astype(np.float32)}
 
 
+_NO_NORMAL = (0.0, 0.0, 0.0)
+"""the hit normal of a ray that hit nothing (SonarRing)"""
+
+
 class SonarRing(Sensor):
     """A ring of sonar transducers, one per mount, all cast in one ``rayTestBatch``."""
 
@@ -459,12 +463,8 @@ class SonarRing(Sensor):
         b = P + D * c.max_range
         res = p.rayTestBatch(a.tolist(), b.tolist(), numThreads=c.num_threads, physicsClientId=self.client)
         m = len(res)
-        frac = np.ones(m)
-        normals = np.zeros((m, 3))
-        for i, r in enumerate(res):
-            if r[0] >= 0:
-                frac[i] = r[2]
-                normals[i] = r[4]
+        frac = np.fromiter((r[2] if r[0] >= 0 else 1.0 for r in res), dtype=float, count=m)
+        normals = np.array([r[4] if r[0] >= 0 else _NO_NORMAL for r in res], dtype=float).reshape(m, 3)
         rng_ = c.min_range + frac * (c.max_range - c.min_range)
         cos_inc = -np.einsum("ij,ij->i", D, normals)
         echo = (frac < 1.0) & (cos_inc >= self._cos_spec)
