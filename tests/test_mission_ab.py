@@ -25,7 +25,6 @@ def test_exported_commit_runs_on_its_own_modules_seeds_told_apart(tmp_path: Path
         from coopsim.mission import MissionOptions, run_mission
 
         assert theirs.MissionOptions is not MissionOptions
-        assert Path(sys.modules["coopsim_ab.world.world"].__file__).resolve().is_relative_to(tmp_path)
 
         def opts(mod, seed):
             return mod.MissionOptions(seed=seed, stop_when_reached=False, time_limit_s=3.0)
@@ -35,6 +34,7 @@ def test_exported_commit_runs_on_its_own_modules_seeds_told_apart(tmp_path: Path
         b = theirs.run_mission("earthquake", opts(theirs, 0))
         c = theirs.run_mission("earthquake", opts(theirs, 1))
         assert type(a).__module__ == "coopsim_ab.mission"
+        assert Path(sys.modules["coopsim_ab.world.world"].__file__).resolve().is_relative_to(tmp_path)
         assert mission_ab.same_mission(a, b) == []
         diff = mission_ab.same_mission(a, c)
         assert any(d.startswith("trajectory") for d in diff), diff
