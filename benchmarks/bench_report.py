@@ -6,7 +6,10 @@ deterministic re-encoding.
 Runs the mission (recording on, no early stop), then times in this process (CPU time of this thread,
 ``time.thread_time``; the re-encoding with ``time.process_time``, the SDK writes on its own threads):
 ``collect_metrics`` and ``write_report`` with the BLAS library's default threads and with one thread
-(twice each, alternating), and ``coopsim.record_canon.canonicalize`` on a copy of the recording.
+(twice each, alternating; the first call pays matplotlib's import and first drawing, as the mission's
+end-of-run report does), the map measures alone (``coopsim.eval.map_measures.map_measures``, the part
+of the metrics that reads every stored observation) and each plot's drawing and encoding
+(``Figure.savefig``), and ``coopsim.record_canon.canonicalize`` on a copy of the recording.
 docs/mission.md ("Long missions", Report) cites it.
 """
 
@@ -27,6 +30,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     from threadpoolctl import threadpool_limits
 
+    from coopsim.eval.map_measures import map_measures
     from coopsim.mission import MissionOptions, _Mission
     from coopsim.mission_report import collect_metrics, write_report
     from coopsim.record_canon import canonicalize
@@ -40,16 +44,46 @@ def main(argv: list[str] | None = None) -> int:
         run = _Mission(sc, opts)
         run.loop()
         run.close()
-        print(f"{args.scenario} seed {args.seed}, {args.minutes:g} simulated minutes")
+        n_obs = run.server.store.count_observations() if run.server is not None else 0
+        n_states = run.server.map.n_states if run.server is not None and run.server.map is not None else 0
+        print(
+            f"{args.scenario} seed {args.seed}, {args.minutes:g} simulated minutes "
+            f"({n_obs} stored observations, {n_states} states)"
+        )
+        from matplotlib.figure import Figure
+
+        savefig, drawn = Figure.savefig, []
+
+        def timed_savefig(fig, fname, *a, **kw):  # noqa: ANN001, ANN002, ANN003, ANN202
+            c = time.thread_time()
+            out = savefig(fig, fname, *a, **kw)
+            drawn.append(f"{Path(str(fname)).name} {time.thread_time() - c:.3f}")
+            return out
+
         for limit in (None, 1, None, 1):
+            drawn.clear()
             with threadpool_limits(limits=limit, user_api="blas"):
                 c0 = time.thread_time()
                 m = collect_metrics(run)
                 c1 = time.thread_time()
-                write_report(run, m, tmp / "report")
+                Figure.savefig = timed_savefig
+                try:
+                    write_report(run, m, tmp / "report")
+                finally:
+                    Figure.savefig = savefig
                 c2 = time.thread_time()
             label = "default BLAS threads" if limit is None else "one BLAS thread     "
-            print(f"  {label}: metrics {c1 - c0:.3f} s, report with plots {c2 - c1:.3f} s CPU")
+            print(
+                f"  {label}: metrics {c1 - c0:.3f} s, report with plots {c2 - c1:.3f} s CPU "
+                f"(savefig: {', '.join(drawn)})"
+            )
+        with threadpool_limits(limits=1, user_api="blas"):
+            cpu = []
+            for _ in range(3):
+                c0 = time.thread_time()
+                map_measures(run)
+                cpu.append(time.thread_time() - c0)
+        print(f"  map measures alone (one BLAS thread): {min(cpu):.3f} s CPU (best of 3)")
         copy = tmp / "copy.rrd"
         shutil.copy(rec, copy)
         p0 = time.process_time()
