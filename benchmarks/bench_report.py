@@ -6,10 +6,11 @@ deterministic re-encoding.
 Runs the mission (recording on, no early stop), then times in this process (CPU time of this thread,
 ``time.thread_time``; the re-encoding with ``time.process_time``, the SDK writes on its own threads):
 ``collect_metrics`` and ``write_report`` with the BLAS library's default threads and with one thread
-(twice each, alternating; the first call pays matplotlib's import and first drawing, as the mission's
-end-of-run report does), the map measures alone (``coopsim.eval.map_measures.map_measures``, the part
-of the metrics that reads every stored observation) and each plot's drawing and encoding
-(``Figure.savefig``), and ``coopsim.record_canon.canonicalize`` on a copy of the recording.
+(twice each, alternating; ``matplotlib.figure`` is imported before, to time each plot, so only the
+first drawing's set-up falls in the first call, where the mission's report also pays the import),
+the map measures alone (``coopsim.eval.map_measures.map_measures``, the part of the metrics that reads
+every stored observation) and each plot's drawing and encoding (``Figure.savefig``), and
+``coopsim.record_canon.canonicalize`` on a copy of the recording.
 docs/mission.md ("Long missions", Report) cites it.
 """
 
