@@ -9,8 +9,10 @@ Runs the mission (recording on, no early stop), then times in this process (CPU 
 (twice each, alternating; ``matplotlib.figure`` is imported before, to time each plot, so only the
 first drawing's set-up falls in the first call, where the mission's report also pays the import),
 the map measures alone (``coopsim.eval.map_measures.map_measures``, the part of the metrics that reads
-every stored observation) and each plot's drawing and encoding (``Figure.savefig``), and
-``coopsim.record_canon.canonicalize`` on a copy of the recording.
+every stored observation) and each plot's drawing and encoding (``Figure.savefig``), the
+row-assigning map measures against :func:`coopsim.eval.map_measures.map_part_plain` with the rows
+grouped by ``np.unique(axis=0)`` (the computation before the reuse and ``unique_rows``), alternating,
+and ``coopsim.record_canon.canonicalize`` on a copy of the recording.
 docs/mission.md ("Long missions", Report) cites it.
 """
 
@@ -85,6 +87,37 @@ def main(argv: list[str] | None = None) -> int:
                 map_measures(run)
                 cpu.append(time.thread_time() - c0)
         print(f"  map measures alone (one BLAS thread): {min(cpu):.3f} s CPU (best of 3)")
+        # the row-assigning map measures against the plain computation as it ran before (every
+        # assignment from scratch, rows grouped by np.unique(axis=0)), alternating, in this process
+        import numpy as np
+
+        import coopsim.topo.map as topo_map
+        from coopsim.eval.map_measures import _map_part, map_part_plain
+
+        def np_unique_rows(mask):  # noqa: ANN001, ANN202 - the grouping before unique_rows
+            u, inv = np.unique(mask, axis=0, return_inverse=True)
+            return u, inv.reshape(-1)
+
+        places = [p.polygon for p in run.sc.places]
+        now, plain = [], []
+        grouping = topo_map.unique_rows
+        with threadpool_limits(limits=1, user_api="blas"):
+            for _ in range(3):
+                c0 = time.thread_time()
+                _map_part(run, places)
+                now.append(time.thread_time() - c0)
+                topo_map.unique_rows = np_unique_rows
+                try:
+                    c0 = time.thread_time()
+                    map_part_plain(run)
+                    plain.append(time.thread_time() - c0)
+                finally:
+                    topo_map.unique_rows = grouping
+        print(
+            f"  row-assigning map measures: {min(now):.3f} s CPU, the plain computation with "
+            f"np.unique(axis=0) (as before) {min(plain):.3f} s (best of 3, alternating): "
+            f"x{min(plain) / min(now):.1f}"
+        )
         copy = tmp / "copy.rrd"
         shutil.copy(rec, copy)
         p0 = time.process_time()

@@ -306,67 +306,18 @@ def test_report_json_keeps_the_null_baselines(short_report) -> None:
     assert metrics["loc_null_one_state"] <= metrics["localization_accuracy"] + 1e-12
 
 
-def _direct_map_part(run) -> dict:
-    """The map measures computed the plain way (every assignment from scratch: the pooled rows, each
-    kind's rows on its own dims, the early rows by the final map), as map_measures did before it
-    reused the pooled assignment: the reference of the test below."""
-    from coopsim.eval import map_measures as mm
-    from coopsim.server.builder import assign_states
-
-    places = [p.polygon for p in run.sc.places]
-    srv = run.server
-    m = srv.map
-    cols = np.array([srv.feature_names.index(n) for n in m.feature_names])
-    X, robot, t = [], [], []
-    for rows in srv.store.iter_observations():
-        X.append(rows.X[:, cols])
-        robot += [str(r) for r in rows.robot_ids]
-        t.append(rows.times)
-    X, robot, t = np.concatenate(X), np.array(robot), np.concatenate(t)
-    ok = ~np.isnan(X).all(axis=1)
-    X, robot, t = X[ok], robot[ok], t[ok]
-    lab = mm._true_places(run, robot, t, places)
-    dims = {k: mm._kind_dims(k, list(m.feature_names)) for k in mm.KINDS}
-    present = ~np.isnan(X)
-    out = {}
-    states = assign_states(m, X)[1]
-    for key, v in mm.partition_scores(states, lab).items():
-        out[f"map_{key}"] = v
-    n_redo = 0
-    for k in mm.KINDS:
-        only = dims[k] & ~np.any([dims[o] for o in mm.KINDS if o != k], axis=0)
-        sel = np.array([run.kinds.get(r) == k for r in robot]) | present[:, only].any(axis=1)
-        Xk = X[sel].copy()
-        Xk[:, ~dims[k]] = np.nan
-        okk = ~np.isnan(Xk).all(axis=1)
-        n_redo += int((okk & (present[sel] & ~dims[k]).any(axis=1)).sum())
-        for key, v in mm.partition_scores(assign_states(m, Xk[okk])[1], lab[sel][okk]).items():
-            out[f"map_{key}_{k}"] = v
-    early = run.early_map
-    sel = t <= run.early_map_t
-    Xs = X[sel]
-    Xe = np.full((len(Xs), early.n_features), np.nan)
-    for j, n in enumerate(early.feature_names):
-        if n in m.feature_names:
-            Xe[:, j] = Xs[:, list(m.feature_names).index(n)]
-    oke = ~np.isnan(Xe).all(axis=1)
-    labe = lab[sel][oke]
-    before = mm.represented_places(assign_states(early, Xe[oke])[1], labe)
-    after = mm.represented_places(assign_states(m, Xs[oke])[1], labe)
-    out["map_places_early"], out["map_places_kept"] = len(before), len(before & after)
-    return out, n_redo
-
-
 def test_map_measures_reuse_equals_the_direct_assignments(short_mission, monkeypatch) -> None:
     """map_measures assigns each stored row once where its state cannot differ (a kind's row with no
     dim outside the kind's; the early rows under the final map): every value equals the plain
-    computation. The store holds one robot's rows, so a kind's rows never lose a dim and nothing is
-    re-assigned; with each kind's first dim taken from it (a dim both kinds observe) every row of the
-    kind is re-assigned on the rest, and the values equal the plain computation again."""
+    computation (map_part_plain, every assignment from scratch). The store holds one robot's rows, so
+    a kind's rows never lose a dim and nothing is re-assigned; with each kind's first dim taken from it
+    (a dim both kinds observe) every row of the kind is re-assigned on the rest, and the values equal
+    the plain computation again."""
     from coopsim.eval import map_measures as mm
 
     run, _ = short_mission
     real = mm._kind_dims
+    m = run.server.map
     for drop in (False, True):
         if drop:
 
@@ -376,11 +327,16 @@ def test_map_measures_reuse_equals_the_direct_assignments(short_mission, monkeyp
                 return d
 
             monkeypatch.setattr(mm, "_kind_dims", fewer)
-        ref, n_redo = _direct_map_part(run)
-        got = mm.map_measures(run)
+        # rows of a kind (robot's own rows) holding a dim outside the kind's: re-assigned
+        rows = mm._stored_rows(run)
+        present = ~np.isnan(rows["X"])
+        sent = {k: np.array([run.kinds[str(r)] == k for r in rows["robot"]]) for k in mm.KINDS}
+        dims = {k: mm._kind_dims(k, list(m.feature_names)) for k in mm.KINDS}
+        n_redo = sum(int((present[sent[k]] & ~dims[k]).any(axis=1).sum()) for k in mm.KINDS)
         assert (n_redo > 0) == drop, (drop, n_redo)
-        compared = [k for k in ref if k in MAP_MEASURES]  # partition_scores' "n" is no measure
-        assert len(compared) == 4 + 4 * 2 + 2
-        for key in compared:
-            v, g = ref[key], got[key]
+        ref = mm.map_part_plain(run)
+        got = mm.map_measures(run)
+        assert len(ref) == 4 + 4 * 2 + 3
+        for key, v in ref.items():
+            g = got[key]
             assert (math.isnan(v) and math.isnan(g)) or g == v, (drop, key, g, v)

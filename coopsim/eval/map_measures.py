@@ -47,6 +47,7 @@ __all__ = [
     "heldout_split",
     "localization_measures",
     "map_measures",
+    "map_part_plain",
     "mapped_accuracy",
     "partition_scores",
     "represented_places",
@@ -448,6 +449,72 @@ def _map_part(run: Any, places: list) -> dict[str, float | int]:
         share, n = cross_kind_share(states, lab, {k: holds[k] for k in team})
         out["map_cross_kind_share"], out["map_cross_kind_states"] = share, n
     out.update(_kept_part(run, places, {"map": m, "X": X, "robot": robot, "t": times, "states": states}))
+    return out
+
+
+def map_part_plain(run: Any) -> dict[str, float | int]:
+    """The map measures of :func:`map_measures` that assign stored rows (pooled and per kind: purity,
+    completeness, ARI, NMI; the places kept), computed the plain way: every assignment from scratch
+    (all rows, each kind's rows on its own dims, the rows of the early map's time under the final map),
+    the store read with :meth:`~coopsim.server.store.Store.iter_observations`. The reference that
+    :func:`map_measures`'s reuse of the pooled assignment is tested against
+    (``tests/test_map_measures.py``) and timed against (``benchmarks/bench_report.py``)."""
+    from coopsim.server.builder import assign_states
+
+    places = [p.polygon for p in run.sc.places]
+    srv = run.server
+    m = srv.map if srv is not None else None
+    out: dict[str, float | int] = {}
+    if not places or m is None or m.n_states == 0:
+        return out
+    cols = np.array([srv.feature_names.index(n) for n in m.feature_names])
+    X, robot, t = [], [], []
+    for rows in srv.store.iter_observations():
+        X.append(rows.X[:, cols])
+        robot += [str(r) for r in rows.robot_ids]
+        t.append(rows.times)
+    if not X:
+        return out
+    X, robot, t = np.concatenate(X), np.array(robot), np.concatenate(t)
+    ok = ~np.isnan(X).all(axis=1)
+    X, robot, t = X[ok], robot[ok], t[ok]
+    if len(X) == 0:
+        return out
+    lab = _true_places(run, robot, t, places)
+    names = list(m.feature_names)
+    dims = {k: _kind_dims(k, names) for k in KINDS}
+    present = ~np.isnan(X)
+    pooled = partition_scores(assign_states(m, X)[1], lab)
+    for key in ("purity", "completeness", "ari", "nmi"):
+        out[f"map_{key}"] = pooled[key]
+    for k in KINDS:
+        only = dims[k] & ~np.any([dims[o] for o in KINDS if o != k], axis=0)
+        sent = np.array([run.kinds.get(r) == k for r in robot], dtype=bool)
+        sel = sent | (present[:, only].any(axis=1) if only.any() else False)
+        Xk = X[sel].copy()
+        Xk[:, ~dims[k]] = np.nan
+        okk = ~np.isnan(Xk).all(axis=1)
+        if not okk.any():
+            continue
+        sk = partition_scores(assign_states(m, Xk[okk])[1], lab[sel][okk])
+        for key in ("purity", "completeness", "ari", "nmi"):
+            out[f"map_{key}_{k}"] = sk[key]
+    early, t_early = getattr(run, "early_map", None), getattr(run, "early_map_t", None)
+    if early is None or t_early is None or early.n_states == 0:
+        return out
+    sel = t <= t_early
+    Xs = X[sel]
+    Xe = np.full((len(Xs), early.n_features), np.nan)
+    for j, n in enumerate(early.feature_names):
+        if n in names:
+            Xe[:, j] = Xs[:, names.index(n)]
+    oke = ~np.isnan(Xe).all(axis=1) & ~np.isnan(Xs).all(axis=1)
+    if not oke.any():
+        return out
+    before = represented_places(assign_states(early, Xe[oke])[1], lab[sel][oke])
+    after = represented_places(assign_states(m, Xs[oke])[1], lab[sel][oke])
+    out["map_places_early"], out["map_places_kept"] = len(before), len(before & after)
+    out["map_places_kept_share"] = len(before & after) / len(before) if before else math.nan
     return out
 
 
