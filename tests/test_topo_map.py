@@ -296,3 +296,25 @@ def test_bad_input_rejected() -> None:
         m.log_emission(np.zeros((3, 3)))
     with pytest.raises(MapError):
         m.set_links("r", Links.from_A(np.array([[0.5]])))
+
+
+def test_unique_rows_is_numpys_unique_of_rows() -> None:
+    """The pattern grouping of log_emission and the EM (coopsim.topo.em_core.unique_rows) returns
+    np.unique(axis=0)'s rows in its order and its inverse: widths across byte boundaries, one row,
+    one column, repeated patterns, random masks."""
+    from coopsim.topo.em_core import unique_rows
+
+    rng = np.random.default_rng(11)
+    cases = [np.zeros((1, 1), bool), np.ones((3, 1), bool), np.zeros((4, 8), bool), np.ones((2, 9), bool)]
+    for _ in range(300):
+        n, d = int(rng.integers(1, 200)), int(rng.integers(1, 140))
+        pats = rng.random((int(rng.integers(1, 9)), d)) < rng.random()
+        cases.append(pats[rng.integers(0, len(pats), n)] if rng.random() < 0.7 else rng.random((n, d)) < 0.5)
+    for m in cases:
+        u_ref, inv_ref = np.unique(m, axis=0, return_inverse=True)
+        u, inv = unique_rows(m)
+        assert np.array_equal(u, u_ref) and np.array_equal(inv, inv_ref.reshape(-1)), m.shape
+    u, inv = unique_rows(np.zeros((0, 5), bool))
+    assert u.shape == (0, 5) and inv.shape == (0,)
+    with pytest.raises(ValueError, match="2-D"):
+        unique_rows(np.zeros(4, bool))

@@ -34,6 +34,27 @@ class EMInputError(CoopsimError, ValueError):
     """Observations the dynamic EM cannot use (inf, empty, all-NaN row, unobserved column, bad shape)."""
 
 
+def unique_rows(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The distinct rows of a boolean (n, D) mask and each row's index among them: the same arrays,
+    in the same (lexicographic) order, as ``np.unique(mask, axis=0, return_inverse=True)`` with the
+    inverse flattened.
+
+    Each row is packed into bits, most significant first (``np.packbits``), and the packed rows are
+    sorted as raw bytes: byte order then bit order is column order, so the order is the same, at a
+    fraction of the cost (``np.unique`` with ``axis=0`` sorts a structured dtype of D fields: 0.24 s
+    for 28 800 rows of 18 dims, a 2-hour mission's stored observations, against 0.005 s)."""
+    m = np.ascontiguousarray(mask, dtype=bool)
+    if m.ndim != 2:
+        raise ValueError(f"unique_rows needs a 2-D mask, got shape {m.shape}")
+    if m.shape[0] == 0 or m.shape[1] == 0:
+        u, inv = np.unique(m, axis=0, return_inverse=True)
+        return u, inv.reshape(-1)
+    packed = np.packbits(m, axis=1)
+    keys = packed.view(np.dtype((np.void, packed.shape[1]))).reshape(-1)
+    _, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
+    return m[first], inverse.reshape(-1)
+
+
 @dataclass
 class Pattern:
     """Rows sharing one missingness pattern.
@@ -64,8 +85,7 @@ class PatternData:
             allo = np.arange(self.D)
             self.patterns = [Pattern(None, allo, np.empty(0, dtype=int), X)]
             return
-        uniq, inverse = np.unique(missing, axis=0, return_inverse=True)
-        inverse = inverse.ravel()
+        uniq, inverse = unique_rows(missing)
         order = np.argsort(inverse, kind="stable")
         bounds = np.searchsorted(inverse[order], np.arange(len(uniq) + 1))
         self.patterns = []

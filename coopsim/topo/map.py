@@ -33,6 +33,7 @@ from scipy.special import logsumexp
 
 from coopsim.errors import CoopsimError
 from coopsim.topo import _kernels
+from coopsim.topo.em_core import unique_rows
 
 log = logging.getLogger(__name__)
 
@@ -648,8 +649,7 @@ class TopologicalMap:
         if T == 1:  # the online case: one row, one pattern
             patterns, inverse = observed, np.zeros(1, dtype=np.intp)
         else:
-            patterns, inverse = np.unique(observed, axis=0, return_inverse=True)
-            inverse = inverse.reshape(-1)
+            patterns, inverse = unique_rows(observed)  # np.unique(axis=0)'s groups, faster
         step = 4096
         for p, pat in enumerate(patterns):
             if not pat.any():
