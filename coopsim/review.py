@@ -514,26 +514,36 @@ def draw_site_plan(ax, plan: SitePlan, places: bool = True) -> None:
 
 def draw_links(ax, state_xy: dict[int, tuple[float, float]], links: dict, min_a: float = LINK_MIN) -> None:
     """The map's states (labelled ``s<id>``) at their display positions and each kind's links in its
-    own colour, width by probability (the blimp's slightly offset so both stay visible)."""
+    own colour, width by probability (the blimp's slightly offset so both stay visible).
+
+    Each kind's links are one ``LineCollection`` (a segment a link, its width 0.4 + 3 a_ij): one artist
+    where a ``Line2D`` a link made the plot's cost grow with the number of links (a 2-hour map of 37
+    states has hundreds; docs/mission.md "Long missions", Report)."""
+    from matplotlib.collections import LineCollection
+
     for k, (kind, (ids, A, _theta)) in enumerate(sorted(links.items())):
         color = PLOT_KIND_COLORS.get(kind, (0.4, 0.4, 0.4))
         off = np.array([0.4, 0.4]) * k
-        first = True
+        segs, widths = [], []
         for a, i in enumerate(ids):
             for b, j in enumerate(ids):
                 if a == b or A[a, b] < min_a or int(i) not in state_xy or int(j) not in state_xy:
                     continue
-                p, q = np.add(state_xy[int(i)], off), np.add(state_xy[int(j)], off)
-                ax.plot(
-                    [p[0], q[0]],
-                    [p[1], q[1]],
-                    color=color,
-                    lw=0.4 + 3 * A[a, b],
+                segs.append((np.add(state_xy[int(i)], off), np.add(state_xy[int(j)], off)))
+                widths.append(0.4 + 3 * A[a, b])
+        if segs:
+            ax.add_collection(
+                LineCollection(
+                    segs,
+                    colors=[color],
+                    linewidths=widths,
                     alpha=0.7,
                     zorder=2,
-                    label=f"links {kind}" if first else None,
-                )
-                first = False
+                    capstyle="projecting",  # as a Line2D's solid_capstyle
+                    label=f"links {kind}",
+                ),
+                autolim=True,
+            )
     if state_xy:
         xy = np.array(list(state_xy.values()))
         ax.plot(

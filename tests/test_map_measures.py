@@ -228,9 +228,14 @@ def test_every_measure_is_documented() -> None:
 
 
 @pytest.fixture(scope="module")
-def short_report(tmp_path_factory) -> dict:
+def short_mission(tmp_path_factory) -> tuple:
+    """A finished 90-s earthquake mission (the run object, kept for the measures' own tests) and its
+    report.json, written as ``coopsim run`` writes it."""
     from coopsim.agents.topological import TopologicalConfig
-    from coopsim.mission import MissionOptions, run_mission
+    from coopsim.mission import MissionOptions, _Mission
+    from coopsim.mission_report import collect_metrics, write_report
+    from coopsim.scenario import load, override
+    from coopsim.server.server import _blas_limit
 
     out = tmp_path_factory.mktemp("map_measures")
     mp = pytest.MonkeyPatch()
@@ -241,11 +246,21 @@ def short_report(tmp_path_factory) -> dict:
         out_dir=out,
         policy_kwargs={"config": TopologicalConfig(learn_s=8.0)},
     )
+    sc = override(load(ROOT / "scenarios" / "earthquake.toml"), {"mission.time_limit_s": 90.0})
     try:
-        res = run_mission(ROOT / "scenarios" / "earthquake.toml", opts)
+        with _blas_limit(opts.blas_threads):
+            run = _Mission(sc, opts)
+            run.loop()
+            run.close()
+            path = write_report(run, collect_metrics(run), out)
     finally:
         mp.undo()
-    return json.loads(res.report_path.read_text())
+    return run, json.loads(path.read_text())
+
+
+@pytest.fixture(scope="module")
+def short_report(short_mission) -> dict:
+    return short_mission[1]
 
 
 def test_report_json_holds_every_map_measure(short_report) -> None:
@@ -289,3 +304,83 @@ def test_report_json_keeps_the_null_baselines(short_report) -> None:
         assert v is not None and math.isfinite(v) and 0.0 <= v <= 1.0, (key, v)
     # one state for everything can never beat the majority mapping of the method on the same ticks
     assert metrics["loc_null_one_state"] <= metrics["localization_accuracy"] + 1e-12
+
+
+def _direct_map_part(run) -> dict:
+    """The map measures computed the plain way (every assignment from scratch: the pooled rows, each
+    kind's rows on its own dims, the early rows by the final map), as map_measures did before it
+    reused the pooled assignment: the reference of the test below."""
+    from coopsim.eval import map_measures as mm
+    from coopsim.server.builder import assign_states
+
+    places = [p.polygon for p in run.sc.places]
+    srv = run.server
+    m = srv.map
+    cols = np.array([srv.feature_names.index(n) for n in m.feature_names])
+    X, robot, t = [], [], []
+    for rows in srv.store.iter_observations():
+        X.append(rows.X[:, cols])
+        robot += [str(r) for r in rows.robot_ids]
+        t.append(rows.times)
+    X, robot, t = np.concatenate(X), np.array(robot), np.concatenate(t)
+    ok = ~np.isnan(X).all(axis=1)
+    X, robot, t = X[ok], robot[ok], t[ok]
+    lab = mm._true_places(run, robot, t, places)
+    dims = {k: mm._kind_dims(k, list(m.feature_names)) for k in mm.KINDS}
+    present = ~np.isnan(X)
+    out = {}
+    states = assign_states(m, X)[1]
+    for key, v in mm.partition_scores(states, lab).items():
+        out[f"map_{key}"] = v
+    n_redo = 0
+    for k in mm.KINDS:
+        only = dims[k] & ~np.any([dims[o] for o in mm.KINDS if o != k], axis=0)
+        sel = np.array([run.kinds.get(r) == k for r in robot]) | present[:, only].any(axis=1)
+        Xk = X[sel].copy()
+        Xk[:, ~dims[k]] = np.nan
+        okk = ~np.isnan(Xk).all(axis=1)
+        n_redo += int((okk & (present[sel] & ~dims[k]).any(axis=1)).sum())
+        for key, v in mm.partition_scores(assign_states(m, Xk[okk])[1], lab[sel][okk]).items():
+            out[f"map_{key}_{k}"] = v
+    early = run.early_map
+    sel = t <= run.early_map_t
+    Xs = X[sel]
+    Xe = np.full((len(Xs), early.n_features), np.nan)
+    for j, n in enumerate(early.feature_names):
+        if n in m.feature_names:
+            Xe[:, j] = Xs[:, list(m.feature_names).index(n)]
+    oke = ~np.isnan(Xe).all(axis=1)
+    labe = lab[sel][oke]
+    before = mm.represented_places(assign_states(early, Xe[oke])[1], labe)
+    after = mm.represented_places(assign_states(m, Xs[oke])[1], labe)
+    out["map_places_early"], out["map_places_kept"] = len(before), len(before & after)
+    return out, n_redo
+
+
+def test_map_measures_reuse_equals_the_direct_assignments(short_mission, monkeypatch) -> None:
+    """map_measures assigns each stored row once where its state cannot differ (a kind's row with no
+    dim outside the kind's; the early rows under the final map): every value equals the plain
+    computation. The store holds one robot's rows, so a kind's rows never lose a dim and nothing is
+    re-assigned; with each kind's first dim taken from it (a dim both kinds observe) every row of the
+    kind is re-assigned on the rest, and the values equal the plain computation again."""
+    from coopsim.eval import map_measures as mm
+
+    run, _ = short_mission
+    real = mm._kind_dims
+    for drop in (False, True):
+        if drop:
+
+            def fewer(kind, names, _real=real):
+                d = _real(kind, names).copy()
+                d[np.flatnonzero(d)[0]] = False
+                return d
+
+            monkeypatch.setattr(mm, "_kind_dims", fewer)
+        ref, n_redo = _direct_map_part(run)
+        got = mm.map_measures(run)
+        assert (n_redo > 0) == drop, (drop, n_redo)
+        compared = [k for k in ref if k in MAP_MEASURES]  # partition_scores' "n" is no measure
+        assert len(compared) == 4 + 4 * 2 + 2
+        for key in compared:
+            v, g = ref[key], got[key]
+            assert (math.isnan(v) and math.isnan(g)) or g == v, (drop, key, g, v)

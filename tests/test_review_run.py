@@ -39,3 +39,35 @@ def test_review_of_a_real_run(tmp_path, capsys):
     assert all((tmp_path / "review" / n).stat().st_size > 5000 for n in names)
     for n in names:
         assert f"wrote {tmp_path / 'review' / n}" in out
+
+
+def test_draw_links_draws_one_collection_a_kind_with_a_segment_a_link():
+    """Each kind's links a_ij >= LINK_MIN (i != j, both states placed) are one LineCollection, a segment
+    a link (the blimp's offset by 0.4 m), width 0.4 + 3 a_ij, labelled for the legend."""
+    import numpy as np
+    from matplotlib.collections import LineCollection
+    from matplotlib.figure import Figure
+
+    from coopsim.review import draw_links
+
+    ids = np.array([3, 5, 8])
+    A_ground = np.array([[0.8, 0.2, 0.0], [0.1, 0.9, 0.04], [0.5, 0.0, 0.5]])
+    A_air = np.array([[0.6, 0.2, 0.2], [0.0, 0.7, 0.3], [0.0, 0.3, 0.7]])
+    xy = {3: (0.0, 0.0), 5: (10.0, 0.0), 8: (0.0, 10.0)}
+    fig = Figure()
+    ax = fig.subplots()
+    draw_links(ax, xy, {"atrv_jr": (ids, A_ground, None), "blimp": (ids, A_air, None)})
+    cols = [c for c in ax.collections if isinstance(c, LineCollection)]
+    assert [c.get_label() for c in cols] == ["links atrv_jr", "links blimp"]
+    g, a = cols
+    # ground: 3->5 (0.2), 5->3 (0.1), 8->3 (0.5); 5->8 (0.04) is under LINK_MIN
+    assert np.allclose(g.get_linewidths(), [0.4 + 3 * 0.2, 0.4 + 3 * 0.1, 0.4 + 3 * 0.5])
+    assert np.allclose(g.get_segments()[2], [[0.0, 10.0], [0.0, 0.0]])
+    # air: 3->5, 3->8, 5->8, 8->5, offset by (0.4, 0.4)
+    assert len(a.get_segments()) == 4 and np.allclose(a.get_segments()[0], [[0.4, 0.4], [10.4, 0.4]])
+    assert sorted(t.get_text() for t in ax.texts) == ["s3", "s5", "s8"]
+    # a state with no display position: its links are not drawn
+    ax2 = Figure().subplots()
+    draw_links(ax2, {3: (0.0, 0.0), 5: (10.0, 0.0)}, {"atrv_jr": (ids, A_ground, None)})
+    (g2,) = [c for c in ax2.collections if isinstance(c, LineCollection)]
+    assert len(g2.get_segments()) == 2

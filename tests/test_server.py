@@ -500,3 +500,24 @@ def test_serve_limits_blas_threads_before_numpy_loads(monkeypatch):
     assert all(os.environ[v] == "2" for v in _BLAS_ENV)
     with pytest.raises(CoopsimError, match="blas-threads"):
         _limit_blas_threads(0)
+
+
+def test_store_feature_iterator_reads_what_iter_observations_reads(tmp_path):
+    """Store.iter_observation_features (the report's map measures) yields the robot ids, times and
+    features of iter_observations, in arrival order, across chunk boundaries and with NaN kept."""
+    rng = np.random.default_rng(3)
+    store = Store(tmp_path / "s.db", NAMES, synchronous="NORMAL")
+    for k, rid in enumerate(("atrvjr_0", "blimp_0", "atrvjr_0", "blimp_0")):
+        n = 9 + k
+        X = rng.normal(size=(n, len(NAMES)))
+        X[rng.random(X.shape) < 0.3] = np.nan
+        seqs = np.arange(n) + 100 * k
+        store.add_observations(rid, seqs, 0.5 * seqs, np.zeros(n), X)
+    ref = list(store.iter_observations(chunk=8))
+    got = list(store.iter_observation_features(chunk=8))
+    assert len(got) == len(ref) == 6  # 42 rows: five chunks of 8 and one of 2
+    for r, (robots, t, X) in zip(ref, got, strict=True):
+        assert robots == r.robot_ids and all(isinstance(x, str) for x in robots)
+        assert np.array_equal(t, r.times)
+        assert np.array_equal(X, r.X, equal_nan=True) and X.flags.writeable
+    store.close()

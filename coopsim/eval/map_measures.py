@@ -370,13 +370,13 @@ def _stored_rows(run: Any) -> dict[str, Any] | None:
         return None
     cols = np.array([srv.feature_names.index(n) for n in m.feature_names])
     X, rids, times = [], [], []
-    for rows in srv.store.iter_observations():
-        X.append(rows.X[:, cols])
-        rids += [str(r) for r in rows.robot_ids]
-        times.append(rows.times)
+    for robots, t, Xs in srv.store.iter_observation_features():
+        X.append(Xs[:, cols])
+        rids += robots
+        times.append(t)
     if not X:
         return None
-    return {"map": m, "X": np.concatenate(X), "robot": np.array(rids), "t": np.concatenate(times)}
+    return {"map": m, "X": np.concatenate(X), "robot": np.array(rids, dtype=str), "t": np.concatenate(times)}
 
 
 def _true_places(run: Any, robot: np.ndarray, times: np.ndarray, places: list) -> np.ndarray:
@@ -415,10 +415,12 @@ def _map_part(run: Any, places: list) -> dict[str, float | int]:
     dims = {k: _kind_dims(k, names) for k in KINDS}
     present = ~np.isnan(X)
     holds: dict[str, np.ndarray] = {}
+    senders, sender = np.unique(robot, return_inverse=True)  # one kind look-up per robot, not per row
+    sender = sender.reshape(-1)
     for k in KINDS:
         # a row carries a kind's rows when that kind's robot sent it, or it holds a dim only that kind has
         only = dims[k] & ~np.any([dims[o] for o in KINDS if o != k], axis=0)
-        sent = np.array([run.kinds.get(r) == k for r in robot], dtype=bool)
+        sent = np.array([run.kinds.get(str(r)) == k for r in senders], dtype=bool)[sender]
         holds[k] = sent | (present[:, only].any(axis=1) if only.any() else False)
     states = assign_states(m, X)[1]
     pooled = partition_scores(states, lab)
@@ -431,14 +433,21 @@ def _map_part(run: Any, places: list) -> dict[str, float | int]:
         okk = ~np.isnan(Xk).all(axis=1)
         if not okk.any():
             continue
-        sk = partition_scores(assign_states(m, Xk[okk])[1], lab[sel][okk])
+        # a row with no dim outside the kind's is the same row as in the pooled assignment: its state
+        # is the pooled one; only the rows that lost dims (co-observation rows) are assigned again
+        sk_states = states[sel]
+        redo = okk & (present[sel] & ~dims[k][None, :]).any(axis=1)
+        if redo.any():
+            sk_states = sk_states.copy()
+            sk_states[redo] = assign_states(m, Xk[redo])[1]
+        sk = partition_scores(sk_states[okk], lab[sel][okk])
         for key in ("purity", "completeness", "ari", "nmi"):
             out[f"map_{key}_{k}"] = sk[key]
     team = [k for k in KINDS if any(v == k for v in run.kinds.values())]
     if len(team) >= 2:
         share, n = cross_kind_share(states, lab, {k: holds[k] for k in team})
         out["map_cross_kind_share"], out["map_cross_kind_states"] = share, n
-    out.update(_kept_part(run, places, {"map": m, "X": X, "robot": robot, "t": times}))
+    out.update(_kept_part(run, places, {"map": m, "X": X, "robot": robot, "t": times, "states": states}))
     return out
 
 
@@ -457,7 +466,9 @@ def represented_places(
 
 def _kept_part(run: Any, places: list, rows: dict[str, Any]) -> dict[str, float | int]:
     """The "places kept" measures: the rows stored by the time of the early map, assigned by the early
-    map and by the final map (on the early map's dims, NaN-marginalised as every assignment)."""
+    map (on the early map's dims, NaN-marginalised as every assignment) and by the final map
+    (``rows["states"]``, the pooled assignment of every row when given: a row's assignment depends on
+    that row alone, so it is not computed twice)."""
     from coopsim.server.builder import assign_states
 
     early, t_early = getattr(run, "early_map", None), getattr(run, "early_map_t", None)
@@ -477,7 +488,8 @@ def _kept_part(run: Any, places: list, rows: dict[str, Any]) -> dict[str, float 
     if not ok.any():
         return {}
     before = represented_places(assign_states(early, Xe[ok])[1], lab[ok])
-    after = represented_places(assign_states(rows["map"], X[ok])[1], lab[ok])
+    final = rows["states"][sel][ok] if "states" in rows else assign_states(rows["map"], X[ok])[1]
+    after = represented_places(final, lab[ok])
     kept = len(before & after)
     return {
         "map_places_early": len(before),

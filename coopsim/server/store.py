@@ -450,6 +450,25 @@ class Store:
             last = int(rows.ids[-1])
             yield rows
 
+    def iter_observation_features(
+        self, chunk: int = 10_000
+    ) -> Iterator[tuple[list[str], np.ndarray, np.ndarray]]:
+        """(robot ids, times (n,), features X (n, D)) of all observations in arrival order, in chunks:
+        the columns :meth:`iter_observations` reads that a scorer of the whole mission needs (the
+        report's map measures), read at half its cost (no seqs, headings, positions, per-row tuples)."""
+        last = 0
+        while True:
+            got = self.db.execute(
+                "SELECT id, robot_id, time, features FROM observations WHERE id>? ORDER BY id LIMIT ?",
+                (last, chunk),
+            ).fetchall()
+            if not got:
+                return
+            ids, robots, times, feats = zip(*got, strict=True)
+            last = int(ids[-1])
+            X = np.frombuffer(b"".join(feats), dtype="<f8").reshape(len(feats), self.n_features).copy()
+            yield list(robots), np.asarray(times, dtype=np.float64), X
+
     def nearest_observation(self, robot_id: str, time: float) -> tuple[int, float] | None:
         """(store id, time) of this robot's observation closest in time to ``time`` (ties: earlier)."""
         before = self.db.execute(
