@@ -8,7 +8,8 @@ every ``--every``-th row of those in some place.
 
 ``compare``: fits :class:`~coopsim.topo.dynamic_em.DynamicEM` on such a file's rows with the
 missing-data-aware structure search and without it (``missing_aware``), for a few seeds, and reports
-the states and each kind's purity and NMI against the true places (the pooled ones beside them).
+the states and each kind's purity and NMI against the true places (the pooled ones beside them);
+beside them scikit-learn's ``GaussianMixture`` on each kind's rows alone, for 5 to 30 components.
 
 Run: ``python -m coopsim.experiments.map_rows dump earthquake --seed 2 --every 2 --out
 tests/data/earthquake_seed2_rows.npz`` (one mission, a few CPU minutes), then ``python -m
@@ -79,8 +80,37 @@ def fit_scores(data: Any, missing_aware: bool, random_state: int) -> dict[str, f
     return out
 
 
+def kind_baselines(data: Any, components: Sequence[int], random_state: int = 0) -> list[dict[str, Any]]:
+    """scikit-learn's ``GaussianMixture`` (full covariances) on each kind's rows alone, on the dims
+    every row of that kind observes: purity / NMI against the places and BIC, per number of
+    components — what a mixture of that size can do on one kind's view, for the maps' per-kind
+    figures."""
+    from sklearn.mixture import GaussianMixture
+
+    X, kind, place = np.asarray(data["X"]), np.asarray(data["kind"]), np.asarray(data["place"])
+    out = []
+    for k in np.unique(kind):
+        Xk = X[kind == k]
+        Xk = Xk[:, ~np.isnan(Xk).any(axis=0)]
+        Xk = (Xk - Xk.mean(axis=0)) / (Xk.std(axis=0) + 1e-9)
+        for n in components:
+            gm = GaussianMixture(n, reg_covar=1e-3, random_state=random_state).fit(Xk)
+            s = partition_scores(gm.predict(Xk), place[kind == k])
+            out.append(
+                {
+                    "kind": str(k),
+                    "components": int(n),
+                    "purity": round(s["purity"], 3),
+                    "nmi": round(s["nmi"], 3),
+                    "bic": round(float(gm.bic(Xk)), 1),
+                }
+            )
+    return out
+
+
 def compare(path: Path, seeds: Sequence[int]) -> dict[str, Any]:
-    """:func:`fit_scores` with and without the missing-data-aware search, per seed."""
+    """:func:`fit_scores` with and without the missing-data-aware search, per seed, and the
+    per-kind :func:`kind_baselines` (5, 10, 15, 20, 30 components)."""
     with np.load(path) as f:
         data = {k: f[k] for k in f.files}
     res: dict[str, Any] = {"file": str(path), "rows": int(len(data["X"])), "fits": []}
@@ -89,6 +119,7 @@ def compare(path: Path, seeds: Sequence[int]) -> dict[str, Any]:
             r = {"random_state": int(seed), "missing_aware": aware, **fit_scores(data, aware, seed)}
             log.info("%s", r)
             res["fits"].append(r)
+    res["gaussian_mixture_per_kind"] = kind_baselines(data, (5, 10, 15, 20, 30))
     return res
 
 
@@ -119,7 +150,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not args.rows.is_file():
         ap.error(f"{args.rows}: no such file")
     res = compare(args.rows, seeds)
-    for r in res["fits"]:
+    for r in res["fits"] + res["gaussian_mixture_per_kind"]:
         sys.stdout.write(json.dumps(r) + "\n")
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
