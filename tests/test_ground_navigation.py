@@ -196,28 +196,3 @@ def test_link_trail_leads_back_point_by_point_until_the_link_returns() -> None:
         long.good(np.array([float(x), 0.0]))
         assert len(long.points) <= 16
     assert np.allclose(long.points[0], [0.0, 0.0]) and np.allclose(long.points[-1], [199.0, 0.0])
-
-
-def test_contact_memory_draws_a_wedge_into_the_scan_until_it_is_forgotten() -> None:
-    """A wedge the laser did not see becomes an obstacle in the scan the behaviours read: the beams
-    toward the contact ahead are shortened to its distance, the others untouched, and the point is
-    forgotten after ``keep_s`` (ContactMemory in agents/ground.py)."""
-    from coopsim.agents.ground import ContactMemory
-
-    mem = ContactMemory(ahead_m=0.6, radius_m=0.7, range_m=6.0, keep_s=100.0)
-    angles = np.linspace(-np.pi / 2, np.pi / 2, 181)
-    ranges = np.full(181, 30.0)
-    mem.wedged(10.0, np.array([5.0, 5.0, 0.0]))  # facing +x: contact at (5.6, 5)
-    # backed out 2 m west, still facing east: the contact is 2.6 m ahead
-    out = mem.scan(20.0, np.array([3.0, 5.0, 0.0]), ranges, angles)
-    ahead = np.abs(angles) < np.arctan2(0.7, 2.6)
-    assert np.allclose(out[ahead], 2.6 - 0.7) and np.all(out[~ahead] == 30.0)
-    assert np.all(ranges == 30.0)  # the input is not modified
-    # facing away (west): the contact is behind, out of the laser's 180 degrees
-    assert np.all(mem.scan(20.0, np.array([3.0, 5.0, np.pi]), ranges, angles) == 30.0)
-    # facing north with the contact to the right (bearing -90 degrees): the rightmost beams
-    right = mem.scan(20.0, np.array([4.0, 5.0, np.pi / 2]), ranges, angles)
-    assert right[0] < 30.0 and right[90] == 30.0 and right[-1] == 30.0
-    # out of range, and forgotten after keep_s
-    assert np.all(mem.scan(20.0, np.array([20.0, 5.0, np.pi]), ranges, angles) == 30.0)
-    assert np.all(mem.scan(111.0, np.array([3.0, 5.0, 0.0]), ranges, angles) == 30.0) and not mem.points

@@ -106,7 +106,6 @@ class GroundConfig:
     choose_every: int = 8
     state_hold: int = 3
     follow_allocation: bool = True  # drive only to the victim the server's allocation gives (teamwork.py)
-    contact_memory: bool = True  # a wedge is an obstacle in the scan the behaviours read (ContactMemory)
 
     def __post_init__(self) -> None:
         if self.navigation not in ("topological", "bearing"):
@@ -168,54 +167,6 @@ class LinkTrail:
         return self.points[-1] if self.points else None
 
 
-class ContactMemory:
-    """Where the robot got wedged, kept as obstacles its laser does not see (low debris, a kerb, a
-    slot too narrow to turn in): each wedge adds a contact point ``ahead_m`` in front of the robot;
-    :meth:`scan` lowers the laser ranges of the beams toward a remembered point within ``range_m``
-    to its distance, so the repulsive behaviour (4.30) steers round it as round a seen obstacle
-    instead of driving back into it after backing out. Points older than ``keep_s`` are forgotten (a
-    mover, or a wedge the robot has left behind long ago); at most ``max_points`` are kept."""
-
-    def __init__(
-        self,
-        ahead_m: float = 0.6,
-        radius_m: float = 0.7,
-        range_m: float = 6.0,
-        keep_s: float = 180.0,
-        max_points: int = 64,
-    ) -> None:
-        self.ahead_m, self.radius_m, self.range_m, self.keep_s = ahead_m, radius_m, range_m, keep_s
-        self.max_points = max_points
-        self.points: list[tuple[float, np.ndarray]] = []
-
-    def wedged(self, t: float, pose: np.ndarray) -> None:
-        """The robot at ``pose`` (x, y, θ) is wedged at time ``t``: remember the contact ahead of it."""
-        x, y, th = (float(v) for v in pose[:3])
-        self.points.append((t, np.array([x + self.ahead_m * math.cos(th), y + self.ahead_m * math.sin(th)])))
-        self.points = self.points[-self.max_points :]
-
-    def scan(
-        self, t: float, pose: np.ndarray, ranges: np.ndarray | None, angles: np.ndarray | None
-    ) -> np.ndarray | None:
-        """``ranges`` with the remembered contacts in view drawn in (a copy; the input when none is)."""
-        self.points = [(tp, q) for tp, q in self.points if t - tp <= self.keep_s]
-        if ranges is None or angles is None or not self.points:
-            return ranges
-        xy, th = np.asarray(pose[:2], dtype=float), float(pose[2])
-        q = np.stack([p for _, p in self.points]) - xy
-        d = np.hypot(q[:, 0], q[:, 1])
-        near = d <= self.range_m
-        if not near.any():
-            return ranges
-        out = np.array(ranges, dtype=float, copy=True)
-        for dq, (qx, qy) in zip(d[near], q[near], strict=True):
-            rel = wrap_angle(math.atan2(qy, qx) - th)
-            half = math.atan2(self.radius_m, max(float(dq), 1e-6))
-            hit = np.abs(wrap_angle(angles - rel)) <= half
-            out[hit] = np.minimum(out[hit], max(float(dq) - self.radius_m, 0.05))
-        return out
-
-
 class GroundNavigation:
     """The ATRV-Jr's role: reach the victims on the shared map (see the module docstring)."""
 
@@ -235,7 +186,6 @@ class GroundNavigation:
         self._reverse_until = -1.0
         self._reverse_turn = 0.0
         self._trail: LinkTrail | None = None
-        self.contacts = ContactMemory()
         self._last_unacked = 0
         self._tick = -1
         self._nav_map_version = -1
@@ -267,14 +217,9 @@ class GroundNavigation:
         if self.goal is not None and not self.goal.explore:
             self.goal_ticks[source] += 1
 
-    def _scan(self, obs: Mapping[str, Any], view: RobotView) -> tuple[np.ndarray | None, np.ndarray | None]:
-        """The laser scan with the remembered contacts drawn in (:class:`ContactMemory`)."""
-        ranges, angles = laser_scan(obs)
-        return self.contacts.scan(view.t, np.asarray(view.pose, dtype=float), ranges, angles), angles
-
     def _steer(self, source: str, theta_d: float, obs: Mapping[str, Any], view: RobotView) -> np.ndarray:
         self._count(source)
-        ranges, angles = self._scan(obs, view)
+        ranges, angles = laser_scan(obs)
         v, w = self.controller.step(
             float(wrap_angle(theta_d - view.pose[2])),
             ranges,
@@ -320,7 +265,7 @@ class GroundNavigation:
         self._tick += 1
         self._check_allocation(view, mapc)
         self._visited.add(self._cell(view.pose[:2]))
-        ranges, angles = self._scan(obs, view)
+        ranges, angles = laser_scan(obs)
         back = self._unstick(view, obs) if self.tilt.mode == "drive" else None  # the guard backs out itself
         if back is not None:
             self._count("unstick")
@@ -523,7 +468,7 @@ class GroundNavigation:
             if g.stalls >= c.max_stalls:
                 self._give_up(view, "no progress")
                 self._count("explore")
-                v, w = self.explorer.step(view.pose, *self._scan(obs, view), self.dt, rpy=_rpy(obs))
+                v, w = self.explorer.step(view.pose, *laser_scan(obs), self.dt, rpy=_rpy(obs))
                 return ground_action(v, w)
         if seen is not None and d <= 2.0 * c.final_radius_m:
             return self._steer("victim_camera", bearing(xy, seen), obs, view)
@@ -691,8 +636,6 @@ class GroundNavigation:
             self._reverse_until = t + c.reverse_s
             self._reverse_turn = float(self.rng.choice([-0.6, 0.6]))
             self._motion_ref = (t + c.reverse_s, xy, scan)
-            if c.contact_memory:
-                self.contacts.wedged(t, np.asarray(view.pose, dtype=float))
             self.controller.reset()
             self.events.append((t, "replan", f"{self.name}: wedged, backing out"))
             return ground_action(-c.reverse_speed, self._reverse_turn)
