@@ -142,8 +142,9 @@ class DynamicEM:
     the covariance of a new state comes from its nearest rows with a dim a row does not observe
     counting as distance 1 (:meth:`_local_covariance`). With ``missing_aware=False`` (the ablation,
     the rule before docs/mapping.md "The BIC price with missing data") the price is that of all D
-    dims and neighbours are ranked on their observed dims only: on the earthquake mission's rows the
-    map then stopped at about half the states each kind's rows support alone.
+    dims and neighbours are ranked on their observed dims only: on one earthquake mission's rows it
+    kept 7-8 states where a Gaussian mixture of each kind's rows alone has its lowest BIC at 10 and
+    15 components (docs/mapping.md; 6-14 with the aware search).
 
     State ids are stable: after each fit the new states are matched to the states before it by
     ``scipy.optimize.linear_sum_assignment`` on the Bhattacharyya distance; pairs closer than
@@ -1055,9 +1056,8 @@ class DynamicEM:
         robots: the ATRV-Jr's and the blimp's blocks share few dims) a state that owns one kind's rows
         has the other block's mean and covariance, and the cross covariances, left where its
         initialisation put them -- no data fits them -- so charging them would price every
-        single-kind state as if it spanned both kinds, and the map would stop growing at about half
-        the states each kind's rows support alone (docs/mapping.md, "The BIC price with missing
-        data")."""
+        single-kind state as if it spanned both kinds, and the map would stop growing early
+        (docs/mapping.md, "The BIC price with missing data")."""
         w = es.resp[:, j]
         n_j = float(w.sum())
         D = data.D
