@@ -342,11 +342,19 @@ def _check_server_config(changes: Any) -> None:
     unknown = sorted(set(changes) - names)
     if unknown:
         raise ValueError(f"options.server_config: unknown fields {unknown}")
+    defaults = {f.name: f.default for f in fields(ServerConfig)}
     for key, value in changes.items():
-        if not isinstance(value, int | float | str):
-            raise ValueError(
-                f"options.server_config.{key}: expected a number or a string, got {value!r}"[:160]
-            )
+        want = type(defaults[key])
+        if want is bool:
+            ok, what = isinstance(value, bool), "true or false"
+        elif want in (int, float):
+            ok, what = isinstance(value, int | float) and not isinstance(value, bool), "a number"
+        elif want is str:
+            ok, what = isinstance(value, str), "a string"
+        else:  # a field without a scalar default (allocation): not settable here
+            ok, what = False, "a field set by the mission, not by options"
+        if not ok:
+            raise ValueError(f"options.server_config.{key}: expected {what}, got {value!r}"[:160])
         if isinstance(value, float) and not math.isfinite(value):  # a default's inf is left out, not written
             raise ValueError(f"options.server_config.{key}: must be finite, got {value!r}")
     try:

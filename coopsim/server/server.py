@@ -120,8 +120,9 @@ class ServerConfig:
     random_state: seed of the map builder.
     em_missing_aware: the dynamic EM's structure search prices a new state by the parameters its
         rows inform and seeds its covariance with missing dims counted as distance 1
-        (``DynamicEM.missing_aware``; False = the ablation, the rule before docs/mapping.md "The BIC
-        price with missing data").
+        (``DynamicEM.missing_aware``). Off by default: its maps keep more states, and in a 2-hour
+        mission the server's cost per update grew 3x (docs/mapping.md "The BIC price with missing
+        data").
     keep_maps: how many map versions the store keeps (0 = all).
     background_mapping: run the map update (EM fit, links, annotations) in a worker thread so ingest
         and acks continue meanwhile (``coopsim serve``); off by default, because then runs depend on
@@ -153,7 +154,7 @@ class ServerConfig:
     coobs_dt_s: float = math.inf
     synchronous: str = "FULL"
     random_state: int = 0
-    em_missing_aware: bool = True
+    em_missing_aware: bool = False
     keep_maps: int = 20
     background_mapping: bool = False
     seq_window: int = 1_000_000

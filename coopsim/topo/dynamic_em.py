@@ -135,13 +135,14 @@ class DynamicEM:
     Without ``keep_statistics`` a place that is no longer observed loses its rows from the buffer
     and its state is pruned as empty (a map that follows a changing world).
 
-    Missing data in the structure search (``missing_aware``, default): heterogeneous robots' rows
+    Missing data in the structure search (``missing_aware``, off by default): heterogeneous robots' rows
     share few dims (the ATRV-Jr's and the blimp's blocks meet only in the ground surface), so a
     state that owns one kind's rows has no data on the other block. The BIC price of an addition
     then counts only the parameters the new state's rows inform (:meth:`_informed_parameters`), and
     the covariance of a new state comes from its nearest rows with a dim a row does not observe
-    counting as distance 1 (:meth:`_local_covariance`). With ``missing_aware=False`` (the ablation,
-    the rule before docs/mapping.md "The BIC price with missing data") the price is that of all D
+    counting as distance 1 (:meth:`_local_covariance`). With ``missing_aware=False`` (the default:
+    in a 2-hour mission the aware search's larger map made the server's update cost grow 3x, see
+    docs/mapping.md "The BIC price with missing data") the price is that of all D
     dims and neighbours are ranked on their observed dims only: on one earthquake mission's rows it
     kept 7-8 states where a Gaussian mixture of each kind's rows alone has its lowest BIC at 10 and
     15 components (docs/mapping.md; 6-14 with the aware search).
@@ -187,7 +188,7 @@ class DynamicEM:
         match_threshold: float = 2.0,
         history_size: int = 100_000,
         keep_statistics: bool = True,
-        missing_aware: bool = True,
+        missing_aware: bool = False,
         random_state: int | np.random.Generator | None = None,
     ):
         self.n_init_states = n_init_states
