@@ -196,3 +196,23 @@ def test_link_trail_leads_back_point_by_point_until_the_link_returns() -> None:
         long.good(np.array([float(x), 0.0]))
         assert len(long.points) <= 16
     assert np.allclose(long.points[0], [0.0, 0.0]) and np.allclose(long.points[-1], [199.0, 0.0])
+
+
+def test_a_stall_drops_the_site_cell_the_robot_explored_toward() -> None:
+    """No progress toward the victim while exploring toward a site cell (no experienced path): the
+    stall marks that cell visited and the next choice is another cell (before, the cached cell was
+    kept until the goal was given up, e.g. one inside a collapsed building's rubble)."""
+    from coopsim.agents.ground import Goal
+
+    sc = load("earthquake")
+    nav = GroundNavigation("atrvjr_0", sc, GroundConfig(), dt=0.125)
+    nav.reset(_view(0.0), np.random.default_rng(0))
+    mapc = _Client(_chain_map(), state=0, victims=[])
+    view = _view(60.0)
+    nav.goal = Goal(np.array([80.0, 10.0]), None, 50.0)
+    first = nav._explore_cell(view, nav.goal.xy)
+    assert np.array_equal(nav._explore_cell(view, nav.goal.xy), first)  # cached while it is pursued
+    nav._on_stall(view, mapc)
+    assert nav._cell(first) in nav._visited and nav.goal.cell_target is None
+    assert nav._cell(nav._explore_cell(view, nav.goal.xy)) != nav._cell(first)
+    assert "explore cell" in nav.events[-1][2]
