@@ -282,24 +282,52 @@ def _coobs_partners_loop(ta, xa, tb, xb, dt_s, r2):
 
 @pytest.mark.parametrize("seed", range(6))
 @pytest.mark.parametrize("dt_s", [math.inf, 0.3, 0.0])
-def test_kdtree_coobservation_join_equals_the_loop(seed, dt_s):
-    """server._coobs_partners (k-d tree, vectorised) gives the loop's partners exactly, ties included:
-    times on a 0.125-s grid with repeats, positions on a 1-m grid (equal distances, pairs exactly at the
-    radius), one empty side."""
-    from coopsim.server.server import _coobs_partners
+@pytest.mark.parametrize("impl", ["walk", "walk_python", "kdtree"])
+def test_coobservation_join_equals_the_loop(seed, dt_s, impl):
+    """The co-observation join (server.coobs: the compiled outward walk in time, the same walk in
+    plain Python, the k-d tree) gives the loop's partners exactly, ties included: times on a 0.125-s
+    grid with repeats, positions on a 1-m grid (equal distances, pairs exactly at the radius), one
+    empty side."""
+    from coopsim.server import coobs
 
-    rng = np.random.default_rng(seed)
-    n_a, n_b = rng.integers(1, 300, size=2)
-    ta = np.sort(0.125 * rng.integers(0, 200, n_a))
-    tb = np.sort(0.125 * rng.integers(0, 200, n_b))
-    xa = rng.integers(0, 12, (n_a, 2)).astype(float) + (0.0 if seed % 2 else rng.normal(0, 0.3, (n_a, 2)))
-    xb = rng.integers(0, 12, (n_b, 2)).astype(float)
-    r2 = 8.0**2 if seed < 3 else 2.0**2
-    want = _coobs_partners_loop(ta, xa, tb, xb, dt_s, r2)
-    got = _coobs_partners(ta, xa, tb, xb, dt_s, r2)
-    assert got == want
-    assert sum(k >= 0 for k in want) > 0 or dt_s == 0.0
-    assert _coobs_partners(ta, xa, tb[:0], xb[:0], dt_s, r2) == [-1] * n_a
+    if impl == "walk_python":
+        fn = coobs.coobs_partners_walk
+        jit, coobs._walk_jit = coobs._walk_jit, None
+    else:
+        fn = coobs.coobs_partners_walk if impl == "walk" else coobs.coobs_partners_kdtree
+        jit = coobs._walk_jit
+    try:
+        rng = np.random.default_rng(seed)
+        n_a, n_b = rng.integers(1, 300, size=2)
+        ta = np.sort(0.125 * rng.integers(0, 200, n_a))
+        tb = np.sort(0.125 * rng.integers(0, 200, n_b))
+        noise = 0.0 if seed % 2 else rng.normal(0, 0.3, (n_a, 2))
+        xa = rng.integers(0, 12, (n_a, 2)).astype(float) + noise
+        xb = rng.integers(0, 12, (n_b, 2)).astype(float)
+        r2 = 8.0**2 if seed < 3 else 2.0**2
+        want = _coobs_partners_loop(ta, xa, tb, xb, dt_s, r2)
+        assert fn(ta, xa, tb, xb, dt_s, r2) == want
+        assert sum(k >= 0 for k in want) > 0 or dt_s == 0.0
+        assert fn(ta, xa, tb[:0], xb[:0], dt_s, r2) == [-1] * n_a
+        assert fn(ta[:0], xa[:0], tb, xb, dt_s, r2) == []
+    finally:
+        coobs._walk_jit = jit
+
+
+def test_coobservation_join_of_two_robots_that_stay_together():
+    """Two robots that stay within the radius of each other for the whole buffer (the blimp following
+    the ATRV-Jr): every pair is a candidate, and the walk still gives the loop's answer — each row of
+    A the untaken row of B nearest in time, all rows joined when B has as many."""
+    from coopsim.server.coobs import coobs_partners, coobs_partners_kdtree
+
+    rng = np.random.default_rng(7)
+    ta = np.sort(rng.uniform(0, 400, 400))
+    tb = np.sort(rng.uniform(0, 400, 500))
+    xa, xb = rng.normal(0, 1.5, (400, 2)), rng.normal(0, 1.5, (500, 2))
+    want = _coobs_partners_loop(ta, xa, tb, xb, math.inf, 64.0)
+    assert coobs_partners(ta, xa, tb, xb, math.inf, 64.0) == want
+    assert coobs_partners_kdtree(ta, xa, tb, xb, math.inf, 64.0) == want
+    assert min(want) >= 0 and len(set(want)) == 400
 
 
 # ------------------------------------------------------------------------------ positions in the store

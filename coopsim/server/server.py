@@ -37,7 +37,6 @@ first ``pump`` after it finishes.
 from __future__ import annotations
 
 import contextlib
-import itertools
 import logging
 import math
 import time as _time
@@ -54,6 +53,7 @@ from coopsim.errors import CoopsimError
 from coopsim.server import messages as M
 from coopsim.server.allocation import AllocationConfig, VictimAllocator
 from coopsim.server.builder import DynamicEMBuilder, MapBuilder, assign_states
+from coopsim.server.coobs import coobs_partners
 from coopsim.server.fairness import PeerQueue
 from coopsim.server.store import RobotRecord, Store, StoreFault
 from coopsim.server.transport import ServerEndpoint
@@ -286,47 +286,6 @@ def _blas_limit(threads: int) -> Any:
 
 def _position(p: np.ndarray) -> tuple[float, float] | None:
     return None if np.isnan(p).any() else (float(p[0]), float(p[1]))
-
-
-def _coobs_partners(
-    ta: np.ndarray, xa: np.ndarray, tb: np.ndarray, xb: np.ndarray, dt_s: float, r2: float
-) -> list[int]:
-    """The co-observation join of two robots' streams (:meth:`MappingServer.em_rows`): for each
-    observation i of A (times ``ta`` ascending, positions ``xa`` (n, 2)), in time order, the index of
-    its partner in B (``tb`` ascending, ``xb``), or -1: among B's observations not yet taken, at most
-    ``dt_s`` apart in time and at most ``sqrt(r2)`` apart in (x, y), the nearest in time, then in
-    space, then the first in B's order.
-
-    The same answer as testing every i against every untaken k in turn (the loop it replaced: ~15
-    NumPy calls per observation, 60-90 ms per map update of the default mission): a k-d tree gives the
-    pairs within a slightly larger radius, the exact test (the same squared distance the loop computed)
-    and the time window keep the pairs, which are sorted once by their keys; only the greedy pass over
-    them is sequential."""
-    from scipy.spatial import cKDTree
-
-    n_a = len(ta)
-    out = [-1] * n_a
-    if n_a == 0 or len(tb) == 0:
-        return out
-    near = cKDTree(xb).query_ball_point(xa, math.sqrt(r2) * (1.0 + 1e-6) + 1e-9, return_sorted=False)
-    counts = np.fromiter(map(len, near), dtype=np.intp, count=n_a)
-    i = np.repeat(np.arange(n_a), counts)
-    k = np.fromiter(itertools.chain.from_iterable(near), dtype=np.intp, count=int(counts.sum()))
-    d2 = (xb[k, 0] - xa[i, 0]) ** 2 + (xb[k, 1] - xa[i, 1]) ** 2  # as ((xb[k] - xa[i]) ** 2).sum()
-    lo = np.searchsorted(tb, ta - dt_s, side="left")
-    hi = np.searchsorted(tb, ta + dt_s, side="right")
-    ok = (d2 <= r2) & (k >= lo[i]) & (k < hi[i])
-    i, k, d2 = i[ok], k[ok], d2[ok]
-    order = np.lexsort((k, d2, np.abs(tb[k] - ta[i]), i))  # by row of A, then time gap, distance, index
-    taken = bytearray(len(tb))
-    cur = -1
-    for ii, kk in zip(i[order].tolist(), k[order].tolist(), strict=True):
-        if ii == cur or taken[kk]:
-            continue
-        out[ii] = kk
-        taken[kk] = 1
-        cur = ii
-    return out
 
 
 @dataclass(frozen=True)
@@ -915,7 +874,7 @@ class MappingServer:
                     xa = np.array([r.position for r in A], dtype=float)
                     tb = np.array([r.time for r in B])
                     xb = np.array([r.position for r in B], dtype=float)
-                    for i, k in enumerate(_coobs_partners(ta, xa, tb, xb, cfg.coobs_dt_s, r2)):
+                    for i, k in enumerate(coobs_partners(ta, xa, tb, xb, cfg.coobs_dt_s, r2)):
                         if k >= 0:
                             partner[id(A[i])], partner[id(B[k])] = B[k], A[i]
         out: list[_EMRow] = []
