@@ -665,7 +665,7 @@ class TopologicalMap:
                     m2 = _kernels.mahalanobis2(Linv, mu, chunk[0])[:, None]
                 else:
                     diff = chunk[None, :, :] - mu[:, None, :]  # (K, t, d)
-                    z = np.einsum("kij,ktj->kti", Linv, diff)
+                    z = np.matmul(diff, Linv.transpose(0, 2, 1))  # L^-1 (o - mu): BLAS, 4-6x einsum's loop
                     m2 = np.einsum("kti,kti->kt", z, z)  # (K, t)
                 comp = const[:, None] - 0.5 * m2
                 if distance:
