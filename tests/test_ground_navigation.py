@@ -216,3 +216,137 @@ def test_a_stall_drops_the_site_cell_the_robot_explored_toward() -> None:
     assert nav._cell(first) in nav._visited and nav.goal.cell_target is None
     assert nav._cell(nav._explore_cell(view, nav.goal.xy)) != nav._cell(first)
     assert "explore cell" in nav.events[-1][2]
+
+
+# ---------------------------------------------------------------------------------- plan continuity
+
+
+def _victim(state: int | None, t: float = 1.0) -> dict:
+    return {"x": 60.0, "y": 10.0, "robot_id": "blimp_0", "state_id": state, "time": t, "confidence": 1.0}
+
+
+def _tick(nav: GroundNavigation, mapc: _Client, t: float, new_obs: bool = True) -> float:
+    """One control tick (a new observation every tick when ``new_obs``); returns the turn rate Ω."""
+    if new_obs:
+        mapc.n_observations += 1
+    act = nav.act(_obs(t), _view(t), mapc, False)  # a scan that changes: no wedge
+    return float(act[1])
+
+
+@pytest.mark.parametrize("hold", [10.0, 0.0])
+def test_lost_in_transit_the_robot_keeps_the_planned_link_for_the_hold_then_falls_back(hold: float) -> None:
+    """(4.26)-(4.27): on the link 0 -> 1 (θ_01 = north; the victim is straight east) the localizer goes
+    flat. For ``transit_hold_s`` after the last localized plan step the robot keeps θ_01 (a left turn
+    from facing east, counted ``link_transit``), then it falls back to the straight bearing (east: no
+    turn). With the hold at 0 (main's behaviour) it falls back as soon as the held state is dropped."""
+    sc = load("earthquake")
+    nav = GroundNavigation("atrvjr_0", sc, GroundConfig(transit_hold_s=hold), dt=0.125)
+    nav.reset(_view(0.0), np.random.default_rng(0))
+    mapc = _Client(_chain_map(), state=0, victims=[_victim(3)])
+    t = 50.0
+    for _ in range(16):  # localized in 0: plan steps by θ_01
+        _tick(nav, mapc, t)
+        t += 0.125
+    assert nav.goal_ticks["link_heading"] >= 15
+    t_last = t - 0.125
+    mapc._state = None  # flat posterior: no state named from here on
+    seen = []
+    while t < t_last + hold + 4.0:
+        before = dict(nav.goal_ticks)
+        w = _tick(nav, mapc, t)
+        src = next(k for k, v in nav.goal_ticks.items() if v != before.get(k, 0))
+        seen.append((t - t_last, src, w))
+        t += 0.125
+    # the first state_hold (3) observations keep the held state: plan steps as before
+    assert all(s == "link_heading" for dt, s, _ in seen[:2])
+    last_plan = max(dt for dt, s, _ in seen if s == "link_heading")  # the hold runs from here
+    seen = [(dt - last_plan, s, w) for dt, s, w in seen]
+    if hold > 0:
+        transit = [(dt, w) for dt, s, w in seen if s == "link_transit"]
+        assert transit and min(dt for dt, _ in transit) < 0.5 and max(dt for dt, _ in transit) <= hold
+        assert max(dt for dt, _ in transit) > hold - 0.25  # kept up to the bound
+        assert all(w > 0.3 for _, w in transit)  # still turning north, toward θ_01
+    else:
+        assert nav.goal_ticks["link_transit"] == 0
+    after = [(dt, s, w) for dt, s, w in seen if dt > hold + 0.25]
+    assert after and all(s == "bearing" for _, s, _ in after), sorted({s for _, s, _ in after})
+    assert abs(after[-1][2]) < 0.1  # straight east, toward the victim's reported position
+    # localized again: plan steps resume
+    mapc._state = 0
+    for _ in range(4):
+        _tick(nav, mapc, t)
+        t += 0.125
+    assert nav.goal_ticks["link_heading"] > 16
+
+
+def test_a_stall_in_transit_marks_the_kept_link_failed() -> None:
+    nav = GroundNavigation("atrvjr_0", load("earthquake"), GroundConfig(), dt=0.125)
+    nav.reset(_view(0.0), np.random.default_rng(0))
+    mapc = _Client(_chain_map(), state=0, victims=[_victim(3)])
+    for k in range(8):
+        _tick(nav, mapc, 50.0 + k / 8)
+    mapc._state = None
+    for k in range(8):
+        _tick(nav, mapc, 51.0 + k / 8)
+    assert nav._held is None and nav._transit is not None
+    nav._on_stall(_view(52.0), mapc)
+    assert "link 0->1 marked failed" in nav.events[-1][2] and nav._transit is None
+
+
+@pytest.mark.parametrize("refresh", [True, False])
+def test_the_goal_state_is_read_again_from_a_new_map_version(refresh: bool) -> None:
+    """The EM refit removed the goal victim's state 3; the newer map annotates the victim's sighting
+    in state 2. With ``goal_state_refresh`` the robot plans to state 2 ([0, 1, 2]); without it the
+    goal keeps the vanished id and no plan is made (it explores)."""
+    m = _chain_map()
+    nav = GroundNavigation("atrvjr_0", load("earthquake"), GroundConfig(goal_state_refresh=refresh), dt=0.125)
+    nav.reset(_view(0.0), np.random.default_rng(0))
+    mapc = _Client(m, state=0, victims=[_victim(3)])
+    for k in range(8):
+        _tick(nav, mapc, 50.0 + k / 8)
+    assert nav.goal.state_id == 3 and nav.plan_log[-1]["sequence"] == [0, 1, 2, 3]
+    m2 = m.copy()
+    m2.remove_state(3)
+    mapc.map, mapc.map_version = m2, 2
+    mapc._update = SimpleNamespace(annotations={"victims": [_victim(None, 1.0), _victim(2, 5.0)]})
+    n_plans = len(nav.plan_log)
+    for k in range(8):
+        _tick(nav, mapc, 52.0 + k / 8)
+    if refresh:
+        assert nav.goal.state_id == 2
+        assert nav.plan_log[-1]["sequence"] == [0, 1, 2] and len(nav.plan_log) > n_plans
+        assert nav.goal_ticks["link_heading"] >= 15
+    else:
+        assert nav.goal.state_id == 3 and len(nav.plan_log) == n_plans
+        assert nav.goal_ticks["link_heading"] <= 8
+
+
+def test_the_refresh_prefers_a_state_the_robot_can_recognise() -> None:
+    """Two sightings of one victim: the later one in a state only the blimp has rows in (no ATRV-Jr
+    visits), the earlier one in a state the ATRV-Jr has observed; the goal is the latter."""
+    m = _chain_map()
+    m.update_state(2, annotations={"visits": {"atrv_jr": 12, "blimp": 3}})
+    m.update_state(3, annotations={"visits": {"blimp": 20}})
+    nav = GroundNavigation("atrvjr_0", load("earthquake"), GroundConfig(), dt=0.125)
+    nav.reset(_view(0.0), np.random.default_rng(0))
+    mapc = _Client(m, state=0, victims=[_victim(3, 9.0), _victim(2, 1.0)])  # adopted with state 3
+    for k in range(4):
+        _tick(nav, mapc, 50.0 + k / 8)
+    assert nav.goal.state_id == 2
+
+
+@pytest.mark.parametrize(
+    "field, bad",
+    [
+        ("transit_hold_s", -1.0),
+        ("transit_hold_s", math.nan),
+        ("transit_hold_s", math.inf),
+        ("transit_hold_s", "10"),
+        ("transit_hold_s", True),
+        ("goal_state_refresh", "yes"),
+        ("goal_state_refresh", 1),
+    ],
+)
+def test_bad_continuity_options_are_refused(field: str, bad: object) -> None:
+    with pytest.raises(ValueError, match=f"ground.{field}"):
+        GroundConfig(**{field: bad})
