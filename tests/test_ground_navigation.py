@@ -280,7 +280,7 @@ def test_lost_in_transit_the_robot_keeps_the_planned_link_for_the_hold_then_fall
 
 
 def test_a_stall_in_transit_marks_the_kept_link_failed() -> None:
-    nav = GroundNavigation("atrvjr_0", load("earthquake"), GroundConfig(), dt=0.125)
+    nav = GroundNavigation("atrvjr_0", load("earthquake"), GroundConfig(transit_hold_s=10.0), dt=0.125)
     nav.reset(_view(0.0), np.random.default_rng(0))
     mapc = _Client(_chain_map(), state=0, victims=[_victim(3)])
     for k in range(8):
@@ -327,7 +327,7 @@ def test_the_refresh_prefers_a_state_the_robot_can_recognise() -> None:
     m = _chain_map()
     m.update_state(2, annotations={"visits": {"atrv_jr": 12, "blimp": 3}})
     m.update_state(3, annotations={"visits": {"blimp": 20}})
-    nav = GroundNavigation("atrvjr_0", load("earthquake"), GroundConfig(), dt=0.125)
+    nav = GroundNavigation("atrvjr_0", load("earthquake"), GroundConfig(goal_state_refresh=True), dt=0.125)
     nav.reset(_view(0.0), np.random.default_rng(0))
     mapc = _Client(m, state=0, victims=[_victim(3, 9.0), _victim(2, 1.0)])  # adopted with state 3
     for k in range(4):
@@ -350,3 +350,9 @@ def test_the_refresh_prefers_a_state_the_robot_can_recognise() -> None:
 def test_bad_continuity_options_are_refused(field: str, bad: object) -> None:
     with pytest.raises(ValueError, match=f"ground.{field}"):
         GroundConfig(**{field: bad})
+
+
+def test_the_continuity_options_are_off_by_default() -> None:
+    """Measured without gain (docs/evaluation.md "v8"): the defaults keep the behaviour before."""
+    c = GroundConfig()
+    assert c.transit_hold_s == 0.0 and c.goal_state_refresh is False

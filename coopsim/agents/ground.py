@@ -21,8 +21,20 @@ that it has not reached yet. Toward a goal it navigates topologically:
 4. **The last metres**: inside the goal state, or within ``final_radius_m`` of the victim, the robot
    heads for the victim — where its own camera sees it (``victim_camera``, the honest metric tool
    of DESIGN.md §5), else the reported position (``final_approach``, covered victims the ground
-   camera cannot see). When the robot cannot localize (lost / outside the map) it heads for the
-   reported position (``bearing``) until it can.
+   camera cannot see).
+5. **In transit** (4.26)-(4.27): from s_i to s_j the robot keeps θ_d = θ_ij until it recognises the
+   next state, so when the localizer names no state (lost: a flat posterior, or "outside the map")
+   it keeps the last planned step — θ_ij of its link, or the heading toward where it was in s_j —
+   for at most ``transit_hold_s`` after the last localized plan step (``link_transit``). Beyond
+   that, or with no planned step to keep, it heads for the reported position (``bearing``) until it
+   can localize. ``transit_hold_s = 0`` (the default) is the bearing at once.
+6. **The goal's state** is re-read from every new map version (``goal_state_refresh``): the dynamic
+   EM removes and adds states, so the state id annotated when the goal was taken may have left the
+   map (the robot then had no goal state to plan to and explored); among the victim's sightings
+   (within ``confirm_radius_m``) whose state is in the map it takes one its kind has observations in
+   (a state it can recognise), then the latest. Off by default, like the transit hold: in the
+   earthquake batch of docs/evaluation.md ("v8") neither raised the plan-steered share or the
+   victims reached.
 
 The navigation acts on the localized state once the localizer has named it on ``state_hold``
 consecutive observations (hysteresis against the flicker at the boundary of two look-alike states).
@@ -106,8 +118,10 @@ class GroundConfig:
     choose_every: int = 8
     state_hold: int = 3
     follow_allocation: bool = True  # drive only to the victim the server's allocation gives (teamwork.py)
-    transit_hold_s: float = 10.0  # lost in transit: keep the planned link's heading this long (0: off)
-    goal_state_refresh: bool = True  # re-read the goal victim's state from every new map version
+    # issue 11 (docs/navigation.md "The ground robot on the plan"): off by default — measured, neither
+    # raised the plan-steered share nor the victims reached (docs/evaluation.md "v8")
+    transit_hold_s: float = 0.0  # lost in transit: keep the planned link's heading this long (0: off)
+    goal_state_refresh: bool = False  # re-read the goal victim's state from every new map version
 
     def __post_init__(self) -> None:
         if self.navigation not in ("topological", "bearing"):
