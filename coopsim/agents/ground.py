@@ -74,7 +74,7 @@ __all__ = ["GroundConfig", "GroundNavigation", "Goal", "PLAN_SOURCES"]
 log = logging.getLogger(__name__)
 
 #: steering sources that are a step of a topological plan
-PLAN_SOURCES = ("link_heading", "plan_state", "frontier_plan", "frontier_heading")
+PLAN_SOURCES = ("link_heading", "plan_state", "link_transit", "frontier_plan", "frontier_heading")
 
 
 @dataclass(frozen=True)
@@ -106,10 +106,19 @@ class GroundConfig:
     choose_every: int = 8
     state_hold: int = 3
     follow_allocation: bool = True  # drive only to the victim the server's allocation gives (teamwork.py)
+    transit_hold_s: float = 10.0  # lost in transit: keep the planned link's heading this long (0: off)
+    goal_state_refresh: bool = True  # re-read the goal victim's state from every new map version
 
     def __post_init__(self) -> None:
         if self.navigation not in ("topological", "bearing"):
             raise ValueError(f"navigation must be 'topological' or 'bearing', got {self.navigation!r}")
+        h = self.transit_hold_s
+        if isinstance(h, bool) or not isinstance(h, (int, float)) or not math.isfinite(h) or h < 0:
+            raise ValueError(f"ground.transit_hold_s must be a finite number of seconds >= 0, got {h!r}")
+        if not isinstance(self.goal_state_refresh, bool):
+            raise ValueError(
+                f"ground.goal_state_refresh must be true or false, got {self.goal_state_refresh!r}"
+            )
 
 
 @dataclass
@@ -126,6 +135,7 @@ class Goal:
     stalls: int = 0
     victim_id: int | None = None  # the server allocation's victim id (None without an allocation)
     cell_target: np.ndarray | None = None  # the site cell explored toward when no plan reaches it
+    map_version: int = -1  # the map version its state_id was last read from (goal_state_refresh)
 
     @property
     def explore(self) -> bool:
@@ -193,6 +203,9 @@ class GroundNavigation:
         self._held: int | None = None  # the navigation's state (see _nav_state)
         self._candidate: tuple[int | None, int] = (None, 0)
         self._seen_obs = -1
+        # the last planned step steered (t, source, θ_d or NaN, the next state, the goal's state): what
+        # the robot keeps in transit when the localizer names no state (transit_hold_s)
+        self._transit: tuple[float, str, float, int, int] | None = None
         self.allocation = SharedAllocation(name) if config.follow_allocation else None
 
     def reset(self, view: RobotView, rng: np.random.Generator) -> None:
@@ -491,6 +504,9 @@ class GroundNavigation:
         failed: list[tuple[int, int]] = []
         if opening is not None and opening[1] is not None:
             failed.append((opening[0], opening[1]))  # the other kind's link did not take us there
+        transit, self._transit = self._transit, None
+        if cur is None and transit is not None and transit[4] is g:
+            failed.append((transit[1], transit[2]))  # the link kept in transit did not take us there
         if nav is not None and cur is not None and nav.sequence and cur in nav.sequence:
             k = nav.sequence.index(cur)
             if k + 1 < len(nav.sequence):
@@ -511,8 +527,14 @@ class GroundNavigation:
         g, nav, xy = self.goal, self.navigator, np.asarray(view.pose[:2], dtype=float)
         assert g is not None
         cur = self._nav_state(mapc)
-        if nav is None or cur is None or mapc.map is None:
-            return self._steer("bearing", bearing(xy, target), obs, view)  # cannot localize yet
+        if nav is None or mapc.map is None:
+            return self._steer("bearing", bearing(xy, target), obs, view)  # no map yet
+        self._refresh_goal_state(view, mapc)
+        if cur is None:  # lost / outside the map: in transit keep the planned link (4.26)-(4.27)
+            held = self._transit_step(obs, view, mapc)
+            if held is not None:
+                return held
+            return self._steer("bearing", bearing(xy, target), obs, view)  # cannot localize
         if g.state_id is None or g.state_id not in mapc.map:
             return self._explore_toward(obs, view, mapc, cur, None, target)
         if nav.goal != g.state_id:
@@ -539,9 +561,80 @@ class GroundNavigation:
             return self._steer("final_approach", bearing(xy, target), obs, view)
         if cmd.unreachable or cmd.next_state is None:
             return self._explore_toward(obs, view, mapc, cur, g.state_id, target)
-        return self._follow_link(
-            obs, view, mapc, cmd.next_state, cmd.theta_d, cmd.theta_count, "link_heading"
-        )
+        act = self._follow_link(obs, view, mapc, cmd.next_state, cmd.theta_d, cmd.theta_count, "link_heading")
+        self._last_plan_step(view, cur, cmd.next_state, cmd.theta_d, cmd.theta_count, mapc)
+        return act
+
+    def _last_plan_step(
+        self, view: RobotView, cur: int, nxt: int, theta: float, count: float, mapc: MapClient
+    ) -> None:
+        """Remember the planned step just steered (for :meth:`_transit_step`); forgotten when it was
+        no plan step (the bearing fall-back of :meth:`_follow_link`)."""
+        if math.isfinite(theta) and count >= self.config.theta_min_count:
+            self._transit = (view.t, cur, nxt, float(theta), self.goal)
+        elif mapc.remembered_position(nxt) is not None:
+            self._transit = (view.t, cur, nxt, math.nan, self.goal)
+        else:
+            self._transit = None
+
+    def _transit_step(self, obs: Mapping[str, Any], view: RobotView, mapc: MapClient) -> np.ndarray | None:
+        """In transit from s_i to s_j the robot keeps θ_d = θ_ij until it recognises the next state
+        (4.26)-(4.27): when the localizer names no state (a flat posterior, "outside the map"), keep
+        the last planned step — θ_ij of its link, or the heading toward where the robot was in s_j —
+        for at most ``transit_hold_s`` after the last localized plan step (``link_transit``). None:
+        no planned step to keep (the goal changed, the hold ran out, s_j left the map, or off)."""
+        tr, c = self._transit, self.config
+        if tr is None or c.transit_hold_s <= 0:
+            return None
+        t0, _i, nxt, theta, goal = tr
+        if goal is not self.goal or view.t - t0 > c.transit_hold_s or mapc.map is None or nxt not in mapc.map:
+            self._transit = None
+            return None
+        if math.isfinite(theta):
+            return self._steer("link_transit", theta, obs, view)
+        pos = mapc.remembered_position(nxt)
+        if pos is None or np.linalg.norm(pos - view.pose[:2]) <= 1.0:
+            self._transit = None
+            return None
+        return self._steer("link_transit", bearing(view.pose[:2], pos), obs, view)
+
+    def _refresh_goal_state(self, view: RobotView, mapc: MapClient) -> None:
+        """With ``goal_state_refresh``, on every new map version re-read the goal victim's state from
+        the map's victim annotations (the dynamic EM removes and adds states; a state id read when the
+        goal was taken may have left the map, and a later sighting may sit in a state the robot can
+        recognise): among the sightings within ``confirm_radius_m`` of the goal whose state is in the
+        map, the one whose state the robot's kind has observations in (its own view, see
+        :meth:`MapClient.own_view`), then the latest."""
+        g = self.goal
+        if not self.config.goal_state_refresh or g is None or g.explore or mapc.map is None:
+            return
+        if g.map_version == mapc.map_version:
+            return
+        g.map_version = mapc.map_version
+        upd = mapc.map_update
+        if upd is None:
+            return
+        m, best = mapc.map, None
+        for v in upd.annotations.get("victims", []):
+            sid = v.get("state_id")
+            if sid is None or sid not in m:
+                continue
+            if math.hypot(float(v["x"]) - g.xy[0], float(v["y"]) - g.xy[1]) > self.config.confirm_radius_m:
+                continue
+            visits = m.state(int(sid)).annotations.get("visits") or {}
+            own = float(visits.get(mapc.kind, 0)) >= mapc.min_kind_rows
+            key = (own, float(v.get("time", 0.0)))
+            if best is None or key > best[0]:
+                best = (key, int(sid))
+        if best is not None and best[1] != g.state_id:
+            self.events.append(
+                (
+                    view.t,
+                    "replan",
+                    f"{self.name}: goal state {g.state_id} -> {best[1]} (map v{mapc.map_version})",
+                )
+            )
+            g.state_id = best[1]
 
     def _follow_link(
         self,

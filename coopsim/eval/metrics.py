@@ -99,6 +99,7 @@ METRICS: dict[str, str] = {
         for s, what in (
             ("link_heading", "θ_ij of the next planned link, (4.26)"),
             ("plan_state", "toward the next planned state"),
+            ("link_transit", "the last planned step kept in transit while lost, (4.26)-(4.27)"),
             ("victim_camera", "the last metres to a victim its own camera sees"),
             ("bearing", "straight bearing to the goal position"),
             ("explore", "exploration toward the frontier"),
@@ -107,10 +108,14 @@ METRICS: dict[str, str] = {
             ("learn", "learning-phase random exploration"),
             ("comms_return", "returning toward the last good radio link"),
             ("keep_inside", "back onto the site from beyond its edge (EKF pose)"),
+            ("final_approach", "toward the reported victim inside the goal's state or its last metres"),
+            ("frontier_plan", "the next link of a plan to the frontier of its own links"),
+            ("frontier_heading", "at the frontier, the heading of the other kind's link out of it"),
         )
     },
     "goal_driving_ticks": "control ticks the ground robots drove with a victim as their goal",
-    "plan_steer_share": "share of those ticks steered by a plan step (link_heading + plan_state)",
+    "plan_steer_share": "share of those ticks steered by a plan step (link_heading + plan_state + "
+    "link_transit)",
     "plans": "plans the ground robots made",
     "plans_far": "plans toward goals more than 30 m away",
     "plan_len_far_mean": "mean plan length (states) of the plans toward goals more than 30 m away",
@@ -294,7 +299,7 @@ def wilson_ci(k: int | float, n: int | float) -> tuple[float, float, float]:
 
 
 #: steering sources that count as "steered by a plan step" (θ_ij of the next link, or the next state)
-PLAN_SOURCES = ("link_heading", "plan_state")
+PLAN_SOURCES = ("link_heading", "plan_state", "link_transit")
 
 
 def steering_metrics(
