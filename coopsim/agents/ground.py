@@ -217,9 +217,9 @@ class GroundNavigation:
         self._held: int | None = None  # the navigation's state (see _nav_state)
         self._candidate: tuple[int | None, int] = (None, 0)
         self._seen_obs = -1
-        # the last planned step steered (t, source, θ_d or NaN, the next state, the goal's state): what
-        # the robot keeps in transit when the localizer names no state (transit_hold_s)
-        self._transit: tuple[float, str, float, int, int] | None = None
+        # the last planned step steered (t, its state s_i, the next state s_j, θ_d or NaN, the goal):
+        # what the robot keeps in transit when the localizer names no state (transit_hold_s)
+        self._transit: tuple[float, int, int, float, Goal] | None = None
         self.allocation = SharedAllocation(name) if config.follow_allocation else None
 
     def reset(self, view: RobotView, rng: np.random.Generator) -> None:
