@@ -2,8 +2,9 @@
 
 Reads a ``coopsim eval`` results.csv, pairs the runs of two variants by (scenario, seed), and writes a
 markdown table: each variant's mean over *all* its paired runs, the mean paired difference and the
-two-sided Wilcoxon signed-rank p (scipy; "–" when every difference is zero). Runs whose status is not
-``ok`` are counted and left out of the pairs.
+two-sided Wilcoxon signed-rank p (scipy; "–" when every difference is zero). ``loc_minus_grid20`` is
+a run's localization accuracy minus its 20 m EKF-grid null. Runs whose status is not ``ok`` are
+counted and left out of the pairs.
 
 Run: ``python -m coopsim.experiments.paired docs/results/view_search/results.csv view default
 --out docs/results/view_search/paired.md``.
@@ -33,6 +34,7 @@ DEFAULT_METRICS = (
     "localization_accuracy",
     "loc_null_grid20",
     "loc_null_one_state",
+    "loc_minus_grid20",
     "localization_accuracy_heldout",
     "loc_null_grid20_heldout",
     "path_length_ground_m",
@@ -40,6 +42,10 @@ DEFAULT_METRICS = (
     "spl_mean",
     "server_latency_s",
 )
+
+
+#: measures derived from two columns of a row: name -> (column, column subtracted from it)
+DERIVED = {"loc_minus_grid20": ("localization_accuracy", "loc_null_grid20")}
 
 
 def _float(x: str) -> float:
@@ -73,11 +79,17 @@ def paired_table(path: Path, a: str, b: str, metrics: Sequence[str] = DEFAULT_ME
         f"| measure | {a} | {b} | paired difference | Wilcoxon p |",
         "|---|---|---|---|---|",
     ]
+
+    def col(r: dict[str, str], m: str) -> float:
+        if m in DERIVED:
+            return _float(r.get(DERIVED[m][0], "")) - _float(r.get(DERIVED[m][1], ""))
+        return _float(r.get(m, ""))
+
     for m in metrics:
-        if m not in rows[0]:
+        if m not in rows[0] and m not in DERIVED:
             continue
-        x = np.array([_float(runs[a][k][m]) for k in keys])
-        y = np.array([_float(runs[b][k][m]) for k in keys])
+        x = np.array([col(runs[a][k], m) for k in keys])
+        y = np.array([col(runs[b][k], m) for k in keys])
         ok = np.isfinite(x) & np.isfinite(y)
         if not ok.any():
             continue

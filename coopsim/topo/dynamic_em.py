@@ -147,6 +147,21 @@ class DynamicEM:
     kept 7-8 states where a Gaussian mixture of each kind's rows alone has its lowest BIC at 10 and
     15 components (docs/mapping.md; 6-14 with the aware search).
 
+    Per-view structure search (``view_search``, off by default) and per-view state probabilities
+    (``view_weights``, off by default), docs/mapping.md "Per-view structure search". A *view* is the
+    set of dims one robot kind observes, found from the missingness patterns (:meth:`_views`). With
+    ``view_search`` the additions take the views in turn: the new state is seeded by the 5.2.3
+    methods on that view's rows only, with the features' whole variance on the other views' dims
+    (:meth:`_view_new_state`), and it is kept when the gain in L(S) (5.4) on that view's rows exceeds
+    that view's BIC price 1/2 (d_v + d_v(d_v+1)/2 + 1) log t_v and L(S) of all rows rises; the search
+    stops after ``max_add_attempts`` consecutive rejections per view. With ``view_weights`` the
+    E-step (5.10) uses c_j^(v), (5.13) on view v's rows (:meth:`_view_probabilities`), in place of
+    the shared c_j: with one c_j a state holding one kind's place and the other kind's (any other)
+    place saves weight against two single-kind states, so the likelihood pairs the kinds' places
+    in states at random. Rows of several views (co-observation rows) and of none use c_j; the map
+    keeps c_j as its priors. On one mission's rows the two together keep 15-19 states where the
+    default keeps 7-9; the search alone, or the weights alone, do not raise the pooled purity.
+
     State ids are stable: after each fit the new states are matched to the states before it by
     ``scipy.optimize.linear_sum_assignment`` on the Bhattacharyya distance; pairs closer than
     ``match_threshold`` keep the old id, the others get fresh ids; an id is never reused.
