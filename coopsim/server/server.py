@@ -123,6 +123,13 @@ class ServerConfig:
         (``DynamicEM.missing_aware``). Off by default: its maps keep more states, and in a 2-hour
         mission the server's cost per update grew 3x (docs/mapping.md "The BIC price with missing
         data").
+    em_view_search: the dynamic EM's per-view structure search (``DynamicEM.view_search``): new states
+        are seeded on one robot kind's rows (views, found from the missingness patterns) in turn and
+        judged by the gain on that view's rows against that view's BIC price (docs/mapping.md
+        "Per-view structure search"). Off by default.
+    em_view_weights: per-view state probabilities c_j^(v) in the EM (``DynamicEM.view_weights``),
+        so that the shared c_j does not reward pairing one kind's place with another kind's in a
+        state (docs/mapping.md "Per-view structure search"). Off by default.
     keep_maps: how many map versions the store keeps (0 = all).
     background_mapping: run the map update (EM fit, links, annotations) in a worker thread so ingest
         and acks continue meanwhile (``coopsim serve``); off by default, because then runs depend on
@@ -155,6 +162,8 @@ class ServerConfig:
     synchronous: str = "FULL"
     random_state: int = 0
     em_missing_aware: bool = False
+    em_view_search: bool = False
+    em_view_weights: bool = False
     keep_maps: int = 20
     background_mapping: bool = False
     seq_window: int = 1_000_000
@@ -194,6 +203,8 @@ class ServerConfig:
                 ("peer_queue", self.peer_queue, self.peer_queue >= 1, ">= 1"),
                 ("peer_time_share", self.peer_time_share, 0 <= self.peer_time_share <= 1, "in [0, 1]"),
                 ("em_missing_aware", self.em_missing_aware, type(self.em_missing_aware) is bool, "a bool"),
+                ("em_view_search", self.em_view_search, type(self.em_view_search) is bool, "a bool"),
+                ("em_view_weights", self.em_view_weights, type(self.em_view_weights) is bool, "a bool"),
             )
             if not ok
         ]
@@ -371,6 +382,8 @@ class MappingServer:
             buffer_size=self.config.buffer_size,
             partial_max_work=self.config.em_max_work or None,
             missing_aware=self.config.em_missing_aware,
+            view_search=self.config.em_view_search,
+            view_weights=self.config.em_view_weights,
         )
         self.stats = ServerStats()
         self.robots: dict[str, RobotRecord] = self.store.robots()

@@ -189,6 +189,9 @@ class DynamicEM:
         history_size: int = 100_000,
         keep_statistics: bool = True,
         missing_aware: bool = False,
+        view_search: bool = False,
+        view_min_share: float = 0.1,
+        view_weights: bool = False,
         random_state: int | np.random.Generator | None = None,
     ):
         self.n_init_states = n_init_states
@@ -212,6 +215,9 @@ class DynamicEM:
         self.partial_max_work = partial_max_work
         self.match_threshold = match_threshold
         self.missing_aware = missing_aware
+        self.view_search = view_search
+        self.view_min_share = view_min_share
+        self.view_weights = view_weights
         self.history_size = history_size
         self.keep_statistics = keep_statistics
         self.random_state = random_state
@@ -242,6 +248,9 @@ class DynamicEM:
         "history_size",
         "keep_statistics",
         "missing_aware",
+        "view_search",
+        "view_min_share",
+        "view_weights",
         "random_state",
     )
 
@@ -280,6 +289,12 @@ class DynamicEM:
             raise ValueError("reg_covar must be >= 0 and tol > 0")
         if self.improvement not in ("bic", "none"):
             raise ValueError(f"improvement must be 'bic' or 'none', got {self.improvement!r}")
+        if type(self.view_search) is not bool:
+            raise ValueError(f"view_search must be a bool, got {self.view_search!r}")
+        if type(self.view_weights) is not bool:
+            raise ValueError(f"view_weights must be a bool, got {self.view_weights!r}")
+        if not 0 < self.view_min_share <= 1:
+            raise ValueError(f"view_min_share must be in (0, 1], got {self.view_min_share}")
         bad = [m for m in self.init_methods if m not in _INIT_METHODS]
         if bad or not self.init_methods:
             raise ValueError(f"init_methods must be a non-empty subset of {_INIT_METHODS}, got {bad}")
@@ -338,6 +353,7 @@ class DynamicEM:
                 self.means_ = self._uniform_means(N0, rng)
                 self.covariances_ = np.repeat(np.diag(self._var * N0 ** (-2.0 / D))[None], N0, axis=0)
                 self.state_ids_ = np.full(N0, -1, dtype=int)
+                self._view_c = None
                 self.n_states_history_ = deque(maxlen=self.history_size)
                 self._run(data, rng, self.max_iter, self.max_add_attempts, old=None)
                 bic = self._bic(n)
@@ -369,6 +385,7 @@ class DynamicEM:
         "entropy_",
         "lower_bound_",
         "_past_occ",
+        "_view_c",
     )
 
     def _bic(self, n: int) -> float:
@@ -727,7 +744,7 @@ class DynamicEM:
         past: deque[np.ndarray] = deque(maxlen=self.L)
         self.converged_ = False
         while True:
-            es = e_step(data, self.weights_, self.means_, self.covariances_)
+            es = e_step(data, self._pattern_weights(data), self.means_, self.covariances_)
             if len(past) == self.L:
                 delta = sum(float(np.abs(es.resp - w).sum()) for w in past)
                 if delta / data.n < self.tol:
@@ -745,6 +762,8 @@ class DynamicEM:
                 reg,
                 prior=self._statistics(self._block_resp()),
             )
+            if self.view_weights:
+                self._view_c = self._view_probabilities(data, es.resp)
             max_iter -= 1
             budget[0] -= 1
             self.n_iter_ += 1
@@ -767,21 +786,70 @@ class DynamicEM:
         return occ, h, empty, amb
 
     def _snapshot(self) -> tuple[np.ndarray, ...]:
+        vc = getattr(self, "_view_c", None)
         return (
             self.weights_.copy(),
             self.means_.copy(),
             self.covariances_.copy(),
             self.state_ids_.copy(),
             self.converged_,
+            None if vc is None else vc.copy(),
         )
 
     def _restore(self, snap: tuple) -> None:
         self.weights_, self.means_, self.covariances_, self.state_ids_ = (a.copy() for a in snap[:4])
         self.converged_ = snap[4]
+        self._view_c = snap[5]
         self.n_states_history_.append(self.means_.shape[0])
+
+    #: share of the pooled c_j mixed into each view's c_j^(v) (``view_weights``), so that a state no
+    #: row of a view belongs to yet can still win that view's rows
+    VIEW_PRIOR_SHARE = 0.05
+
+    def _view_of_patterns(self, data: PatternData) -> np.ndarray:
+        """Index of each pattern's view in ``_view_dims`` (the one view whose dims it observes), or
+        len(_view_dims) for a pattern of no view or of several (co-observation rows): pooled c_j."""
+        views = getattr(self, "_view_dims", [])
+        out = np.full(len(data.patterns), len(views), dtype=int)
+        for p, pat in enumerate(data.patterns):
+            obs = set(int(i) for i in pat.obs)
+            hit = [v for v, dims in enumerate(views) if set(int(i) for i in dims) <= obs]
+            if len(hit) == 1:
+                out[p] = hit[0]
+        return out
+
+    def _view_probabilities(self, data: PatternData, resp: np.ndarray) -> np.ndarray:
+        """c_j^(v) = (1 - a) sum_{i in v} w_ij / t_v + a c_j per view v (rows: views, then the pooled
+        c_j): (5.13) on each view's rows, a = :attr:`VIEW_PRIOR_SHARE`."""
+        G = len(getattr(self, "_view_dims", []))
+        N = resp.shape[1]
+        out = np.repeat(self.weights_[None], G + 1, axis=0)
+        if G == 0:
+            return out
+        S = np.zeros((G + 1, N))
+        t = np.zeros(G + 1)
+        for pat, g in zip(data.patterns, self._view_of_patterns(data), strict=True):
+            S[g] += resp.sum(axis=0) if pat.rows is None else resp[pat.rows].sum(axis=0)
+            t[g] += pat.n
+        a = self.VIEW_PRIOR_SHARE
+        ok = t[:G] > 0
+        out[:G][ok] = (1 - a) * S[:G][ok] / t[:G][ok, None] + a * self.weights_[None]
+        return out
+
+    def _pattern_weights(self, data: PatternData) -> np.ndarray:
+        """The E-step's state probabilities: c_j (5.13), or with ``view_weights`` c_j^(v) of each
+        pattern's view (P, N)."""
+        vc = getattr(self, "_view_c", None)
+        if not self.view_weights or vc is None or vc.shape[1] != self.weights_.shape[0]:
+            return self.weights_
+        return vc[self._view_of_patterns(data)]
 
     def _remove(self, idx: list[int]) -> None:
         keep = np.setdiff1d(np.arange(self.means_.shape[0]), idx)
+        vc = getattr(self, "_view_c", None)
+        if vc is not None and vc.shape[1] == self.means_.shape[0]:
+            vc = vc[:, keep]
+            self._view_c = vc / vc.sum(axis=1, keepdims=True)
         self.weights_ = self.weights_[keep] / self.weights_[keep].sum()
         self.means_ = self.means_[keep]
         self.covariances_ = self.covariances_[keep]
@@ -808,6 +876,70 @@ class DynamicEM:
         else:
             mu = self._uniform_means(1, rng)[0]
         return mu, self._local_covariance(data, mu)
+
+    def _views(self, data: PatternData) -> list[tuple[np.ndarray, np.ndarray]]:
+        """The views of the per-view structure search (``view_search``): (dims, rows) pairs.
+
+        A view is the set of dims one robot kind observes -- "the part of the map it can understand
+        given its sensors" (7.2) -- found without kinds from the missingness patterns: the patterns
+        holding at least ``view_min_share`` of the rows (and the empty test's count), less those whose
+        dims strictly contain another such pattern's (a co-observation row, both kinds' blocks at
+        once). A view's rows are all rows that observe its dims (co-observation rows belong to every
+        view they cover). Complete data: one view, all dims and rows."""
+        if data.views is not None:
+            return data.views
+        thr = max(self.view_min_share * data.n, self._thresholds(data.n))
+        freq = [p for p in data.patterns if p.n >= thr] or [max(data.patterns, key=lambda p: p.n)]
+        sets = {frozenset(int(i) for i in p.obs) for p in freq}
+        minimal = sorted((v for v in sets if not any(o < v for o in sets)), key=sorted)
+        views = []
+        for v in minimal:
+            rows = [
+                np.arange(data.n) if p.rows is None else p.rows
+                for p in data.patterns
+                if v <= frozenset(int(i) for i in p.obs)
+            ]
+            views.append((np.array(sorted(v), dtype=int), np.sort(np.concatenate(rows))))
+        data.views = views
+        return views
+
+    def _view_new_state(
+        self,
+        method: str,
+        data: PatternData,
+        es: EStepResult,
+        rng: np.random.Generator,
+        view: tuple[np.ndarray, np.ndarray],
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """A new state (5.2.3) seeded on one view's rows (``view_search``).
+
+        "residual" (1 - P(O|S)) and "split" draw their seed among the view's rows only, so a kind whose
+        rows are few, or explained well enough on the pooled likelihood, still gets its turn;
+        "combination" (5.17) and "uniform" are as without views. The covariance on the view's dims is
+        that of the seed's nearest rows of the view; on the other dims it is the features' whole
+        variance, uncorrelated with the view's: the new state explains nothing of another kind's
+        rows until EM gives it some, so it does not start as a blend of both kinds' rows that EM then
+        drains (it is tied to other views by co-observation rows and the shared dims)."""
+        dims, rows = view
+        if method == "combination" and self.means_.shape[0] >= 2:
+            return self._new_state(method, data, es, rng)
+        sub = data.view_data.get(dims.tobytes())
+        if sub is None:
+            sub = data.view_data[dims.tobytes()] = PatternData(data.X[rows])
+        sub_es = EStepResult(es.log_prob[rows], es.log_norm[rows], es.resp[rows], cond=[])
+        if method == "residual":
+            mu = self._residual_seed(sub, sub_es, rng)
+        elif method == "split":
+            mu = self._split_seed(sub, sub_es, rng)
+        else:
+            mu = self._uniform_means(1, rng)[0]
+        R = self._local_covariance(sub, mu)
+        out = np.setdiff1d(np.arange(data.D), dims)
+        if out.size:
+            R[out, :] = 0.0
+            R[:, out] = 0.0
+            R[out, out] = self._var[out]
+        return mu, R
 
     def _split_seed(self, data: PatternData, es: EStepResult, rng: np.random.Generator) -> np.ndarray:
         """Seed on the principal axis of the state that fits its members worst (our addition to 5.2.3).
@@ -945,6 +1077,9 @@ class DynamicEM:
         N = self.means_.shape[0]
         c_new = 1.0 / (N + 1)
         self.weights_ = np.append(self.weights_ * (1 - c_new), c_new)
+        vc = getattr(self, "_view_c", None)
+        if vc is not None and vc.shape[1] == N:
+            self._view_c = np.hstack([vc * (1 - c_new), np.full((vc.shape[0], 1), c_new)])
         self.means_ = np.vstack([self.means_, mu[None]])
         self.covariances_ = np.concatenate([self.covariances_, R[None]], axis=0)
         self.state_ids_ = np.append(self.state_ids_, -1)
@@ -969,6 +1104,13 @@ class DynamicEM:
         snap: tuple | None = None
         snap_es: EStepResult | None = None
         rejections = 0
+        views = self._views(data) if self.view_search or self.view_weights else []
+        if [v.tobytes() for v, _ in views] != [v.tobytes() for v in getattr(self, "_view_dims", [])]:
+            self._view_c = None  # the views changed: start again from the pooled c_j
+        self._view_dims = [v for v, _ in views]
+        if not self.view_search:
+            views = []
+        self._adding: tuple[np.ndarray, np.ndarray] | None = None
         while True:
             if snap is not None and total is not None and budget[0] <= 0 and not self.converged_:
                 # the budget ran out before the addition's EM settled: its test would judge an unfinished
@@ -1015,13 +1157,22 @@ class DynamicEM:
                 snap = None
                 rejections = 0
             N = self.means_.shape[0]
-            if N >= self.max_states or rejections >= max_attempts or budget[0] <= 0 or N >= data.n:
+            # with the per-view search every view gets max_attempts consecutive attempts, in turn
+            attempts = max_attempts * max(1, len(views))
+            if N >= self.max_states or rejections >= attempts or budget[0] <= 0 or N >= data.n:
                 break
             if total is not None and not self.converged_:  # with a budget: add only to a settled fit
                 break
             snap, snap_es = self._snapshot(), es
-            method = self.init_methods[rejections % len(self.init_methods)]
-            mu, R = self._new_state(method, data, es, rng)
+            if views:
+                turn = getattr(self, "_view_turn", 0)
+                self._view_turn = turn + 1
+                self._adding = views[turn % len(views)]
+                method = self.init_methods[(rejections // len(views)) % len(self.init_methods)]
+                mu, R = self._view_new_state(method, data, es, rng, self._adding)
+            else:
+                method = self.init_methods[rejections % len(self.init_methods)]
+                mu, R = self._new_state(method, data, es, rng)
             self._add(mu, R)
             es = self._em(data, max_iter, budget)
         occ, h, _, _ = self._assess(es, data.n)
@@ -1037,6 +1188,12 @@ class DynamicEM:
         exceed 1/2 (number of parameters of a state) log t; always true when improvement="none"."""
         if self.improvement == "none":
             return True
+        if self.view_search and getattr(self, "_adding", None) is not None:
+            dims, rows = self._adding
+            d = len(dims)
+            gain = float(es.log_norm[rows].sum() - before.log_norm[rows].sum())
+            price = 0.5 * (d + d * (d + 1) / 2 + 1) * np.log(max(len(rows), 2))
+            return gain > price and es.log_likelihood > before.log_likelihood
         if self.missing_aware:
             p = self._informed_parameters(es, data, es.resp.shape[1] - 1)
         else:
@@ -1106,6 +1263,9 @@ class DynamicEM:
         self.occupancy_ = self.occupancy_[order]
         self.entropy_ = self.entropy_[order]
         self._past_occ = self._past_occ[order]
+        vc = getattr(self, "_view_c", None)
+        if vc is not None and vc.shape[1] == N:
+            self._view_c = vc[:, order]
         self.events_ = [ev for ev in events if ev[0] == "add" or ev[1] >= 0]
         if self.events_:
             log.info("dynamic EM: %d states after %d iterations; changes %s", N, self.n_iter_, self.events_)

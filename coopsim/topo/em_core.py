@@ -78,6 +78,9 @@ class PatternData:
     def __init__(self, X: np.ndarray):
         self.X = X
         self.n, self.D = X.shape
+        #: the dynamic EM's per-view structure search caches its views and their rows' data here
+        self.views: list[tuple[np.ndarray, np.ndarray]] | None = None
+        self.view_data: dict[bytes, PatternData] = {}
         missing = np.isnan(X)
         if not missing.any():
             allo = np.arange(self.D)
@@ -240,10 +243,21 @@ def log_gaussian(
 def e_step(
     data: PatternData, weights: np.ndarray, means: np.ndarray, covariances: np.ndarray, need_cond: bool = True
 ) -> EStepResult:
-    """Expectation step (5.10): responsibilities w_ij = eta c_j N(o_i - mu_j, R_j) on observed dims."""
+    """Expectation step (5.10): responsibilities w_ij = eta c_j N(o_i - mu_j, R_j) on observed dims.
+
+    ``weights``: c_j (N,), or one row of c_j per missingness pattern of ``data`` (P, N) (the dynamic
+    EM's per-view state probabilities, ``DynamicEM.view_weights``)."""
     log_prob, cond = log_gaussian(data, means, covariances, need_cond=need_cond)
     with np.errstate(divide="ignore"):
-        log_prob += np.log(weights)
+        lw = np.log(weights)
+    if lw.ndim == 1:
+        log_prob += lw
+    else:
+        for p, pat in enumerate(data.patterns):
+            if pat.rows is None:
+                log_prob += lw[p]
+            else:
+                log_prob[pat.rows] += lw[p]
     top = log_prob.max(axis=1, keepdims=True)
     resp = np.exp(log_prob - top)
     tot = resp.sum(axis=1, keepdims=True)
