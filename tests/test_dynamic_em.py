@@ -643,3 +643,114 @@ def test_unique_rows_is_numpys_unique_axis0(seed):
                 assert np.array_equal(got_i, want_i.reshape(-1)) and got_i.shape == (n,)
     with pytest.raises(ValueError, match="2-D"):
         unique_rows(np.zeros(3, bool))
+
+
+# ---- the per-view structure search (docs/mapping.md, "Per-view structure search") ----------------------
+
+
+def _two_kinds(seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`places` seen by two robot kinds that share dims 2, 3 (kind 0 lacks 4, 5; kind 1 lacks
+    0, 1) and co-observation rows with every dim (kind 2)."""
+    X, y = places(seed)
+    kind = np.arange(len(y)) % 3
+    X = X.copy()
+    X[kind == 0, 4:] = np.nan
+    X[kind == 1, :2] = np.nan
+    return X, y, kind
+
+
+def test_views_are_the_kinds_dims_and_coobservation_rows_belong_to_both():
+    """The views come from the missingness patterns: each kind's dims; a co-observation row (both
+    blocks) is a row of every view and no view of its own; a rare pattern is no view; complete data
+    is one view of all rows."""
+    X, _, kind = _two_kinds(0)
+    X[:5, 2] = np.nan  # 5 kind-0/1/2 rows that miss a shared dim: a pattern below view_min_share
+    em = DynamicEM(view_search=True)
+    em.n_features_in_ = X.shape[1]
+    views = em._views(PatternData(X))
+    assert [v.tolist() for v, _ in views] == [[0, 1, 2, 3], [2, 3, 4, 5]]
+    rest = np.arange(5, len(kind))
+    assert set(views[0][1].tolist()) == set(rest[kind[rest] != 1].tolist())
+    assert set(views[1][1].tolist()) == set(rest[kind[rest] != 0].tolist())
+    full = em._views(PatternData(np.nan_to_num(X)))
+    assert len(full) == 1 and full[0][0].tolist() == list(range(6)) and len(full[0][1]) == len(X)
+
+
+def test_view_probabilities_are_5_13_on_each_views_rows():
+    """c_j^(v) = (1 - a) sum_{i in v} w_ij / t_v + a c_j on each view's own rows (a pattern of one
+    view); the rows of several views (co-observation) and of none use the pooled c_j."""
+    X, _, kind = _two_kinds(1)
+    data = PatternData(X)
+    em = DynamicEM(view_weights=True)
+    em.n_features_in_ = X.shape[1]
+    em._view_dims = [v for v, _ in em._views(data)]
+    rng = np.random.default_rng(0)
+    resp = rng.dirichlet(np.ones(4), size=len(X))
+    em.weights_ = resp.mean(axis=0)
+    vc = em._view_probabilities(data, resp)
+    a = em.VIEW_PRIOR_SHARE
+    for v, k in ((0, 0), (1, 1)):
+        np.testing.assert_allclose(vc[v], (1 - a) * resp[kind == k].mean(axis=0) + a * em.weights_)
+    np.testing.assert_allclose(vc[2], em.weights_)
+    np.testing.assert_allclose(vc.sum(axis=1), 1.0)
+    em._view_c = vc
+    pw = em._pattern_weights(data)
+    for p, pat in enumerate(data.patterns):
+        g = {(0, 1, 2, 3): 0, (2, 3, 4, 5): 1}.get(tuple(pat.obs.tolist()), 2)
+        np.testing.assert_allclose(pw[p], vc[g])
+
+
+def test_view_search_on_complete_and_two_kind_rows():
+    """With complete data the per-view search is the usual one (one view): six separated places are
+    found; with two kinds sharing two dims (and co-observation rows) the places are found as well."""
+    hits = 0
+    for seed in range(3):
+        X, y = six_separated(seed)
+        em = DynamicEM(random_state=seed, view_search=True, view_weights=True).fit(X)
+        hits += em.n_states_ == 6 and adjusted_rand_score(y, em.predict(X)) > 0.95
+    assert hits >= 2
+    X, y, _ = _two_kinds(0)
+    em = DynamicEM(random_state=0, view_search=True, view_weights=True).fit(X)
+    assert adjusted_rand_score(y, em.predict(X)) >= 0.85
+
+
+def test_view_options_refuse_bad_values():
+    X = np.random.default_rng(0).normal(size=(20, 2))
+    with pytest.raises(ValueError, match="view_search"):
+        DynamicEM(view_search="yes").fit(X)
+    with pytest.raises(ValueError, match="view_weights"):
+        DynamicEM(view_weights=1).fit(X)
+    for bad in (0.0, -0.1, 1.5):
+        with pytest.raises(ValueError, match="view_min_share"):
+            DynamicEM(view_min_share=bad).fit(X)
+    from coopsim.server.server import ServerConfig
+
+    for field in ("em_view_search", "em_view_weights"):
+        with pytest.raises(CoopsimError, match=field):
+            ServerConfig(**{field: 1})
+
+
+@pytest.mark.slow
+def test_view_search_keeps_more_states_and_purer_maps_on_mission_rows():
+    """On one earthquake mission's stored rows (tests/data/earthquake_seed2_rows.npz; the ATRV-Jr's and
+    the blimp's blocks meet only in the ground surface), the per-view search with per-view state
+    probabilities (``view_search`` + ``view_weights``) keeps more states than the default EM, and its
+    pooled and blimp partitions are purer, the ATRV-Jr's no less pure (random states 0-2, as the
+    missing-aware test; the figures: docs/results/view_search_rows.json, docs/mapping.md "Per-view
+    structure search")."""
+    from pathlib import Path
+
+    from coopsim.experiments.map_rows import fit_scores
+
+    with np.load(Path(__file__).parent / "data" / "earthquake_seed2_rows.npz") as f:
+        data = {k: f[k] for k in f.files}
+    view = [fit_scores(data, False, s, view_search=True, view_weights=True) for s in (0, 1, 2)]
+    base = [fit_scores(data, False, s) for s in (0, 1, 2)]
+    assert sum(a["states"] for a in view) >= sum(b["states"] for b in base) + 15, (view, base)
+
+    def mean(rs: list, key: str) -> float:
+        return float(np.mean([r[key] for r in rs]))
+
+    assert mean(view, "purity_pooled") >= mean(base, "purity_pooled") + 0.04, (view, base)
+    assert mean(view, "purity_blimp") >= mean(base, "purity_blimp") + 0.08, (view, base)
+    assert mean(view, "purity_atrv_jr") >= mean(base, "purity_atrv_jr") - 0.02, (view, base)

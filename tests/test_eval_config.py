@@ -176,6 +176,8 @@ def test_server_config_options_are_checked_at_load_time(tmp_path):
         ("{ coobs_dt_s = [1] }", "coobs_dt_s"),
         ('{ em_missing_aware = "no" }', "em_missing_aware"),
         ("{ em_missing_aware = 0 }", "em_missing_aware"),
+        ('{ em_view_search = "yes" }', "em_view_search"),
+        ("{ em_view_weights = 1 }", "em_view_weights"),
         ("3", "table"),
     ):
         with pytest.raises(ConfigError, match=word):

@@ -7,7 +7,8 @@ npz: ``X`` (rows x the final map's dims; NaN = not observed), ``names``, ``robot
 every ``--every``-th row of those in some place.
 
 ``compare``: fits :class:`~coopsim.topo.dynamic_em.DynamicEM` on such a file's rows with the
-missing-data-aware structure search and without it (``missing_aware``), for a few seeds, and reports
+missing-data-aware structure search and without it (``missing_aware``; ``--variants`` picks other
+settings, e.g. the per-view search ``view``), for a few seeds, and reports
 the states and each kind's purity and NMI against the true places (the pooled ones beside them);
 beside them scikit-learn's ``GaussianMixture`` on each kind's rows alone, for 5 to 30 components.
 
@@ -67,13 +68,34 @@ def dump(scenario: str, seed: int, out: Path, every: int = 1) -> dict[str, Any]:
     return out_d
 
 
-def fit_scores(data: Any, missing_aware: bool, random_state: int) -> dict[str, float]:
+#: the DynamicEM settings ``compare --variants`` can fit (names as in the docs' tables)
+VARIANTS: dict[str, dict[str, Any]] = {
+    "missing_aware": {"missing_aware": True},
+    "full_price": {"missing_aware": False},
+    "view": {"view_search": True, "view_weights": True},
+    "view_search": {"view_search": True},
+    "view_weights": {"view_weights": True},
+}
+
+
+def fit_scores(data: Any, missing_aware: bool, random_state: int, **em_params: Any) -> dict[str, float]:
     """One DynamicEM fit on the rows of ``data`` (a :func:`dump` file's arrays): states, pooled and
-    per-kind purity / NMI of the rows' most probable states against their places."""
+    per-kind purity / NMI of the rows' most probable states against their places, the rows of each
+    kind in states where that kind holds the majority (``own_share_<kind>``), and the fit's CPU
+    seconds."""
+    import time
+
     X, kind, place = np.asarray(data["X"]), np.asarray(data["kind"]), np.asarray(data["place"])
-    em = DynamicEM(random_state=random_state, missing_aware=missing_aware).fit(X)
+    t0 = time.process_time()
+    em = DynamicEM(random_state=random_state, missing_aware=missing_aware, **em_params).fit(X)
+    cpu = time.process_time() - t0
     states = em.predict(X)
-    out: dict[str, float] = {"states": int(em.n_states_)}
+    out: dict[str, float] = {"states": int(em.n_states_), "cpu_s": round(cpu, 2)}
+    kinds = np.unique(kind)
+    count = np.array([[np.sum((states == j) & (kind == k)) for k in kinds] for j in range(em.n_states_)])
+    for c, k in enumerate(kinds):
+        mine = count[:, c] >= count.max(axis=1)
+        out[f"own_share_{k}"] = round(float(count[mine, c].sum() / max(count[:, c].sum(), 1)), 3)
     for k, sel in (("pooled", np.ones(len(X), dtype=bool)), *((str(k), kind == k) for k in np.unique(kind))):
         s = partition_scores(states[sel], place[sel])
         out[f"purity_{k}"], out[f"nmi_{k}"] = round(s["purity"], 3), round(s["nmi"], 3)
@@ -108,15 +130,21 @@ def kind_baselines(data: Any, components: Sequence[int], random_state: int = 0) 
     return out
 
 
-def compare(path: Path, seeds: Sequence[int]) -> dict[str, Any]:
-    """:func:`fit_scores` with and without the missing-data-aware search, per seed, and the
-    per-kind :func:`kind_baselines` (5, 10, 15, 20, 30 components)."""
+def compare(
+    path: Path, seeds: Sequence[int], variants: Sequence[str] = ("missing_aware", "full_price")
+) -> dict[str, Any]:
+    """:func:`fit_scores` for each of ``variants`` (names of :data:`VARIANTS`; by default with and
+    without the missing-data-aware search), per seed, and the per-kind :func:`kind_baselines` (5, 10,
+    15, 20, 30 components)."""
     with np.load(path) as f:
         data = {k: f[k] for k in f.files}
     res: dict[str, Any] = {"file": str(path), "rows": int(len(data["X"])), "fits": []}
     for seed in seeds:
-        for aware in (True, False):
-            r = {"random_state": int(seed), "missing_aware": aware, **fit_scores(data, aware, seed)}
+        for name in variants:
+            params = dict(VARIANTS[name])
+            aware = bool(params.pop("missing_aware", False))
+            r = {"random_state": int(seed), "variant": name, "missing_aware": aware}
+            r.update(fit_scores(data, aware, seed, **params))
             log.info("%s", r)
             res["fits"].append(r)
     res["gaussian_mixture_per_kind"] = kind_baselines(data, (5, 10, 15, 20, 30))
@@ -135,6 +163,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     c.add_argument("rows", type=Path)
     c.add_argument("--seeds", default="0,1,2", help="comma-separated random states (default 0,1,2)")
     c.add_argument("--out", type=Path, default=None, help="write the results as JSON here")
+    c.add_argument(
+        "--variants",
+        default="missing_aware,full_price",
+        help=f"comma-separated DynamicEM settings among {', '.join(VARIANTS)} (default missing_aware,full_price)",
+    )
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
     if args.cmd == "dump":
@@ -147,9 +180,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         seeds = [int(s) for s in args.seeds.split(",")]
     except ValueError:
         ap.error(f"--seeds: expected comma-separated integers, got {args.seeds!r}")
+    variants = [v.strip() for v in args.variants.split(",") if v.strip()]
+    unknown = [v for v in variants if v not in VARIANTS]
+    if unknown or not variants:
+        ap.error(f"--variants: unknown {unknown}; choose among {', '.join(VARIANTS)}")
     if not args.rows.is_file():
         ap.error(f"{args.rows}: no such file")
-    res = compare(args.rows, seeds)
+    res = compare(args.rows, seeds, variants)
     for r in res["fits"] + res["gaussian_mixture_per_kind"]:
         sys.stdout.write(json.dumps(r) + "\n")
     if args.out is not None:
