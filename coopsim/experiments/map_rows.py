@@ -166,7 +166,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     c.add_argument(
         "--variants",
         default="missing_aware,full_price",
-        help=f"comma-separated DynamicEM settings among {', '.join(VARIANTS)} (default missing_aware,full_price)",
+        help=f"comma-separated DynamicEM settings among {', '.join(VARIANTS)} (default: the first two)",
     )
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
