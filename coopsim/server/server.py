@@ -162,8 +162,8 @@ class ServerConfig:
     synchronous: str = "FULL"
     random_state: int = 0
     em_missing_aware: bool = False
-    em_view_search: bool = False
-    em_view_weights: bool = False
+    em_view_search: bool = True
+    em_view_weights: bool = True
     keep_maps: int = 20
     background_mapping: bool = False
     seq_window: int = 1_000_000
