@@ -78,8 +78,10 @@ def _last_key(path) -> str:
     return keys[-1] if keys else ""
 
 
-def _toml_mutations(text: str, rng: np.random.Generator, n: int, extra_ok=()):
-    """n (description, new text, words the message must contain) from one valid TOML text."""
+def _toml_mutations(text: str, rng: np.random.Generator, n: int, extra_ok=(), unbounded=()):
+    """n (description, new text, words the message must contain) from one valid TOML text. Keys in
+    ``unbounded`` accept any large number (e.g. ``coobs_dt_s``, where inf is the default): a huge value
+    there is replaced by NaN, which no numeric field accepts."""
     data = tomllib.loads(text)
     leaves = [
         (p, v) for p, v in _leaves(data) if p and not any(k in extra_ok for k in p if isinstance(k, str))
@@ -92,7 +94,7 @@ def _toml_mutations(text: str, rng: np.random.Generator, n: int, extra_ok=()):
         if kind <= 1 and leaves:  # a numeric field with a bad value
             path, _ = leaves[int(rng.integers(len(leaves)))]
             bad = BAD_VALUES[int(rng.integers(len(BAD_VALUES)))]
-            if bad in (1e9, -1e9) and _last_key(path) in extra_ok:
+            if bad in (1e9, -1e9) and _last_key(path) in (*extra_ok, *unbounded):
                 bad = math.nan
             out.append((f"{path}={bad!r}", tomli_w.dumps(_set(data, path, bad)), [_last_key(path)]))
         elif kind == 2:  # an unknown key in a random table
@@ -248,7 +250,7 @@ def test_generated_malformed_eval_configs_exit_2_naming_file_and_field(tmp_path,
         data["scenarios"] = [str((src.parent / s).resolve()) for s in data["scenarios"]]
         data["out"] = str(tmp_path / "out")
         text = tomli_w.dumps(data)
-        muts = _toml_mutations(text, rng, 30)
+        muts = _toml_mutations(text, rng, 30, unbounded=("coobs_dt_s",))
         muts += [
             ("seeds 20000000", tomli_w.dumps({**data, "seeds": 20_000_000}), ["seeds"]),
             ("seeds range", tomli_w.dumps({**data, "seeds": "0-20000000"}), ["seeds"]),
