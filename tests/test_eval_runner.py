@@ -133,7 +133,9 @@ def test_ctrl_c_stops_at_once_and_starts_nothing_more(tmp_path):
     """SIGINT to the batch and its workers: it exits within seconds, no queued run starts, and the
     table keeps what had finished."""
     code = (
-        "import sys; sys.path.insert(0, sys.argv[1]);"
+        "import sys, faulthandler, signal; sys.path.insert(0, sys.argv[1]);"
+        # every thread's stack on SIGUSR1: what the batch waits on, should it not exit
+        "faulthandler.register(signal.SIGUSR1, file=open('stacks.txt', 'w'), all_threads=True);"
         "from coopsim.eval.runner import plan_runs, run_batch;"
         "specs = plan_runs(['a.toml'], range(6), {'v': {'sleep': 30}});"
         "run_batch(specs, __import__('pathlib').Path('out'), target='test_eval_runner:toy_run',"
@@ -149,7 +151,13 @@ def test_ctrl_c_stops_at_once_and_starts_nothing_more(tmp_path):
             time.sleep(0.1)
         os.killpg(proc.pid, signal.SIGINT)
         t0 = time.monotonic()
-        proc.wait(timeout=20)
+        try:
+            proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            os.kill(proc.pid, signal.SIGUSR1)
+            time.sleep(1.0)
+            stacks = (tmp_path / "stacks.txt").read_text() if (tmp_path / "stacks.txt").is_file() else ""
+            pytest.fail(f"the batch did not exit 20 s after SIGINT; its threads:\n{stacks}")
         assert time.monotonic() - t0 < 8
     finally:
         if proc.poll() is None:
