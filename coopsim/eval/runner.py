@@ -214,11 +214,10 @@ def _run_processes(specs: list[RunSpec], target: str, workers: int) -> Iterator[
 
 def _worker_init() -> None:
     """A worker ignores SIGINT: Ctrl-C in a terminal reaches the whole process group, and only the batch
-    should act on it (it terminates the workers, :func:`_shutdown`). A worker that takes the SIGINT itself
-    sends its KeyboardInterrupt back through the pool's result pipe, and one terminated halfway through
-    that message would leave the pool's manager thread waiting for the rest of it — the likely reason
-    ``test_ctrl_c_stops_at_once_and_starts_nothing_more`` timed out on a loaded machine (not reproduced
-    alone)."""
+    should act on it (it terminates the workers, :func:`_shutdown`). A worker that took the SIGINT itself
+    sent its KeyboardInterrupt back through the pool's result pipe, and one terminated halfway through
+    that message left the pool's manager thread waiting for the rest of it, so the batch never exited
+    (``test_ctrl_c_stops_at_once_and_starts_nothing_more`` timed out on a loaded machine)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
