@@ -14,7 +14,6 @@ import io
 import json
 import logging
 import os
-import signal
 import socket
 import time
 import traceback
@@ -187,7 +186,7 @@ def _run_processes(specs: list[RunSpec], target: str, workers: int) -> Iterator[
         return
     # at most `workers` runs are submitted at a time, so that on Ctrl-C or an error nothing is queued
     # behind the running ones (the pool would start a queued run before stopping); a re-run does the rest
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"), initializer=_worker_init)
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"))
     todo = iter(specs)
     pending: set[Future] = set()
     stopped = True  # until the loop ends normally: an interrupt or an error stops the workers at once
@@ -210,15 +209,6 @@ def _run_processes(specs: list[RunSpec], target: str, workers: int) -> Iterator[
         ) from None
     finally:
         _shutdown(pool, stopped)
-
-
-def _worker_init() -> None:
-    """A worker ignores SIGINT: Ctrl-C in a terminal reaches the whole process group, and only the batch
-    should act on it (it terminates the workers, :func:`_shutdown`). A worker that took the SIGINT itself
-    sent its KeyboardInterrupt back through the pool's result pipe, and one terminated halfway through
-    that message left the pool's manager thread waiting for the rest of it, so the batch never exited
-    (``test_ctrl_c_stops_at_once_and_starts_nothing_more`` timed out on a loaded machine)."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def _shutdown(pool: ProcessPoolExecutor, stopped: bool) -> None:
