@@ -134,6 +134,11 @@ def test_ctrl_c_stops_at_once_and_starts_nothing_more(tmp_path):
     table keeps what had finished."""
     code = (
         "import sys, faulthandler, signal; sys.path.insert(0, sys.argv[1]);"
+        # a terminal's Ctrl-C: SIGINT raises KeyboardInterrupt even when the suite was started with
+        # SIGINT ignored (a non-interactive shell's background job ignores it, and every process it
+        # starts inherits that): in the fresh-clone suites started so, the batch's stacks showed its
+        # main thread still waiting 20 s after the SIGINT
+        "signal.signal(signal.SIGINT, signal.default_int_handler);"
         # every thread's stack on SIGUSR1: what the batch waits on, should it not exit
         "faulthandler.register(signal.SIGUSR1, file=open('stacks.txt', 'w'), all_threads=True);"
         "from coopsim.eval.runner import plan_runs, run_batch;"
