@@ -884,13 +884,18 @@ class DynamicEM:
             n_sel = int(rng.integers(2, max(2, N - 1) + 1))
             sel = rng.choice(N, size=n_sel, replace=False)
             return self.means_[sel].mean(axis=0), self.covariances_[sel].mean(axis=0)  # (5.17)
-        if method == "residual":
-            mu = self._residual_seed(data, es, rng)
-        elif method == "split":
-            mu = self._split_seed(data, es, rng)
-        else:
-            mu = self._uniform_means(1, rng)[0]
+        mu = self._seed_mean(method, data, es, rng)
         return mu, self._local_covariance(data, mu)
+
+    def _seed_mean(
+        self, method: str, data: PatternData, es: EStepResult, rng: np.random.Generator
+    ) -> np.ndarray:
+        """A new state's mean by ``method`` (5.2.3): residual, split, or uniform in the observed range."""
+        if method == "residual":
+            return self._residual_seed(data, es, rng)
+        if method == "split":
+            return self._split_seed(data, es, rng)
+        return self._uniform_means(1, rng)[0]
 
     def _views(self, data: PatternData) -> list[tuple[np.ndarray, np.ndarray]]:
         """The views of the per-view structure search (``view_search``): (dims, rows) pairs.
@@ -942,12 +947,7 @@ class DynamicEM:
         if sub is None:
             sub = data.view_data[dims.tobytes()] = PatternData(data.X[rows])
         sub_es = EStepResult(es.log_prob[rows], es.log_norm[rows], es.resp[rows], cond=[])
-        if method == "residual":
-            mu = self._residual_seed(sub, sub_es, rng)
-        elif method == "split":
-            mu = self._split_seed(sub, sub_es, rng)
-        else:
-            mu = self._uniform_means(1, rng)[0]
+        mu = self._seed_mean(method, sub, sub_es, rng)
         R = self._local_covariance(sub, mu)
         out = np.setdiff1d(np.arange(data.D), dims)
         if out.size:
