@@ -250,7 +250,7 @@ def test_generated_malformed_eval_configs_exit_2_naming_file_and_field(tmp_path,
         data["scenarios"] = [str((src.parent / s).resolve()) for s in data["scenarios"]]
         data["out"] = str(tmp_path / "out")
         text = tomli_w.dumps(data)
-        muts = _toml_mutations(text, rng, 30, unbounded=("coobs_dt_s",))
+        muts = _toml_mutations(text, rng, 30, unbounded=("coobs_dt_s", "coobs_radius_m"))
         muts += [
             ("seeds 20000000", tomli_w.dumps({**data, "seeds": 20_000_000}), ["seeds"]),
             ("seeds range", tomli_w.dumps({**data, "seeds": "0-20000000"}), ["seeds"]),

@@ -133,7 +133,7 @@ def _coobs_streams(seed, dwell=30, cycles=4):
     return Xg, Xa, Pg, Pa, g_place, a_place
 
 
-def _coobs_server(seed, radius):
+def _coobs_server(seed, radius, per_view=False):
     Xg, Xa, Pg, Pa, g_place, a_place = _coobs_streams(seed)
     t = 0.125 * np.arange(len(Xg))
     # lock-step times: coobs_dt_s = 0.1 keeps the joins to the same tick (with the default 0.3 s, the
@@ -145,6 +145,7 @@ def _coobs_server(seed, radius):
         random_state=seed,
         coobs_radius_m=radius,
         coobs_dt_s=0.1,
+        em_per_view=per_view,
     )
     srv = MappingServer(NAMES, cfg)
     _feed(srv, "atrvjr_0", "atrv_jr", GROUND, Xg, t, Pg)
@@ -170,21 +171,27 @@ def _shared_places(srv, Xg, Xa, g_place, a_place):
     return out
 
 
+@pytest.mark.parametrize("per_view", [False, True])
 @pytest.mark.parametrize("seed", [0, 1])
-def test_coobservation_rows_put_ground_and_air_views_of_a_place_in_one_state(seed):
+def test_coobservation_rows_put_ground_and_air_views_of_a_place_in_one_state(seed, per_view):
     """The two kinds' feature blocks share no dimension: only the joined rows (blimp over the ATRV-Jr)
     tell the EM that they see the same place. With them, at both co-observed places the ATRV-Jr's rows
     and the blimp's rows belong to one state, whose visits count both kinds; without them
-    (coobs_radius_m = 0) they do not."""
-    srv, Xg, Xa, g_place, a_place = _coobs_server(seed, radius=8.0)
+    (coobs_radius_m = 0) they do not. Both with one EM over all dims and with one EM per view
+    (``em_per_view``), where the EMs fit the single rows and the pairs of the two kinds' observations
+    of one spot (:meth:`MappingServer.view_pairs`) merge the views' states."""
+    srv, Xg, Xa, g_place, a_place = _coobs_server(seed, radius=8.0, per_view=per_view)
     rows = srv.em_rows(list(srv._recent))
     joined = [e for e in rows if len(e.members) == 2]
-    # one joined row per instant the blimp was over the ATRV-Jr (places 0 and 1), replacing both singles
-    assert len(joined) == int(np.sum(g_place <= 1))
-    assert len(rows) == 2 * len(Xg) - len(joined)
-    assert all(
-        np.isfinite(e.row).all() and {r.kind for r in e.members} == {"atrv_jr", "blimp"} for e in joined
-    )
+    if per_view:
+        assert not joined and len(rows) == 2 * len(Xg)
+    else:
+        # one joined row per instant the blimp was over the ATRV-Jr (places 0 and 1), replacing both
+        assert len(joined) == int(np.sum(g_place <= 1))
+        assert len(rows) == 2 * len(Xg) - len(joined)
+        assert all(
+            np.isfinite(e.row).all() and {r.kind for r in e.members} == {"atrv_jr", "blimp"} for e in joined
+        )
     shared = _shared_places(srv, Xg, Xa, g_place, a_place)
     assert [p for p, _ in shared] == [0, 1]
     visits = srv.map_update.annotations["visits"]
@@ -193,13 +200,14 @@ def test_coobservation_rows_put_ground_and_air_views_of_a_place_in_one_state(see
         mu = srv.map.state(sid).means[0]
         p = [p for p, s in shared if s == sid][0]
         np.testing.assert_allclose(mu, np.concatenate([G_MU[p], A_MU[p]]), atol=0.3)
-    off, Xg, Xa, g_place, a_place = _coobs_server(seed, radius=0.0)
+    off, Xg, Xa, g_place, a_place = _coobs_server(seed, radius=0.0, per_view=per_view)
     assert not any(len(e.members) == 2 for e in off.em_rows(list(off._recent)))
     assert len(_shared_places(off, Xg, Xa, g_place, a_place)) < 2
 
 
+@pytest.mark.parametrize("per_view", [False, True])
 @pytest.mark.parametrize("seed", [0, 1])
-def test_views_of_one_place_taken_at_different_times_join_by_default(seed):
+def test_views_of_one_place_taken_at_different_times_join_by_default(seed, per_view):
     """The blimp flies over every place, but never while the ATRV-Jr is there (it runs two places
     ahead). With the default ``coobs_dt_s`` (any time) the two views of each place join, and at all
     four places the ATRV-Jr's rows and the blimp's rows belong to one state; with the same-instant
@@ -217,7 +225,12 @@ def test_views_of_one_place_taken_at_different_times_join_by_default(seed):
     shared = {}
     for dt in (ServerConfig().coobs_dt_s, 0.3):
         cfg = ServerConfig(
-            min_observations=60, map_every=10**6, map_period_s=1e9, random_state=seed, coobs_dt_s=dt
+            min_observations=60,
+            map_every=10**6,
+            map_period_s=1e9,
+            random_state=seed,
+            coobs_dt_s=dt,
+            em_per_view=per_view,
         )
         srv = MappingServer(NAMES, cfg)
         _feed(srv, "atrvjr_0", "atrv_jr", GROUND, Xg, t, Pg)
@@ -236,8 +249,9 @@ def test_views_of_one_place_taken_at_different_times_join_by_default(seed):
         shared[dt] = (len(joined), same)
     assert ServerConfig().coobs_dt_s == math.inf
     n_any, places_any = shared[math.inf]
-    assert n_any == n and places_any == [0, 1, 2, 3]  # every row has a partner of the other kind there
     n_now, places_now = shared[0.3]
+    # every row has a partner of the other kind there (per view: pairs aside, no joined EM rows)
+    assert n_any == (0 if per_view else n) and places_any == [0, 1, 2, 3]
     assert n_now == 0 and len(places_now) < 4
 
 
@@ -403,3 +417,24 @@ def test_warm_start_and_long_stretch_keep_every_place():
     C = srv.map.links["atrvjr_1"].counts
     assert C.sum() == pytest.approx(1799, abs=1e-6)
     assert int((C.sum(axis=1) > 1).sum()) == 2
+
+
+def test_view_pairs_count_each_pair_once_with_several_partners_per_row():
+    """The per-view map's pairs (``coobs_pairs``): a new row pairs with up to k rows of other kinds
+    within the radius and the time gap, old ones or new ones before it, never its own kind; each of
+    its pairs weighs 1 / its partners; a pair of two new rows is counted once."""
+    from coopsim.server.coobs import coobs_pairs
+
+    t = np.array([0.0, 1.0, 2.0, 3.0, 4.0, 50.0])
+    xy = np.array([[0.0, 0.0], [1.0, 0.0], [0.5, 0.0], [30.0, 0.0], [0.2, 0.0], [0.0, 0.1]])
+    group = np.array([0, 1, 1, 1, 0, 1])
+    new = np.array([False, False, True, True, True, True])
+    i, j, w = coobs_pairs(t, xy, group, new, dt_s=10.0, radius=5.0, k=5)
+    got = sorted(zip(i.tolist(), j.tolist(), np.round(w, 3).tolist(), strict=True))
+    # row 2 (kind 1, new): row 0 (old, kind 0); row 3: nobody within 5 m; row 4 (kind 0, new): rows 1
+    # and 2 (row 2 is new but before it); row 5: rows 0 and 4 are more than 10 s before it
+    assert got == [(2, 0, 1.0), (4, 1, 0.5), (4, 2, 0.5)]
+    i, j, w = coobs_pairs(t, xy, group, new, dt_s=np.inf, radius=5.0, k=1)
+    got = sorted(zip(i.tolist(), j.tolist(), strict=True))
+    assert got == [(2, 0), (4, 2), (5, 0)]  # k = 1: the nearest in space only
+    assert coobs_pairs(t, xy, group, new, 10.0, radius=0.0)[0].size == 0

@@ -35,10 +35,13 @@ log = logging.getLogger(__name__)
 class MapBuilder(Protocol):
     """What the server needs from a map-building algorithm."""
 
-    def update(self, X_new: np.ndarray, X_recent: np.ndarray) -> TopologicalMap | None:
+    def update(
+        self, X_new: np.ndarray, X_recent: np.ndarray, pairs: tuple[np.ndarray, np.ndarray] | None = None
+    ) -> TopologicalMap | None:
         """Learn from ``X_new`` (rows since the last call; ``X_recent`` = the server's bounded buffer, which
-        ends with X_new). Return the current map (states with stable ids, feature_names a subset of the
-        global ones in global order), or None when there is not enough data yet."""
+        ends with X_new). ``pairs``: new co-observation pairs (joined rows, weights) that only tie
+        views (``per_view``). Return the current map (states with stable ids, feature_names a subset
+        of the global ones in global order), or None when there is not enough data yet."""
         ...
 
     def warm_start(self, topo_map: TopologicalMap, memory: int = 0) -> None:
@@ -48,16 +51,22 @@ class MapBuilder(Protocol):
 
 
 class DynamicEMBuilder:
-    """Dynamic EM (thesis 5.2) behind the :class:`MapBuilder` seam."""
+    """Dynamic EM (thesis 5.2) behind the :class:`MapBuilder` seam: one EM over all dims, or with
+    ``per_view`` one per robot kind's view joined into nodes by the co-observation rows
+    (:mod:`coopsim.topo.view_map`)."""
 
     def __init__(
         self,
         feature_names: Sequence[str],
         random_state: int = 0,
         min_observations: int = 30,
+        per_view: bool = False,
         **em_params: Any,
     ) -> None:
         self.feature_names = tuple(feature_names)
+        #: one dynamic EM per view joined by co-observation (:class:`~coopsim.topo.view_map.ViewMapEM`)
+        #: instead of one EM over all dims
+        self.per_view = bool(per_view)
         self.random_state = int(random_state)
         self.min_observations = int(min_observations)
         self.em_params = dict(em_params)
@@ -67,11 +76,14 @@ class DynamicEMBuilder:
         self._refill = False
         self._next_id = 0
 
-    def _new_em(self) -> Any:
+    def _estimator(self) -> Any:
         from coopsim.topo.dynamic_em import DynamicEM
+        from coopsim.topo.view_map import ViewMapEM
 
-        em = DynamicEM(random_state=np.random.default_rng(self.random_state), **self.em_params)
-        return em
+        return ViewMapEM if self.per_view else DynamicEM
+
+    def _new_em(self) -> Any:
+        return self._estimator()(random_state=np.random.default_rng(self.random_state), **self.em_params)
 
     def warm_start(self, topo_map: TopologicalMap, memory: int = 0) -> None:
         """Continue from ``topo_map``. With ``memory`` > 0 (a map file given at start, 5.5, or a server
@@ -79,13 +91,11 @@ class DynamicEMBuilder:
         c_j * ``memory`` rows' sufficient statistics at each state's Gaussian
         (``DynamicEM.from_map(n_observations=...)``): otherwise the first refit, on the few observations
         of the places the robots are at, would drop every state they have not revisited yet."""
-        from coopsim.topo.dynamic_em import DynamicEM
-
         unknown = [n for n in topo_map.feature_names if n not in self.feature_names]
         if unknown:
             raise ValueError(f"map has feature dims the server does not know: {unknown[:5]}")
         self.active = tuple(self.feature_names.index(n) for n in topo_map.feature_names)
-        self.em = DynamicEM.from_map(
+        self.em = self._estimator().from_map(
             topo_map,
             n_observations=max(0, int(memory)),
             random_state=np.random.default_rng(self.random_state),
@@ -95,7 +105,18 @@ class DynamicEMBuilder:
         self._next_id = topo_map.next_id
         self._refill = True
 
-    def update(self, X_new: np.ndarray, X_recent: np.ndarray) -> TopologicalMap | None:
+    def _pair_args(self, pairs: tuple[np.ndarray, np.ndarray] | None, active: tuple[int, ...]) -> dict:
+        """The co-observation pairs on the active dims, for the per-view estimator only (a pair whose
+        dims all lie outside them is dropped)."""
+        if not self.per_view or pairs is None or not len(pairs[0]):
+            return {}
+        P, w = pairs[0][:, list(active)], pairs[1]
+        keep = ~np.isnan(P).all(axis=1)
+        return {"pairs": P[keep], "pair_weights": w[keep]}
+
+    def update(
+        self, X_new: np.ndarray, X_recent: np.ndarray, pairs: tuple[np.ndarray, np.ndarray] | None = None
+    ) -> TopologicalMap | None:
         active = tuple(int(i) for i in np.flatnonzero(~np.isnan(X_recent).all(axis=0)))
         if self.em is not None and set(active) <= set(self.active):
             active = self.active  # a dimension that stops arriving stays in the map (kept statistics)
@@ -115,14 +136,14 @@ class DynamicEMBuilder:
                 )
             em = self._new_em()
             em._next_id = self._next_id  # ids never reused across refits
-            em.fit(rows)
+            em.fit(rows, **self._pair_args(pairs, active))
             self.em, self.active, base = em, active, None
         else:
             rows = (X_recent if self._refill else X_new)[:, list(active)]
             rows = rows[~np.isnan(rows).all(axis=1)]
-            if rows.shape[0] == 0:
+            if rows.shape[0] == 0:  # (a pair's later observation is among the new rows)
                 return self.map
-            self.em.partial_fit(rows)
+            self.em.partial_fit(rows, **self._pair_args(pairs, active))
             base = self.map
         self._refill = False
         self._next_id = max(self._next_id, int(getattr(self.em, "_next_id", 0)))

@@ -156,3 +156,55 @@ def coobs_partners_kdtree(
         taken[kk] = 1
         cur = ii
     return out
+
+
+def coobs_pairs(
+    t: np.ndarray,
+    xy: np.ndarray,
+    group: np.ndarray,
+    new: np.ndarray,
+    dt_s: float,
+    radius: float,
+    k: int = 5,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Co-observation pairs for the per-view map (``ServerConfig.em_per_view``): rows (i, j) and a
+    weight per pair.
+
+    For each new row i (``new``; rows in buffer order, ``group`` the robot kind's code, positions
+    ``xy`` (n, 2), NaN = none), its partners are the ``k`` rows of other kinds nearest to it in
+    (x, y) among those within ``radius`` and at most ``dt_s`` apart in time, each either not new or
+    before i in buffer order (so a pair is counted once, when the later of its two rows arrives).
+    Unlike :func:`coobs_partners` a row may have several partners and be a partner of many: the pairs
+    only count which states of the two kinds' views lie at one spot, they are not rows of an EM. Each
+    of i's pairs weighs 1 / (its number of partners), so a row adds at most one co-observation."""
+    from scipy.spatial import cKDTree
+
+    t = np.asarray(t, dtype=float)
+    xy = np.asarray(xy, dtype=float).reshape(-1, 2)
+    group = np.asarray(group)
+    new = np.asarray(new, dtype=bool)
+    n = len(t)
+    empty = (np.zeros(0, dtype=int), np.zeros(0, dtype=int), np.zeros(0))
+    has = np.isfinite(xy).all(axis=1)
+    if n == 0 or radius <= 0 or not (new & has).any():
+        return empty
+    I, J, W = [], [], []
+    for g in np.unique(group[has]):
+        mine = np.flatnonzero(new & has & (group == g))
+        other = np.flatnonzero(has & (group != g))
+        if mine.size == 0 or other.size == 0:
+            continue
+        kk = min(int(k) * 4, other.size)  # extra candidates: some are dropped by time and order below
+        dist, idx = cKDTree(xy[other]).query(xy[mine], k=kk, distance_upper_bound=radius)
+        dist, idx = dist.reshape(len(mine), -1), idx.reshape(len(mine), -1)
+        for r, i in enumerate(mine):
+            ok = np.isfinite(dist[r])
+            cand = other[idx[r][ok]]
+            cand = cand[(np.abs(t[cand] - t[i]) <= dt_s) & (~new[cand] | (cand < i))][: int(k)]
+            if cand.size:
+                I.append(np.full(cand.size, i))
+                J.append(cand)
+                W.append(np.full(cand.size, 1.0 / cand.size))
+    if not I:
+        return empty
+    return np.concatenate(I), np.concatenate(J), np.concatenate(W)

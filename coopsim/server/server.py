@@ -53,7 +53,7 @@ from coopsim.errors import CoopsimError
 from coopsim.server import messages as M
 from coopsim.server.allocation import AllocationConfig, VictimAllocator
 from coopsim.server.builder import DynamicEMBuilder, MapBuilder, assign_states
-from coopsim.server.coobs import coobs_partners
+from coopsim.server.coobs import coobs_pairs, coobs_partners
 from coopsim.server.fairness import PeerQueue
 from coopsim.server.store import RobotRecord, Store, StoreFault
 from coopsim.server.transport import ServerEndpoint
@@ -130,6 +130,14 @@ class ServerConfig:
     em_view_weights: per-view state probabilities c_j^(v) in the EM (``DynamicEM.view_weights``),
         so that the shared c_j does not reward pairing one kind's place with another kind's in a
         state (docs/mapping.md "Per-view structure search"). Off by default.
+    em_per_view: one dynamic EM per robot kind's view (its own dims only), the views' states joined
+        into one node of the map where the co-observation rows tie them
+        (:class:`~coopsim.topo.view_map.ViewMapEM`, docs/mapping.md "One EM per view"); in place of
+        one EM over all dims. Not with ``em_view_search`` / ``em_view_weights`` (they are ways of
+        running the one EM over all dims).
+    em_per_view_members: with ``em_per_view``, how many states of one view a node may hold (a node
+        is then a sum of Gaussians (3.6), one component per choice of a member state in each view);
+        1: one state per view.
     keep_maps: how many map versions the store keeps (0 = all).
     background_mapping: run the map update (EM fit, links, annotations) in a worker thread so ingest
         and acks continue meanwhile (``coopsim serve``); off by default, because then runs depend on
@@ -164,6 +172,8 @@ class ServerConfig:
     em_missing_aware: bool = False
     em_view_search: bool = False
     em_view_weights: bool = False
+    em_per_view: bool = False
+    em_per_view_members: int = 1
     keep_maps: int = 20
     background_mapping: bool = False
     seq_window: int = 1_000_000
@@ -205,6 +215,19 @@ class ServerConfig:
                 ("em_missing_aware", self.em_missing_aware, type(self.em_missing_aware) is bool, "a bool"),
                 ("em_view_search", self.em_view_search, type(self.em_view_search) is bool, "a bool"),
                 ("em_view_weights", self.em_view_weights, type(self.em_view_weights) is bool, "a bool"),
+                ("em_per_view", self.em_per_view, type(self.em_per_view) is bool, "a bool"),
+                (
+                    "em_per_view_members",
+                    self.em_per_view_members,
+                    type(self.em_per_view_members) is int and self.em_per_view_members >= 1,
+                    "an int >= 1",
+                ),
+                (
+                    "em_per_view",
+                    self.em_per_view,
+                    not (self.em_per_view is True and (self.em_view_search or self.em_view_weights)),
+                    "not with em_view_search or em_view_weights",
+                ),
             )
             if not ok
         ]
@@ -341,8 +364,12 @@ class MappingServer:
             buffer_size=self.config.buffer_size,
             partial_max_work=self.config.em_max_work or None,
             missing_aware=self.config.em_missing_aware,
-            view_search=self.config.em_view_search,
-            view_weights=self.config.em_view_weights,
+            per_view=self.config.em_per_view,
+            **(
+                {"max_per_view": self.config.em_per_view_members}
+                if self.config.em_per_view
+                else {"view_search": self.config.em_view_search, "view_weights": self.config.em_view_weights}
+            ),
         )
         self.stats = ServerStats()
         self.robots: dict[str, RobotRecord] = self.store.robots()
@@ -752,11 +779,13 @@ class MappingServer:
         new = [e for e in em_rows if e.new]
         X_new = np.stack([e.row for e in new]) if new else X_recent[:0]
         fed = [r for e in new for r in e.members if not r.fed]
+        pairs = self.view_pairs(recent) if self.config.em_per_view else None
         t0 = _time.perf_counter()
         # everything the update reads, snapshotted: the worker never touches the store or live state
         args = (
             X_new,
             X_recent,
+            pairs,
             recent,
             em_rows,
             self.map,
@@ -780,6 +809,7 @@ class MappingServer:
         self,
         X_new: np.ndarray,
         X_recent: np.ndarray,
+        pairs: tuple[np.ndarray, np.ndarray] | None,
         recent: list[_Recent],
         em_rows: list[_EMRow],
         prev: TopologicalMap | None,
@@ -790,7 +820,11 @@ class MappingServer:
         """One map update (EM fit, links, annotations) on snapshots: runs in the worker thread with
         ``background_mapping``, so acks never wait for it; with ``config.blas_threads`` BLAS threads."""
         with _blas_limit(self.config.blas_threads):
-            m = self.builder.update(X_new, X_recent)
+            m = (
+                self.builder.update(X_new, X_recent, pairs=pairs)
+                if pairs is not None
+                else self.builder.update(X_new, X_recent)
+            )
             if m is None:
                 return None
             m = m.copy()
@@ -868,7 +902,7 @@ class MappingServer:
         """
         partner: dict[int, _Recent] = {}
         cfg = self.config
-        if cfg.coobs_radius_m > 0:
+        if cfg.coobs_radius_m > 0 and not cfg.em_per_view:  # per view: single rows, and pairs aside
             by_robot: dict[str, list[_Recent]] = {}
             for r in recent:
                 if r.position is not None:
@@ -905,6 +939,39 @@ class MappingServer:
             else:
                 done.add(id(r))
         return out
+
+    def view_pairs(self, recent: Sequence[_Recent]) -> tuple[np.ndarray, np.ndarray]:
+        """The per-view map's co-observation pairs (``em_per_view``) among buffer entries ``recent``:
+        joined rows (both kinds' blocks; a dimension both observed gets the mean, as in
+        :meth:`em_rows`) and their weights, for each observation not yet given to the builder and up
+        to 5 observations of other kinds within ``coobs_radius_m`` of its position
+        (:func:`~coopsim.server.coobs.coobs_pairs`). They tie the views' states into nodes and are not
+        fitted."""
+        D = len(self.feature_names)
+        empty = (np.zeros((0, D)), np.zeros(0))
+        cfg = self.config
+        if cfg.coobs_radius_m <= 0 or not recent:
+            return empty
+        kinds = {k: c for c, k in enumerate(sorted({r.kind for r in recent}))}
+        xy = np.array(
+            [r.position if r.position is not None else (np.nan, np.nan) for r in recent], dtype=float
+        )
+        i, j, w = coobs_pairs(
+            np.array([r.time for r in recent]),
+            xy,
+            np.array([kinds[r.kind] for r in recent]),
+            np.array([not r.fed for r in recent]),
+            cfg.coobs_dt_s,
+            cfg.coobs_radius_m,
+        )
+        if i.size == 0:
+            return empty
+        A = np.stack([recent[k].row for k in i])
+        B = np.stack([recent[k].row for k in j])
+        both = ~np.isnan(A) & ~np.isnan(B)
+        rows = np.where(np.isnan(A), B, A)
+        rows[both] = 0.5 * (A[both] + B[both])
+        return rows, w
 
     # ---- links and annotations ---------------------------------------------------------------------
 

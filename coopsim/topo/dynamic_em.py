@@ -27,6 +27,7 @@ from coopsim.topo.em_core import (
     check_columns_observed,
     e_step,
     m_step,
+    minimal_patterns,
     state_entropy,
     sufficient_statistics,
     validate_observations,
@@ -909,9 +910,7 @@ class DynamicEM:
         if data.views is not None:
             return data.views
         thr = max(self.view_min_share * data.n, self._thresholds(data.n))
-        freq = [p for p in data.patterns if p.n >= thr] or [max(data.patterns, key=lambda p: p.n)]
-        sets = {frozenset(int(i) for i in p.obs) for p in freq}
-        minimal = sorted((v for v in sets if not any(o < v for o in sets)), key=sorted)
+        minimal = minimal_patterns([(frozenset(int(i) for i in p.obs), p.n) for p in data.patterns], thr)
         views = []
         for v in minimal:
             rows = [

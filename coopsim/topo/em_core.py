@@ -101,6 +101,19 @@ class PatternData:
         return len(self.patterns) == 1 and self.patterns[0].rows is None
 
 
+def minimal_patterns(patterns: list[tuple[frozenset[int], int]], threshold: float) -> list[frozenset[int]]:
+    """The *views* of a data set with missing dims: its missingness patterns (observed dims, row count)
+    held by at least ``threshold`` rows, less those whose dims strictly contain another such pattern's
+    (a co-observation row, several robot kinds' blocks at once); sorted by their dims. With no pattern
+    that frequent, the most frequent one. A view is the set of dims one robot kind observes, "the part
+    of the map it can understand given the installed sensors" (7.2)."""
+    if not patterns:
+        return []
+    freq = [p for p, n in patterns if n >= threshold] or [max(patterns, key=lambda pn: pn[1])[0]]
+    sets = set(freq)
+    return sorted((v for v in sets if not any(o < v for o in sets)), key=sorted)
+
+
 def validate_observations(X: object, n_features: int | None = None, what: str = "X") -> np.ndarray:
     """Return X as a float (n, D) array or raise :class:`EMInputError`.
 
