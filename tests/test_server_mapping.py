@@ -178,20 +178,16 @@ def test_coobservation_rows_put_ground_and_air_views_of_a_place_in_one_state(see
     tell the EM that they see the same place. With them, at both co-observed places the ATRV-Jr's rows
     and the blimp's rows belong to one state, whose visits count both kinds; without them
     (coobs_radius_m = 0) they do not. Both with one EM over all dims and with one EM per view
-    (``em_per_view``), where the EMs fit the single rows and the pairs of the two kinds' observations
-    of one spot (:meth:`MappingServer.view_pairs`) merge the views' states."""
+    (``em_per_view``), where the joined rows are what merges the views' states."""
     srv, Xg, Xa, g_place, a_place = _coobs_server(seed, radius=8.0, per_view=per_view)
     rows = srv.em_rows(list(srv._recent))
     joined = [e for e in rows if len(e.members) == 2]
-    if per_view:
-        assert not joined and len(rows) == 2 * len(Xg)
-    else:
-        # one joined row per instant the blimp was over the ATRV-Jr (places 0 and 1), replacing both
-        assert len(joined) == int(np.sum(g_place <= 1))
-        assert len(rows) == 2 * len(Xg) - len(joined)
-        assert all(
-            np.isfinite(e.row).all() and {r.kind for r in e.members} == {"atrv_jr", "blimp"} for e in joined
-        )
+    # one joined row per instant the blimp was over the ATRV-Jr (places 0 and 1), replacing both singles
+    assert len(joined) == int(np.sum(g_place <= 1))
+    assert len(rows) == 2 * len(Xg) - len(joined)
+    assert all(
+        np.isfinite(e.row).all() and {r.kind for r in e.members} == {"atrv_jr", "blimp"} for e in joined
+    )
     shared = _shared_places(srv, Xg, Xa, g_place, a_place)
     assert [p for p, _ in shared] == [0, 1]
     visits = srv.map_update.annotations["visits"]
@@ -250,8 +246,7 @@ def test_views_of_one_place_taken_at_different_times_join_by_default(seed, per_v
     assert ServerConfig().coobs_dt_s == math.inf
     n_any, places_any = shared[math.inf]
     n_now, places_now = shared[0.3]
-    # every row has a partner of the other kind there (per view: pairs aside, no joined EM rows)
-    assert n_any == (0 if per_view else n) and places_any == [0, 1, 2, 3]
+    assert n_any == n and places_any == [0, 1, 2, 3]  # every row has a partner of the other kind there
     assert n_now == 0 and len(places_now) < 4
 
 
@@ -417,24 +412,3 @@ def test_warm_start_and_long_stretch_keep_every_place():
     C = srv.map.links["atrvjr_1"].counts
     assert C.sum() == pytest.approx(1799, abs=1e-6)
     assert int((C.sum(axis=1) > 1).sum()) == 2
-
-
-def test_view_pairs_count_each_pair_once_with_several_partners_per_row():
-    """The per-view map's pairs (``coobs_pairs``): a new row pairs with up to k rows of other kinds
-    within the radius and the time gap, old ones or new ones before it, never its own kind; each of
-    its pairs weighs 1 / its partners; a pair of two new rows is counted once."""
-    from coopsim.server.coobs import coobs_pairs
-
-    t = np.array([0.0, 1.0, 2.0, 3.0, 4.0, 50.0])
-    xy = np.array([[0.0, 0.0], [1.0, 0.0], [0.5, 0.0], [30.0, 0.0], [0.2, 0.0], [0.0, 0.1]])
-    group = np.array([0, 1, 1, 1, 0, 1])
-    new = np.array([False, False, True, True, True, True])
-    i, j, w = coobs_pairs(t, xy, group, new, dt_s=10.0, radius=5.0, k=5)
-    got = sorted(zip(i.tolist(), j.tolist(), np.round(w, 3).tolist(), strict=True))
-    # row 2 (kind 1, new): row 0 (old, kind 0); row 3: nobody within 5 m; row 4 (kind 0, new): rows 1
-    # and 2 (row 2 is new but before it); row 5: rows 0 and 4 are more than 10 s before it
-    assert got == [(2, 0, 1.0), (4, 1, 0.5), (4, 2, 0.5)]
-    i, j, w = coobs_pairs(t, xy, group, new, dt_s=np.inf, radius=5.0, k=1)
-    got = sorted(zip(i.tolist(), j.tolist(), strict=True))
-    assert got == [(2, 0), (4, 2), (5, 0)]  # k = 1: the nearest in space only
-    assert coobs_pairs(t, xy, group, new, 10.0, radius=0.0)[0].size == 0

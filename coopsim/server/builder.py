@@ -35,13 +35,10 @@ log = logging.getLogger(__name__)
 class MapBuilder(Protocol):
     """What the server needs from a map-building algorithm."""
 
-    def update(
-        self, X_new: np.ndarray, X_recent: np.ndarray, pairs: tuple[np.ndarray, np.ndarray] | None = None
-    ) -> TopologicalMap | None:
+    def update(self, X_new: np.ndarray, X_recent: np.ndarray) -> TopologicalMap | None:
         """Learn from ``X_new`` (rows since the last call; ``X_recent`` = the server's bounded buffer, which
-        ends with X_new). ``pairs``: new co-observation pairs (joined rows, weights) that only tie
-        views (``per_view``). Return the current map (states with stable ids, feature_names a subset
-        of the global ones in global order), or None when there is not enough data yet."""
+        ends with X_new). Return the current map (states with stable ids, feature_names a subset of the
+        global ones in global order), or None when there is not enough data yet."""
         ...
 
     def warm_start(self, topo_map: TopologicalMap, memory: int = 0) -> None:
@@ -105,18 +102,7 @@ class DynamicEMBuilder:
         self._next_id = topo_map.next_id
         self._refill = True
 
-    def _pair_args(self, pairs: tuple[np.ndarray, np.ndarray] | None, active: tuple[int, ...]) -> dict:
-        """The co-observation pairs on the active dims, for the per-view estimator only (a pair whose
-        dims all lie outside them is dropped)."""
-        if not self.per_view or pairs is None or not len(pairs[0]):
-            return {}
-        P, w = pairs[0][:, list(active)], pairs[1]
-        keep = ~np.isnan(P).all(axis=1)
-        return {"pairs": P[keep], "pair_weights": w[keep]}
-
-    def update(
-        self, X_new: np.ndarray, X_recent: np.ndarray, pairs: tuple[np.ndarray, np.ndarray] | None = None
-    ) -> TopologicalMap | None:
+    def update(self, X_new: np.ndarray, X_recent: np.ndarray) -> TopologicalMap | None:
         active = tuple(int(i) for i in np.flatnonzero(~np.isnan(X_recent).all(axis=0)))
         if self.em is not None and set(active) <= set(self.active):
             active = self.active  # a dimension that stops arriving stays in the map (kept statistics)
@@ -136,14 +122,14 @@ class DynamicEMBuilder:
                 )
             em = self._new_em()
             em._next_id = self._next_id  # ids never reused across refits
-            em.fit(rows, **self._pair_args(pairs, active))
+            em.fit(rows)
             self.em, self.active, base = em, active, None
         else:
             rows = (X_recent if self._refill else X_new)[:, list(active)]
             rows = rows[~np.isnan(rows).all(axis=1)]
-            if rows.shape[0] == 0:  # (a pair's later observation is among the new rows)
+            if rows.shape[0] == 0:
                 return self.map
-            self.em.partial_fit(rows, **self._pair_args(pairs, active))
+            self.em.partial_fit(rows)
             base = self.map
         self._refill = False
         self._next_id = max(self._next_id, int(getattr(self.em, "_next_id", 0)))

@@ -53,7 +53,7 @@ from coopsim.errors import CoopsimError
 from coopsim.server import messages as M
 from coopsim.server.allocation import AllocationConfig, VictimAllocator
 from coopsim.server.builder import DynamicEMBuilder, MapBuilder, assign_states
-from coopsim.server.coobs import coobs_pairs, coobs_partners
+from coopsim.server.coobs import coobs_partners
 from coopsim.server.fairness import PeerQueue
 from coopsim.server.store import RobotRecord, Store, StoreFault
 from coopsim.server.transport import ServerEndpoint
@@ -779,13 +779,11 @@ class MappingServer:
         new = [e for e in em_rows if e.new]
         X_new = np.stack([e.row for e in new]) if new else X_recent[:0]
         fed = [r for e in new for r in e.members if not r.fed]
-        pairs = self.view_pairs(recent) if self.config.em_per_view else None
         t0 = _time.perf_counter()
         # everything the update reads, snapshotted: the worker never touches the store or live state
         args = (
             X_new,
             X_recent,
-            pairs,
             recent,
             em_rows,
             self.map,
@@ -809,7 +807,6 @@ class MappingServer:
         self,
         X_new: np.ndarray,
         X_recent: np.ndarray,
-        pairs: tuple[np.ndarray, np.ndarray] | None,
         recent: list[_Recent],
         em_rows: list[_EMRow],
         prev: TopologicalMap | None,
@@ -820,11 +817,7 @@ class MappingServer:
         """One map update (EM fit, links, annotations) on snapshots: runs in the worker thread with
         ``background_mapping``, so acks never wait for it; with ``config.blas_threads`` BLAS threads."""
         with _blas_limit(self.config.blas_threads):
-            m = (
-                self.builder.update(X_new, X_recent, pairs=pairs)
-                if pairs is not None
-                else self.builder.update(X_new, X_recent)
-            )
+            m = self.builder.update(X_new, X_recent)
             if m is None:
                 return None
             m = m.copy()
@@ -902,7 +895,7 @@ class MappingServer:
         """
         partner: dict[int, _Recent] = {}
         cfg = self.config
-        if cfg.coobs_radius_m > 0 and not cfg.em_per_view:  # per view: single rows, and pairs aside
+        if cfg.coobs_radius_m > 0:
             by_robot: dict[str, list[_Recent]] = {}
             for r in recent:
                 if r.position is not None:
@@ -939,39 +932,6 @@ class MappingServer:
             else:
                 done.add(id(r))
         return out
-
-    def view_pairs(self, recent: Sequence[_Recent]) -> tuple[np.ndarray, np.ndarray]:
-        """The per-view map's co-observation pairs (``em_per_view``) among buffer entries ``recent``:
-        joined rows (both kinds' blocks; a dimension both observed gets the mean, as in
-        :meth:`em_rows`) and their weights, for each observation not yet given to the builder and up
-        to 5 observations of other kinds within ``coobs_radius_m`` of its position
-        (:func:`~coopsim.server.coobs.coobs_pairs`). They tie the views' states into nodes and are not
-        fitted."""
-        D = len(self.feature_names)
-        empty = (np.zeros((0, D)), np.zeros(0))
-        cfg = self.config
-        if cfg.coobs_radius_m <= 0 or not recent:
-            return empty
-        kinds = {k: c for c, k in enumerate(sorted({r.kind for r in recent}))}
-        xy = np.array(
-            [r.position if r.position is not None else (np.nan, np.nan) for r in recent], dtype=float
-        )
-        i, j, w = coobs_pairs(
-            np.array([r.time for r in recent]),
-            xy,
-            np.array([kinds[r.kind] for r in recent]),
-            np.array([not r.fed for r in recent]),
-            cfg.coobs_dt_s,
-            cfg.coobs_radius_m,
-        )
-        if i.size == 0:
-            return empty
-        A = np.stack([recent[k].row for k in i])
-        B = np.stack([recent[k].row for k in j])
-        both = ~np.isnan(A) & ~np.isnan(B)
-        rows = np.where(np.isnan(A), B, A)
-        rows[both] = 0.5 * (A[both] + B[both])
-        return rows, w
 
     # ---- links and annotations ---------------------------------------------------------------------
 

@@ -277,13 +277,10 @@ class ViewMapEM:
         thr = max(float(self.view_min_share) * len(X), float(self.min_view_rows))
         return [np.array(sorted(v), dtype=int) for v in minimal_patterns(patterns, thr) if v]
 
-    def fit(self, X: Any, y: Any = None, pairs: Any = None, pair_weights: Any = None) -> ViewMapEM:
+    def fit(self, X: Any, y: Any = None) -> ViewMapEM:
         """Cold start: find the views in X (n, D; NaN = missing), fit each view's DynamicEM on its
-        member rows' view dims, count the co-observations and build the nodes.
-
-        Co-observations are X's rows that hold several views' blocks, and ``pairs`` (m, D): joined
-        rows that only tie the views' states (counted, not fitted; the mapping server's pairs of
-        observations of one spot by two kinds), each counted with its ``pair_weights`` (default 1)."""
+        member rows' view dims, count the co-observations (X's rows that hold several views' blocks)
+        and build the nodes."""
         self._check_params()
         X = validate_observations(X)
         n, D = X.shape
@@ -308,18 +305,17 @@ class ViewMapEM:
         self._prior_n = np.zeros(len(views))
         self.n_seen_ = n
         self._count(X, mem)
-        self._count_pairs(pairs, pair_weights)
         self._build()
         return self
 
-    def partial_fit(self, X: Any, y: Any = None, pairs: Any = None, pair_weights: Any = None) -> ViewMapEM:
+    def partial_fit(self, X: Any, y: Any = None) -> ViewMapEM:
         """Add rows: each view's DynamicEM takes its member rows (``DynamicEM.partial_fit``: bounded
         buffer, kept statistics, stable ids), the co-observation counts grow, the nodes are rebuilt
         with stable ids. The first call on an unfitted estimator is a :meth:`fit`; the views stay those
         of the first fit (a row of a new pattern joins the views whose dims it touches)."""
         self._check_params()
         if not self._fitted:
-            return self.fit(X, pairs=pairs, pair_weights=pair_weights)
+            return self.fit(X)
         X = validate_observations(X, self.n_features_in_)
         mem = view_members(~np.isnan(X), self.views_)
         for v, dims in enumerate(self.views_):
@@ -333,24 +329,11 @@ class ViewMapEM:
             k: c for k, c in self.pair_counts_.items() if (k[0], k[1]) in alive and (k[2], k[3]) in alive
         }
         self._count(X, mem)
-        self._count_pairs(pairs, pair_weights)
         self._build()
         return self
 
-    def _count_pairs(self, pairs: Any, weights: Any) -> None:
-        if pairs is None:
-            return
-        P = validate_observations(pairs, self.n_features_in_, what="pairs") if len(pairs) else None
-        if P is None:
-            return
-        w = np.ones(len(P)) if weights is None else np.asarray(weights, dtype=float).reshape(-1)
-        if w.shape != (len(P),) or not np.all(np.isfinite(w) & (w >= 0)):
-            raise EMInputError(f"pair_weights: expected {len(P)} finite weights >= 0")
-        self._count(P, view_members(~np.isnan(P), self.views_), w)
-
-    def _count(self, X: np.ndarray, mem: np.ndarray, weights: np.ndarray | None = None) -> None:
-        """Co-observations: a row in several views adds the outer product of its views' posteriors
-        (times its weight)."""
+    def _count(self, X: np.ndarray, mem: np.ndarray) -> None:
+        """Co-observations: a row in several views adds the outer product of its views' posteriors."""
         multi = mem.sum(axis=1) >= 2
         if not multi.any():
             return
@@ -362,8 +345,6 @@ class ViewMapEM:
                     continue
                 Pv = self.ems_[v].predict_proba(X[both][:, self.views_[v]])
                 Pw = self.ems_[w].predict_proba(X[both][:, self.views_[w]])
-                if weights is not None:
-                    Pv = Pv * weights[both][:, None]
                 M = Pv.T @ Pw
                 ia, ib = np.nonzero(M > 1e-9)
                 for a, b in zip(ia.tolist(), ib.tolist(), strict=True):
