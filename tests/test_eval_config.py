@@ -178,6 +178,10 @@ def test_server_config_options_are_checked_at_load_time(tmp_path):
         ("{ em_missing_aware = 0 }", "em_missing_aware"),
         ('{ em_view_search = "yes" }', "em_view_search"),
         ("{ em_view_weights = 1 }", "em_view_weights"),
+        ("{ em_per_view = 1 }", "em_per_view"),
+        ("{ em_per_view = true, em_view_search = true }", "not with em_view_search"),
+        ("{ em_per_view_members = 0 }", "em_per_view_members"),
+        ("{ em_per_view_members = 2.5 }", "em_per_view_members"),
         ("3", "table"),
     ):
         with pytest.raises(ConfigError, match=word):
