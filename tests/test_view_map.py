@@ -196,6 +196,15 @@ def test_a_joint_em_map_warm_starts_as_one_view_and_bad_parameters_are_refused()
     em = ViewMapEM.from_map(joint, random_state=0)
     assert [list(v) for v in em.views_] == [[0, 1, 2, 3]]
     assert em.n_states_ == joint.n_states
+    # a state that is a sum of two Gaussians is read as their moment match
+    from coopsim.topo.map import TopologicalMap
+
+    mix = TopologicalMap(["a", "b"])
+    mix.add_state(np.array([[0.0, 0.0], [2.0, 0.0]]), np.array([np.eye(2), np.eye(2)]), weights=[0.5, 0.5])
+    mix.add_state(np.array([5.0, 5.0]), np.eye(2)[None])
+    em2 = ViewMapEM.from_map(mix, random_state=0)
+    np.testing.assert_allclose(em2.means_[0], [1.0, 0.0])
+    np.testing.assert_allclose(em2.covariances_[0], [[2.0, 0.0], [0.0, 1.0]])
     for kw, field in (
         ({"merge_min": 0.0}, "merge_min"),
         ({"merge_share": 1.5}, "merge_share"),

@@ -565,12 +565,15 @@ class ViewMapEM:
                     continue
                 order = sorted(members)
                 sizes = [len(members[u]) for u in order]
+                annotated = isinstance(s.annotations, dict) and VIEWS_KEY in s.annotations
                 for i, rows in enumerate(members[v]):
-                    # the first component holding member i of view v: its marginal over v's dims
-                    pick = [0] * len(order)
-                    pick[order.index(v)] = i
-                    g = int(np.ravel_multi_index(pick, sizes))
-                    mu, R = s.means[g], s.covariances[g]
+                    if annotated:  # the first component holding member i of view v: its marginal
+                        pick = [0] * len(order)
+                        pick[order.index(v)] = i
+                        g = int(np.ravel_multi_index(pick, sizes))
+                        mu, R = s.means[g], s.covariances[g]
+                    else:  # another estimator's state (maybe a sum of Gaussians): its moment match
+                        mu, R = s.mean, _moment_match(s.weights, s.means, s.covariances)
                     sid = sub.add_state(mu[dims], R[np.ix_(dims, dims)][None], prior=rows)
                     view_ids[(v, int(s.id), i)] = int(sid)
                     est._node_of[(v, int(sid))] = int(s.id)
