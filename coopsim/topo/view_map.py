@@ -12,9 +12,10 @@ map from the states of several views that the *co-observation rows* tie together
 several views' blocks at once (the blimp's down camera over the ATRV-Jr, docs/mapping.md) adds the
 outer product of its per-view posteriors to a pair count C[(v, a), (w, b)]; pairs are merged greedily,
 largest count first, when C >= ``merge_min`` and C >= ``merge_share`` x the smaller of the two states'
-co-observation mass, a node holding at most one state per view. A state that no co-observation ties
-stays a node of its view alone. Counts accumulate over the whole stream (keyed by the views' stable
-state ids), so a merge does not depend on which rows are in the recency buffer.
+co-observation mass, a node holding at most ``max_per_view`` states of one view (default 1). A
+state that no co-observation ties stays a node of its view alone. Counts accumulate over the whole
+stream (keyed by the views' stable state ids), so a merge does not depend on which rows are in the
+recency buffer.
 
 Why not one EM over all dims (``DynamicEM``, the default builder)? With two kinds whose blocks share only
 the ground-surface colour, a state holding one kind's rows of place A and the other kind's of place B
@@ -195,13 +196,16 @@ class ViewMapEM:
     Parameters: ``view_min_share`` (a missingness pattern held by at least this share of the rows, and
     by at least ``min_view_rows``, is a view candidate), ``merge_min`` (soft co-observations a pair of
     states needs to be one node), ``merge_share`` (and this share of the smaller state's
-    co-observation mass), ``random_state``; the other keyword parameters go to every view's
+    co-observation mass), ``max_per_view`` (states of one view a node may hold; with more than one the
+    node is a sum of Gaussians), ``random_state``; the other keyword parameters go to every view's
     :class:`~coopsim.topo.dynamic_em.DynamicEM`.
 
     Learned attributes (scikit-learn style): ``views_`` (list of dim index arrays), ``ems_`` (one
     DynamicEM per view), ``n_states_``, ``state_ids_`` (node ids, stable), ``members_`` (per node a
-    dict view -> that view's state id), ``means_``, ``covariances_``, ``weights_`` (c_j),
-    ``n_features_in_``, ``pair_counts_`` (dict (v, a, w, b) -> soft co-observations).
+    dict view -> that view's member state ids), ``member_rows_`` (the rows behind each member),
+    ``components_`` (per node its sum of Gaussians), ``means_`` and ``covariances_`` (each node's
+    moment match), ``weights_`` (c_j), ``n_features_in_``, ``n_seen_``, ``pair_counts_`` (dict
+    (v, a, w, b) -> soft co-observations).
     """
 
     def __init__(
@@ -237,6 +241,10 @@ class ViewMapEM:
         }
 
     def _check_params(self) -> None:
+        for k in ("view_min_share", "min_view_rows", "merge_min", "merge_share"):
+            v = getattr(self, k)
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise EMInputError(f"{k} must be a number, got {v!r}")
         if not 0.0 < float(self.view_min_share) <= 1.0:
             raise EMInputError(f"view_min_share must be in (0, 1], got {self.view_min_share!r}")
         if int(self.min_view_rows) < 1:
