@@ -597,21 +597,11 @@ class _Mission:
             self.robots[a] = _Robot(a, rcfg.kind, tracker, cams, SightingTracker(), policy, rng)
         if self.hub is None and self.robots:
             self._check_server()
-        self.recorder = None
+        self.recording = None
         if opts.record is not None:
-            from coopsim.record import CameraMount, Recorder, site_plan
+            from coopsim.mission_record import MissionRecording
 
-            self.recorder = Recorder(
-                opts.record,
-                robots=self.kinds,
-                run_id=f"coopsim-{sc.name}-{opts.seed}",
-                site_size=sc.site.size,
-            )
-            self.recorder.log_static_world(
-                _static_shapes(self.world), site_plan(sc), [(v.name, (*v.position, 0.3)) for v in sc.victims]
-            )
-            for a, r in self.robots.items():
-                self.recorder.log_cameras(a, {k: CameraMount(**vars(c)) for k, c in r.cameras.items()})
+            self.recording = MissionRecording(opts.record, self, _static_shapes(self.world))
         # what the metrics and the report need
         self.reports: list[tuple[float, float, float, str]] = []  # (t, x, y, robot)
         # per tick (numpy-backed :class:`Rows`: a long mission keeps 57 600 ticks a robot in 2 hours)
@@ -640,10 +630,6 @@ class _Mission:
         self.rescue, self.rescue_grid = self._setup_rescue()
         self._last_map_version = -1
         self._events: list[tuple[float, str, str]] = []
-        self._logged_estimate: dict[str, Any] = {}
-        self._victims_logged = (0, 0)
-        self._score = (0, 0)
-        self._link_up: dict[str, bool] = {}
         #: the allocation trace (see _trace_goals)
         self.goal_trace: list[tuple[float, str, int | None, float, float]] = []
         self.goal_conflict_ticks = 0
@@ -787,10 +773,8 @@ class _Mission:
                     det = Detection(self.t, (float(tr.position[0]), float(tr.position[1])), 1.0, key)
                     r.detections.append(det)
                     self.reports.append((self.t, det.position[0], det.position[1], r.name))
-                    if self.recorder is not None:  # the detection's frame, full resolution
-                        self.recorder.set_time(self.steps, self.t)
-                        self.recorder.log_keyframe(r.name, key, np.asarray(d["image"]))
-                        self.recorder.log_report(r.name, *det.position)
+                    if self.recording is not None:  # the detection's frame, full resolution
+                        self.recording.keyframe(self, r.name, key, np.asarray(d["image"]), det.position)
                     self._event(
                         "victim_reported",
                         f"{r.name} reports a victim at ({det.position[0]:.1f}, "
@@ -800,10 +784,8 @@ class _Mission:
     def _event(self, kind: str, text: str) -> None:
         """An event of the report (``kind``, text) and of the recording (a ``failure`` at level WARN)."""
         self._events.append((self.t, kind, text))
-        if self.recorder is not None:
-            level = "WARN" if kind == "failure" else "INFO"
-            self.recorder.set_time(self.steps, self.t)
-            self.recorder.log_event(kind, f"t={self.t:.1f}s {text}", level=level)
+        if self.recording is not None:
+            self.recording.event(self, kind, text)
 
     def _positions(self) -> dict[str, np.ndarray]:
         out = {}
@@ -899,7 +881,8 @@ class _Mission:
         if self.server is not None:
             self._pump_server()
         self.radio.pump()
-        self._record()
+        if self.recording is not None:
+            self.recording.tick(self)
         obs, _, term, trunc, infos = self.env.step(actions)
         self.steps += 1
         self.t = float(self.world.time)
@@ -991,8 +974,8 @@ class _Mission:
             self._last_map_version = self._map_version()
             self.n_states_t.append((self.t, m.n_states))
             self._event("map_updated", f"map v{self._last_map_version}: {m.n_states} states")
-            if self.recorder is not None:
-                self._record_map(m)
+            if self.recording is not None:
+                self.recording.map(self, m, self._last_map_version)
 
     def _map_version(self) -> int:
         if self.server is not None:
@@ -1010,143 +993,9 @@ class _Mission:
                 best = (r.policy.map_version, m)
         return None if best is None else best[1]
 
-    def _record_map(self, m: Any) -> None:
-        from coopsim.agents.topological import state_positions
-
-        assert self.recorder is not None
-        pos = state_positions(m, self.sc)
-        pos = np.where(np.isfinite(pos), pos, 0.0)
-        xyz = np.c_[pos, np.full(len(pos), 1.0)]
-        links = {}
-        for kind in sorted(set(self.kinds.values())):
-            L = m.get_links(f"kind:{kind}")
-            links[kind] = (L.A, L.theta)
-        self.recorder.set_time(self.steps, self.t)
-        self.recorder.log_map(self._last_map_version, m.state_ids, xyz, links)
-
-    def _record(self) -> None:
-        """Poses every ``record_every`` ticks (default: every tick), laser and sonar scans every 4 (in the
-        body frame), fresh camera frames (the recorder keeps one in ``image_every``), new localization
-        estimates and plans as they come, the victims' status and the scoreboard when they change."""
-        rec = self.recorder
-        if rec is None:
-            return
-        every = max(1, int(self.opts.record_every))
-        rec.set_time(self.steps, self.t)
-        for a in self.env.agents:
-            g = self.infos[a]["ground_truth"]
-            pos, rpy = g["position"], g["rpy"]
-            r = self.robots[a]
-            obs = self.obs[a]
-            if self.steps % every == 0:
-                p = r.tracker.pose
-                rec.log_pose(a, (*pos[:3], *rpy[:3]), (p[0], p[1], r.tracker.z or pos[2], p[2]))
-            if self.steps % 4 == 0:
-                self._record_scans(a, obs)
-            for key in ("camera", "down_camera"):
-                d = obs.get(key)
-                if d and bool(np.asarray(d.get("fresh", 0))):
-                    rec.log_image(a, key, np.asarray(d["image"]))
-            d = obs.get("pano_camera")
-            if d and bool(np.asarray(d.get("fresh", 0))) and int(d["sector"]) == 0:  # once a sweep
-                rec.log_image(a, "pano_camera", np.asarray(d["image"]))
-            est = getattr(r.policy, "estimate", None)
-            if est is not None and self._logged_estimate.get(a) is not est:
-                self._logged_estimate[a] = est
-                ids = list(est.posterior)
-                rec.log_posterior(a, ids, np.array([est.posterior[i] for i in ids]), lost=bool(est.outside))
-            nav = getattr(r.policy, "navigator", None)
-            m = getattr(r.policy, "map", None)
-            if nav is not None and m is not None and nav.sequence and self.steps % 16 == 0:
-                from coopsim.agents.topological import state_positions
-
-                sp = state_positions(m, self.sc)
-                idx = [m.state_ids.index(s) for s in nav.sequence if s in m.state_ids]
-                if idx:
-                    rec.log_plan(a, [m.state_ids[i] for i in idx], np.c_[sp[idx], np.full(len(idx), 0.5)])
-        if self.steps % 8 == 0:
-            self._record_links()
-        self._record_victims()
-
-    def _record_links(self) -> None:
-        """Each robot's route to the base station (direct or relayed), checked once a second: a
-        ``link_lost`` / ``link_restored`` event in the recording when it changes (comms outages)."""
-        assert self.recorder is not None
-        for a in self.env.agents:
-            up = self.radio.route_up(a)
-            if self._link_up.get(a, True) != up:
-                self._link_up[a] = up
-                kind = "link_restored" if up else "link_lost"
-                self.recorder.log_event(
-                    kind, f"t={self.t:.1f}s {a} {'back in' if up else 'out of'} radio contact"
-                )
-
-    def _record_scans(self, a: str, obs: Mapping[str, Any]) -> None:
-        """Laser hits and sonar returns in the body frame (mounts from the robot spec)."""
-        from coopsim.world.specs import atrv_sonar_ring
-
-        assert self.recorder is not None
-        if obs.get("laser"):
-            rng = np.asarray(obs["laser"]["ranges"], dtype=float)
-            ang = np.linspace(-math.pi / 2, math.pi / 2, len(rng))
-            ok = rng < 0.98 * float(self.sc.robots[self.names.index(a)].sensors.laser.max_range)
-            self.recorder.log_scan(
-                a, np.c_[0.33 + rng[ok] * np.cos(ang[ok]), rng[ok] * np.sin(ang[ok]), np.full(ok.sum(), 0.29)]
-            )
-        if obs.get("sonar"):
-            rng = np.asarray(obs["sonar"]["ranges"], dtype=float)
-            ring = atrv_sonar_ring()[: len(rng)]
-            top = float(self.sc.robots[self.names.index(a)].sensors.sonar.max_range)
-            pts = [
-                (m.xyz[0] + d * math.cos(m.yaw), m.xyz[1] + d * math.sin(m.yaw), m.xyz[2])
-                for m, d in zip(ring, rng, strict=True)
-                if d < 0.98 * top
-            ]
-            self.recorder.log_scan(a, np.array(pts).reshape(-1, 3), sensor="sonar")
-
-    def _record_victims(self) -> None:
-        """Each victim's status (unfound / found by whom / reached) and the scoreboard, when they change."""
-        from coopsim.eval.metrics import score_victims
-
-        assert self.recorder is not None
-        if not self.sc.victims:
-            return
-        reached = dict(self.rescue.reached_by) if self.rescue is not None else {}
-        key = (len(self.reports), len(reached))
-        if key == self._victims_logged:
-            if self.steps % 8 == 0:  # the scoreboard once a second, so any time window of the plot has it
-                self.recorder.log_score(*self._score)
-            return
-        self._victims_logged = key
-        v = np.array([x.position for x in self.sc.victims], dtype=float)
-        score = score_victims([r[:3] for r in self.reports], v, self.sc.mission.found_radius_m)
-        found = dict(zip(score.found, score.found_times, strict=True))
-        status = []
-        for k, vic in enumerate(self.sc.victims):
-            if k in reached:
-                st = f"reached by {reached[k]}"
-            elif k in found:
-                by = next(
-                    (
-                        who
-                        for t, x, y, who in self.reports
-                        if t == found[k]
-                        and math.hypot(x - vic.position[0], y - vic.position[1])
-                        <= self.sc.mission.found_radius_m
-                    ),
-                    "?",
-                )
-                st = f"found by {by} at {found[k]:.0f} s"
-            else:
-                st = "unfound"
-            status.append((vic.name, (*vic.position, 0.3), st))
-        self.recorder.log_victims(status)
-        self._score = (score.n_found, len(reached))
-        self.recorder.log_score(*self._score)
-
     def close(self) -> None:
-        if self.recorder is not None:
-            self.recorder.close()
+        if self.recording is not None:
+            self.recording.close()
         self.env.close()
 
     # -- for the report -------------------------------------------------------------------------
