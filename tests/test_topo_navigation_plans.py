@@ -418,3 +418,59 @@ def test_a_failed_opening_moves_the_frontier_and_link_heading_matches_step() -> 
     nav.set_goal(2)
     cmd = nav.step(0)
     assert nav.link_heading(0, 1) == (cmd.theta_d, cmd.theta_count)
+
+
+# ---- the blimp's links where the ground is drivable (aerial_links, appendix A) ------------------------
+
+
+def surface_line_map(surfaces) -> TopologicalMap:
+    """States in a row 3 m apart whose 'surface.L' is given; dim x is the place."""
+    m = TopologicalMap(["x", "surface.L"])
+    for k, L in enumerate(surfaces):
+        m.add_state([k * 3.0, L], np.diag([0.3, 0.2]))
+    return m
+
+
+def test_drivable_states_are_the_visited_ones_and_those_with_their_ground_colour() -> None:
+    from coopsim.topo import drivable_states
+
+    m = surface_line_map([50.0, 50.3, 49.8, 20.0, 50.1])  # state 3: water (a different ground colour)
+    for s in (0, 1):
+        m.annotate(s, visits={GROUND: 40, AIR: 10})
+    m.annotate(3, visits={AIR: 30})
+    assert drivable_states(m, GROUND) == {0, 1, 2, 4}
+    assert drivable_states(m, GROUND, max_d2=0.01) == {0, 1}  # the colour must match closely
+    assert drivable_states(m, AIR, min_rows=20) == {3}
+    bare = TopologicalMap(["x"])
+    for k in range(3):
+        bare.add_state([k * 3.0], np.eye(1))
+    bare.annotate(1, visits={GROUND: 5})
+    assert drivable_states(bare, GROUND) == {1}  # no surface dims: the visited states only
+
+
+def test_aerial_links_plan_over_the_blimps_transitions_between_drivable_states_only() -> None:
+    """The ATRV-Jr drove 0 -> 1; the blimp flew 1 -> 2 -> 3 -> 4 and 1 -> 4 over water (state 3).
+    With ``aerial_links`` and 0, 1, 2, 4 drivable the plan to 4 runs 0, 1, 4 on the blimp's link
+    (its theta_ij steers, the transition counts as unexperienced); without the option, or with only
+    the visited states drivable, 4 is unreachable; the water state is never planned through."""
+    m = surface_line_map([50.0, 50.3, 49.8, 20.0, 50.1])
+    links_of(m, f"kind:{GROUND}", chain_counts(5, [(0, 1)]))
+    air = links_of(m, f"kind:{AIR}", chain_counts(5, [(1, 2), (2, 3), (3, 4), (1, 4)]))
+    off = Navigator(m, "atrvjr_0", GROUND, NavigatorConfig(L=8))
+    off.set_drivable({0, 1, 2, 4})  # ignored without the option
+    off.set_goal(4)
+    assert off.step(0).unreachable
+    on = Navigator(m, "atrvjr_0", GROUND, NavigatorConfig(L=8, aerial_links=True))
+    on.set_goal(4)
+    assert on.step(0).unreachable  # nothing drivable set yet
+    on.set_drivable({0, 1})
+    assert on.step(0).unreachable
+    on.set_drivable({0, 1, 2, 4})
+    cmd = on.step(0)
+    assert not cmd.unreachable and cmd.sequence == [0, 1, 4]
+    assert 3 not in cmd.sequence
+    assert on.plan_stats(cmd.sequence) == (3, 1)
+    theta, count = on.link_heading(1, 4)
+    assert theta == pytest.approx(air.theta[1, 4]) and count == pytest.approx(air.theta_count[1, 4])
+    with pytest.raises(NavigationError, match="aerial_links"):
+        NavigatorConfig(aerial_links=1)

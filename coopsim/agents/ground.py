@@ -79,7 +79,7 @@ from coopsim.control import (
 )
 from coopsim.control.behaviors import BehaviorController
 from coopsim.scenario import Scenario
-from coopsim.topo import NavigationError, Navigator, NavigatorConfig
+from coopsim.topo import NavigationError, Navigator, NavigatorConfig, drivable_states
 
 __all__ = ["GroundConfig", "GroundNavigation", "Goal", "PLAN_SOURCES"]
 
@@ -285,6 +285,8 @@ class GroundNavigation:
             self.navigator.map = mapc.map
             if self.navigator.goal is not None and self.navigator.goal not in mapc.map.state_ids:
                 self.navigator.goal = None
+        if self.config.navigator.aerial_links and mapc.map_version != self._nav_map_version:
+            self.navigator.set_drivable(drivable_states(mapc.map, "atrv_jr"))
         self._nav_map_version = mapc.map_version
 
     # -------------------------------------------------------------------------------- the tick

@@ -285,6 +285,40 @@ def experienced_mask(
     return mask
 
 
+def drivable_states(
+    topo_map: Any, kind: str, min_rows: float = 3.0, max_d2: float = 11.34, prefix: str = "surface."
+) -> set[int]:
+    """The states a robot of ``kind`` can drive, for ``NavigatorConfig.aerial_links``: those it has
+    been in (the map's ``visits`` annotation counts >= ``min_rows`` of its rows), and those whose
+    ground-surface colour (the dims named ``prefix``*, which the blimp's down camera and the ATRV-Jr's
+    tilted camera both read) lies within Mahalanobis distance^2 ``max_d2`` (chi^2_3 at 0.99) of a
+    visited state's surface Gaussian -- traversability learned from the robot's own experience. No
+    surface dims: the visited states only."""
+    ids = topo_map.state_ids
+    visited = [
+        s
+        for s in ids
+        if float(((topo_map.state(s).annotations or {}).get("visits") or {}).get(kind, 0)) >= min_rows
+    ]
+    out = set(visited)
+    dims = [k for k, n in enumerate(topo_map.feature_names) if str(n).startswith(prefix)]
+    if not dims or not visited:
+        return out
+    ref = []
+    for s in visited:
+        st = topo_map.state(s)
+        dm = st.means - st.mean  # a sum of Gaussians: its moment match
+        R = np.einsum("g,gij->ij", st.weights, st.covariances) + np.einsum("g,gi,gj->ij", st.weights, dm, dm)
+        ref.append((st.mean[dims], np.linalg.inv(R[np.ix_(dims, dims)] + 1e-9 * np.eye(len(dims)))))
+    for s in ids:
+        if s in out:
+            continue
+        mu = topo_map.state(s).mean[dims]
+        if any(float((mu - m) @ P @ (mu - m)) <= max_d2 for m, P in ref):
+            out.add(s)
+    return out
+
+
 def planning_matrix(A: Any, mask: Any) -> np.ndarray:
     """a_ij kept where ``mask`` (and on the diagonal), 0 elsewhere, rows renormalised to sum 1.
 
@@ -335,6 +369,11 @@ class NavigatorConfig:
     frontier_gamma: per-hop discount of the frontier score (hops to the frontier and beyond it).
     frontier_prior_weight: value of an opening suggested by the prior only (1 for another kind's link).
     frontier_revisit_weight: value of an opening toward a state the kind has already been in.
+    aerial_links: also plan over transitions another robot kind experienced (the blimp's) between two
+        states the robot can drive (:meth:`Navigator.set_drivable`), with that kind's theta_ij where
+        the robot's own kind has none (appendix A: the aerial map chooses the land robot's path where
+        the ground allows). Off by default; such transitions count as unexperienced in
+        :meth:`Navigator.plan_stats`.
     """
 
     Delta: int = 4
@@ -347,6 +386,7 @@ class NavigatorConfig:
     frontier_gamma: float = 0.7
     frontier_prior_weight: float = 0.25
     frontier_revisit_weight: float = 0.5
+    aerial_links: bool = False
 
     def __post_init__(self) -> None:
         bad = []
@@ -368,6 +408,8 @@ class NavigatorConfig:
                 bad.append(f"{name}={v!r} (number in (0, 1])")
         if not isinstance(self.symmetric, bool):
             bad.append(f"symmetric={self.symmetric!r} (true or false)")
+        if not isinstance(self.aerial_links, bool):
+            bad.append(f"aerial_links={self.aerial_links!r} (true or false)")
         if bad:
             raise NavigationError("NavigatorConfig: bad " + ", ".join(bad))
 
@@ -477,6 +519,8 @@ class Navigator:
         self._model_cache: _Model | None = None
         self._plan_key: tuple | None = None
         self._plan_from: int | None = None
+        #: states the robot can drive (``aerial_links``): :meth:`set_drivable`
+        self.drivable: frozenset[int] = frozenset()
 
     # ---- model ------------------------------------------------------------------------------------
 
@@ -486,21 +530,38 @@ class Navigator:
             return self.map.links[key]
         return self.map.get_links(self.robot, self.kind)
 
+    def set_drivable(self, state_ids: Any) -> None:
+        """The states the robot can drive (``aerial_links``: another kind's transitions between two of
+        them carry plans); e.g. :func:`drivable_states`."""
+        ids = frozenset(int(s) for s in state_ids)
+        if ids != self.drivable:
+            self.drivable = ids
+
     def _model(self) -> _Model:
-        key = (id(self.map), int(self.map.version), self.config.min_count, self.config.symmetric)
+        cfg = self.config
+        aerial = self.drivable if cfg.aerial_links else frozenset()
+        key = (id(self.map), int(self.map.version), cfg.min_count, cfg.symmetric, aerial)
         if self._model_cache is None or self._model_key != key:
             ids = self.map.state_ids
             links = self._links()
+            experienced = experienced_mask(self.map, self.robot, self.kind, cfg.min_count, cfg.symmetric)
+            theta, theta_count = links.theta, links.theta_count
+            if aerial:
+                other, other_theta, other_tc = self._other_kind_links()
+                d = np.array([s in aerial for s in ids], dtype=bool)
+                add = other & d[:, None] & d[None, :] & ~experienced
+                experienced = experienced | add
+                use = add & ~np.isfinite(theta)
+                theta = np.where(use, other_theta, theta)
+                theta_count = np.where(use, other_tc, theta_count)
             self._model_cache = _Model(
                 ids=ids,
                 index={s: k for k, s in enumerate(ids)},
                 A=np.asarray(links.A, dtype=float),
-                theta=links.theta,
-                theta_count=links.theta_count,
+                theta=theta,
+                theta_count=theta_count,
                 counts=kind_counts(self.map, self.robot, self.kind),
-                experienced=experienced_mask(
-                    self.map, self.robot, self.kind, self.config.min_count, self.config.symmetric
-                ),
+                experienced=experienced,
                 w=np.maximum(self.map.recognisability(), _W_FLOOR),
             )
             self._model_key = key
@@ -708,22 +769,30 @@ class Navigator:
 
     # ---- exploration --------------------------------------------------------------------------------
 
+    def _other_kind_links(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(mask of transitions another kind experienced (off-diagonal), heading and heading count of
+        the best-counted kind), in ``map.state_ids`` order."""
+        N = self.map.n_states
+        best = np.zeros((N, N))
+        theta = np.full((N, N), np.nan)
+        tc = np.zeros((N, N))
+        for key, links in self.map.links.items():
+            if not key.startswith("kind:") or (self.kind is not None and key == f"kind:{self.kind}"):
+                continue
+            if self.kind is None:
+                continue  # the robot's kind is unknown: no pool is surely "another kind"
+            better = links.counts > best
+            best = np.where(better, links.counts, best)
+            theta = np.where(better, links.theta, theta)
+            tc = np.where(better, links.theta_count, tc)
+        mask = best >= self.config.min_count
+        np.fill_diagonal(mask, False)
+        return mask, theta, tc
+
     def _other_kinds(self, m: _Model) -> tuple[np.ndarray, np.ndarray]:
         """(mask of transitions another kind experienced (off-diagonal), heading of the best-counted)."""
         if "other" not in m.extra:
-            N = len(m.ids)
-            best = np.zeros((N, N))
-            theta = np.full((N, N), np.nan)
-            for key, links in self.map.links.items():
-                if not key.startswith("kind:") or (self.kind is not None and key == f"kind:{self.kind}"):
-                    continue
-                if self.kind is None:
-                    continue  # the robot's kind is unknown: no pool is surely "another kind"
-                better = links.counts > best
-                best = np.where(better, links.counts, best)
-                theta = np.where(better, links.theta, theta)
-            mask = best >= self.config.min_count
-            np.fill_diagonal(mask, False)
+            mask, theta, _ = self._other_kind_links()
             m.extra["other"] = (mask, theta)
         return m.extra["other"]
 
