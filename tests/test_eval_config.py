@@ -270,3 +270,17 @@ def test_ground_policy_variants_fly_the_same_blimp(tmp_path, monkeypatch):
     ):
         with pytest.raises(ConfigError, match=re.escape(where)):
             load_config(_write(tmp_path, 'scenarios = ["earthquake"]\n[variants.a]\n' + body))
+
+
+def test_a_ground_policy_path_that_would_do_nothing_is_refused():
+    """``TopologicalConfig.ground.navigator`` is replaced by the top-level ``navigator`` (the ground
+    role's planner): a variant setting ``ground.navigator.*`` would run the default silently, so it is
+    refused with the path to use."""
+    from coopsim.eval.runs import policy_config
+
+    with pytest.raises(ValueError, match="ground.navigator: set navigator instead"):
+        policy_config("topological", {"ground.navigator.aerial_links": True})
+    with pytest.raises(ValueError, match="ground.behavior: set behavior instead"):
+        policy_config("topological", {"ground.behavior.V": 0.5})
+    cfg = policy_config("topological", {"navigator.aerial_links": True})
+    assert cfg.ground_config().navigator.aerial_links

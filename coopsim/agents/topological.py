@@ -98,6 +98,18 @@ class TopologicalConfig:
     air: AirConfig = field(default_factory=AirConfig)
     teleop: OracleConfig = field(default_factory=lambda: OracleConfig(tour="site"))
 
+    def __post_init__(self) -> None:
+        # the ground role's planner, behaviour law and steering mode are the top-level fields: the
+        # copies inside ``ground`` are replaced by them, so a change made there would do nothing
+        base = GroundConfig()
+        moved = [
+            k for k in ("navigator", "behavior", "navigation") if getattr(self.ground, k) != getattr(base, k)
+        ]
+        if moved:
+            raise ValueError(
+                "; ".join(f"ground.{k}: set {k} instead (ground.{k} is replaced by it)" for k in moved)
+            )
+
     def ground_config(self) -> GroundConfig:
         return replace(
             self.ground, navigator=self.navigator, behavior=self.behavior, navigation=self.navigation
