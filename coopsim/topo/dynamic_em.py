@@ -317,8 +317,7 @@ class DynamicEM:
 
     def _rng(self) -> np.random.Generator:
         if getattr(self, "_rng_", None) is None:
-            rs = self.random_state
-            self._rng_ = rs if isinstance(rs, np.random.Generator) else np.random.default_rng(rs)
+            self._rng_ = np.random.default_rng(self.random_state)  # a Generator is returned as it is
         return self._rng_
 
     @property
@@ -543,12 +542,8 @@ class DynamicEM:
         D = topo_map.n_features
         mus, Rs = [], []
         for s in topo_map.states():
-            k, mu, R = s.weights, s.means, s.covariances
-            m = k @ mu
-            dm = mu - m
-            Rm = np.einsum("g,gij->ij", k, R) + np.einsum("g,gi,gj->ij", k, dm, dm)
-            mus.append(m)
-            Rs.append(Rm)
+            mus.append(s.mean)
+            Rs.append(s.covariance)
         est.means_ = np.array(mus)
         est.covariances_ = np.array(Rs)
         pri = np.asarray(topo_map.priors(), dtype=float)

@@ -74,6 +74,15 @@ class InitialLinksConfig:
 # data
 
 
+def moment_match(k: Any, mu: Any, R: Any) -> tuple[np.ndarray, np.ndarray]:
+    """The single Gaussian with the mean and covariance of the mixture sum_l k_l N(mu_l, R_l):
+    (sum_l k_l mu_l, sum_l k_l (R_l + (mu_l - m)(mu_l - m)^T)); ``k`` (G,) sums to 1."""
+    k, mu, R = np.asarray(k, dtype=float), np.asarray(mu, dtype=float), np.asarray(R, dtype=float)
+    m = k @ mu
+    dm = mu - m
+    return m, np.einsum("g,gij->ij", k, R) + np.einsum("g,gi,gj->ij", k, dm, dm)
+
+
 @dataclass
 class StateModel:
     """One place s_i: a Gaussian mixture b_i(o) = sum_l k_il N(o; mu_il, R_il) (3.6)."""
@@ -93,6 +102,11 @@ class StateModel:
     def mean(self) -> np.ndarray:
         """Overall mean of the mixture, sum_l k_il mu_il (D,)."""
         return self.weights @ self.means
+
+    @property
+    def covariance(self) -> np.ndarray:
+        """Overall covariance of the mixture, its moment match (:func:`moment_match`) (D, D)."""
+        return moment_match(self.weights, self.means, self.covariances)[1]
 
     def copy(self) -> StateModel:
         return StateModel(

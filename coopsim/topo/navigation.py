@@ -307,9 +307,8 @@ def drivable_states(
     ref = []
     for s in visited:
         st = topo_map.state(s)
-        dm = st.means - st.mean  # a sum of Gaussians: its moment match
-        R = np.einsum("g,gij->ij", st.weights, st.covariances) + np.einsum("g,gi,gj->ij", st.weights, dm, dm)
-        ref.append((st.mean[dims], np.linalg.inv(R[np.ix_(dims, dims)] + 1e-9 * np.eye(len(dims)))))
+        R = st.covariance[np.ix_(dims, dims)]  # a sum of Gaussians: its moment match
+        ref.append((st.mean[dims], np.linalg.inv(R + 1e-9 * np.eye(len(dims)))))
     for s in ids:
         if s in out:
             continue

@@ -42,6 +42,7 @@ from scipy.special import logsumexp
 
 from coopsim.topo.dynamic_em import DynamicEM, NotFittedError
 from coopsim.topo.em_core import EMInputError, minimal_patterns, unique_rows, validate_observations
+from coopsim.topo.map import moment_match
 
 log = logging.getLogger(__name__)
 
@@ -97,9 +98,7 @@ def join_gaussians(
             k = np.searchsorted(dims, S)
             ms.append(m[k])
             Rs.append(C[np.ix_(k, k)])
-        mS = np.einsum("k,ki->i", w, np.array(ms))
-        dm = np.array(ms) - mS
-        RS = np.einsum("k,kij->ij", w, np.array(Rs)) + np.einsum("k,ki,kj->ij", w, dm, dm)
+        mS, RS = moment_match(w, np.array(ms), np.array(Rs))
         mu[S] = mS
         R[np.ix_(S, S)] = RS
         placed[S] = True
@@ -155,12 +154,6 @@ def _components(
         Rs.append(R)
     k = np.array(ks)
     return k / k.sum(), np.array(mus), np.array(Rs)
-
-
-def _moment_match(k: np.ndarray, mu: np.ndarray, R: np.ndarray) -> np.ndarray:
-    m = k @ mu
-    dm = mu - m
-    return np.einsum("g,gij->ij", k, R) + np.einsum("g,gi,gj->ij", k, dm, dm)
 
 
 def _members(state: Any, n_views: int, prior: float) -> dict[int, list[float]]:
@@ -261,8 +254,7 @@ class ViewMapEM:
 
     def _rng(self) -> np.random.Generator:
         if not hasattr(self, "_gen"):
-            rs = self.random_state
-            self._gen = rs if isinstance(rs, np.random.Generator) else np.random.default_rng(rs)
+            self._gen = np.random.default_rng(self.random_state)  # a Generator is returned as it is
         return self._gen
 
     @property
@@ -444,7 +436,7 @@ class ViewMapEM:
         self.state_ids_ = np.array(ids, dtype=int)
         self.means_ = np.array([k @ mu for k, mu, _ in comps]) if comps else np.zeros((0, D))
         self.covariances_ = (
-            np.array([_moment_match(k, mu, R) for k, mu, R in comps]) if comps else np.zeros((0, D, D))
+            np.array([moment_match(k, mu, R)[1] for k, mu, R in comps]) if comps else np.zeros((0, D, D))
         )
         w = np.array(ws)
         self.weights_ = w / w.sum() if w.sum() > 0 else np.full(len(w), 1.0 / max(len(w), 1))
@@ -542,9 +534,7 @@ class ViewMapEM:
         mix_mean = pri @ topo_map.state_means()
         mix_var = np.zeros(D)
         for p, s in zip(pri, states, strict=True):
-            mix_var += p * (
-                np.diag(_moment_match(s.weights, s.means, s.covariances)) + (s.mean - mix_mean) ** 2
-            )
+            mix_var += p * (np.diag(s.covariance) + (s.mean - mix_mean) ** 2)
         est._mean_all, est._var_all = mix_mean, np.maximum(mix_var, 1e-12)
         members_of = [_members(s, len(views), p) for s, p in zip(states, pri, strict=True)]
         found = np.zeros(D, dtype=bool)
@@ -581,7 +571,7 @@ class ViewMapEM:
                         g = int(np.ravel_multi_index(pick, sizes))
                         mu, R = s.means[g], s.covariances[g]
                     else:  # another estimator's state (maybe a sum of Gaussians): its moment match
-                        mu, R = s.mean, _moment_match(s.weights, s.means, s.covariances)
+                        mu, R = s.mean, s.covariance
                     sid = sub.add_state(mu[dims], R[np.ix_(dims, dims)][None], prior=rows)
                     view_ids[(v, int(s.id), i)] = int(sid)
                     est._node_of[(v, int(sid))] = int(s.id)
